@@ -1,0 +1,16 @@
+"""``calib`` command line: a thin layer over :mod:`calib`'s Python API."""
+
+from __future__ import annotations
+
+from microrheo.common import run_cli
+
+COMMAND_MODULES = ["calib._cli"]
+
+
+def main(argv=None) -> int:
+    return run_cli(
+        "calib",
+        "Calibrations: magnetization, magnetophoresis moments, percolation, field maps, bead size.",
+        COMMAND_MODULES,
+        argv,
+    )

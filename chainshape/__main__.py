@@ -1,0 +1,3 @@
+from chainshape.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,3 @@
+from microrheo.cli import main
+
+raise SystemExit(main())

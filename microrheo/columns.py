@@ -1,0 +1,30 @@
+"""Column names of the tables that flow between steps (the DataFrame contract).
+
+Units are part of the names. A name is never both an index level and a column: every table the
+toolkit returns or writes has a plain RangeIndex.
+"""
+
+# tracks.csv (microrheo track)
+FRAME = "frame"  #: frame number, int (0-based)
+PARTICLE = "particle"  #: trajectory id, int
+T_S = "t_s"  #: time of the frame, s
+X_UM, Y_UM, Z_UM = "x_um", "y_um", "z_um"  #: drift-corrected positions, um
+X_PX, Y_PX, Z_PX = "x", "y", "z"  #: positions in pixels as trackpy writes them (not drift-corrected)
+MASS, SIZE, ECC, SIGNAL = "mass", "size", "ecc", "signal"  #: trackpy feature properties
+
+# msd.csv (microrheo msd)
+LAG_S = "lag_s"
+MSD_UM2 = "msd_um2"
+MSD_SEM_UM2 = "msd_sem_um2"
+N_INDEPENDENT = "n_independent"
+
+# moduli.csv (microrheo gser)
+OMEGA_RAD_S = "omega_rad_s"
+G_STORAGE_PA = "G_storage_Pa"
+G_LOSS_PA = "G_loss_Pa"
+G_STORAGE_LOW_PA, G_STORAGE_HIGH_PA = "G_storage_low_Pa", "G_storage_high_Pa"
+G_LOSS_LOW_PA, G_LOSS_HIGH_PA = "G_loss_low_Pa", "G_loss_high_Pa"
+
+# contours.csv (chainshape contour and chainshape sim)
+CHAIN = "chain"
+S_UM = "s_um"
