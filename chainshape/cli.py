@@ -7,7 +7,8 @@ from microrheo.common import run_cli
 COMMAND_MODULES = [
     "chainshape._cli_contour",  # chainshape contour
     "chainshape._cli_model",  # chainshape model fit|solve
-    "chainshape.sim._cli",  # chainshape sim run|export-lammps|...
+    "chainshape.sim._cli",  # chainshape sim run|shear-modulus|...
+    "chainshape.sim._cli_lammps",  # chainshape sim export-lammps
     "chainshape._cli_pipeline",  # chainshape feed|compare|sweep|report|demo
 ]
 

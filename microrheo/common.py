@@ -57,6 +57,7 @@ __all__ = [
     "run_cli",
     "software_versions",
     "staged_output",
+    "subcommand_group",
     "toolkit_version",
 ]
 
@@ -352,6 +353,22 @@ def build_record(
 
 
 # --------------------------------------------------------------------------- CLI frame
+
+
+def subcommand_group(subparsers, name: str, *, help: str):
+    """The sub-command group ``name`` (e.g. ``chainshape sim``), created on first use.
+
+    Lets several command modules add sub-commands to one group: each calls
+    ``subcommand_group(subparsers, "sim", help=...).add_parser(...)``.
+    Returns the group's own subparsers action.
+    """
+    if name in subparsers.choices:
+        return subparsers.choices[name]._toolkit_group
+    parser = subparsers.add_parser(name, help=help, description=help)
+    group = parser.add_subparsers(dest=f"{name}_command", metavar="COMMAND")
+    parser._toolkit_group = group
+    parser.set_defaults(func=lambda args, _p=parser: (_p.print_help(), EXIT_BAD_INPUT)[1])
+    return group
 
 
 def run_cli(

@@ -1,0 +1,102 @@
+"""The shared infrastructure: error messages, staged (all-or-nothing) outputs, records, CLI frame."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from microrheo.common import (
+    EXIT_BAD_INPUT,
+    InputError,
+    build_record,
+    check_finite_columns,
+    check_range,
+    file_sha256,
+    json_dumps,
+    run_cli,
+    staged_output,
+)
+
+
+def test_input_error_names_file_field_and_expectation():
+    err = InputError("is negative", file="a/b.csv", field="radius_um", expected="> 0 um")
+    assert str(err) == "a/b.csv: field 'radius_um': is negative (expected > 0 um)"
+
+
+def test_staged_output_publishes_only_on_success(tmp_path):
+    out = tmp_path / "out"
+    with staged_output(out) as stage:
+        (stage / "a.csv").write_text("x\n1\n")
+        (stage / "sub").mkdir()
+        (stage / "sub" / "b.txt").write_text("b")
+        assert not (out / "a.csv").exists()  # nothing visible before the block ends
+    assert (out / "a.csv").read_text() == "x\n1\n"
+    assert (out / "sub" / "b.txt").read_text() == "b"
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "sub"]  # staging folder gone
+
+
+def test_staged_output_leaves_nothing_on_failure(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("keep")
+    with pytest.raises(RuntimeError), staged_output(out) as stage:
+        (stage / "partial.csv").write_text("half")
+        raise RuntimeError("boom")
+    assert [p.name for p in out.iterdir()] == ["old.txt"]
+    fresh = tmp_path / "fresh"
+    with pytest.raises(InputError), staged_output(fresh) as stage:
+        (stage / "x").write_text("1")
+        raise InputError("bad")
+    assert not fresh.exists()  # created by the call, removed again
+
+
+def test_check_range_and_finite_columns():
+    assert check_range("temperature_K", "293.15", 200, 400, "K") == pytest.approx(293.15)
+    with pytest.raises(InputError, match="temperature_K"):
+        check_range("temperature_K", 29315, 200, 400, "K")
+    with pytest.raises(InputError, match="not a number"):
+        check_range("temperature_K", "warm", 200, 400, "K")
+    df = pd.DataFrame({"x": [1.0, 2.0], "y": ["3", "oops"]})
+    check_finite_columns(df, ["x"], file="f.csv")
+    with pytest.raises(InputError, match=r"f.csv: field 'y': .*'oops'.*row 2"):
+        check_finite_columns(df, ["x", "y"], file="f.csv")
+    with pytest.raises(InputError, match="column missing"):
+        check_finite_columns(df, ["z"], file="f.csv")
+
+
+def test_json_is_strict_and_record_hashes_inputs(tmp_path):
+    text = json_dumps({"a": np.float64("nan"), "b": np.arange(3), "c": math.inf, "d": np.int64(4)})
+    assert json.loads(text) == {"a": None, "b": [0, 1, 2], "c": None, "d": 4}
+    f = tmp_path / "in.csv"
+    f.write_bytes(b"abc")
+    rec = build_record("microrheo test", inputs={"tracks": f}, parameters={"dims": 2})
+    # SHA-256 of b"abc" is a published test vector (FIPS 180-2, appendix B.1)
+    assert rec["inputs"]["tracks"]["sha256"] == (
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    )
+    assert file_sha256(f) == rec["inputs"]["tracks"]["sha256"]
+    assert rec["parameters"] == {"dims": 2} and "numpy" in rec["software"]
+
+
+def test_run_cli_turns_input_error_into_exit_2(tmp_path, capsys, monkeypatch):
+    import sys
+    import types
+
+    mod = types.ModuleType("_fake_cmds")
+
+    def register(subparsers):
+        p = subparsers.add_parser("fail")
+        p.set_defaults(func=lambda args: (_ for _ in ()).throw(InputError("bad", field="x")))
+        q = subparsers.add_parser("ok")
+        q.set_defaults(func=lambda args: 0)
+
+    mod.register = register
+    monkeypatch.setitem(sys.modules, "_fake_cmds", mod)
+    assert run_cli("tool", "d", ["_fake_cmds"], ["ok"]) == 0
+    assert run_cli("tool", "d", ["_fake_cmds"], ["fail"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["tool fail: error: field 'x': bad"]
