@@ -8,3 +8,5 @@ gel modulus, field-map homogeneity, bead size, and the ``parameters.json`` recor
 from microrheo.common import toolkit_version
 
 __version__ = toolkit_version()
+
+__all__ = ["__version__"]

@@ -100,3 +100,16 @@ def test_run_cli_turns_input_error_into_exit_2(tmp_path, capsys, monkeypatch):
     assert run_cli("tool", "d", ["_fake_cmds"], ["fail"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["tool fail: error: field 'x': bad"]
+
+
+def test_atomic_writes_honour_umask(tmp_path):
+    import os
+
+    from microrheo.common import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        p = atomic_write_text(tmp_path / "r.html", "<p>x</p>")
+    finally:
+        os.umask(old)
+    assert (p.stat().st_mode & 0o777) == 0o644

@@ -1,0 +1,598 @@
+"""The calib steps as Python functions that mirror the CLI: each writes, into ``out_dir``,
+
+* ``result.json``: every quantity as ``{"value", "stderr", "unit"}`` at the top level, plus
+  ``"step"``, ``"warnings"`` (list of str), ``"figures"`` (PNG files in the folder) and
+  ``"details"`` (everything else: intervals, correlations, per-step tables);
+* ``record.json``: inputs with SHA-256, parameters, software versions (``build_record``);
+* ``parameters.json``: the step's quantities with provenance (schema in
+  :mod:`calib.parameters`), so that step folders can be merged;
+* a figure (PNG) and step tables (CSV) where useful.
+
+All outputs are staged: on any error nothing is written. Warnings are also emitted as
+:class:`~microrheo.common.PlausibilityWarning`.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from calib._io import quantity
+from calib.parameters import (
+    ParameterSet,
+    Quantity,
+    make_provenance,
+    merge_parameters,
+    read_parameters,
+    write_parameters,
+)
+from microrheo.common import (
+    InputError,
+    PlausibilityWarning,
+    atomic_write_csv,
+    atomic_write_json,
+    build_record,
+    file_sha256,
+    staged_output,
+)
+
+__all__ = [
+    "RESERVED_RESULT_KEYS",
+    "run_diameter",
+    "run_field",
+    "run_magnetization",
+    "run_magnetophoresis",
+    "run_merge",
+    "run_percolation",
+    "run_report",
+]
+
+RESERVED_RESULT_KEYS = ("step", "warnings", "figures", "details")
+
+
+def _emit(warns):
+    for w in warns:
+        warnings.warn(w, PlausibilityWarning, stacklevel=3)
+
+
+def _sha(path) -> str | None:
+    if path is None:
+        return None
+    p = Path(path)
+    return file_sha256(p) if p.exists() else None
+
+
+def _write_step(
+    stage: Path,
+    *,
+    step: str,
+    quantities: dict[str, dict],
+    method: dict[str, str],
+    input_file,
+    parameters: dict,
+    details: dict,
+    warns: list[str],
+    figures: list[str],
+    magnetization_curve: dict | None = None,
+    extra_inputs: dict | None = None,
+    provenance_extra: dict | None = None,
+) -> dict:
+    sha = _sha(input_file)
+    result: dict[str, Any] = {
+        "step": step,
+        **quantities,
+        "warnings": list(warns),
+        "figures": figures,
+        "details": details,
+    }
+    qs = {}
+    for k, q in quantities.items():
+        prov = make_provenance(
+            step,
+            method.get(k, method.get("*", step)),
+            input_file=None if input_file is None else Path(input_file).resolve(),
+            input_sha256=sha,
+        )
+        if provenance_extra and k in provenance_extra:
+            prov.update(provenance_extra[k])
+        qs[k] = Quantity(q["value"], q["stderr"], q["unit"], prov)
+    write_parameters(stage / "parameters.json", ParameterSet(qs, magnetization_curve))
+    atomic_write_json(stage / "result.json", result)
+    inputs = {} if input_file is None else {"input": input_file}
+    inputs.update(extra_inputs or {})
+    rec = build_record(
+        step,
+        inputs=inputs,
+        parameters=parameters,
+        results={k: v for k, v in quantities.items()},
+        warnings_list=warns,
+    )
+    atomic_write_json(stage / "record.json", rec)
+    return result
+
+
+# --------------------------------------------------------------------------- magnetization
+
+
+def run_magnetization(
+    input_file,
+    out_dir,
+    *,
+    temperature_K: float = 295.0,
+    linear_term: bool = False,
+    field_unit: str | None = None,
+    magnetization_unit: str | None = None,
+) -> dict:
+    """``calib magnetization FILE -o DIR``: branches, hysteresis, Langevin fit (see
+    :func:`calib.magnetization.analyze_magnetization`). Returns the result dict."""
+    from calib.magnetization import analyze_magnetization, plot_magnetization
+
+    an = analyze_magnetization(
+        input_file,
+        temperature_K=temperature_K,
+        linear_term=linear_term,
+        field_unit=field_unit,
+        magnetization_unit=magnetization_unit,
+    )
+    f, h = an.fit, an.hysteresis
+    q = {
+        "saturation_magnetization": quantity(f.Ms_Am2_per_kg, f.Ms_stderr_Am2_per_kg, "A m^2/kg"),
+        "langevin_core_moment": quantity(f.core_moment_Am2, f.core_moment_stderr_Am2, "A m^2"),
+    }
+    if linear_term:
+        q["high_field_susceptibility"] = quantity(f.chi_m3_per_kg, f.chi_stderr_m3_per_kg, "m^3/kg")
+    details = {
+        "model": f.to_dict(),
+        "n_points": f.n_points,
+        "residual_rms_Am2_per_kg": f.residual_rms_Am2_per_kg,
+        "residual_max_Am2_per_kg": f.residual_max_Am2_per_kg,
+        "branches": list(an.data.direction),
+        "hysteresis": {
+            "max_gap_Am2_per_kg": h.max_gap_Am2_per_kg,
+            "field_at_gap_kA_per_m": h.field_at_gap_A_per_m / 1e3,
+            "noise_sd_Am2_per_kg": h.noise_sd_Am2_per_kg,
+            "threshold_Am2_per_kg": h.threshold_Am2_per_kg,
+            "superparamagnetic_within_noise": h.superparamagnetic,
+        },
+        "input_columns": {
+            "field": f"{an.data.field_column} ({an.data.field_unit})",
+            "magnetization": f"{an.data.magnetization_column} ({an.data.magnetization_unit})",
+        },
+    }
+    warns = list(an.warnings)
+    _emit(warns)
+    with staged_output(out_dir) as st:
+        plot_magnetization(an, st / "magnetization.png")
+        H = an.data.H_A_per_m
+        atomic_write_csv(
+            st / "curve.csv",
+            pd.DataFrame(
+                {
+                    "H_kA_per_m": H / 1e3,
+                    "M_Am2_per_kg": an.data.M_Am2_per_kg,
+                    "branch": an.data.branch,
+                    "M_fit_Am2_per_kg": f(H),
+                    "residual_Am2_per_kg": an.data.M_Am2_per_kg - f(H),
+                }
+            ),
+        )
+        res = _write_step(
+            st,
+            step="calib magnetization",
+            quantities=q,
+            method={
+                "*": f"least-squares {'Langevin+linear' if linear_term else 'Langevin'} fit "
+                f"of M(H), T = {temperature_K:g} K"
+            },
+            input_file=input_file,
+            details=details,
+            warns=warns,
+            parameters={
+                "temperature_K": temperature_K,
+                "linear_term": linear_term,
+                "field_unit": field_unit,
+                "magnetization_unit": magnetization_unit,
+            },
+            figures=["magnetization.png"],
+            magnetization_curve=f.to_dict(),
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- magnetophoresis
+
+
+def run_magnetophoresis(
+    input_path,
+    out_dir,
+    *,
+    viscosity_Pa_s: float,
+    gradient_T_per_m: float,
+    field_mT: float,
+    bead_diameter_um: float,
+    magnetization=None,
+    **options,
+) -> dict:
+    """``calib magnetophoresis INPUT -o DIR ...`` (see
+    :func:`calib.stokes.analyze_magnetophoresis` for the options)."""
+    from calib.stokes import analyze_magnetophoresis, load_magnetization_curve, plot_magnetophoresis
+
+    curve = load_magnetization_curve(magnetization) if magnetization is not None else None
+    r = analyze_magnetophoresis(
+        input_path,
+        viscosity_Pa_s=viscosity_Pa_s,
+        gradient_T_per_m=gradient_T_per_m,
+        field_mT=field_mT,
+        bead_diameter_um=bead_diameter_um,
+        magnetization=curve,
+        **options,
+    )
+    warns = list(r.warnings)
+    if curve is None:
+        warns.append(
+            "no magnetization curve given: the density (and the moment at other "
+            "fields) is not computed"
+        )
+    q = {
+        "moment_mean": quantity(r.moment_mean_Am2, r.moment_mean_stderr_Am2, "A m^2"),
+        "moment_field": quantity(field_mT, options.get("field_stderr_mT") or None, "mT"),
+        "moment_spread_rel": quantity(r.moment_spread_rel, r.moment_spread_rel_stderr, "1"),
+    }
+    if curve is not None:
+        q["density"] = quantity(r.density_kg_per_m3, r.density_stderr_kg_per_m3, "kg/m^3")
+    details = {
+        "n_particles": r.n_particles,
+        "velocity_mean_um_per_s": quantity(
+            r.velocity_mean_um_per_s, r.velocity_mean_stderr_um_per_s, "um/s"
+        ),
+        "perpendicular_velocity_mean_um_per_s": r.perpendicular_velocity_mean_um_per_s,
+        "gradient_direction_xy": list(r.gradient_direction),
+        "gradient_direction_method": r.direction_method,
+        "moment_spread_observed_rel": r.moment_spread_observed_rel,
+        "magnetization_at_field_Am2_per_kg": quantity(
+            r.magnetization_Am2_per_kg, r.magnetization_stderr_Am2_per_kg, "A m^2/kg"
+        )
+        if curve is not None
+        else None,
+        "wall_factor": r.wall_factor,
+        "background_velocity_um_per_s": list(r.background_velocity_um_per_s),
+        "formula": "m = 6 pi eta R v f_wall / |grad B|; rho = <m> / ((4/3) pi R^3 M(B/mu0))",
+        "brownian_separation": "per-particle drift v = sum(dx)/sum(dt); moment spread corrected "
+        "by subtracting the mean squared velocity stderr",
+    }
+    _emit(warns)
+    params = dict(r.parameters)
+    params["magnetization"] = (
+        None
+        if magnetization is None
+        else str(magnetization)
+        if isinstance(magnetization, (str, Path))
+        else f"{type(magnetization).__name__} object (curve in parameters.json)"
+    )
+    extra = {}
+    if (
+        magnetization is not None
+        and not hasattr(magnetization, "to_dict")
+        and Path(str(magnetization)).exists()
+    ):
+        extra["magnetization"] = magnetization
+    if options.get("reference_tracks") is not None and not isinstance(
+        options["reference_tracks"], pd.DataFrame
+    ):
+        extra["reference_tracks"] = options["reference_tracks"]
+    in_file = None if isinstance(input_path, pd.DataFrame) else input_path
+    with staged_output(out_dir) as st:
+        plot_magnetophoresis(r, st / "velocity_histogram.png")
+        atomic_write_csv(st / "particles.csv", r.per_particle)
+        res = _write_step(
+            st,
+            step="calib magnetophoresis",
+            quantities=q,
+            method={
+                "moment_mean": "Stokes drag balance 6 pi eta R v = m |grad B| (SI S3)",
+                "moment_field": "field of the magnetophoresis measurement (input)",
+                "moment_spread_rel": "relative sd of per-particle moments, Brownian "
+                "contribution subtracted",
+                "density": f"m = (4/3) pi R^3 rho M(B/mu0) with d = {bead_diameter_um:g} um",
+            },
+            input_file=in_file,
+            details=details,
+            warns=warns,
+            parameters=params,
+            figures=["velocity_histogram.png"],
+            magnetization_curve=None if curve is None else curve.to_dict(),
+            extra_inputs=extra,
+            provenance_extra={
+                "density": {"bead_diameter_um": bead_diameter_um},
+                "moment_mean": {"bead_diameter_um": bead_diameter_um},
+            },
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- percolation
+
+
+def run_percolation(
+    input_file, out_dir, *, invert_G_storage_Pa=(), invert_G_storage_err_Pa=None
+) -> dict:
+    """``calib percolation FILE -o DIR``: fit G' = G0 (c - c*)^t with profile intervals.
+
+    ``invert_G_storage_Pa``: moduli (Pa) to convert back to concentrations with uncertainty.
+    """
+    from calib.percolation import fit_percolation, plot_percolation, read_percolation
+
+    c, G, e = read_percolation(input_file)
+    f = fit_percolation(c, G, e, file=str(input_file))
+    q = {
+        "G0": quantity(f.G0_Pa, f.G0_stderr_Pa, "Pa"),
+        "c_star": quantity(f.c_star_wt_percent, f.c_star_stderr_wt_percent, "wt%"),
+        "t": quantity(f.t, f.t_stderr, "1"),
+    }
+    inv = []
+    errs = list(invert_G_storage_err_Pa or [None] * len(invert_G_storage_Pa))
+    if len(errs) != len(invert_G_storage_Pa):
+        raise InputError(
+            "as many errors as moduli to invert",
+            field="invert_G_storage_err_Pa",
+            expected=f"{len(invert_G_storage_Pa)} values",
+        )
+    warns = list(f.warnings)
+    for Gi, ei in zip(invert_G_storage_Pa, errs, strict=True):
+        ci, si = f.concentration_at(Gi, ei)
+        inv.append(
+            {
+                "G_storage_Pa": Gi,
+                "G_storage_err_Pa": ei,
+                "c_wt_percent": ci,
+                "c_stderr_wt_percent": si,
+            }
+        )
+        if not (G.min() <= Gi <= G.max()):
+            warns.append(
+                f"G' = {Gi:g} Pa is outside the fitted range {G.min():.3g}-"
+                f"{G.max():.3g} Pa: its concentration is an extrapolation"
+            )
+    names = ["ln_G0", "c_star", "t"]
+    details = {
+        "ci95": {k: list(v) for k, v in f.ci95.items()},
+        "ci_method": "profile likelihood ("
+        + (
+            "chi-square, absolute errors"
+            if f.absolute_errors
+            else "F-based, scatter-estimated errors"
+        )
+        + ")",
+        "open_interval_ends": list(f.open_ends),
+        "correlation": {"parameters": names, "matrix": f.corr.tolist()},
+        "covariance": {"parameters": names, "matrix": f.cov.tolist()},
+        "chi2": f.chi2,
+        "dof": f.dof,
+        "n_points": f.n_points,
+        "absolute_errors": f.absolute_errors,
+        "inverse": inv,
+        "formula": "G' = G0 (c - c*)^t, c in wt%, G' in Pa",
+    }
+    _emit(warns)
+    with staged_output(out_dir) as st:
+        plot_percolation(f, st / "percolation.png")
+        res = _write_step(
+            st,
+            step="calib percolation",
+            quantities=q,
+            method={
+                "*": "weighted least squares of ln G' = ln G0 + t ln(c - c*), "
+                "c* < min(c); profile-likelihood 95 % intervals"
+            },
+            input_file=input_file,
+            details=details,
+            warns=warns,
+            parameters={"invert_G_storage_Pa": list(invert_G_storage_Pa)},
+            figures=["percolation.png"],
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- field
+
+
+def run_field(
+    input_file,
+    out_dir,
+    *,
+    region_mm: float | None = None,
+    region_mm2: float | None = None,
+    center_mm=(0.0, 0.0),
+) -> dict:
+    """``calib field FILE -o DIR --region-mm F``: centre field and homogeneity of a scan, or a
+    separation calibration curve (``separation_mm, B_mT``)."""
+    from calib.field import analyze_field_scan, plot_field, read_field_table, separation_calibration
+
+    tab = read_field_table(input_file)
+    if tab.attrs["kind"] == "separation":
+        cal = separation_calibration(tab, file=str(input_file))
+        q = {}
+        warns = list(cal.warnings)
+        details = {
+            "kind": "separation",
+            "calibration": cal.to_dict(),
+            "field_range_mT": [float(cal.B_mT.min()), float(cal.B_mT.max())],
+        }
+        obj = cal
+        fig = "separation_calibration.png"
+    else:
+        r = analyze_field_scan(
+            tab,
+            region_mm=region_mm,
+            region_mm2=region_mm2,
+            center_mm=tuple(center_mm),
+            file=str(input_file),
+        )
+        q = {
+            "center_field": quantity(r.center_field_mT, r.center_field_stderr_mT, "mT"),
+            "homogeneity_ppm": quantity(r.homogeneity_ppm, r.homogeneity_stderr_ppm, "ppm"),
+        }
+        warns = list(r.warnings)
+        details = {
+            "kind": r.kind,
+            "region": r.region,
+            "n_in_region": r.n_in_region,
+            "homogeneity_fit_ppm": r.homogeneity_fit_ppm,
+            "noise_sd_mT": r.noise_sd_mT,
+            "center_mm": list(r.center_mm),
+            "definition": "(B_max - B_min) / B_center * 1e6 over measured points in the "
+            "region; B_center from a quadratic fit in the region",
+        }
+        obj = r
+        fig = "field_map.png"
+    _emit(warns)
+    with staged_output(out_dir) as st:
+        plot_field(obj, st / fig)
+        res = _write_step(
+            st,
+            step="calib field",
+            quantities=q,
+            method={
+                "center_field": "quadratic least squares in the region",
+                "homogeneity_ppm": "peak-to-peak / centre field",
+            },
+            input_file=input_file,
+            details=details,
+            warns=warns,
+            parameters={
+                "region_mm": region_mm,
+                "region_mm2": region_mm2,
+                "center_mm": list(center_mm),
+            },
+            figures=[fig],
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- diameter
+
+
+def run_diameter(input_file, out_dir, *, convention: str = "tip-to-tip") -> dict:
+    """``calib diameter FILE -o DIR``: bead diameter = mean of length / n_beads."""
+    from calib.diameter import bead_diameter_from_chains, plot_diameter
+
+    r = bead_diameter_from_chains(input_file, convention=convention)
+    q = {"bead_diameter": quantity(r.diameter_um, r.stderr_um, "um")}
+    details = {
+        "n_chains": r.n_chains,
+        "sd_um": r.sd_um,
+        "convention": r.convention,
+        "note": "stderr = sd / sqrt(n_chains); the SI's +-0.13 um is likely the sd",
+    }
+    warns = list(r.warnings)
+    _emit(warns)
+    with staged_output(out_dir) as st:
+        plot_diameter(r, st / "diameter.png")
+        res = _write_step(
+            st,
+            step="calib diameter",
+            quantities=q,
+            method={"*": f"mean of chain length / bead count ({convention})"},
+            input_file=input_file,
+            details=details,
+            warns=warns,
+            parameters={"convention": convention},
+            figures=["diameter.png"],
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- merge, report
+
+
+def _consistency_warnings(ps: ParameterSet) -> list[str]:
+    """Warn when the density was calibrated with a bead diameter that differs significantly
+    (by more than the merged diameter's stderr, or 0.5 %) from the merged ``bead_diameter``:
+    ``moment_at_field`` then carries a relative error of about ``3 |delta d| / d``."""
+    out = []
+    if "density" in ps and "bead_diameter" in ps:
+        d_used = ps.get("density").provenance.get("bead_diameter_um")
+        d = ps.get("bead_diameter")
+        tol = max(d.stderr or 0.0, 0.005 * d.value)
+        if d_used is not None and abs(float(d_used) - d.value) > tol:
+            out.append(
+                f"the density was calibrated with d = {d_used:g} um but the merged "
+                f"bead_diameter is {d.value:.4g} +- {d.stderr or 0:.2g} um: moment_at_field is "
+                f"inconsistent by ~{300 * abs(float(d_used) - d.value) / d.value:.1f} %; rerun "
+                "magnetophoresis with the calibrated diameter"
+            )
+    return out
+
+
+def run_merge(
+    input_dirs,
+    out_dir,
+    *,
+    overwrite: bool = False,
+    sample_id: str | None = None,
+    sample_notes: str | None = None,
+) -> ParameterSet:
+    """``calib params merge -o DIR INPUT_DIRS...``: one parameters.json from step folders."""
+    ps = merge_parameters(
+        input_dirs, overwrite=overwrite, sample_id=sample_id, sample_notes=sample_notes
+    )
+    warns = _consistency_warnings(ps)
+    _emit(warns)
+    with staged_output(out_dir) as st:
+        write_parameters(st / "parameters.json", ps)
+        rec = build_record(
+            "calib params merge",
+            inputs={f"input{i}": Path(p) for i, p in enumerate(input_dirs)},
+            parameters={"overwrite": overwrite, "sample_id": sample_id},
+            results={k: q.to_dict() for k, q in ps.quantities.items()},
+            warnings_list=warns,
+        )
+        atomic_write_json(st / "record.json", rec)
+    return read_parameters(Path(out_dir) / "parameters.json")
+
+
+def _read_step_dir(d: Path) -> tuple[dict, dict]:
+    res_p, rec_p = d / "result.json", d / "record.json"
+    if not res_p.is_file():
+        raise InputError("no result.json", file=d, expected="a calib step output folder")
+    try:
+        res = json.loads(res_p.read_text(encoding="utf-8"))
+        rec = json.loads(rec_p.read_text(encoding="utf-8")) if rec_p.is_file() else {}
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", file=res_p, expected="valid JSON") from None
+    if not isinstance(res, dict) or "step" not in res:
+        raise InputError(
+            "not a calib result",
+            file=res_p,
+            field="step",
+            expected="result.json written by a calib step",
+        )
+    return res, rec
+
+
+def run_report(input_dirs, out_dir, *, title: str = "Calibration report") -> dict:
+    """``calib report -o DIR INPUT_DIRS...``: one self-contained HTML page (``report.html``)."""
+    from calib.report import build_report
+
+    dirs = [Path(p) for p in input_dirs]
+    if not dirs:
+        raise InputError("no input folders", field="INPUT_DIRS", expected="calib step folders")
+    steps = [(d, *_read_step_dir(d)) for d in dirs]
+    page, summary = build_report(steps, title=title)
+    with staged_output(out_dir) as st:
+        from microrheo.htmlreport import write_html
+
+        write_html(st / "report.html", page)
+        rec = build_record(
+            "calib report",
+            inputs={f"input{i}": d for i, d in enumerate(dirs)},
+            parameters={"title": title},
+            results=summary,
+            warnings_list=summary["warnings"],
+        )
+        atomic_write_json(st / "record.json", rec)
+    return summary
