@@ -1,0 +1,365 @@
+"""``microrheo msd``, ``gser`` and ``run`` in-process: outputs, records, bad input (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from microrheo.cli import main
+from microrheo.msd import compute_msd
+from microrheo.synthetic import kelvin_voigt_trajectories, make_synthetic_video
+
+A_UM, T_K = 0.75, 295.0
+MSD_COLS = ["lag_s", "msd_um2", "msd_sem_um2", "n_independent"]
+BAND_COLS = ["G_storage_low_Pa", "G_storage_high_Pa", "G_loss_low_Pa", "G_loss_high_Pa"]
+SUMMARY_KEYS = {
+    "plateau_G_storage_Pa",
+    "plateau_G_storage_stderr_Pa",
+    "viscosity_Pa_s",
+    "viscosity_stderr_Pa_s",
+    "warnings",
+    "method",
+    "dims",
+    "bead_radius_um",
+    "temperature_K",
+}
+
+
+@pytest.fixture(scope="module")
+def tracks_csv(tmp_path_factory):
+    tr = kelvin_voigt_trajectories(
+        n_particles=30,
+        n_frames=400,
+        frame_interval_s=0.005,
+        bead_radius_um=A_UM,
+        G_Pa=1.0,
+        viscosity_Pa_s=0.05,
+        temperature_K=T_K,
+        seed=4,
+    )
+    path = tmp_path_factory.mktemp("tracks") / "tracks.csv"
+    tr.to_csv(path, index=False)
+    return path
+
+
+def gser_args(msd, out, *extra):
+    return [
+        "gser",
+        str(msd),
+        "-o",
+        str(out),
+        "--dims",
+        "2",
+        "--bead-radius-um",
+        str(A_UM),
+        "--temperature-K",
+        str(T_K),
+        "--method",
+        "mason",
+        *extra,
+    ]
+
+
+def test_msd_then_gser(tracks_csv, tmp_path):
+    out = tmp_path / "msd"
+    assert (
+        main(
+            [
+                "msd",
+                str(tracks_csv),
+                "-o",
+                str(out),
+                "--dims",
+                "2",
+                "--localization-error-um",
+                "none",
+                "--n-bootstrap",
+                "50",
+            ]
+        )
+        == 0
+    )
+    tab = pd.read_csv(out / "msd.csv")
+    assert list(tab.columns[:4]) == MSD_COLS
+    assert {"msd.csv", "msd_per_particle.csv", "msd.png", "record.json"} <= {
+        p.name for p in out.iterdir()
+    }
+    # the command is the library call (frame interval from t_s)
+    lib = compute_msd(pd.read_csv(tracks_csv), dims=2, localization_error_um=None, n_bootstrap=50)
+    np.testing.assert_allclose(tab.msd_um2, lib.table.msd_um2, rtol=1e-12)
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["command"] == "microrheo msd"
+    assert rec["parameters"]["frame_interval_s"] == pytest.approx(0.005)
+    assert rec["inputs"]["tracks"]["sha256"]
+
+    gout = tmp_path / "gser"
+    assert main(gser_args(out / "msd.csv", gout)) == 0
+    mod = pd.read_csv(gout / "moduli.csv")
+    assert list(mod.columns[:3]) == ["omega_rad_s", "G_storage_Pa", "G_loss_Pa"]
+    assert all(c in mod.columns for c in BAND_COLS)  # found msd_per_particle.csv
+    summary = json.loads((gout / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    # KV gel with G = 1 Pa: 30 beads x 400 frames, Mason: within 10 %
+    assert summary["plateau_G_storage_Pa"] == pytest.approx(1.0, rel=0.1)
+    assert summary["viscosity_Pa_s"] is None  # NaN -> null: a gel has no terminal viscosity
+    assert summary["dims"] == 2
+    assert summary["method"] == "mason"
+    rec = json.loads((gout / "record.json").read_text())
+    assert rec["command"] == "microrheo gser"
+    assert "per_particle" in rec["inputs"]
+    assert (gout / "moduli.png").stat().st_size > 1000
+
+
+def test_gser_without_per_particle_has_no_bands(tracks_csv, tmp_path, capsys):
+    out = tmp_path / "msd"
+    assert main(["msd", str(tracks_csv), "-o", str(out), "--dims", "2", "--n-bootstrap", "20"]) == 0
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    (lonely / "msd.csv").write_text((out / "msd.csv").read_text())
+    gout = tmp_path / "g"
+    assert main(gser_args(lonely / "msd.csv", gout)) == 0
+    assert "no confidence bands" in capsys.readouterr().err
+    mod = pd.read_csv(gout / "moduli.csv")
+    assert not any(c in mod.columns for c in BAND_COLS)
+    summary = json.loads((gout / "summary.json").read_text())
+    assert any("no confidence bands" in w for w in summary["warnings"])
+    # stderr then comes from the MSD's SEM
+    assert summary["plateau_G_storage_stderr_Pa"] > 0
+    # the noise floor is recovered from msd_uncorrected_um2 - msd_um2 for the record
+    rec = json.loads((gout / "record.json").read_text())
+    assert rec["parameters"]["noise_floor_um2"] >= 0
+
+
+def test_run_on_a_synthetic_video(tmp_path):
+    v = make_synthetic_video(
+        tmp_path / "kv.tif",
+        model="kelvin_voigt",
+        G_Pa=1.0,
+        viscosity_Pa_s=0.02,
+        n_particles=20,
+        n_frames=150,
+        frame_interval_s=0.002,
+        shape_px=(128, 128),
+        static_error_um=0.01,
+        seed=2,
+    )
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "run",
+            str(v.path),
+            "-o",
+            str(out),
+            "--diameter-px",
+            "9",
+            "--minmass",
+            "1000",
+            "--search-range-um",
+            "0.5",
+            "--min-length",
+            "50",
+            "--processes",
+            "1",
+            "--dims",
+            "2",
+            "--bead-radius-um",
+            str(A_UM),
+            "--temperature-K",
+            str(T_K),
+            "--method",
+            "crocker",
+            "--n-bootstrap",
+            "30",
+        ]
+    )
+    assert rc == 0
+    names = {p.name for p in out.iterdir()}
+    assert {
+        "tracks.csv",
+        "drift.csv",
+        "msd.csv",
+        "msd_per_particle.csv",
+        "moduli.csv",
+        "summary.json",
+        "trajectories.png",
+        "msd.png",
+        "moduli.png",
+        "record.json",
+    } <= names
+    assert not any(n.startswith(".staging") for n in names)
+    summary = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["method"] == "crocker"
+    # few beads and frames: a loose check that the numbers are the right physics
+    assert 0.5 < summary["plateau_G_storage_Pa"] < 2.0
+    assert 0.005 < summary["localization_error_um"] < 0.02
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["command"] == "microrheo run"
+    assert rec["results"]["counts"]["n_after_appearance_filter"] >= 18
+    assert rec["parameters"]["track"]["pixel_size_um"] == pytest.approx(0.1)
+
+
+def test_help_names_units(capsys):
+    for cmd in ("msd", "gser", "run"):
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, "--help"])
+        assert exc.value.code == 0
+        text = capsys.readouterr().out
+        assert "um" in text
+        assert "-o DIR" in text.replace("--out DIR", "-o DIR")
+    assert "--temperature-K" in text
+
+
+def _bad_tracks(tmp_path, kind):
+    p = tmp_path / "bad.csv"
+    if kind == "missing_column":
+        pd.DataFrame({"particle": [0, 0], "frame": [0, 1], "x_um": [0.0, 1.0]}).to_csv(p)
+    elif kind == "nan":
+        pd.DataFrame(
+            {
+                "particle": [0, 0],
+                "frame": [0, 1],
+                "x_um": [0.0, 1.0],
+                "y_um": [0.0, "oops"],
+                "t_s": [0.0, 0.1],
+            }
+        ).to_csv(p, index=False)
+    elif kind == "binary":
+        p.write_bytes(b"\x00\xff\xfe garbage \x00")
+    elif kind == "no_time":
+        pd.DataFrame(
+            {
+                "particle": [0, 0, 0],
+                "frame": [0, 1, 2],
+                "x_um": [0.0, 1.0, 2.0],
+                "y_um": [0.0, 1.0, 2.0],
+            }
+        ).to_csv(p, index=False)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("kind", "field"),
+    [
+        ("missing_column", "y_um"),
+        ("nan", "y_um"),
+        ("binary", None),
+        ("no_time", "frame_interval_s"),
+        ("absent", "TRACKS"),
+    ],
+)
+def test_msd_bad_input_exit_2_nothing_written(tmp_path, capsys, kind, field):
+    path = tmp_path / "nope.csv" if kind == "absent" else _bad_tracks(tmp_path, kind)
+    out = tmp_path / "out"
+    assert main(["msd", str(path), "-o", str(out), "--dims", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("microrheo msd: error:")
+    assert len(err.splitlines()) == 1
+    assert str(path) in err
+    if field:
+        assert field in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "field"),
+    [
+        ("--temperature-K", "25", "temperature_K"),  # Celsius by mistake
+        ("--bead-radius-um", "-0.5", "bead_radius_um"),
+        ("--bead-radius-um", "750", "bead_radius_um"),  # nm by mistake
+    ],
+)
+def test_gser_bad_parameters_exit_2_nothing_written(
+    tracks_csv, tmp_path, capsys, option, value, field
+):
+    msd_dir = tmp_path / "msd"
+    assert (
+        main(["msd", str(tracks_csv), "-o", str(msd_dir), "--dims", "2", "--n-bootstrap", "10"])
+        == 0
+    )
+    out = tmp_path / "g"
+    args = gser_args(msd_dir / "msd.csv", out)
+    args[args.index(option) + 1] = value
+    assert main(args) == 2
+    assert field in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_gser_refuses_dims_that_contradict_the_msd_record(tracks_csv, tmp_path, capsys):
+    out = tmp_path / "msd"
+    assert main(["msd", str(tracks_csv), "-o", str(out), "--dims", "2", "--n-bootstrap", "10"]) == 0
+    args = gser_args(out / "msd.csv", tmp_path / "g")
+    args[args.index("--dims") + 1] = "3"
+    assert main(args) == 2
+    assert "--dims 2" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
+def test_gser_bad_msd_file_and_existing_dir_untouched(tmp_path, capsys):
+    bad = tmp_path / "msd.csv"
+    pd.DataFrame({"lag_s": [0.1, 0.2], "msd": [1.0, 2.0]}).to_csv(bad, index=False)
+    out = tmp_path / "existing"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(gser_args(bad, out)) == 2
+    assert "msd_um2" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_run_bad_input_exit_2(tmp_path, capsys):
+    out = tmp_path / "r"
+    base = [
+        "-o",
+        str(out),
+        "--diameter-px",
+        "9",
+        "--dims",
+        "2",
+        "--bead-radius-um",
+        "0.75",
+        "--temperature-K",
+        "295",
+        "--method",
+        "mason",
+    ]
+    assert main(["run", str(tmp_path / "absent.tif"), *base]) == 2
+    assert "absent.tif" in capsys.readouterr().err
+    v = make_synthetic_video(
+        tmp_path / "v.tif", model="newtonian", n_particles=3, n_frames=5, shape_px=(48, 48), seed=1
+    )
+    bad_t = base.copy()
+    bad_t[bad_t.index("--temperature-K") + 1] = "3000"
+    assert main(["run", str(v.path), *bad_t]) == 2
+    assert "temperature_K" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_plots_write_pngs(tmp_path, tracks_csv):
+    from microrheo.msd import fit_power_law
+    from microrheo.plots import plot_moduli, plot_msd, plot_trajectories
+
+    tr = pd.read_csv(tracks_csv)
+    img = np.random.default_rng(0).random((64, 64))
+    # um-only tracks need the pixel size; without it the call must refuse, not guess
+    with pytest.raises(ValueError, match="pixel_size_um"):
+        plot_trajectories(tr, img, tmp_path / "t.png")
+    p = plot_trajectories(tr, img, tmp_path / "t.png", pixel_size_um=0.1, max_tracks=5)
+    ms = compute_msd(tr, dims=2, n_bootstrap=20)
+    q = plot_msd(
+        ms.table,
+        tmp_path / "m.png",
+        noise_floor_um2=ms.noise_floor_um2,
+        fit=fit_power_law(ms.table),
+    )
+    from microrheo.gser import gser_analysis
+
+    g = gser_analysis(
+        ms, bead_radius_um=A_UM, temperature_K=T_K, dims=2, method="evans", n_bootstrap=20
+    )
+    r = plot_moduli(g.moduli, tmp_path / "g.png", summary=g.summary)
+    for path in (p, q, r):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert path.stat().st_size > 5000
