@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+
+# Small dense linear algebra (model fits, splines) is 10-30x slower with OpenBLAS threads on a
+# loaded 2-core machine; numba kernels choose their own threads per call.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import shutil
 from pathlib import Path
 
