@@ -1,0 +1,778 @@
+"""Centre lines of bead chains with sub-voxel accuracy: ridge route, bead route, hybrid.
+
+Ridge route (:func:`ridge_centerline`), robust when beads are not resolved or appear as rings:
+
+1. an initial path: the longest geodesic through the object's voxels, with step costs
+   ``length / DT**2`` (DT = distance to the object surface, um), so the path keeps to the
+   medial axis instead of cutting corners;
+2. sub-voxel refinement: points every 0.25 um along a smoothing spline of the path are moved to
+   the intensity centroid of the chain's cross-section in their normal plane (a Gaussian-windowed
+   mean shift on trilinearly interpolated, background-subtracted intensities), iterated;
+3. a least-squares cubic B-spline through the refined points (one knot per bead diameter);
+4. the tips: along the curve, extended by its end tangents, the outermost half-maximum of the
+   axial intensity of the end bead; the end bead centres lie d/2 inside the tips.
+
+Bead route (:func:`locate_beads`, :func:`link_beads`): bead centres from local maxima of the
+stack smoothed at the bead scale, refined by a Gaussian-weighted mean shift on the raw
+intensities, then linked at contact distance (0.7 d - 1.35 d) into ordered chains; the centre
+line is the interpolating cubic spline through the centres.
+
+Hybrid (:func:`hybrid_centerline`): the ridge curve, plus the beads found near it (within 0.35 d);
+if they are regularly spaced at contact and their number agrees with the ridge length, the beads
+are taken (count exact, centre line through them), otherwise the ridge result stands.
+
+The contour length is always computed from the refined curve (tip to tip), never from a voxel
+path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage as ndi
+from scipy.interpolate import make_interp_spline, make_lsq_spline
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from microrheo.common import InputError
+
+__all__ = [
+    "Centerline",
+    "hybrid_centerline",
+    "link_beads",
+    "locate_beads",
+    "ridge_centerline",
+]
+
+_DENSE_UM = 0.01
+_REFINE_STEP_UM = 0.25
+TAPER_OUT, TAPER_W = 0.55, 0.3
+
+
+@dataclass(frozen=True)
+class Centerline:
+    """The centre line of one chain.
+
+    Attributes
+    ----------
+    points_um : (m, 3) ndarray, um
+        ``(x, y, z)`` samples of the centre line from the first to the last bead centre, evenly
+        spaced in arc length.
+    s_um : (m,) ndarray, um
+        Arc length of each sample from the first bead centre.
+    tips_um : (2, 3) ndarray, um
+        The two chain tips (outer surfaces of the end beads).
+    length_um : float
+        Tip-to-tip contour length along the refined curve, um (about N d).
+    beads_um : (n, 3) ndarray or None
+        Bead centres, in chain order, when beads were resolved.
+    n_beads : int
+        Bead count: counted when ``beads_resolved``, else ``round(length_um / d)``.
+    beads_resolved : bool
+    route : str
+        ``"ridge"``, ``"beads"`` or ``"hybrid"`` (the route that produced the curve).
+    fit_rms_um : float
+        A scatter estimate of the centre line, um: ridge route, RMS distance of the refined
+        ridge points from the fitted spline; hybrid, RMS distance of the bead centres from the
+        ridge curve; bead route, RMS deviation of the neighbour distances from d over sqrt 2.
+    notes : list of str
+    bead_spacing_um : float
+        Median distance between consecutive bead maxima found on the curve when they are
+        regularly spaced (coefficient of variation < 10 %), um; NaN otherwise. It should be d:
+        a different value points to a wrong voxel size or z-scale.
+    """
+
+    points_um: np.ndarray
+    s_um: np.ndarray
+    tips_um: np.ndarray
+    length_um: float
+    beads_um: np.ndarray | None
+    n_beads: int
+    beads_resolved: bool
+    route: str
+    fit_rms_um: float
+    notes: list = field(default_factory=list)
+    bead_spacing_um: float = float("nan")
+
+    @property
+    def centerline_length_um(self) -> float:
+        return float(self.s_um[-1]) if self.s_um.size else 0.0
+
+
+@dataclass
+class _Crop:
+    """A crop of the stack around one object, with its origin in um."""
+
+    img: np.ndarray  # background-subtracted raw intensities, other objects zeroed
+    smooth: np.ndarray  # lightly smoothed img
+    mask: np.ndarray  # this object's voxels
+    origin_vox: np.ndarray  # (z, y, x) of crop[0, 0, 0]
+    voxel_um: np.ndarray  # (z, y, x)
+    is2d: bool
+
+    def to_vox(self, xyz: np.ndarray) -> np.ndarray:
+        """(..., 3) um (x, y, z) -> (3, ...) crop voxel coordinates (z, y, x)."""
+        v = self.voxel_um
+        z = xyz[..., 2] / v[0] - self.origin_vox[0]
+        y = xyz[..., 1] / v[1] - self.origin_vox[1]
+        x = xyz[..., 0] / v[2] - self.origin_vox[2]
+        return np.stack([z, y, x])
+
+    def sample(self, xyz: np.ndarray, which: str = "img") -> np.ndarray:
+        arr = self.img if which == "img" else self.smooth
+        c = self.to_vox(xyz)
+        shp = c.shape[1:]
+        return ndi.map_coordinates(
+            arr, c.reshape(3, -1), order=1, mode="constant", cval=0.0
+        ).reshape(shp)
+
+
+# --------------------------------------------------------------------------- curve helpers
+
+
+def _arclength(poly: np.ndarray) -> np.ndarray:
+    if poly.shape[0] < 2:
+        return np.zeros(poly.shape[0])
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+
+
+def _resample(
+    poly: np.ndarray, step_um: float, s0: float | None = None, s1: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    s = _arclength(poly)
+    a = 0.0 if s0 is None else s0
+    b = s[-1] if s1 is None else s1
+    n = max(int(np.round((b - a) / step_um)), 1)
+    q = np.linspace(a, b, n + 1)
+    out = np.column_stack([np.interp(q, s, poly[:, k]) for k in range(3)])
+    return out, q - a
+
+
+def _lsq_curve(points: np.ndarray, knot_spacing_um: float) -> np.ndarray:
+    """Least-squares cubic B-spline through ordered points -> dense polyline."""
+    u = _arclength(points)
+    keep = np.concatenate([[True], np.diff(u) > 1e-9])
+    points, u = points[keep], u[keep]
+    if points.shape[0] < 2:
+        return points.copy()
+    U = u[-1]
+    k = min(3, points.shape[0] - 1)
+    n_int = max(int(np.floor(U / knot_spacing_um)) - 1, 0)
+    n_int = min(n_int, max(points.shape[0] - k - 1, 0))
+    interior = np.linspace(0, U, n_int + 2)[1:-1]
+    t = np.concatenate([[0.0] * (k + 1), interior, [U] * (k + 1)])
+    try:
+        spl = make_lsq_spline(u, points, t, k=k)
+    except (ValueError, np.linalg.LinAlgError):
+        spl = make_lsq_spline(u, points, np.concatenate([[0.0] * (k + 1), [U] * (k + 1)]), k=k)
+    q = np.linspace(0, U, max(int(U / _DENSE_UM), 2) + 1)
+    return spl(q)
+
+
+def _interp_curve(points: np.ndarray) -> np.ndarray:
+    """Interpolating cubic spline (chord-length parameter) through points -> dense polyline."""
+    u = _arclength(points)
+    k = min(3, points.shape[0] - 1)
+    spl = make_interp_spline(u, points, k=k)
+    q = np.linspace(0, u[-1], max(int(u[-1] / _DENSE_UM), 2) + 1)
+    return spl(q)
+
+
+def _tangents(poly: np.ndarray) -> np.ndarray:
+    t = np.gradient(poly, axis=0)
+    n = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.where(n > 0, n, 1.0)
+
+
+def _normals(t: np.ndarray, is2d: bool) -> tuple[np.ndarray, np.ndarray]:
+    ez = np.array([0.0, 0.0, 1.0])
+    n1 = np.cross(t, ez)
+    bad = np.linalg.norm(n1, axis=1) < 0.2
+    if bad.any():
+        n1[bad] = np.cross(t[bad], np.array([0.0, 1.0, 0.0]))
+    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+    n2 = np.cross(t, n1)
+    if is2d:
+        n2[:] = 0.0
+    return n1, n2
+
+
+def _end_extension(poly: np.ndarray, d: float, length: float) -> np.ndarray:
+    """Extend a dense polyline at both ends along its end tangents by ``length`` um."""
+    s = _arclength(poly)
+    w = min(0.3 * d, 0.4 * s[-1])
+    i0 = max(int(np.searchsorted(s, w)), 1)
+    i1 = min(int(np.searchsorted(s, s[-1] - w)), poly.shape[0] - 2)
+    t0 = poly[0] - poly[i0]
+    t1 = poly[-1] - poly[i1]
+    t0 /= np.linalg.norm(t0)
+    t1 /= np.linalg.norm(t1)
+    e = np.arange(_DENSE_UM, length + _DENSE_UM / 2, _DENSE_UM)
+    head = poly[0] + e[::-1, None] * t0
+    tail = poly[-1] + e[:, None] * t1
+    return np.concatenate([head, poly, tail])
+
+
+# --------------------------------------------------------------------------- ridge route
+
+
+def _initial_path(crop: _Crop) -> np.ndarray:
+    """Medial geodesic path through the object's voxels, (n, 3) um (x, y, z)."""
+    mask = crop.mask
+    v = crop.voxel_um
+    if crop.is2d:
+        dt2 = ndi.distance_transform_edt(np.pad(mask[0], 1), sampling=v[1:])[1:-1, 1:-1]
+        dt = dt2[None]
+    else:
+        dt = ndi.distance_transform_edt(np.pad(mask, 1), sampling=v)[1:-1, 1:-1, 1:-1]
+    ids = -np.ones(mask.shape, dtype=np.int64)
+    vox = np.argwhere(mask)
+    n = vox.shape[0]
+    ids[mask] = np.arange(n)
+    dtv = dt[mask]
+    rows, cols, wts = [], [], []
+    offsets = [
+        (dz, dy, dx)
+        for dz in (-1, 0, 1)
+        for dy in (-1, 0, 1)
+        for dx in (-1, 0, 1)
+        if (dz, dy, dx) > (0, 0, 0)
+    ]
+    shp = mask.shape
+    for dz, dy, dx in offsets:
+        src = tuple(
+            slice(max(-o, 0), s - max(o, 0)) for o, s in zip((dz, dy, dx), shp, strict=True)
+        )
+        dst = tuple(
+            slice(max(o, 0), s - max(-o, 0)) for o, s in zip((dz, dy, dx), shp, strict=True)
+        )
+        a, b = ids[src], ids[dst]
+        ok = (a >= 0) & (b >= 0)
+        if not ok.any():
+            continue
+        a, b = a[ok], b[ok]
+        step = np.sqrt((dz * v[0]) ** 2 + (dy * v[1]) ** 2 + (dx * v[2]) ** 2)
+        dd = 0.5 * (dtv[a] + dtv[b])
+        rows.append(a)
+        cols.append(b)
+        wts.append(step / (dd**2 + 1e-3))
+    xyz = np.column_stack(
+        [
+            (vox[:, 2] + crop.origin_vox[2]) * v[2],
+            (vox[:, 1] + crop.origin_vox[1]) * v[1],
+            (vox[:, 0] + crop.origin_vox[0]) * v[0],
+        ]
+    )
+    if not rows:
+        return xyz[:1]
+    g = coo_matrix(
+        (np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
+    ).tocsr()
+    start = int(np.argmax(dtv))
+    dist = dijkstra(g, directed=False, indices=start)
+    dist[~np.isfinite(dist)] = -1
+    a = int(np.argmax(dist))
+    dist, pred = dijkstra(g, directed=False, indices=a, return_predecessors=True)
+    dist[~np.isfinite(dist)] = -1
+    b = int(np.argmax(dist))
+    path = [b]
+    while path[-1] != a and pred[path[-1]] >= 0:
+        path.append(int(pred[path[-1]]))
+    return xyz[np.array(path[::-1])]
+
+
+def _stencil(d: float, is2d: bool):
+    """Offsets (um) along the two normals and their Gaussian weights (nu, nv)."""
+    u = np.linspace(-0.85 * d, 0.85 * d, 21)
+    v = np.array([0.0]) if is2d else np.linspace(-1.0 * d, 1.0 * d, 15)
+    wu = np.exp(-(u**2) / (2 * (0.35 * d) ** 2))
+    wv = np.exp(-(v**2) / (2 * (0.5 * d) ** 2))
+    return u, v, wu[:, None] * wv[None, :]
+
+
+def resolve_engine(engine: str) -> str:
+    """``"auto"`` -> ``"numba"`` where numba imports, else ``"python"``; validates the name."""
+    if engine not in ("auto", "numba", "python"):
+        raise InputError(
+            f"unknown engine {engine!r}", field="engine", expected="'auto', 'numba' or 'python'"
+        )
+    if engine == "python":
+        return "python"
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        if engine == "numba":
+            raise InputError(
+                "numba is not installed", field="engine", expected="engine='python' or 'auto'"
+            ) from None
+        return "python"
+    return "numba"
+
+
+def _ridge_moments_python(crop: _Crop, P, n1, n2, u, v, W) -> np.ndarray:
+    """NumPy reference: (m, 3) = sum w f, sum w f u, sum w f v over the normal-plane stencil."""
+    X = (
+        P[:, None, None, :]
+        + u[None, :, None, None] * n1[:, None, None, :]
+        + v[None, None, :, None] * n2[:, None, None, :]
+    )
+    wf = crop.sample(X) * W[None]
+    return np.stack(
+        [
+            wf.sum(axis=(1, 2)),
+            (wf * u[None, :, None]).sum(axis=(1, 2)),
+            (wf * v[None, None, :]).sum(axis=(1, 2)),
+        ],
+        axis=1,
+    )
+
+
+def _ridge_moments(crop: _Crop, P, n1, n2, u, v, W, engine: str) -> np.ndarray:
+    if engine == "numba":
+        from chainshape._kernels import ridge_moments
+
+        out = np.empty((P.shape[0], 3))
+        ridge_moments(
+            np.ascontiguousarray(crop.img, dtype=np.float32),
+            crop.origin_vox.astype(np.float64),
+            crop.voxel_um.astype(np.float64),
+            np.ascontiguousarray(P, dtype=np.float64),
+            np.ascontiguousarray(n1, dtype=np.float64),
+            np.ascontiguousarray(n2, dtype=np.float64),
+            u,
+            v,
+            W,
+            out,
+        )
+        return out
+    return _ridge_moments_python(crop, P, n1, n2, u, v, W)
+
+
+def _refine_points(
+    crop: _Crop, poly: np.ndarray, d: float, n_iter: int, knot_um: float, engine: str = "python"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean-shift the points of ``poly`` onto the cross-section centroids; returns
+    (refined points, final dense spline)."""
+    u, v, W = _stencil(d, crop.is2d)
+    pts, _ = _resample(poly, _REFINE_STEP_UM)
+    for _ in range(n_iter):
+        dense = _lsq_curve(pts, knot_um) if pts.shape[0] >= 4 else pts
+        P, _ = _resample(dense, _REFINE_STEP_UM)
+        T = _tangents(P)
+        n1, n2 = _normals(T, crop.is2d)
+        mom = _ridge_moments(crop, P, n1, n2, u, v, W, engine)
+        den, du, dv = mom[:, 0], mom[:, 1], mom[:, 2]
+        ok = den > 0
+        du = np.where(ok, du / np.where(ok, den, 1), 0.0)
+        dv = np.where(ok, dv / np.where(ok, den, 1), 0.0)
+        lim = 0.4 * d
+        du = np.clip(du, -lim, lim)
+        dv = np.clip(dv, -lim, lim)
+        pts = P + du[:, None] * n1 + dv[:, None] * n2
+    dense = _lsq_curve(pts, knot_um) if pts.shape[0] >= 4 else pts
+    return pts, dense
+
+
+def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: float) -> float:
+    """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1)."""
+    s = _arclength(poly_ext)
+    q = np.arange(s_end - outward * 1.0 * d, s_end + outward * 1.5 * d, outward * 0.02)
+    q = np.clip(q, 0, s[-1])
+    pts = np.column_stack([np.interp(q, s, poly_ext[:, k]) for k in range(3)])
+    prof = crop.sample(pts, "smooth")
+    rel = outward * (q - s_end)
+
+    def crossing(iref):
+        above = np.flatnonzero(prof >= 0.5 * iref)
+        if above.size == 0:
+            return s_end
+        j = above[-1]  # outermost sample above half maximum
+        if j + 1 >= q.size:
+            return q[j]
+        p0, p1 = prof[j], prof[j + 1]
+        f = 0.0 if p0 == p1 else (p0 - 0.5 * iref) / (p0 - p1)
+        return q[j] + f * (q[j + 1] - q[j])
+
+    win = rel <= 0.5 * d
+    iref = prof[win].max() if win.any() else prof.max()
+    tip = crossing(iref)
+    win2 = (outward * (q - tip) <= 0) & (outward * (q - tip) >= -0.4 * d)
+    if win2.any():
+        tip = crossing(prof[win2].max())
+    return float(tip)
+
+
+def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float) -> float:
+    """Half width at half maximum of the chain across its axis (in-plane normal), at the
+    widest places (the bead centres): 80th percentile along the chain, um."""
+    P, _ = _resample(dense, _REFINE_STEP_UM)
+    if P.shape[0] < 3:
+        return float("nan")
+    T = _tangents(P)
+    n1, _ = _normals(T, crop.is2d)
+    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+    X = P[:, None, :] + u[None, :, None] * n1[:, None, :]
+    prof = crop.sample(X, "smooth")
+    widths = []
+    for row in prof:
+        half = 0.5 * row.max()
+        above = np.flatnonzero(row >= half)
+        if above.size == 0 or above[0] == 0 or above[-1] == u.size - 1:
+            continue
+        i, j = above[0], above[-1]
+        fl = (half - row[i - 1]) / (row[i] - row[i - 1])
+        fr = (row[j] - half) / (row[j] - row[j + 1])
+        left = u[i - 1] + fl * (u[i] - u[i - 1])
+        right = u[j] + fr * (u[j + 1] - u[j])
+        widths.append(0.5 * (right - left))
+    if not widths:
+        return float("nan")
+    return float(np.percentile(widths, 80))
+
+
+def ridge_centerline(
+    crop: _Crop,
+    *,
+    bead_diameter_um: float,
+    n_iter: int = 4,
+    knot_spacing_um: float | None = None,
+    sampling_um: float = 0.1,
+    engine: str = "auto",
+) -> Centerline:
+    """Ridge route for one object (see the module docstring).
+
+    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` for the normal-plane moments."""
+    engine = resolve_engine(engine)
+    d = float(bead_diameter_um)
+    knot = d if knot_spacing_um is None else float(knot_spacing_um)
+    notes: list[str] = []
+    path = _initial_path(crop)
+    s = _arclength(path)
+    if s[-1] < 0.5 * d:
+        raise ValueError("object too short for a centre line")
+    # smooth the voxel path, then drop its ends (they run into the surface of the end caps)
+    path_s = _lsq_curve(path, knot) if path.shape[0] >= 4 else path
+    ss = _arclength(path_s)
+    trim = min(0.5 * d, 0.3 * ss[-1])
+    core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
+    pts, dense = _refine_points(crop, core, d, n_iter, knot, engine)
+    for _ in range(2):
+        ext = _end_extension(dense, d, 2.0 * d)
+        se = _arclength(ext)
+        s_a, s_b = 2.0 * d, se[-1] - 2.0 * d  # ends of the fitted part in ext
+        tip_a = _find_tip(crop, ext, s_a, -1, d)
+        tip_b = _find_tip(crop, ext, s_b, +1, d)
+        if tip_b - tip_a < 0.9 * d:
+            raise ValueError("tips closer than one bead diameter")
+        seg, _ = _resample(ext, _REFINE_STEP_UM, tip_a + 0.3 * d, tip_b - 0.3 * d)
+        pts, dense = _refine_points(crop, seg, d, 2, knot, engine)
+    ext = _end_extension(dense, d, 2.0 * d)
+    se = _arclength(ext)
+    tip_a = _find_tip(crop, ext, 2.0 * d, -1, d)
+    tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d)
+    # the half maximum lies inside the bead surface by an amount set by the PSF and the bead
+    # curvature; the same offset shows in the lateral half width of the chain at the bead
+    # centres, so the lateral half width calibrates the tips (beads are spheres)
+    half_w = _lateral_half_width(crop, dense, d)
+    corr = float(np.clip(0.5 * d - half_w, -0.25 * d, 0.25 * d)) if np.isfinite(half_w) else 0.0
+    notes.append(f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)")
+    tip_a, tip_b = max(tip_a - corr, 0.0), min(tip_b + corr, se[-1])
+    length = tip_b - tip_a
+    tips = np.column_stack([np.interp([tip_a, tip_b], se, ext[:, k]) for k in range(3)])
+    if length <= d:
+        raise ValueError("chain shorter than one bead diameter")
+    points, s_out = _resample(ext, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
+    rms = _rms_to_curve(pts, ext)
+    n_est = max(int(np.round(length / d)), 1)
+    return Centerline(points, s_out, tips, float(length), None, n_est, False, "ridge", rms, notes)
+
+
+def _project(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest vertex of a dense polyline for each point: (distance um, arc length um)."""
+    s = _arclength(poly)
+    d2 = ((points[:, None, :] - poly[None, ::1, :]) ** 2).sum(axis=2)
+    j = np.argmin(d2, axis=1)
+    return np.sqrt(d2[np.arange(points.shape[0]), j]), s[j]
+
+
+def _rms_to_curve(points: np.ndarray, poly: np.ndarray) -> float:
+    if points.shape[0] == 0:
+        return float("nan")
+    dist, _ = _project(points, poly[::2])  # every second vertex of a 0.01 um polyline
+    return float(np.sqrt(np.mean(dist**2)))
+
+
+# --------------------------------------------------------------------------- bead route
+
+
+def _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c) -> np.ndarray:
+    """NumPy reference of the bead mean shift (voxel coordinates (z, y, x), per-bead stop)."""
+    c = c.copy()
+    active = np.ones(c.shape[0], dtype=bool)
+    for _ in range(n_iter):
+        if not active.any():
+            break
+        ca = c[active]
+        idx = np.rint(ca).astype(int)[:, None, :] + off[None, :, :]
+        vals = np.clip(
+            img[idx[..., 0] + pad[0], idx[..., 1] + pad[1], idx[..., 2] + pad[2]], 0, None
+        )
+        dlt = (idx - ca[:, None, :]) * v[None, None, :]
+        r = np.sqrt(dlt[..., 1] ** 2 + dlt[..., 2] ** 2)
+        # Gaussian window, tapered to zero at the bead surface: the light of the neighbours
+        # (one-sided for end beads and in bends) barely enters, the bead's own light is symmetric
+        taper = np.clip((TAPER_OUT * d - r) / (TAPER_W * d), 0.0, 1.0) ** 2
+        w = taper * np.exp(-(r**2) / (2 * sl**2) - (dlt[..., 0] ** 2) / (2 * sz**2))
+        wf = w * vals
+        den = wf.sum(axis=1)
+        ok = den > 0
+        new = (wf[..., None] * idx).sum(axis=1) / np.where(ok, den, 1)[:, None]
+        step = np.clip(new - ca, -0.3 * d / v, 0.3 * d / v)
+        c_new = np.clip(ca + step, 0, limits)
+        moved = np.abs(c_new - ca).max(axis=1)
+        c_new[~ok] = ca[~ok]
+        ids = np.flatnonzero(active)
+        c[ids] = c_new
+        active[ids[(moved < 1e-3) | ~ok]] = False
+    return c
+
+
+def locate_beads(
+    crop: _Crop, *, bead_diameter_um: float, n_iter: int = 10, engine: str = "auto"
+) -> np.ndarray:
+    """Bead centres (x, y, z) um in one object: bead-scale maxima, then a weighted mean shift.
+
+    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` for the mean shift."""
+    engine = resolve_engine(engine)
+    d = float(bead_diameter_um)
+    v = crop.voxel_um
+    sig = [0.0 if crop.is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
+    G = ndi.gaussian_filter(crop.img, sig, mode="constant", truncate=3.0)
+    rad = 0.4 * d
+    fz = 0 if crop.is2d else int(np.floor(rad / v[0]))
+    fy, fx = int(np.floor(rad / v[1])), int(np.floor(rad / v[2]))
+    zz, yy, xx = np.mgrid[-fz : fz + 1, -fy : fy + 1, -fx : fx + 1]
+    fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
+    mx = ndi.maximum_filter(G, footprint=fp, mode="constant")
+    gmax = G[crop.mask].max() if crop.mask.any() else 0.0
+    pk = (G == mx) & crop.mask & (G > 0.3 * gmax)
+    seeds = np.argwhere(pk).astype(float)
+    if seeds.shape[0] == 0:
+        return np.empty((0, 3))
+    # mean shift on the raw (background-subtracted) intensities
+    wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
+    wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))
+    oz, oy, ox = np.mgrid[-wz : wz + 1, -wy : wy + 1, -wx : wx + 1]
+    off = np.stack([oz.ravel(), oy.ravel(), ox.ravel()], axis=1)
+    sl, sz = 0.3 * d, 0.45 * d
+    pad = np.array([wz, wy, wx])
+    img = np.pad(crop.img, [(p, p) for p in pad])
+    c = seeds.copy()
+    limits = np.array(crop.img.shape, dtype=float) - 1
+    if engine == "numba":
+        from chainshape._kernels import bead_mean_shift
+
+        bead_mean_shift(
+            img.astype(np.float32),
+            pad.astype(np.int64),
+            off.astype(np.int64),
+            v.astype(np.float64),
+            d,
+            sl,
+            sz,
+            TAPER_OUT,
+            TAPER_W,
+            n_iter,
+            limits,
+            c,
+        )
+    else:
+        c = _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c)
+    xyz = np.column_stack(
+        [
+            (c[:, 2] + crop.origin_vox[2]) * v[2],
+            (c[:, 1] + crop.origin_vox[1]) * v[1],
+            (c[:, 0] + crop.origin_vox[0]) * v[0],
+        ]
+    )
+    if crop.is2d:
+        xyz[:, 2] = crop.origin_vox[0] * v[0]
+    # merge duplicates closer than d/2 (keep the brighter seed)
+    gval = G[tuple(np.round(seeds).astype(int).T)]
+    order = np.argsort(-gval)
+    keep: list[int] = []
+    for i in order:
+        if all(np.linalg.norm(xyz[i] - xyz[j]) >= 0.5 * d for j in keep):
+            keep.append(int(i))
+    return xyz[np.array(sorted(keep))]
+
+
+def link_beads(
+    beads_um: np.ndarray, *, bead_diameter_um: float, tolerance: tuple[float, float] = (0.7, 1.35)
+) -> list[np.ndarray]:
+    """Link bead centres at contact distance into ordered chains.
+
+    Parameters
+    ----------
+    beads_um : (n, 3) ndarray, um
+    bead_diameter_um : float
+        d, um.
+    tolerance : (float, float)
+        Accepted neighbour distances, in units of d.
+
+    Returns
+    -------
+    list of (n_i, 3) ndarray
+        Each chain's bead centres in order along the chain (branches are cut: a bead with more
+        than two contacts keeps the two most nearly opposite ones).
+    """
+    b = np.asarray(beads_um, dtype=float)
+    n = b.shape[0]
+    if n == 0:
+        return []
+    d = float(bead_diameter_um)
+    D = np.linalg.norm(b[:, None] - b[None], axis=2)
+    adj = (D >= tolerance[0] * d) & (D <= tolerance[1] * d)
+    # a bead with more than two contacts (a touching chain) keeps the two most nearly opposite
+    # ones (the straightest continuation through it), mutually
+    for i in np.argsort(-adj.sum(axis=1)):
+        nb = np.flatnonzero(adj[i])
+        if nb.size <= 2:
+            continue
+        u = b[nb] - b[i]
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        cosm = u @ u.T
+        np.fill_diagonal(cosm, np.inf)
+        j, k = np.unravel_index(np.argmin(cosm), cosm.shape)
+        drop = np.setdiff1d(nb, nb[[j, k]])
+        adj[i, drop] = False
+        adj[drop, i] = False
+    ncomp, lab = connected_components(adj, directed=False)
+    chains = []
+    for c in range(ncomp):
+        members = np.flatnonzero(lab == c)
+        deg = adj[np.ix_(members, members)].sum(axis=1)
+        ends = members[deg <= 1]
+        start = int(ends[0]) if ends.size else int(members[0])
+        order = [start]
+        prev = -1
+        while True:
+            nb = [j for j in np.flatnonzero(adj[order[-1]]) if j != prev and j not in order]
+            if not nb:
+                break
+            prev = order[-1]
+            order.append(int(nb[0]))
+        chains.append(b[np.array(order)])
+    return chains
+
+
+def _bead_centerline(
+    beads: np.ndarray, d: float, sampling_um: float, route: str, notes: list
+) -> Centerline:
+    dense = _interp_curve(beads)
+    ext = _end_extension(dense, d, 0.5 * d)
+    se = _arclength(ext)
+    tips = ext[[0, -1]]
+    length = float(se[-1] - se[0])
+    points, s_out = _resample(dense, sampling_um)
+    # the scatter of the neighbour distances about d estimates the localisation error
+    # (a distance mixes two independent errors: divide by sqrt 2)
+    gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
+    loc = float(np.sqrt(np.mean((gaps - d) ** 2) / 2)) if gaps.size else float("nan")
+    return Centerline(
+        points, s_out, tips, length, beads.copy(), int(beads.shape[0]), True, route, loc, notes
+    )
+
+
+def beads_regular(beads: np.ndarray, d: float, length_um: float | None = None) -> bool:
+    """True when consecutive centres are at contact (0.75-1.3 d) and the count fits the length."""
+    if beads.shape[0] < 2:
+        return False
+    gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
+    if np.any(gaps < 0.75 * d) or np.any(gaps > 1.3 * d):
+        return False
+    return not (length_um is not None and abs(beads.shape[0] - length_um / d) > 0.75)
+
+
+def bead_route_centerlines(
+    crop: _Crop, *, bead_diameter_um: float, sampling_um: float = 0.1, engine: str = "auto"
+) -> list[Centerline]:
+    """Bead route for one object: one Centerline per linked chain of >= 2 beads."""
+    d = float(bead_diameter_um)
+    beads = locate_beads(crop, bead_diameter_um=d, engine=engine)
+    out = []
+    for ch in link_beads(beads, bead_diameter_um=d):
+        if ch.shape[0] >= 2:
+            out.append(_bead_centerline(ch, d, sampling_um, "beads", []))
+    return out
+
+
+def _ring_like_between(crop: _Crop, beads: np.ndarray, d: float) -> bool:
+    """True when the chain is dark on its axis half-way between the found maxima."""
+    mid = 0.5 * (beads[1:] + beads[:-1])
+    t = beads[1:] - beads[:-1]
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    n1, _ = _normals(t, crop.is2d)
+    u = np.arange(-0.8 * d, 0.8 * d + 1e-9, 0.02)
+    prof = crop.sample(mid[:, None, :] + u[None, :, None] * n1[:, None, :], "smooth")
+    centre = prof[:, u.size // 2]
+    ratio = centre / np.maximum(prof.max(axis=1), 1e-12)
+    return bool(np.median(ratio) < 0.7)
+
+
+def hybrid_centerline(
+    crop: _Crop,
+    *,
+    bead_diameter_um: float,
+    sampling_um: float = 0.1,
+    ridge: Centerline | None = None,
+    engine: str = "auto",
+) -> Centerline:
+    """Hybrid route: the ridge curve, replaced by the beads on it when they are resolved."""
+    d = float(bead_diameter_um)
+    if ridge is None:
+        ridge = ridge_centerline(crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine)
+    beads = locate_beads(crop, bead_diameter_um=d, engine=engine)
+    if beads.shape[0] < 2:
+        ridge.notes.append("beads not resolved: fewer than two found")
+        return ridge
+    # the ridge curve from tip to tip
+    full = np.concatenate([ridge.tips_um[:1], ridge.points_um, ridge.tips_um[1:]])
+    dist, s = _project(beads, full)
+    on = dist < 0.35 * d
+    sel, s_sel = beads[on], s[on]
+    order = np.argsort(s_sel)
+    sel = sel[order]
+    spacing = float("nan")
+    if sel.shape[0] >= 3:
+        gaps = np.linalg.norm(np.diff(sel, axis=0), axis=1)
+        if np.std(gaps) < 0.1 * np.mean(gaps):
+            spacing = float(np.median(gaps))
+    if np.isfinite(spacing):
+        ridge = dataclasses.replace(ridge, bead_spacing_um=spacing)
+    if not beads_regular(sel, d, ridge.length_um):
+        ridge.notes.append("beads not resolved: irregular spacing or count")
+        return ridge
+    if _ring_like_between(crop, sel, d):
+        ridge.notes.append(
+            "beads not resolved: dark bead centres between the maxima "
+            "(ring-labelled beads; the maxima are the contacts)"
+        )
+        return ridge
+    cl = _bead_centerline(sel, d, sampling_um, "hybrid", list(ridge.notes))
+    rms = _rms_to_curve(sel, full)
+    return Centerline(
+        cl.points_um,
+        cl.s_um,
+        cl.tips_um,
+        cl.length_um,
+        cl.beads_um,
+        cl.n_beads,
+        True,
+        "hybrid",
+        rms,
+        cl.notes,
+        spacing,
+    )

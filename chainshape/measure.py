@@ -1,0 +1,320 @@
+"""Per-chain measures: chain frame, rotation angle psi, deflection, curvature, undulation,
+shape class.
+
+Chain frame
+-----------
+x is the undeformed chain axis, y the field direction (made orthogonal to x), z = x cross y; the
+origin is the middle of the centre line (by arc length). The undeformed axis is given, or taken
+perpendicular to a given field within the image plane, or (neither given) the chain's own
+principal axis, in which case psi is 0 by construction and only the shape measures mean
+something. :func:`orient_centerline` reverses a centre line that runs towards -x.
+
+psi
+---
+The angle of the end-to-end vector (first to last bead centre) to the undeformed axis, degrees,
+positive towards the field direction: ``psi = atan2(e . y, e . x)``, in [-90, 90]. This is the
+rotation angle of the minimal model (y = S x with S = tan psi).
+
+Deflection and undulation
+-------------------------
+The signed deflection u(s) is the distance of the centre line from the end-to-end chord, in the
+frame's xy plane. ``max_deflection_um`` is max |u|. The undulation wavelength and amplitude come
+from a least-squares fit u(s) ~ a sin(2 pi s / lambda) + b cos(2 pi s / lambda) + c + e s over a
+grid of wavelengths between 2 d and 2 L_c (then refined); amplitude = sqrt(a^2 + b^2).
+
+Classes
+-------
+``hairpin``: the tangent turns by more than 120 degrees and the end-to-end distance is under half
+the centre-line length; ``straight`` / ``rotated``: max deflection under the tolerance and |psi|
+under / over ``psi_tolerance_deg``; otherwise the number of lobes of u (runs of one sign whose
+peak exceeds the tolerance): 2 = ``s-shape``, 1 or >= 3 = ``buckled``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+__all__ = [
+    "ChainFrame",
+    "chain_frame",
+    "orient_centerline",
+    "classify",
+    "measure_chain",
+    "undulation",
+]
+
+SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin")
+
+
+@dataclass(frozen=True)
+class ChainFrame:
+    """Orthonormal chain frame: rows of ``axes`` are the unit vectors x, y, z in stack (x, y, z)
+    coordinates; ``origin_um`` the chain middle; ``source`` how x was chosen."""
+
+    origin_um: np.ndarray
+    axes: np.ndarray
+    source: str
+
+    def to_frame(self, points_um: np.ndarray) -> np.ndarray:
+        """(n, 3) stack coordinates, um -> (n, 3) frame coordinates, um."""
+        return (np.asarray(points_um) - self.origin_um) @ self.axes.T
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v)
+    return v / n
+
+
+def _principal_axis(points: np.ndarray) -> np.ndarray:
+    c = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(c, full_matrices=False)
+    return vt[0]
+
+
+def chain_frame(
+    points_um: np.ndarray,
+    s_um: np.ndarray,
+    *,
+    undeformed_axis: np.ndarray | None = None,
+    field_direction: np.ndarray | None = None,
+) -> ChainFrame:
+    """The chain frame of a centre line (see the module docstring).
+
+    Parameters
+    ----------
+    points_um : (m, 3) ndarray, um
+        Centre line ``(x, y, z)``.
+    s_um : (m,) ndarray, um
+        Its arc length.
+    undeformed_axis, field_direction : (3,) ndarray, optional
+        Directions in stack coordinates (need not be unit vectors).
+    """
+    ez_img = np.array([0.0, 0.0, 1.0])
+    if undeformed_axis is not None:
+        ex = _unit(undeformed_axis)
+        source = "given undeformed axis"
+    elif field_direction is not None:
+        f = _unit(field_direction)
+        ex = np.cross(f, ez_img)
+        if np.linalg.norm(ex) < 1e-6:
+            ex = _principal_axis(points_um)
+            source = "principal axis (field along z)"
+        else:
+            ex = _unit(ex)
+            source = "perpendicular to the field in the image plane"
+    else:
+        ex = _principal_axis(points_um)
+        source = "principal axis of the chain"
+    if undeformed_axis is None and field_direction is None:
+        # a principal axis has no sign: make it point towards +x (or +y)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(ex[0]) > 1e-9 else np.array([0.0, 1.0, 0.0])
+        if np.dot(ex, ref) < 0:
+            ex = -ex
+    if field_direction is not None:
+        fy = _unit(field_direction)
+        ey = fy - np.dot(fy, ex) * ex
+        if np.linalg.norm(ey) < 1e-6:
+            ey = np.cross(ez_img, ex)
+        ey = _unit(ey)
+    else:
+        ey = np.cross(ez_img, ex)
+        ey = _unit(ey) if np.linalg.norm(ey) > 1e-6 else _unit(np.cross(ex, [0.0, 1.0, 0.0]))
+    ez = np.cross(ex, ey)
+    mid = np.array([np.interp(0.5 * s_um[-1], s_um, points_um[:, k]) for k in range(3)])
+    return ChainFrame(mid, np.stack([ex, ey, ez]), source)
+
+
+def orient_centerline(points_um: np.ndarray, s_um: np.ndarray, frame: ChainFrame):
+    """Return ``(points, s, reversed)`` with the centre line running towards the frame's +x."""
+    e = points_um[-1] - points_um[0]
+    if np.dot(e, frame.axes[0]) >= 0:
+        return points_um, s_um, False
+    return points_um[::-1].copy(), (s_um[-1] - s_um[::-1]).copy(), True
+
+
+def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
+    """Dominant wavelength and amplitude of u(s), um (see the module docstring).
+
+    Returns ``(wavelength_um, amplitude_um)``; NaN when fewer than 8 samples.
+    """
+    s = np.asarray(s_um, dtype=float)
+    u = np.asarray(u_um, dtype=float)
+    if s.size < 8 or s[-1] <= 0:
+        return float("nan"), float("nan")
+    L = s[-1]
+    sc = (s - 0.5 * L) / L
+
+    def fit(lam):
+        k = 2 * np.pi / lam
+        A = np.column_stack([np.sin(k * s), np.cos(k * s), np.ones_like(s), sc])
+        coef, *_ = np.linalg.lstsq(A, u, rcond=None)
+        r = u - A @ coef
+        return float(r @ r), coef
+
+    lo, hi = 2.0 * bead_diameter_um, 2.0 * L
+    if hi <= lo:
+        hi = lo * 1.01
+    grid = np.geomspace(lo, hi, 120)
+    # all grid wavelengths at once: normal equations of the 4-parameter linear fits
+    k = 2 * np.pi / grid[:, None]
+    A = np.stack(
+        [
+            np.sin(k * s),
+            np.cos(k * s),
+            np.ones((grid.size, s.size)),
+            np.broadcast_to(sc, (grid.size, s.size)),
+        ],
+        axis=2,
+    )  # (G, n, 4)
+    AtA = np.einsum("gni,gnj->gij", A, A)
+    Atu = np.einsum("gni,n->gi", A, u)
+    coef = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atu[..., None])[..., 0]
+    res = np.sum((u[None] - np.einsum("gni,gi->gn", A, coef)) ** 2, axis=1)
+    i = int(np.argmin(res))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    if b > a:
+        opt = minimize_scalar(
+            lambda x: fit(x)[0], bounds=(a, b), method="bounded", options={"xatol": 1e-4 * L}
+        )
+        lam = float(opt.x)
+    else:
+        lam = float(grid[i])
+    coef = fit(lam)[1]
+    return lam, float(np.hypot(coef[0], coef[1]))
+
+
+def _lobes(u: np.ndarray, tol: float) -> int:
+    sign = np.sign(u)
+    n = 0
+    last = 0
+    i = 0
+    while i < u.size:
+        j = i
+        while j + 1 < u.size and sign[j + 1] == sign[i]:
+            j += 1
+        if sign[i] != 0 and np.max(np.abs(u[i : j + 1])) > tol and sign[i] != last:
+            n += 1
+            last = sign[i]
+        i = j + 1
+    return n
+
+
+def classify(
+    *,
+    max_deflection_um,
+    psi_deg,
+    n_lobes,
+    turning_deg,
+    end_to_end_um,
+    centerline_length_um,
+    tolerance_um,
+    psi_tolerance_deg,
+) -> str:
+    """Shape class from the measures (see the module docstring)."""
+    if turning_deg > 120 and end_to_end_um < 0.5 * centerline_length_um:
+        return "hairpin"
+    if max_deflection_um <= tolerance_um:
+        return "straight" if abs(psi_deg) < psi_tolerance_deg else "rotated"
+    return "s-shape" if n_lobes == 2 else "buckled"
+
+
+def measure_chain(
+    points_um: np.ndarray,
+    s_um: np.ndarray,
+    frame: ChainFrame,
+    *,
+    bead_diameter_um: float,
+    straight_tolerance_um: float = 0.2,
+    psi_tolerance_deg: float = 2.0,
+) -> tuple[dict, dict]:
+    """Measures of one oriented centre line.
+
+    Returns
+    -------
+    row : dict
+        Scalar measures (units in the keys).
+    profiles : dict
+        ``curvature_per_um`` (m,), ``deflection_um`` (m,) and ``frame_um`` (m, 3) along s.
+    """
+    P = np.asarray(points_um, dtype=float)
+    s = np.asarray(s_um, dtype=float)
+    F = frame.to_frame(P)
+    e = P[-1] - P[0]
+    ef = frame.axes @ e
+    e2e = float(np.linalg.norm(e))
+    psi = float(np.degrees(np.arctan2(ef[1], ef[0])))
+    Lc = float(s[-1])
+    # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
+    rel = P - P[0]
+    eh = e / e2e if e2e > 0 else frame.axes[0]
+    perp = rel - np.outer(rel @ eh, eh)
+    dist = np.linalg.norm(perp, axis=1)
+    cxy = np.array([ef[0], ef[1]]) / max(np.hypot(ef[0], ef[1]), 1e-12)
+    Fr = F - F[0]
+    u = Fr[:, 0] * (-cxy[1]) + Fr[:, 1] * cxy[0]
+    # curvature (3D) and signed curvature in the frame xy plane
+    ds = np.gradient(s)
+    d1 = np.gradient(P, axis=0) / ds[:, None]
+    d2 = np.gradient(d1, axis=0) / ds[:, None]
+    sp = np.linalg.norm(d1, axis=1)
+    kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
+    f1 = np.gradient(F, axis=0) / ds[:, None]
+    theta = np.unwrap(np.arctan2(f1[:, 1], f1[:, 0]))
+    turning = float(np.degrees(theta.max() - theta.min()))
+    # chain plane
+    c = P - P.mean(axis=0)
+    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
+    normal = vt[2] if planar else np.full(3, np.nan)
+    if planar and normal[2] < 0:
+        normal = -normal
+    tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")
+    tol = max(straight_tolerance_um, 0.01 * Lc)
+    max_defl = float(dist.max())
+    n_lobes = _lobes(u, tol)
+    shape = classify(
+        max_deflection_um=max_defl,
+        psi_deg=psi,
+        n_lobes=n_lobes,
+        turning_deg=turning,
+        end_to_end_um=e2e,
+        centerline_length_um=Lc,
+        tolerance_um=tol,
+        psi_tolerance_deg=psi_tolerance_deg,
+    )
+    if shape in ("straight", "rotated", "hairpin"):
+        lam, amp = float("nan"), float("nan")
+    else:
+        lam, amp = undulation(s, u, bead_diameter_um=bead_diameter_um)
+    row = dict(
+        centerline_length_um=Lc,
+        end_to_end_um=e2e,
+        end_to_end_x_um=float(e[0]),
+        end_to_end_y_um=float(e[1]),
+        end_to_end_z_um=float(e[2]),
+        psi_deg=psi,
+        max_deflection_um=max_defl,
+        wavelength_um=lam,
+        amplitude_um=amp,
+        n_lobes=n_lobes,
+        turning_deg=turning,
+        max_curvature_per_um=float(kappa.max()),
+        mean_curvature_per_um=float(np.trapezoid(kappa, s) / Lc) if Lc > 0 else float("nan"),
+        center_x_um=float(frame.origin_um[0]),
+        center_y_um=float(frame.origin_um[1]),
+        center_z_um=float(frame.origin_um[2]),
+        frame_x_axis=tuple(float(v) for v in frame.axes[0]),
+        frame_y_axis=tuple(float(v) for v in frame.axes[1]),
+        frame_source=frame.source,
+        plane_normal_x=float(normal[0]),
+        plane_normal_y=float(normal[1]),
+        plane_normal_z=float(normal[2]),
+        plane_tilt_deg=tilt,
+        shape_class=shape,
+    )
+    prof = dict(curvature_per_um=kappa, deflection_um=u, frame_um=F)
+    return row, prof

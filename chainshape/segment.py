@@ -1,0 +1,413 @@
+"""Segmentation of bead chains in confocal stacks: background, denoising, threshold, objects.
+
+Steps (:func:`segment`):
+
+1. background: a smooth field from block medians (blocks of about four bead diameters per
+   z-slice, bilinearly interpolated), subtracted from the raw stack;
+2. noise: the robust (MAD) standard deviation of the residual;
+3. denoising: a Gaussian of 0.12 d (um, anisotropic in voxels), on a 2 x 2 laterally binned
+   copy when the pixels are finer than 0.15 d (the mask only separates objects; centre lines
+   are refined on the full-resolution data);
+4. hysteresis threshold between ``max(4 sigma, 0.2 S)`` and ``max(6 sigma, 0.4 S)``, where sigma
+   is the noise of the smoothed stack and S its 99th percentile among clearly bright voxels;
+   per-slice hole filling closes the dark centres of ring-labelled beads;
+5. connected objects (26-connectivity), each measured and either kept as a chain candidate or
+   rejected with a reason: ``debris`` (smaller than half a bead), ``single bead`` (shorter than
+   1.6 d), ``aggregate`` (thicker than a bead).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy import ndimage as ndi
+
+from microrheo.common import InputError
+
+#: Columns of the table of rejected objects (rejected.csv).
+REJECTED_COLUMNS = [
+    "object",
+    "reason",
+    "x_um",
+    "y_um",
+    "z_um",
+    "volume_um3",
+    "extent_um",
+    "thickness_um",
+    "touches_border",
+]
+
+__all__ = [
+    "REJECTED_COLUMNS",
+    "ObjectInfo",
+    "Segmentation",
+    "estimate_background",
+    "robust_sigma",
+    "segment",
+]
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """One connected bright object.
+
+    Attributes
+    ----------
+    label : int
+        Its value in :attr:`Segmentation.labels`.
+    bbox : tuple of slice
+        Bounding box in voxels ``(z, y, x)``.
+    n_voxels : int
+    volume_um3 : float
+    extent_um : float
+        Largest distance between two of its voxels along its principal axis, um.
+    thickness_um : float
+        Twice the largest distance from a voxel inside to the object's surface, um.
+    centroid_um : (3,) ndarray
+        ``(x, y, z)``, um.
+    touches_border : str
+        Comma-separated stack faces it touches (``x-``, ``x+``, ``y-``, ``y+``, ``z-``, ``z+``),
+        empty if none (z faces only for stacks with more than one slice).
+    """
+
+    label: int
+    bbox: tuple
+    n_voxels: int
+    volume_um3: float
+    extent_um: float
+    thickness_um: float
+    centroid_um: np.ndarray
+    touches_border: str
+
+
+@dataclass
+class Segmentation:
+    """Result of :func:`segment`.
+
+    Attributes
+    ----------
+    residual : (z, y, x) float32 ndarray
+        Background-subtracted raw stack (photons).
+    smoothed : (z, y', x') float32 ndarray
+        Denoised residual on the segmentation grid (laterally binned 2 x 2 when the pixels are
+        finer than 0.15 d, else the stack's grid).
+    labels : (z, y, x) int32 ndarray
+        Object labels (0 = background).
+    noise_sigma : float
+        Robust noise of the residual, photons.
+    signal_level : float
+        S, the bright level used for the relative thresholds, photons.
+    thresholds : (float, float)
+        Low and high hysteresis thresholds on the smoothed stack.
+    candidates : list of ObjectInfo
+        Objects kept as chain candidates.
+    rejected : DataFrame
+        ``object, reason, x_um, y_um, z_um, volume_um3, extent_um, thickness_um``.
+    saturated_fraction : float
+        Fraction of foreground voxels at the maximum of the integer input type.
+    warnings : list of str
+    """
+
+    residual: np.ndarray
+    smoothed: np.ndarray
+    labels: np.ndarray
+    noise_sigma: float
+    signal_level: float
+    thresholds: tuple[float, float]
+    candidates: list[ObjectInfo]
+    rejected: pd.DataFrame
+    saturated_fraction: float
+    warnings: list[str] = field(default_factory=list)
+
+
+def robust_sigma(values: np.ndarray) -> float:
+    """1.4826 * median absolute deviation (Gaussian-consistent), of a sample of ``values``."""
+    v = np.asarray(values).ravel()
+    if v.size > 600_000:  # a strided sample of ~300 000 values: 0.1 % precision on sigma
+        v = v[:: v.size // 300_000]
+    v = v.astype(np.float64)
+    med = np.median(v)
+    return float(1.4826 * np.median(np.abs(v - med)))
+
+
+def estimate_background(
+    stack: np.ndarray, *, voxel_um, block_um: float, flat_tolerance: float | None = None
+) -> np.ndarray:
+    """Smooth background per z-slice from lateral block medians, same shape as ``stack``.
+
+    Parameters
+    ----------
+    stack : (z, y, x) ndarray
+    voxel_um : (3,) floats, um
+    block_um : float
+        Lateral block size, um (several bead diameters, so that chains are a minority of each
+        block).
+    flat_tolerance : float, optional
+        If every block median is within this of its slice's median, return the per-slice
+        medians (broadcast, read-only) instead of the interpolated field.
+    """
+    nz, ny, nx = stack.shape
+    by = max(int(round(block_um / voxel_um[1])), 4)
+    bx = max(int(round(block_um / voxel_um[2])), 4)
+    gy, gx = max(ny // by, 1), max(nx // bx, 1)
+    if gy == 1 and gx == 1:
+        med = np.median(stack.reshape(nz, -1), axis=1)
+        return np.broadcast_to(med[:, None, None], stack.shape).astype(np.float32)
+    cy, cx = gy * by if gy > 1 else ny, gx * bx if gx > 1 else nx
+    ylo, xlo = (ny - cy) // 2, (nx - cx) // 2
+    core = stack[:, ylo : ylo + cy, xlo : xlo + cx]
+    blocks = core.reshape(nz, gy, cy // gy, gx, cx // gx)
+    # median of every second pixel of each block (plenty for a smooth background)
+    med = np.median(blocks[:, :, ::2, :, ::2], axis=(2, 4)).astype(np.float32)  # (nz, gy, gx)
+    if flat_tolerance is not None:
+        per_slice = np.median(med.reshape(nz, -1), axis=1)
+        if np.max(np.abs(med - per_slice[:, None, None])) <= flat_tolerance:
+            # flat within the tolerance: one value per slice, no interpolation needed
+            return np.broadcast_to(per_slice[:, None, None], stack.shape)
+    # bilinear interpolation between block centres (edges extended), as two matrix products
+    yc = ylo + (np.arange(gy) + 0.5) * (cy / gy) - 0.5
+    xc = xlo + (np.arange(gx) + 0.5) * (cx / gx) - 0.5
+    Wy = _interp_matrix(np.arange(ny), yc)
+    Wx = _interp_matrix(np.arange(nx), xc)
+    return np.einsum("yg,kgh,xh->kyx", Wy, med, Wx, optimize=True).astype(np.float32)
+
+
+def _interp_matrix(q: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """(len(q), len(nodes)) weights of piecewise-linear interpolation, constant beyond the ends."""
+    W = np.zeros((q.size, nodes.size), dtype=np.float32)
+    if nodes.size == 1:
+        W[:, 0] = 1.0
+        return W
+    f = np.interp(q, nodes, np.arange(nodes.size, dtype=float))
+    i0 = np.clip(np.floor(f).astype(int), 0, nodes.size - 2)
+    t = f - i0
+    W[np.arange(q.size), i0] = 1 - t
+    W[np.arange(q.size), i0 + 1] += t
+    return W
+
+
+def _upsample_labels(labels: np.ndarray, objs: list, b: int, shape_yx) -> tuple:
+    """Labels of a laterally b x b binned grid -> full grid (edge rows / columns repeated)."""
+    ny, nx = shape_yx
+    up = np.repeat(np.repeat(labels, b, axis=1), b, axis=2)
+    if up.shape[1] < ny or up.shape[2] < nx:
+        up = np.pad(up, [(0, 0), (0, ny - up.shape[1]), (0, nx - up.shape[2])], mode="edge")
+    out = []
+    for bb in objs:
+        if bb is None:
+            out.append(None)
+            continue
+        ys = slice(bb[1].start * b, ny if bb[1].stop == labels.shape[1] else bb[1].stop * b)
+        xs = slice(bb[2].start * b, nx if bb[2].stop == labels.shape[2] else bb[2].stop * b)
+        out.append((bb[0], ys, xs))
+    return up, out
+
+
+def _border_faces(bbox, shape) -> str:
+    faces = []
+    names = (("z-", "z+"), ("y-", "y+"), ("x-", "x+"))
+    for ax in (2, 1, 0):
+        if ax == 0 and shape[0] == 1:
+            continue
+        sl = bbox[ax]
+        if sl.start == 0:
+            faces.append(names[ax][0])
+        if sl.stop == shape[ax]:
+            faces.append(names[ax][1])
+    return ",".join(faces)
+
+
+def segment(
+    stack: np.ndarray,
+    *,
+    voxel_um,
+    bead_diameter_um: float,
+    threshold: float | None = None,
+    min_length_beads: float = 1.6,
+) -> Segmentation:
+    """Find the bright objects of a (z, y, x) stack and sort them into chain candidates.
+
+    Parameters
+    ----------
+    stack : (z, y, x) ndarray
+        Raw intensities (photon counts or grey values).
+    voxel_um : (3,) floats
+        Voxel size ``(z, y, x)`` in um (z already corrected by any z-scale factor).
+    bead_diameter_um : float
+        d, um.
+    threshold : float, optional
+        Low hysteresis threshold on the smoothed, background-subtracted stack (grey values); the
+        high one is twice it. Default: automatic (see module docstring).
+    min_length_beads : float
+        Objects shorter than this many bead diameters are rejected as single beads.
+
+    Raises
+    ------
+    InputError
+        Empty stack (no signal above the noise) or a mostly saturated stack.
+    """
+    data = np.asarray(stack)
+    if data.ndim != 3:
+        raise InputError(f"expected a (z, y, x) stack, got {data.ndim} dimensions", field="stack")
+    d = float(bead_diameter_um)
+    vz, vy, vx = (float(v) for v in voxel_um)
+    warns: list[str] = []
+    sat_value = np.iinfo(data.dtype).max if np.issubdtype(data.dtype, np.integer) else None
+    raw = data.astype(np.float32)
+    if not np.issubdtype(data.dtype, np.integer) and not np.all(np.isfinite(raw)):
+        raise InputError(
+            "stack holds NaN or infinite values", field="stack", expected="finite intensities"
+        )
+    if sat_value is not None:
+        frac_all = float(np.mean(data == sat_value))
+        if frac_all > 0.5:
+            raise InputError(
+                f"stack is saturated ({100 * frac_all:.0f} % of voxels at {sat_value})",
+                field="stack",
+                expected="an exposure without saturation",
+            )
+    # a rough noise level (the chains are a minority of the voxels) decides whether the
+    # background is flat enough to be one value per slice
+    rough = robust_sigma(raw)
+    bg = estimate_background(
+        raw, voxel_um=(vz, vy, vx), block_um=4 * d, flat_tolerance=0.25 * rough
+    )
+    raw_max, raw_med = float(raw.max()), float(np.median(raw[:: max(raw.shape[0] // 3, 1)]))
+    residual = raw
+    residual -= bg  # in place: the float copy of the raw data is not needed any more
+    del raw
+    sigma_raw = robust_sigma(residual)
+    # finely sampled stacks (>= 6.7 pixels per bead diameter) are thresholded on a 2 x 2
+    # laterally binned copy: the mask only has to separate objects, the centre lines are refined
+    # on the full-resolution residual
+    nz, ny, nx = data.shape
+    b = 2 if (max(vy, vx) <= 0.15 * d and ny >= 32 and nx >= 32) else 1
+    if b > 1:
+        ny2, nx2 = ny // b * b, nx // b * b
+        res_seg = residual[:, :ny2, :nx2].reshape(nz, ny2 // b, b, nx2 // b, b).mean(axis=(2, 4))
+    else:
+        res_seg = residual
+    s_um = 0.12 * d
+    sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
+    smoothed = ndi.gaussian_filter(
+        res_seg, sig_vox, mode="nearest", truncate=3.0, output=np.float32
+    )
+    del res_seg
+    sigma_s = robust_sigma(smoothed)
+    if not np.isfinite(sigma_s) or sigma_s <= 0:
+        sigma_s = max(sigma_raw, 1e-12)
+    bright = smoothed[smoothed > 5 * sigma_s]
+    if bright.size < 10:
+        raise InputError(
+            "no signal above the noise: the stack is empty or constant "
+            f"(robust noise {sigma_raw:.3g}, maximum {raw_max - raw_med:.3g} "
+            "above the median)",
+            field="stack",
+            expected="bright bead chains on a dark background",
+        )
+    S = float(np.percentile(bright, 99.0))
+    if threshold is None:
+        low = max(4 * sigma_s, 0.2 * S)
+        high = max(6 * sigma_s, 0.4 * S)
+    else:
+        low, high = float(threshold), 2 * float(threshold)
+    # hysteresis: connected regions above ``low`` that reach ``high``
+    low_lab, n_low = ndi.label(smoothed > low, structure=np.ones((3, 3, 3), dtype=bool))
+    keep = np.zeros(n_low + 1, dtype=bool)
+    keep[np.unique(low_lab[smoothed > high])] = True
+    keep[0] = False
+    # relabel the kept regions 1..n (a lookup table instead of a second labelling)
+    lut = np.zeros(n_low + 1, dtype=np.int32)
+    n = int(keep.sum())
+    lut[keep] = np.arange(1, n + 1, dtype=np.int32)
+    labels = lut[low_lab]
+    objs_low = ndi.find_objects(low_lab)
+    objs = [objs_low[i - 1] for i in np.flatnonzero(keep)]
+    del low_lab
+    # close the dark centres of ring-labelled beads, slice by slice, object by object
+    st2 = np.zeros((3, 3, 3), dtype=bool)
+    st2[1] = ndi.generate_binary_structure(2, 1)
+    for lab, bb in enumerate(objs, start=1):
+        if bb is None:
+            continue
+        sub = labels[bb] == lab
+        filled = ndi.binary_fill_holes(sub, structure=st2)
+        holes = filled & ~sub & (labels[bb] == 0)
+        if holes.any():
+            labels[bb][holes] = lab
+    if b > 1:
+        labels, objs = _upsample_labels(labels, objs, b, (ny, nx))
+    mask = labels > 0
+    sat_frac = 0.0
+    if sat_value is not None and n:
+        sat_frac = float(np.mean(data[mask] == sat_value))
+        if sat_frac > 0.01:
+            warns.append(
+                f"{100 * sat_frac:.1f} % of the chain voxels are saturated "
+                f"(value {sat_value}): centre lines are still found, intensities are not "
+                "quantitative"
+            )
+    bead_volume = np.pi / 6 * d**3
+    vox_vol = vz * vy * vx
+    candidates: list[ObjectInfo] = []
+    rej_rows = []
+    for lab, bb in enumerate(objs, start=1):
+        if bb is None:
+            continue
+        sub = labels[bb] == lab
+        idx = np.argwhere(sub)
+        nvox = idx.shape[0]
+        xyz = np.column_stack(
+            [
+                (idx[:, 2] + bb[2].start) * vx,
+                (idx[:, 1] + bb[1].start) * vy,
+                (idx[:, 0] + bb[0].start) * vz,
+            ]
+        )
+        cen = xyz.mean(axis=0)
+        if nvox >= 3:
+            cov = np.cov((xyz - cen).T)
+            w, V = np.linalg.eigh(cov)
+            proj = (xyz - cen) @ V[:, -1]
+            extent = float(proj.max() - proj.min()) + vx
+        else:
+            extent = float(vx)
+        samp = (vz, vy, vx)
+        if data.shape[0] == 1:
+            dt = ndi.distance_transform_edt(np.pad(sub[0], 1), sampling=samp[1:])
+        else:
+            dt = ndi.distance_transform_edt(np.pad(sub, 1), sampling=samp)
+        thickness = 2 * float(dt.max())
+        volume = nvox * vox_vol if data.shape[0] > 1 else nvox * vy * vx * d
+        info = ObjectInfo(
+            lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape)
+        )
+        reason = None
+        if volume < 0.5 * bead_volume:
+            reason = "debris: smaller than half a bead"
+        elif extent < min_length_beads * d:
+            reason = f"single bead: shorter than {min_length_beads:.2g} bead diameters"
+        elif thickness > 1.6 * d:
+            reason = "aggregate: thicker than one bead"
+        if reason is None:
+            candidates.append(info)
+        else:
+            rej_rows.append(
+                dict(
+                    object=lab,
+                    reason=reason,
+                    x_um=cen[0],
+                    y_um=cen[1],
+                    z_um=cen[2],
+                    volume_um3=volume,
+                    extent_um=extent,
+                    thickness_um=thickness,
+                    touches_border=info.touches_border,
+                )
+            )
+    rejected = pd.DataFrame(rej_rows, columns=REJECTED_COLUMNS)
+    return Segmentation(
+        residual, smoothed, labels, sigma_raw, S, (low, high), candidates, rejected, sat_frac, warns
+    )

@@ -1,0 +1,255 @@
+"""Chains in synthetic confocal stacks: accuracy of centre lines, lengths, counts, classes.
+
+Every stack is rendered by chainshape.microscopy with a confocal Gaussian PSF (lateral FWHM
+0.25 um, axial 0.7 um), anisotropic voxels 0.5 x 0.2 x 0.2 um (z, y, x), 100 signal photons on
+a 5-photon background and Poisson shot noise, 20 x 128 x 128 voxels, fixed seeds.
+The truth is the generating centre line through the bead centres (2 nm samples).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from chainshape import microscopy as m
+from chainshape.contour import extract_chains
+from microrheo.common import PlausibilityWarning
+
+VOX = (0.5, 0.2, 0.2)
+SHAPE = (20, 128, 128)
+D = 1.48
+
+
+def centerline_rms(res, truth, chain=0):
+    """RMS distance of the extracted centre-line samples from the true centre line, um."""
+    pts = res.contours.loc[res.contours.chain == chain, ["x_um", "y_um", "z_um"]].to_numpy()
+    dist, _ = cKDTree(truth.curve_um).query(pts)
+    return float(np.sqrt(np.mean(dist**2)))
+
+
+CASES = {
+    "straight": (m.straight_chain(10, center_um=(12.9, 12.7, 4.8), angle_deg=17), "straight"),
+    "rotated": (m.rotated_chain(9, psi_deg=25, center_um=(12.7, 12.9, 5.1)), "rotated"),
+    "buckled": (
+        m.buckled_chain(
+            14, wavelength_um=8, amplitude_um=0.8, center_um=(12.8, 12.8, 5.0), angle_deg=10
+        ),
+        "buckled",
+    ),
+    "hairpin": (
+        m.hairpin_chain(14, bend_radius_um=2.0, center_um=(16.0, 12.8, 5.0), angle_deg=5),
+        "hairpin",
+    ),
+    "s-shape": (
+        m.s_shaped_chain(
+            11, slope=0.1, cubic_per_um2=1 / 50, center_um=(12.8, 12.8, 5.0), angle_deg=-20
+        ),
+        "s-shape",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_resolved_solid_beads(name):
+    truth, cls = CASES[name]
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=11)
+    # the straight chain lies at 17 deg: a field perpendicular to it leaves it unrotated
+    res = extract_chains(st, voxel_um=VOX, field_direction=107 if name == "straight" else 90)
+    assert len(res.chains) == 1, res.report()
+    row = res.chains.iloc[0]
+    # the issue's acceptance limits: centre-line RMS <= 0.05 um, length within 2 %, count exact
+    assert centerline_rms(res, truth) <= 0.05
+    assert row.length_um == pytest.approx(truth.length_um, rel=0.02)
+    assert row.n_beads == truth.n_beads
+    assert row.n_beads_counted
+    assert row.route == "hybrid"
+    assert row.shape_class == cls
+    assert not row.touches_border
+    # bead centres: each found bead within 0.06 um of a true one (3D, z voxel 0.5 um)
+    b = res.beads[["x_um", "y_um", "z_um"]].to_numpy()
+    dist, _ = cKDTree(truth.beads_um).query(b)
+    assert dist.max() < 0.06
+
+
+def test_rotation_angle_and_sign():
+    truth = m.rotated_chain(9, psi_deg=25, center_um=(12.7, 12.9, 5.1))
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=2)
+    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    # psi of a straight chain from bead-centre end points: ~0.03 um over 11.8 um -> 0.15 deg
+    assert res.chains.psi_deg[0] == pytest.approx(25.0, abs=0.5)
+    # field along -y with the undeformed axis kept along +x flips the frame y axis: psi
+    # changes sign; with the field alone the frame turns by 180 deg and psi stays
+    res2 = extract_chains(st, voxel_um=VOX, field_direction=-90, undeformed_axis=0)
+    assert res2.chains.psi_deg[0] == pytest.approx(-25.0, abs=0.5)
+    res2 = extract_chains(st, voxel_um=VOX, field_direction=-90)
+    assert res2.chains.psi_deg[0] == pytest.approx(25.0, abs=0.5)
+    # undeformed axis given at 25 deg: the chain is not rotated relative to it
+    res3 = extract_chains(st, voxel_um=VOX, undeformed_axis=25, field_direction=115)
+    assert res3.chains.psi_deg[0] == pytest.approx(0.0, abs=0.5)
+    assert res3.chains.shape_class[0] == "straight"
+
+
+def test_buckled_wavelength_and_amplitude():
+    truth = m.buckled_chain(16, wavelength_um=7.0, amplitude_um=0.9, center_um=(12.8, 12.8, 5.0))
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=5)
+    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    row = res.chains.iloc[0]
+    # the wavelength is measured along s (arc length): lambda_s = lambda * mean(ds/dx)
+    x = np.linspace(0, 7.0, 20001)
+    dsdx = np.sqrt(1 + (0.9 * 2 * np.pi / 7.0 * np.cos(2 * np.pi * x / 7.0)) ** 2).mean()
+    assert row.wavelength_um == pytest.approx(7.0 * dsdx, rel=0.03)  # 2.4 periods fitted
+    assert row.amplitude_um == pytest.approx(0.9, rel=0.05)
+    # naive reference for the deflection: largest distance of the true curve from its chord
+    c = truth.curve_um
+    e = (c[-1] - c[0]) / np.linalg.norm(c[-1] - c[0])
+    rel = c - c[0]
+    ref = np.max(np.linalg.norm(rel - np.outer(rel @ e, e), axis=1))
+    assert row.max_deflection_um == pytest.approx(ref, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    "truth",
+    [
+        m.straight_chain(10, center_um=(12.8, 12.9, 5.0), angle_deg=-12),
+        m.buckled_chain(12, wavelength_um=10, amplitude_um=0.6, center_um=(12.8, 12.8, 5.0)),
+    ],
+    ids=["straight", "bent"],
+)
+def test_ring_labelled_beads_ridge_route(truth):
+    st = m.render_stack(
+        [truth], shape=SHAPE, voxel_um=VOX, seed=4, labelling="ring", shell_thickness_um=0.2
+    )
+    for route in ("ridge", "auto"):
+        res = extract_chains(st, voxel_um=VOX, route=route, field_direction=90)
+        assert len(res.chains) == 1
+        row = res.chains.iloc[0]
+        assert row.route == "ridge"  # auto must not take the bright contacts for beads
+        assert centerline_rms(res, truth) <= 0.05
+        assert row.length_um == pytest.approx(truth.length_um, rel=0.02)
+        assert row.n_beads == truth.n_beads
+        assert not row.n_beads_counted
+
+
+def test_ridge_route_on_solid_beads():
+    truth, _ = CASES["rotated"]
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=6)
+    res = extract_chains(st, voxel_um=VOX, route="ridge", field_direction=90)
+    row = res.chains.iloc[0]
+    assert row.route == "ridge"
+    assert centerline_rms(res, truth) <= 0.05
+    assert row.length_um == pytest.approx(truth.length_um, rel=0.02)
+
+
+def test_bead_route_separates_touching_chains():
+    # a T: the end bead of chain B touches the side of chain A
+    a = m.straight_chain(9, center_um=(12.8, 8.0, 5.0), angle_deg=0)
+    b_start = a.beads_um[4] + np.array([0.0, D, 0.0])
+    b = np.array([b_start + np.array([0.0, k * D, 0.0]) for k in range(6)])
+    st = m.render_stack([a, b], shape=SHAPE, voxel_um=VOX, seed=8)
+    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    assert sorted(res.chains.n_beads) == [6, 9], res.report()
+    assert all(res.chains.route == "beads")
+
+
+def test_several_chains_debris_single_beads_and_border():
+    chains = [
+        m.straight_chain(6, center_um=(6, 3.5, 5), angle_deg=0),
+        m.rotated_chain(6, psi_deg=20, center_um=(8, 10, 5)),
+        m.s_shaped_chain(8, slope=0.05, cubic_per_um2=1 / 36, center_um=(9, 17.5, 5)),
+        m.straight_chain(6, center_um=(22, 23, 5), angle_deg=90),  # runs out of the stack (y+)
+    ]
+    # a single bead, a small piece of debris and an aggregate (one big sphere)
+    extra = [[21.0, 10.0, 5.0, D], [3.0, 24.0, 5.0, 0.8], [16.5, 5.5, 5.0, 3.2]]
+    st = m.render_stack(
+        chains, shape=SHAPE, voxel_um=VOX, seed=9, extra_beads=extra, signal_photons=150.0
+    )
+    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    assert len(res.chains) == 4, res.report()
+    border = res.chains[res.chains.touches_border]
+    assert len(border) == 1
+    assert border.border_faces.iloc[0] == "y+"
+    reasons = " | ".join(res.rejected.reason)
+    assert "single bead" in reasons
+    assert "debris" in reasons
+    assert "aggregate" in reasons
+    assert len(res.rejected) == 3
+    # chain ids are 0..n-1 and the contour table holds each
+    assert sorted(res.contours.chain.unique()) == sorted(res.chains.chain)
+    assert any("border" in w for w in res.warnings)
+
+
+def test_two_dimensional_image():
+    truth = m.buckled_chain(10, wavelength_um=9, amplitude_um=0.7, center_um=(12.8, 12.8, 0.0))
+    img = m.render_stack([truth], shape=(1, 128, 128), voxel_um=VOX, seed=3)[0]
+    res = extract_chains(img, voxel_um=(0.2, 0.2), field_direction=90)
+    assert len(res.chains) == 1
+    assert centerline_rms(res, truth) <= 0.05
+    assert res.chains.n_beads[0] == 10
+    assert np.all(res.contours.z_um == 0.0)
+
+
+def test_time_series_keeps_chain_ids():
+    frames = [
+        [
+            m.rotated_chain(7, psi_deg=p, center_um=(8, 8, 5)),
+            m.buckled_chain(9, wavelength_um=8, amplitude_um=a, center_um=(14, 19, 5)),
+        ]
+        for p, a in [(0, 0.3), (10, 0.6), (20, 0.9)]
+    ]
+    ts = m.render_time_series(frames, shape=SHAPE, voxel_um=VOX, seed=1)
+    res = extract_chains(ts, voxel_um=VOX, field_direction=90, frame_interval_s=2.0)
+    assert len(res.chains) == 6
+    assert set(res.chains.frame) == {0, 1, 2}
+    np.testing.assert_allclose(sorted(res.chains.t_s.unique()), [0.0, 2.0, 4.0])
+    rot = res.chains[res.chains.center_y_um < 12].sort_values("frame")
+    assert rot.chain.nunique() == 1  # the same id in every frame
+    np.testing.assert_allclose(rot.psi_deg, [0, 10, 20], atol=0.6)
+    buck = res.chains[res.chains.center_y_um > 12].sort_values("frame")
+    assert buck.chain.nunique() == 1
+    assert buck.chain.iloc[0] != rot.chain.iloc[0]
+    assert np.all(np.diff(buck.max_deflection_um) > 0)  # the buckle grows
+
+
+def test_bead_route_alone():
+    truth, _ = CASES["hairpin"]
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=12)
+    res = extract_chains(st, voxel_um=VOX, route="beads", field_direction=90)
+    row = res.chains.iloc[0]
+    assert row.route == "beads"
+    assert row.n_beads == truth.n_beads
+    assert centerline_rms(res, truth) <= 0.05
+    assert row.length_um == pytest.approx(truth.length_um, rel=0.02)
+
+
+def test_wrong_voxel_size_is_flagged():
+    # the lateral pixel given 20 % too large: beads appear 1.2 d apart -> PlausibilityWarning
+    # (and the count falls back to the ridge estimate, which is then wrong: hence the warning)
+    truth = m.straight_chain(8, center_um=(12.8, 12.8, 5.0), angle_deg=30)
+    st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=13)
+    with pytest.warns(PlausibilityWarning, match="regularly spaced bead maxima"):
+        res = extract_chains(st, voxel_um=(0.5, 0.24, 0.24), field_direction=90)
+    assert any("voxel size" in w for w in res.warnings)
+    assert res.chains.bead_spacing_um[0] == pytest.approx(1.2 * 1.48, rel=0.03)
+
+
+def test_background_gradient_is_removed():
+    from chainshape.segment import estimate_background
+
+    # oracle: a linear ramp is reproduced by the block medians + bilinear interpolation
+    # between the block centres (exact there; constant extension beyond the outer centres)
+    ramp = np.broadcast_to(3.0 + 0.5 * np.arange(128)[None, None, :], (4, 128, 128)).astype(
+        np.float32
+    )
+    bg = estimate_background(ramp, voxel_um=VOX, block_um=6.0)
+    inner = slice(19, 108)  # between the outer block centres (18.5, 108.5 px; 30 px blocks)
+    np.testing.assert_allclose(bg[:, :, inner], ramp[:, :, inner], atol=0.3)  # median of even px
+    # a chain on a background rising by 60 photons across the field (signal 100)
+    truth, _ = CASES["buckled"]
+    st = m.render_stack(
+        [truth], shape=SHAPE, voxel_um=VOX, seed=14, background_gradient_per_um=60 / 25.6
+    )
+    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    assert len(res.chains) == 1
+    assert centerline_rms(res, truth) <= 0.05
+    assert res.chains.n_beads[0] == truth.n_beads
