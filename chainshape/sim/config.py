@@ -1,0 +1,299 @@
+"""Configuration of a simulation: :class:`SimConfig` and :func:`load_config` (JSON).
+
+A config file is one JSON object. Its keys are the fields of :class:`SimConfig` (simulation
+units, see :mod:`chainshape.sim.units`), or, with ``"units": "lab"``, lab quantities that are
+converted (the conversion is stored in ``SimConfig.conversion`` and written into every output):
+
+``bead_diameter_um``
+    Sets the lattice constant a = d / 3 (length unit: 1 um).
+``temperature_K``
+    Sets the energy unit kT.
+``gel_shear_modulus_Pa`` (optional)
+    Scales bond and angle stiffness so that the measured 2D shear modulus of the mesh, per
+    ``thickness_um`` of thickness, equals it (the measurement is a simulated shear,
+    :func:`chainshape.sim.units.measure_shear_modulus`).
+``moment_Am2`` or ``parameters_json`` + ``field_mT``
+    Bead moment at the field; the dipole coupling is mu0 m^2 / (4 pi d^3 kT).
+``chains``
+    As in simulation units but with ``x_um``, ``y_um`` (position of the chain centre relative to
+    the mesh centre).
+
+Unknown keys are an error (a typo must not silently fall back to a default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from microrheo.common import InputError
+
+__all__ = ["ChainSpec", "SimConfig", "config_from_dict", "load_config"]
+
+
+@dataclass(frozen=True)
+class ChainSpec:
+    """One straight chain of beads, in simulation length units.
+
+    Attributes
+    ----------
+    n_beads : int
+        Number of beads (>= 1).
+    x, y : float, L
+        Chain centre relative to the mesh centre.
+    angle_deg : float
+        Chain direction, counter-clockwise from +x (the mesh's 601-site axis).
+    """
+
+    n_beads: int
+    x: float = 0.0
+    y: float = 0.0
+    angle_deg: float = 0.0
+
+
+@dataclass
+class SimConfig:
+    """All parameters of a run, in simulation units (L, E = kT, tau; see :mod:`.units`).
+
+    Defaults are the paper's (SI 4) except the mesh size (the paper's is 601 x 301) and the run
+    length.
+    """
+
+    # mesh
+    nx: int = 61  #: sites along x (the chains' axis), paper 601
+    ny: int = 31  #: sites along y, paper 301
+    lattice_constant: float = 1.48 / 3.0  #: a, L (bead diameter d = 3 a)
+    length_unit_um: float = 1.0  #: the length unit L in um
+    temperature_K: float = 300.0  #: the energy unit E is kT at this temperature
+    kT: float = 1.0  #: thermostat temperature, E
+    # potentials
+    boundary_layer: str = "stiff"  #: "stiff" or "soft" (SI 4.3)
+    bond_K: float = 45.0  #: E/L^2
+    bond_rmin_over_a: float = 0.1
+    bond_rmax_over_a: float = 3.0
+    stiff_K: float = 45_000.0  #: E/L^2
+    stiff_rmin_over_a: float = -2.0
+    stiff_rmax_over_a: float = 4.0
+    angle_K: float = 100.0  #: E/rad^2
+    angle_theta0: float = math.pi / 3.0  #: rad
+    angle_min: float = 0.0  #: rad
+    angle_max: float = math.pi  #: rad
+    table_points: int = 100_000
+    potential_form: str = "table"  #: "table" (the paper's) or "analytic"
+    wca_epsilon: float = 1000.0  #: E
+    dipole_coupling: float = 0.0  #: mu0 m^2 / (4 pi d^3), E
+    field_angle_deg: float = 90.0  #: field direction, counter-clockwise from +x
+    #: time dependence of the field: list of {"step": int, "angle_deg": float, "strength": float}
+    #: (strength multiplies dipole_coupling); before the first point the first point's values
+    #: hold; after the last the last's.
+    field_schedule: list = field(default_factory=list)
+    field_interpolation: str = "linear"  #: "linear" (a ramp) or "step"
+    # particles
+    chains: list = field(default_factory=list)  #: list of ChainSpec
+    chains_file: str | None = None  #: contours.csv to place chains from (um)
+    chains_file_offset_um: tuple = (0.0, 0.0)  #: added to the file's centred coordinates
+    # dynamics
+    dt: float = 0.001  #: tau
+    n_steps: int = 1000
+    gamma: float = 1.0  #: friction, M/tau (sites and bodies; rotational friction E tau)
+    site_mass: float = 1.0
+    particle_mass: float = 100.0
+    particle_inertia: float = 100.0  #: M L^2
+    seed: int = 0
+    # output
+    trajectory_every: int = 0  #: frames in trajectory.h5 every N steps (0: first and last only)
+    energy_every: int = 100
+    checkpoint_every: int = 0  #: 0: no periodic checkpoints
+    progress_every_s: float = 5.0
+    # provenance
+    conversion: dict = field(default_factory=dict)
+    source: str | None = None
+
+    @property
+    def bead_diameter(self) -> float:
+        """d = 3 a, L."""
+        return 3.0 * self.lattice_constant
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["chains"] = [dataclasses.asdict(c) for c in self.chains]
+        d["chains_file_offset_um"] = list(self.chains_file_offset_um)
+        return d
+
+    def validate(self) -> SimConfig:
+        """Check ranges; raise :class:`InputError` naming the field."""
+        f = self.source
+
+        def need(ok: bool, name: str, expected: str):
+            if not ok:
+                raise InputError(
+                    f"bad value {getattr(self, name)!r}", file=f, field=name, expected=expected
+                )
+
+        need(isinstance(self.nx, int) and self.nx >= 5, "nx", "an integer >= 5")
+        need(isinstance(self.ny, int) and self.ny >= 5, "ny", "an integer >= 5")
+        need(self.nx * self.ny <= 5_000_000, "nx", "nx * ny <= 5e6 sites")
+        for name in (
+            "lattice_constant",
+            "length_unit_um",
+            "temperature_K",
+            "bond_K",
+            "stiff_K",
+            "dt",
+            "site_mass",
+            "particle_mass",
+            "particle_inertia",
+        ):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, name, "> 0")
+        for name in ("kT", "gamma", "wca_epsilon", "dipole_coupling", "angle_K"):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, name, ">= 0")
+        need(self.boundary_layer in ("stiff", "soft"), "boundary_layer", "'stiff' or 'soft'")
+        need(
+            self.potential_form in ("table", "analytic"), "potential_form", "'table' or 'analytic'"
+        )
+        need(self.field_interpolation in ("linear", "step"), "field_interpolation", "linear|step")
+        need(
+            0.0 <= self.bond_rmin_over_a < 1.0 < self.bond_rmax_over_a,
+            "bond_rmin_over_a",
+            "0 <= r_min/a < 1 < r_max/a",
+        )
+        need(
+            self.stiff_rmin_over_a < 1.0 < self.stiff_rmax_over_a,
+            "stiff_rmin_over_a",
+            "r_min/a < 1 < r_max/a",
+        )
+        need(
+            self.angle_min < self.angle_theta0 < self.angle_max,
+            "angle_theta0",
+            "angle_min < theta0 < angle_max (rad)",
+        )
+        need(
+            self.angle_min >= 0.0 and self.angle_max <= math.pi,
+            "angle_max",
+            "0 <= angle_min, angle_max <= pi",
+        )
+        need(
+            isinstance(self.table_points, int) and self.table_points >= 100,
+            "table_points",
+            "an integer >= 100",
+        )
+        need(isinstance(self.n_steps, int) and self.n_steps >= 0, "n_steps", "an integer >= 0")
+        need(isinstance(self.seed, int) and 0 <= self.seed < 2**63, "seed", "0 <= seed < 2^63")
+        for name in ("trajectory_every", "energy_every", "checkpoint_every"):
+            v = getattr(self, name)
+            need(isinstance(v, int) and v >= 0, name, "an integer >= 0")
+        for i, p in enumerate(self.field_schedule):
+            if not isinstance(p, dict) or "step" not in p:
+                raise InputError(
+                    f"entry {i} is {p!r}",
+                    file=f,
+                    field="field_schedule",
+                    expected='{"step": int, "angle_deg": float, "strength": float}',
+                )
+            bad = set(p) - {"step", "angle_deg", "strength"}
+            if bad:
+                raise InputError(
+                    f"entry {i} has unknown keys {sorted(bad)}",
+                    file=f,
+                    field="field_schedule",
+                    expected="keys step, angle_deg, strength",
+                )
+        steps = [int(p["step"]) for p in self.field_schedule]
+        need(steps == sorted(steps), "field_schedule", "entries in increasing step order")
+        return self
+
+
+_CHAIN_KEYS_SIM = {"n_beads", "x", "y", "angle_deg"}
+_CHAIN_KEYS_LAB = {"n_beads", "x_um", "y_um", "angle_deg"}
+_LAB_KEYS = {
+    "bead_diameter_um",
+    "gel_shear_modulus_Pa",
+    "thickness_um",
+    "moment_Am2",
+    "parameters_json",
+    "field_mT",
+}
+
+
+def _chains_from(raw, *, lab: bool, scale: float, file) -> list[ChainSpec]:
+    if not isinstance(raw, list):
+        raise InputError("must be a list of chains", file=file, field="chains")
+    keys = _CHAIN_KEYS_LAB if lab else _CHAIN_KEYS_SIM
+    out = []
+    for i, c in enumerate(raw):
+        if not isinstance(c, dict) or "n_beads" not in c or set(c) - keys:
+            raise InputError(
+                f"chain {i} is {c!r}", file=file, field="chains", expected=f"keys {sorted(keys)}"
+            )
+        n = c["n_beads"]
+        if not isinstance(n, int) or n < 1:
+            raise InputError(
+                f"chain {i}: n_beads = {n!r}", file=file, field="chains", expected="an integer >= 1"
+            )
+        x = float(c.get("x_um" if lab else "x", 0.0)) * scale
+        y = float(c.get("y_um" if lab else "y", 0.0)) * scale
+        out.append(ChainSpec(n_beads=n, x=x, y=y, angle_deg=float(c.get("angle_deg", 0.0))))
+    return out
+
+
+def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -> SimConfig:
+    """Build a validated :class:`SimConfig` from a dict (as read from JSON)."""
+    file = None if source is None else str(source)
+    if not isinstance(raw, dict):
+        raise InputError("the config must be a JSON object", file=file)
+    raw = dict(raw)
+    units = raw.pop("units", "sim")
+    if units not in ("sim", "lab"):
+        raise InputError(f"units = {units!r}", file=file, field="units", expected="'sim' or 'lab'")
+    names = {f.name for f in dataclasses.fields(SimConfig)} - {"conversion", "source"}
+    lab_raw = {k: raw.pop(k) for k in list(raw) if k in _LAB_KEYS}
+    if lab_raw and units != "lab":
+        raise InputError(
+            f'lab-unit keys {sorted(lab_raw)} need "units": "lab"',
+            file=file,
+            field=sorted(lab_raw)[0],
+        )
+    unknown = set(raw) - names
+    if unknown:
+        raise InputError(
+            f"unknown keys {sorted(unknown)}",
+            file=file,
+            field=sorted(unknown)[0],
+            expected=f"keys of SimConfig or lab keys {sorted(_LAB_KEYS)}",
+        )
+    chains_raw = raw.pop("chains", [])
+    if "chains_file_offset_um" in raw:
+        raw["chains_file_offset_um"] = tuple(float(v) for v in raw["chains_file_offset_um"])
+    if raw.get("chains_file") and source is not None:
+        p = Path(raw["chains_file"])
+        if not p.is_absolute():
+            raw["chains_file"] = str(Path(source).parent / p)
+    try:
+        cfg = SimConfig(**raw, source=file)
+    except TypeError as exc:
+        raise InputError(str(exc), file=file) from None
+    if units == "lab":
+        from .units import apply_lab_units
+
+        cfg = apply_lab_units(cfg, lab_raw, chains_raw, file=file)
+    else:
+        cfg.chains = _chains_from(chains_raw, lab=False, scale=1.0, file=file)
+    return cfg.validate()
+
+
+def load_config(path: str | Path) -> SimConfig:
+    """Read a JSON config file (see the module docstring); InputError on bad content."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("config file not found", file=path, expected="a JSON file")
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc}", file=path) from None
+    return config_from_dict(raw, source=path)
