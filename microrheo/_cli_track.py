@@ -1,0 +1,307 @@
+"""``microrheo track``: locate, link, filter and drift-correct beads; writes ``DIR/tracks.csv``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import shutil
+import sys
+from pathlib import Path
+
+from microrheo.common import (
+    InputError,
+    atomic_write_csv,
+    atomic_write_json,
+    build_record,
+    staged_output,
+)
+
+DESCRIPTION = """\
+Track probe beads with trackpy (locate in parallel, link, filter, remove the ensemble drift).
+INPUT is a TIFF / OME-TIFF / ImageJ stack (t, y, x) or (t, z, y, x), a folder of PNG/TIFF
+frames (natural sort order), or a CSV of already-located features (columns x, y[, z], frame in
+pixels, as trackpy writes them; --diameter-px is then not needed).
+
+Writes DIR/tracks.csv (frame, particle, t_s, x_um, y_um[, z_um] drift-corrected, then the pixel
+positions x, y[, z] as located and the feature properties), DIR/drift.csv (frame, t_s,
+drift_x_um, drift_y_um[, drift_z_um]) and DIR/record.json (parameters, counts, drift at the last
+frame). Calibration options may be omitted when the file's metadata holds them (OME
+PhysicalSize*/TimeIncrement, ImageJ spacing/finterval/unit, TIFF resolution); options win over
+metadata. Bad input exits with code 2 and a one-line reason; nothing partial is left in DIR.
+"""
+
+
+#: folder inside DIR holding located features while a run is in progress (kept after Ctrl-C)
+CHECKPOINT_NAME = ".microrheo-track-checkpoint"
+
+
+def _remove_checkpoint(ckpt, out_dir: Path, created: bool) -> None:
+    if ckpt is not None:
+        shutil.rmtree(ckpt, ignore_errors=True)
+    if created:
+        with contextlib.suppress(OSError):
+            out_dir.rmdir()
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "track",
+        help="locate and link beads into drift-corrected trajectories (tracks.csv)",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("input", metavar="INPUT", help="stack, folder of frames, or features CSV")
+    p.add_argument(
+        "-o", "--out", dest="out_dir", required=True, metavar="DIR", help="output folder"
+    )
+    cal = p.add_argument_group("calibration")
+    cal.add_argument(
+        "--pixel-size-um",
+        type=float,
+        metavar="F",
+        help="lateral pixel size, um per pixel (default: from the metadata)",
+    )
+    cal.add_argument(
+        "--frame-interval-s",
+        type=float,
+        metavar="F",
+        help="time between frames, s (default: from the metadata)",
+    )
+    cal.add_argument(
+        "--z-step-um",
+        type=float,
+        metavar="F",
+        help="z step of 3D stacks, um (default: from the metadata)",
+    )
+    cal.add_argument(
+        "--voxel-um",
+        type=float,
+        nargs=3,
+        metavar=("Z", "Y", "X"),
+        help="voxel size z y x, um (alternative to --z-step-um/--pixel-size-um; "
+        "y and x must be equal)",
+    )
+    loc = p.add_argument_group("locating (trackpy.locate)")
+    loc.add_argument(
+        "--diameter-px",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="odd feature diameter, px; 3 values z y x for anisotropic 3D "
+        "(one value in 3D: z extent from the voxel aspect ratio)",
+    )
+    loc.add_argument(
+        "--channel",
+        type=int,
+        metavar="N",
+        help="colour channel of RGB(A) frames (0 red, 1 green, 2 blue)",
+    )
+    loc.add_argument("--invert", action="store_true", help="dark beads on a bright background")
+    loc.add_argument(
+        "--minmass",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="minimum integrated brightness while locating (trackpy units; default 0)",
+    )
+    loc.add_argument(
+        "--separation-px",
+        type=float,
+        metavar="F",
+        help="minimum feature separation, px (default: diameter + 1)",
+    )
+    loc.add_argument(
+        "--percentile",
+        type=float,
+        default=64.0,
+        metavar="F",
+        help="trackpy percentile threshold for maxima, %% (default 64)",
+    )
+    loc.add_argument(
+        "--processes", type=int, default=2, metavar="N", help="processes for locating (default 2)"
+    )
+    lnk = p.add_argument_group("linking (trackpy.link)")
+    lnk.add_argument(
+        "--search-range-um",
+        type=float,
+        metavar="F",
+        help="largest displacement between frames, um (default for images: half "
+        "the feature diameter; required for a features CSV)",
+    )
+    lnk.add_argument(
+        "--memory",
+        type=int,
+        default=0,
+        metavar="N",
+        help="frames a bead may vanish and keep its trajectory (default 0)",
+    )
+    lnk.add_argument(
+        "--adaptive-stop-um",
+        type=float,
+        metavar="F",
+        help="enable adaptive search for dense regions, down to this range, um",
+    )
+    lnk.add_argument(
+        "--adaptive-step",
+        type=float,
+        default=0.95,
+        metavar="F",
+        help="shrink factor of the adaptive search (default 0.95)",
+    )
+    flt = p.add_argument_group("filters and drift")
+    flt.add_argument(
+        "--min-length",
+        type=int,
+        default=1,
+        metavar="N",
+        help="drop trajectories with fewer located frames (default 1)",
+    )
+    flt.add_argument(
+        "--min-mass-filter", type=float, metavar="F", help="keep features with mass > F"
+    )
+    flt.add_argument(
+        "--max-size-px",
+        type=float,
+        metavar="F",
+        help="keep features with size (radius of gyration) < F px",
+    )
+    flt.add_argument(
+        "--max-ecc", type=float, metavar="F", help="keep features with eccentricity < F"
+    )
+    flt.add_argument(
+        "--min-trajectories",
+        type=int,
+        default=1,
+        metavar="N",
+        help="fail (exit 2) when fewer trajectories survive (default 1)",
+    )
+    flt.add_argument(
+        "--no-drift-correction",
+        action="store_true",
+        help="report the ensemble drift but do not subtract it",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from microrheo.io import is_features_csv
+    from microrheo.track import stderr_progress, track
+
+    src = Path(args.input)
+    if not src.exists():
+        raise InputError("file or folder not found", file=src, field="INPUT")
+    pixel, z_step = args.pixel_size_um, args.z_step_um
+    if args.voxel_um is not None:
+        vz, vy, vx = args.voxel_um
+        if abs(vy - vx) > 0.01 * max(abs(vx), 1e-12):
+            raise InputError(
+                "y and x voxel sizes differ", field="--voxel-um", expected="square pixels"
+            )
+        pixel = pixel if pixel is not None else vx
+        z_step = z_step if z_step is not None else vz
+    features = is_features_csv(src)
+    diameter = None
+    if args.diameter_px is not None:
+        diameter = args.diameter_px[0] if len(args.diameter_px) == 1 else tuple(args.diameter_px)
+    search = args.search_range_um
+    notes = []
+    if not features and diameter is None:
+        raise InputError(
+            "the feature diameter is needed to locate beads in images",
+            file=src,
+            field="--diameter-px",
+            expected="an odd integer number of pixels, a little larger than the bead image",
+        )
+    if search is None and features:
+        raise InputError(
+            "the search range is needed to link features",
+            file=src,
+            field="--search-range-um",
+            expected="a distance in um",
+        )
+    kwargs = dict(
+        pixel_size_um=pixel,
+        frame_interval_s=args.frame_interval_s,
+        diameter_px=diameter,
+        minmass=args.minmass,
+        invert=args.invert,
+        separation_px=args.separation_px,
+        percentile=args.percentile,
+        memory=args.memory,
+        adaptive_stop_um=args.adaptive_stop_um,
+        adaptive_step=args.adaptive_step,
+        min_length=args.min_length,
+        max_size_px=args.max_size_px,
+        max_ecc=args.max_ecc,
+        min_mass=args.min_mass_filter,
+        drift_correction=not args.no_drift_correction,
+        processes=args.processes,
+        progress=stderr_progress("microrheo track: locating"),
+        z_step_um=z_step,
+        min_trajectories=args.min_trajectories,
+    )
+    source = src
+    if not features:
+        from microrheo.io import open_frames
+
+        source = open_frames(
+            src,
+            channel=args.channel,
+            pixel_size_um=pixel,
+            frame_interval_s=args.frame_interval_s,
+            z_step_um=z_step,
+        )
+        if search is None:
+            lateral = diameter if isinstance(diameter, int) else diameter[-1]
+            search = 0.5 * lateral * source.pixel_size_um
+            notes.append(f"search range defaulted to half the feature diameter: {search:g} um")
+    out_dir = Path(args.out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(
+            "exists and is not a directory", file=out_dir, field="-o", expected="an output folder"
+        )
+    created = not out_dir.exists()
+    ckpt = None if features else out_dir / CHECKPOINT_NAME
+    try:
+        result = track(source, search_range_um=search, checkpoint_dir=ckpt, **kwargs)
+    except KeyboardInterrupt:
+        if ckpt is not None and ckpt.exists():
+            print(
+                f"microrheo track: located frames kept in {ckpt}; run the same command "
+                "again to resume",
+                file=sys.stderr,
+            )
+        raise
+    except BaseException:
+        _remove_checkpoint(ckpt, out_dir, created)
+        raise
+    resumed = result.parameters.get("frames_resumed_from_checkpoint")
+    if resumed:
+        notes.append(f"resumed: {resumed} frames' features were read from the checkpoint")
+
+    with staged_output(out_dir) as stage:
+        atomic_write_csv(stage / "tracks.csv", result.tracks)
+        atomic_write_csv(stage / "drift.csv", result.drift)
+        px = result.parameters["pixel_size_um"]
+        last = result.drift_at_last_frame_um()
+        results = dict(result.counts)
+        results["drift_last_frame_um"] = last
+        results["drift_last_frame_px"] = {
+            k: v / (px if k != "z" else result.parameters["z_step_um"]) for k, v in last.items()
+        }
+        results["n_frames_tracked"] = int(result.drift["frame"].max() + 1)
+        results["outputs"] = ["tracks.csv", "drift.csv"]
+        params = dict(result.parameters)
+        params["input_kind"] = "features table" if features else "frames"
+        record = build_record(
+            "microrheo track",
+            inputs={"input": src},
+            parameters=params,
+            results=results,
+            warnings_list=notes + list(result.warnings),
+        )
+        atomic_write_json(stage / "record.json", record)
+    _remove_checkpoint(ckpt, out_dir, False)
+    print(result.report())
+    print(f"wrote {out_dir / 'tracks.csv'}, drift.csv, record.json")
+    return 0
