@@ -6,6 +6,7 @@ import argparse
 import json
 
 from calib import steps
+from microrheo._cli_warnings import one_line_warnings
 
 __all__ = ["register"]
 
@@ -16,8 +17,7 @@ def _print_result(res: dict) -> int:
     for k, q in step_quantities(res).items():
         se = "" if q["stderr"] is None else f" +- {q['stderr']:.3g}"
         print(f"{k} = {q['value']:.6g}{se} {q['unit']}")
-    for w in res.get("warnings", []):
-        print(f"WARNING: {w}")
+    # the step's warnings are emitted (calib.steps._emit) and shown by one_line_warnings
     return 0
 
 
@@ -79,14 +79,19 @@ def _cmd_magnetophoresis(a) -> int:
 
 
 def _cmd_percolation(a) -> int:
-    return _print_result(
-        steps.run_percolation(
-            a.file,
-            a.output,
-            invert_G_storage_Pa=a.invert_G_storage_Pa or (),
-            invert_G_storage_err_Pa=a.invert_G_storage_err_Pa,
-        )
+    res = steps.run_percolation(
+        a.file,
+        a.output,
+        invert_G_storage_Pa=a.invert_G_storage_Pa or (),
+        invert_G_storage_err_Pa=a.invert_G_storage_err_Pa,
     )
+    rc = _print_result(res)
+    for inv in res.get("details", {}).get("inverse") or []:
+        print(
+            f"G' = {inv['G_storage_Pa']:g} Pa -> c = {inv['c_wt_percent']:.5g} "
+            f"+- {inv['c_stderr_wt_percent']:.2g} wt%"
+        )
+    return rc
 
 
 def _cmd_field(a) -> int:
@@ -170,7 +175,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--magnetization-unit", choices=["A m^2/kg", "emu/g"], help="unit of a bare M column"
     )
-    p.set_defaults(func=_cmd_magnetization)
+    p.set_defaults(func=one_line_warnings("calib magnetization")(_cmd_magnetization))
 
     p = subparsers.add_parser(
         "magnetophoresis",
@@ -199,10 +204,24 @@ def register(subparsers) -> None:
         default="auto",
         help="image axis of the gradient; auto = direction of the mean drift",
     )
-    p.add_argument("--viscosity-stderr-Pa-s", type=float, default=0.0)
-    p.add_argument("--gradient-stderr-T-per-m", type=float, default=0.0)
-    p.add_argument("--field-stderr-mT", type=float, default=0.0)
-    p.add_argument("--bead-diameter-stderr-um", type=float, default=0.0)
+    p.add_argument(
+        "--viscosity-stderr-Pa-s",
+        type=float,
+        default=0.0,
+        help="standard error of the viscosity, Pa s",
+    )
+    p.add_argument(
+        "--gradient-stderr-T-per-m", type=float, default=0.0, help="standard error of |grad B|, T/m"
+    )
+    p.add_argument(
+        "--field-stderr-mT", type=float, default=0.0, help="standard error of the field, mT"
+    )
+    p.add_argument(
+        "--bead-diameter-stderr-um",
+        type=float,
+        default=0.0,
+        help="standard error of the bead diameter, um",
+    )
     p.add_argument(
         "--height-um",
         type=float,
@@ -234,7 +253,7 @@ def register(subparsers) -> None:
     g.add_argument("--diameter-px", type=int, help="feature diameter, px (odd)")
     g.add_argument("--minmass", type=float, help="minimum integrated brightness")
     g.add_argument("--invert", action="store_true", help="dark beads on a bright background")
-    p.set_defaults(func=_cmd_magnetophoresis)
+    p.set_defaults(func=one_line_warnings("calib magnetophoresis")(_cmd_magnetophoresis))
 
     p = subparsers.add_parser(
         "percolation",
@@ -258,7 +277,7 @@ def register(subparsers) -> None:
         metavar="ERR",
         help="their standard errors, Pa",
     )
-    p.set_defaults(func=_cmd_percolation)
+    p.set_defaults(func=one_line_warnings("calib percolation")(_cmd_percolation))
 
     p = subparsers.add_parser(
         "field",
@@ -284,7 +303,7 @@ def register(subparsers) -> None:
         metavar=("X", "Y"),
         help="array centre in scan coordinates, mm",
     )
-    p.set_defaults(func=_cmd_field)
+    p.set_defaults(func=one_line_warnings("calib field")(_cmd_field))
 
     p = subparsers.add_parser(
         "diameter",
@@ -300,15 +319,15 @@ def register(subparsers) -> None:
         default="tip-to-tip",
         help="L = N d, or L = (N - 1) d",
     )
-    p.set_defaults(func=_cmd_diameter)
+    p.set_defaults(func=one_line_warnings("calib diameter")(_cmd_diameter))
 
     p = subparsers.add_parser(
         "report", formatter_class=fmt, help="one self-contained HTML page from calib step folders"
     )
     _out(p)
     p.add_argument("input_dirs", nargs="+", metavar="INPUT_DIRS", help="calib step folders")
-    p.add_argument("--title", default="Calibration report")
-    p.set_defaults(func=_cmd_report)
+    p.add_argument("--title", default="Calibration report", help="page title")
+    p.set_defaults(func=one_line_warnings("calib report")(_cmd_report))
 
     p = subparsers.add_parser("params", help="parameters.json: merge step folders, show")
     sp = p.add_subparsers(dest="params_command", metavar="ACTION", required=True)
@@ -322,12 +341,12 @@ def register(subparsers) -> None:
     m.add_argument(
         "--overwrite",
         action="store_true",
-        help="a quantity in several inputs: the later wins (default: error)",
+        help="a quantity in several inputs: the later wins (without it: an error)",
     )
-    m.add_argument("--sample-id")
-    m.add_argument("--sample-notes")
-    m.set_defaults(func=_cmd_merge)
+    m.add_argument("--sample-id", help="sample identifier stored in parameters.json")
+    m.add_argument("--sample-notes", help="free-text sample notes stored in parameters.json")
+    m.set_defaults(func=one_line_warnings("calib params merge")(_cmd_merge))
     s = sp.add_parser("show", help="validate and print a parameters.json")
-    s.add_argument("file")
+    s.add_argument("file", help="parameters.json (or a calib step folder holding one)")
     s.add_argument("--moment-at-field-mT", type=float, help="also print m at this field")
-    s.set_defaults(func=_cmd_show)
+    s.set_defaults(func=one_line_warnings("calib params show")(_cmd_show))

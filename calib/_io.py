@@ -3,44 +3,24 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from microrheo.common import InputError, check_finite_columns
+from microrheo.common import check_finite_columns
 
 __all__ = ["quantity", "read_table", "require_columns"]
 
 
 def read_table(path, *, what: str = "table") -> pd.DataFrame:
-    """Read a CSV or TSV (delimiter detected; ``#`` starts a comment line) into a DataFrame."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("file not found", file=p, expected=f"a {what} (CSV or TSV)")
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", file=p, expected="a text CSV/TSV") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError("no data", file=p, expected=f"a {what} with a header row")
-    sep = (
-        "\t"
-        if "\t" in lines[0]
-        else ("," if "," in lines[0] else (";" if ";" in lines[0] else r"\s+"))
-    )
-    import io
+    """Read a CSV or TSV into a DataFrame (delimiter and decimal comma detected; ``#`` comments).
 
-    try:
-        df = pd.read_csv(io.StringIO("\n".join(lines)), sep=sep, engine="python")
-    except (pd.errors.ParserError, ValueError) as exc:
-        raise InputError(f"cannot parse: {exc}", file=p, expected="a CSV/TSV table") from None
-    df.columns = [str(c).strip() for c in df.columns]
-    if len(df) == 0:
-        raise InputError("no data rows", file=p, expected=f"a {what} with data rows")
-    return df
+    See :func:`microrheo.tables.read_csv_table`.
+    """
+    from microrheo.tables import read_csv_table
+
+    return read_csv_table(path, what=what)
 
 
 def require_columns(df: pd.DataFrame, columns, *, file=None) -> dict[str, np.ndarray]:

@@ -97,7 +97,7 @@ def bead_diameter_from_chains(
     if np.any(N != np.round(N)) or np.any(N < 1):
         i = int(np.flatnonzero((N != np.round(N)) | (N < 1))[0])
         raise InputError(
-            f"bead count {N[i]!r} in data row {i + 1}",
+            f"bead count {float(N[i]):g} in data row {i + 1}",
             file=file,
             field="n_beads",
             expected="integers >= 1",
@@ -105,7 +105,7 @@ def bead_diameter_from_chains(
     if np.any(L <= 0):
         i = int(np.flatnonzero(L <= 0)[0])
         raise InputError(
-            f"length {L[i]!r} um in data row {i + 1}",
+            f"length {float(L[i]):g} um in data row {i + 1}",
             file=file,
             field="length_um",
             expected="positive lengths",
@@ -126,6 +126,19 @@ def bead_diameter_from_chains(
             f"convention {convention!r}",
             field="convention",
             expected="'tip-to-tip' or 'center-to-center'",
+        )
+    if (
+        "frame" in table.columns
+        and "chain" in table.columns
+        and table["frame"].nunique(dropna=True) > 1
+    ):
+        # a time series (chainshape contour on TZYX): the same chain in every frame is one
+        # measurement, not one per frame; average each chain over its frames
+        ids = table["chain"].to_numpy()
+        per = pd.Series(per).groupby(ids, sort=True).mean().to_numpy()
+        notes.append(
+            f"time series ({table['frame'].nunique()} frames): L/N averaged per chain over the "
+            f"frames, {per.size} chains counted once each"
         )
     n = per.size
     if n < 2:

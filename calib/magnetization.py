@@ -143,7 +143,8 @@ def split_branches(H, *, file=None) -> tuple[np.ndarray, tuple[str, ...]]:
     if np.any(dH == 0):
         i = int(np.flatnonzero(dH == 0)[0])
         raise InputError(
-            f"duplicated field value {H[i]!r} in data rows {i + 1} and {i + 2} (within a branch)",
+            f"duplicated field value {float(H[i]):g} A/m in data rows {i + 1} and {i + 2} "
+            "(within a branch)",
             file=file,
             field="field",
             expected="strictly monotonic field within each branch",
@@ -641,6 +642,11 @@ def analyze_magnetization(
         file=file,
     )
     warns = []
+    if temperature_K < 150.0:
+        warns.append(
+            f"temperature {temperature_K:g} K: a cryogenic measurement, or a temperature in "
+            f"Celsius (then use {temperature_K + 273.15:g} K); the core moment scales with T"
+        )
     if not np.isfinite(fit.Ms_stderr_Am2_per_kg) or not np.isfinite(fit.core_moment_stderr_Am2):
         warns.append(
             "the Langevin parameters are not determined by the data (singular fit): "

@@ -154,10 +154,13 @@ class ParameterSet:
             )
         return LangevinFit.from_dict(self.magnetization_curve, file=self.source)
 
-    def moment_at_field(self, field_mT: float) -> tuple[float, float]:
+    def moment_at_field(
+        self, field_mT: float, *, bead_diameter_um: float | None = None
+    ) -> tuple[float, float]:
         """Bead moment ``m = (4/3) pi R^3 rho M(B / mu0)`` at the field ``field_mT``.
 
-        Needs ``bead_diameter`` (um), ``density`` (kg/m^3) and the magnetization curve.
+        Needs ``bead_diameter`` (um; or the ``bead_diameter_um`` argument, which then wins and
+        counts as exact), ``density`` (kg/m^3) and the magnetization curve.
         The standard error combines the relative errors in quadrature:
         ``(3 s_d/d)^2 + (s_rho/rho)^2 + (s_M/M)^2`` (their correlation, e.g. a density
         calibrated with the same diameter, is ignored, which overstates the error).
@@ -176,7 +179,13 @@ class ParameterSet:
             raise InputError(
                 f"field {field_mT!r} mT", field="field_mT", expected="a finite field >= 0 mT"
             )
-        d = self.get("bead_diameter")
+        if bead_diameter_um is None:
+            d = self.get("bead_diameter")
+        else:
+            from microrheo.common import check_range
+
+            dv = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
+            d = Quantity(value=dv, stderr=None, unit="um", provenance={})
         rho = self.get("density")
         curve = self.magnetization()
         H = f * 1e-3 / MU0_T_M_PER_A

@@ -217,7 +217,7 @@ def fit_percolation(
     if np.any(G <= 0):
         i = int(np.flatnonzero(G <= 0)[0])
         raise InputError(
-            f"non-positive modulus {G[i]!r} Pa in data row {i + 1} (at or below "
+            f"non-positive modulus {float(G[i]):g} Pa in data row {i + 1} (at or below "
             "c*, or a failed measurement)",
             file=file,
             field="G_storage_Pa",
@@ -364,6 +364,11 @@ def fit_percolation(
                 "too small for the scatter, or the power law does not fit; the intervals "
                 "are too narrow"
             )
+    if float(np.max(c)) < 0.2:
+        warns.append(
+            f"all concentrations are below 0.2 wt% (max {float(np.max(c)):.3g}): given as mass "
+            "fractions instead of wt%? (c_wt_percent = 100 x fraction)"
+        )
     if not (1.0 <= t1 <= 5.0):
         warns.append(
             f"exponent t = {t1:.3g} is outside 1-5 (expected ~1.7-2.1, or ~3.5-3.8 "

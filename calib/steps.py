@@ -417,6 +417,11 @@ def run_field(
         cal = separation_calibration(tab, file=str(input_file))
         q = {}
         warns = list(cal.warnings)
+        if region_mm is not None or region_mm2 is not None:
+            warns.append(
+                "a separation calibration (separation_mm, B_mT) has no central region: "
+                "--region-mm / --region-mm2 ignored"
+            )
         details = {
             "kind": "separation",
             "calibration": cal.to_dict(),

@@ -73,9 +73,10 @@ def faxen_parallel_factor(radius_um: float, height_um: float) -> float:
 def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
     """Read a microrheo tracks CSV (``frame, particle, t_s, x_um, y_um``).
 
-    If the folder holds the ``record.json`` of a ``microrheo track`` run WITH drift correction,
-    the subtracted drift is added back from its ``drift.csv`` (and a note is appended to
-    ``notes``); without ``drift.csv`` this is an error, since the drift is the signal here.
+    If the folder holds the ``record.json`` of a ``microrheo track`` (or ``microrheo run``) call
+    WITH drift correction, the subtracted drift is added back from its ``drift.csv`` (and a note
+    is appended to ``notes``); without ``drift.csv`` this is an error, since the drift is the
+    signal here.
     """
     df = read_table(path, what="tracks table")
     require_columns(df, TRACK_COLUMNS, file=path)
@@ -87,9 +88,12 @@ def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
         rec = json.loads(rec_p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return df
-    if rec.get("command") != "microrheo track" or not (rec.get("parameters") or {}).get(
-        "drift_correction"
-    ):
+    params = rec.get("parameters") or {}
+    if rec.get("command") == "microrheo run":  # track + msd + gser: tracking options nested
+        params = params.get("track") or {}
+    elif rec.get("command") != "microrheo track":
+        return df
+    if not params.get("drift_correction"):
         return df
     drift_p = folder / "drift.csv"
     if not drift_p.is_file():
@@ -115,7 +119,7 @@ def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
     df["y_um"] = df["y_um"].to_numpy(float) + m["drift_y_um"].to_numpy(float)
     if notes is not None:
         notes.append(
-            "the tracks were drift-corrected by microrheo track; the subtracted drift "
+            f"the tracks were drift-corrected by {rec.get('command')}; the subtracted drift "
             "(drift.csv) was added back, because the common drift is the signal here"
         )
     return df
@@ -381,6 +385,8 @@ def analyze_magnetophoresis(
     grad = check_range("gradient_T_per_m", gradient_T_per_m, 1e-12, 1e6, "T/m")  # magnitude
     B = check_range("field_mT", field_mT, 0.0, 5000.0, "mT")
     d = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
+    # a liquid sample: 200-400 K (a value like 25 is a temperature in Celsius)
+    check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
     for name, v in (
         ("viscosity_stderr_Pa_s", viscosity_stderr_Pa_s),
         ("gradient_stderr_T_per_m", gradient_stderr_T_per_m),
@@ -490,6 +496,14 @@ def analyze_magnetophoresis(
     m_mean_se = (
         abs(m_mean) * math.sqrt((m_sem_tot / m_mean) ** 2 + rel_sys2) if m_mean else float("nan")
     )
+    # pure magnetite saturates at 92 A m^2/kg x 5200 kg/m^3 = 4.8e5 A/m: no bead carries more
+    m_per_volume = abs(m_mean) / (4.0 / 3.0 * math.pi * R_m**3)
+    if m_per_volume > 4.8e5:
+        warns.append(
+            f"mean moment {m_mean:.3g} A m^2 is {m_per_volume:.3g} A/m per bead volume, more "
+            "than pure magnetite (4.8e5 A/m) can carry: check the units of the viscosity "
+            "(Pa s, not mPa s), the gradient (T/m) and the bead diameter (um)"
+        )
     var_obs = float(m.var(ddof=1))
     var_noise = float(np.mean(sm**2))
     spread_obs = math.sqrt(var_obs) / abs(m_mean) if m_mean else float("nan")
@@ -551,6 +565,13 @@ def analyze_magnetophoresis(
     if gradient_axis in ("x", "y") and n > 2:
         perp_mean = float(v_perp.mean())
         perp_se = float(v_perp.std(ddof=1) / math.sqrt(n))
+        if abs(perp_mean) > 3 * perp_se and abs(perp_mean) > 3 * abs(float(v_par.mean())):
+            other = "y" if gradient_axis == "x" else "x"
+            warns.append(
+                f"the beads drift {abs(perp_mean):.3g} um/s along {other} but only "
+                f"{abs(float(v_par.mean())):.3g} um/s along the given gradient axis "
+                f"{gradient_axis}: wrong --gradient-axis (image x = columns, y = rows)?"
+            )
         if abs(perp_mean) > 3 * perp_se and abs(perp_mean) > 0.05 * abs(v_mean):
             warns.append(
                 f"mean velocity perpendicular to the gradient is {perp_mean:.3g} +- "

@@ -168,8 +168,15 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
                 expected=f"one of {sorted(_M_UNITS)}",
             )
         return "M", unit
+    total = [c for c in cols if c.strip().lower() in ("m_emu", "moment_emu", "m_am2")]
+    hint = (
+        f"; {total[0]!r} looks like a total moment: divide by the sample mass "
+        "(M_emu_per_g = M_emu / mass_g)"
+        if total
+        else ""
+    )
     raise InputError(
-        f"no magnetization column in {cols}",
+        f"no magnetization column in {cols}{hint}",
         file=file,
         field="magnetization column",
         expected="M_Am2_per_kg or M_emu_per_g",

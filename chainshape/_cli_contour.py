@@ -6,10 +6,13 @@ import argparse
 import contextlib
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
+from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import (
     InputError,
+    PlausibilityWarning,
     atomic_write_csv,
     atomic_write_json,
     build_record,
@@ -103,7 +106,7 @@ def register(subparsers) -> None:
         help="time series: reuse the frames finished by an interrupted run with the "
         "same input and options (kept in DIR/.contour-checkpoint)",
     )
-    p.set_defaults(func=run)
+    p.set_defaults(func=one_line_warnings("chainshape contour")(run))
 
 
 CHECKPOINT_NAME = ".contour-checkpoint"
@@ -151,6 +154,13 @@ def run(args: argparse.Namespace) -> int:
         )
     if vox is not None and len(vox) == 1:
         vox = vox[0]
+    if args.stack.is_dir():
+        raise InputError(
+            "is a directory, not an image file",
+            file=args.stack,
+            field="STACK",
+            expected="a TIFF / OME-TIFF / PNG stack",
+        )
     if not args.stack.is_file():
         raise InputError("file not found", file=args.stack, field="STACK")
 
@@ -163,7 +173,12 @@ def run(args: argparse.Namespace) -> int:
         shutil.rmtree(ckpt, ignore_errors=True)
     created_out = not args.out.exists()
     try:
-        res = _extract(args, vox, z_scale, ckpt, progress)
+        with warnings.catch_warnings():
+            # extract_chains also lists it in res.warnings, which the report below prints
+            warnings.filterwarnings(
+                "ignore", message="regularly spaced bead maxima", category=PlausibilityWarning
+            )
+            res = _extract(args, vox, z_scale, ckpt, progress)
     except InputError:
         # bad input: leave nothing behind (an interruption keeps the checkpoint for --resume)
         shutil.rmtree(ckpt, ignore_errors=True)

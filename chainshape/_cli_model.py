@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 
+from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import subcommand_group
 
 
@@ -22,6 +23,7 @@ def _cmd_fit(args) -> int:
         psi_sigma_deg=args.psi_sigma_deg,
         fix_Cd_from_psi=args.fix_Cd_from_psi,
         span=args.span,
+        frame=args.frame,
     )
     for key in ("_psi_fit", "_contour_fit"):
         if res[key] is not None:
@@ -32,6 +34,14 @@ def _cmd_fit(args) -> int:
             + (f", C_b = {res['Cb_J_m']:.4g} J m" if res["Cb_J_m"] is not None else ""),
             file=sys.stderr,
         )
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(
+        f"wrote {args.out}/result.json, fit_chains.csv, "
+        + ("model_contours.csv, " if res["_contour_fit"] is not None else "")
+        + "fit.png, record.json",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -76,6 +86,11 @@ def register(subparsers) -> None:
     p.add_argument("contours", help="contours.csv: chain, s_um, x_um, y_um, z_um (um)")
     p.add_argument("-o", "--out", required=True, help="output folder")
     p.add_argument(
+        "--frame",
+        type=int,
+        help="frame of a time series to fit (contours.csv with a frame column)",
+    )
+    p.add_argument(
         "--chains",
         help="chains.csv: chain, length_um, n_beads, psi_deg (deg), "
         "shape_class (straight|rotated|buckled|broken)",
@@ -98,9 +113,10 @@ def register(subparsers) -> None:
         "--field-angle-deg",
         dest="field_angle_deg",
         type=float,
-        help="field direction in the image, degrees counter-clockwise from image x "
-        "(90 = along y). Without it psi comes from chains.csv and the contour fit "
-        "lets the model rotate freely onto the data",
+        help="field direction in the contours' x_um, y_um plane, degrees from +x towards +y "
+        "(90 = along +y; the convention of chainshape contour --field-direction). Without it "
+        "psi comes from chains.csv and the contour fit lets the model rotate freely onto "
+        "the data",
     )
     p.add_argument(
         "--psi-sigma-deg",
@@ -121,7 +137,7 @@ def register(subparsers) -> None:
         help="contours run tip to tip (n d) or between outer bead centres "
         "((n-1) d); auto: from chains.csv length_um",
     )
-    p.set_defaults(func=_cmd_fit)
+    p.set_defaults(func=one_line_warnings("chainshape model fit")(_cmd_fit))
 
     q = grp.add_parser(
         "solve",
@@ -182,4 +198,4 @@ def register(subparsers) -> None:
         default="paper",
         help="paper: C_d int dx y^2 (1+y'^2)^(3/2); arclength: C_d int ds y^2",
     )
-    q.set_defaults(func=_cmd_solve)
+    q.set_defaults(func=one_line_warnings("chainshape model solve")(_cmd_solve))

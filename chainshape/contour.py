@@ -34,6 +34,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
+import math
 import os
 import pickle
 import warnings
@@ -187,6 +189,60 @@ def parse_direction(value, *, name: str) -> np.ndarray | None:
     return vec / np.linalg.norm(vec)
 
 
+class _LogCapture(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+_CALIBRATION_FIELDS = {"pixel_size_um": "y x", "z_step_um": "z", "voxel_um": "z y x"}
+
+
+def _read_stack_checked(read_stack, path: Path, **kw):
+    """``read_stack`` that refuses truncated TIFFs and names this command's --voxel-um option.
+
+    tifffile only logs a truncated file (missing pages, bad offsets) and returns what it could
+    read, e.g. the first slice of a 3D stack as a 2D image.
+    """
+    logger = logging.getLogger("tifffile")
+    cap = _LogCapture()
+    logger.addHandler(cap)
+    old_propagate = logger.propagate
+    logger.propagate = False
+    try:
+        st = read_stack(path, **kw)
+    except InputError as exc:
+        if cap.messages:
+            raise _truncated(path, cap.messages) from None
+        if exc.field in _CALIBRATION_FIELDS and "--voxel-um" not in str(exc):
+            raise InputError(
+                exc.message,
+                file=exc.file,
+                field=exc.field,
+                expected=f"the voxel size from the metadata or --voxel-um Z Y X in um "
+                f"(here: {_CALIBRATION_FIELDS[exc.field]}; a pixel of 351 nm is 0.351 um)",
+            ) from None
+        raise
+    finally:
+        logger.removeHandler(cap)
+        logger.propagate = old_propagate
+    if cap.messages:
+        raise _truncated(path, cap.messages)
+    return st
+
+
+def _truncated(path, messages) -> InputError:
+    return InputError(
+        f"truncated or corrupt TIFF ({messages[0]})",
+        file=path,
+        field="STACK",
+        expected="a complete TIFF / OME-TIFF file (was the copy or the acquisition interrupted?)",
+    )
+
+
 def _load(source, *, voxel_um, axes, channel):
     """-> (data as (t, z, y, x), voxel (z, y, x) with z possibly None for 2D, is2d, dt, path)."""
     path = None
@@ -194,7 +250,7 @@ def _load(source, *, voxel_um, axes, channel):
         from microrheo.io import read_stack
 
         path = Path(source)
-        st = read_stack(path, channel=channel, voxel_um=voxel_um)
+        st = _read_stack_checked(read_stack, path, channel=channel, voxel_um=voxel_um)
         data, ax, vox, dt = st.data, st.axes, st.voxel_um, st.frame_interval_s
         inferred = False
     elif hasattr(source, "data") and hasattr(source, "axes"):
@@ -769,6 +825,24 @@ def extract_chains(
         )
     if int(min_beads) < 1:
         raise InputError("min_beads must be >= 1", field="min_beads", expected=">= 1")
+    for name, value, low, high, unit in (
+        ("sampling_um", sampling_um, 1e-3, 0.5 * float(bead_diameter_um), "um"),
+        ("straight_tolerance_um", straight_tolerance_um, 0.0, 10.0 * float(bead_diameter_um), "um"),
+        ("psi_tolerance_deg", psi_tolerance_deg, 0.0, 90.0, "deg"),
+    ):
+        v = float(value)
+        if not (math.isfinite(v) and low <= v <= high):
+            raise InputError(
+                f"{value!r} {unit} is outside {low:g} - {high:g} {unit}",
+                field=name,
+                expected=f"{low:g} <= {name} <= {high:g} (from the bead diameter)",
+            )
+    if threshold is not None and not (math.isfinite(float(threshold)) and float(threshold) > 0):
+        raise InputError(
+            f"{threshold!r} grey values",
+            field="threshold",
+            expected="a positive threshold above the background (or none: automatic)",
+        )
     fdir = parse_direction(field_direction, name="field_direction")
     uax = parse_direction(undeformed_axis, name="undeformed_axis")
     data, voxel, is2d, dt_meta, path = _load(

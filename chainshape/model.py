@@ -1065,7 +1065,7 @@ def W_from_parameters(parameters, field_mT: float, *, bead_diameter_um: float | 
 
     ps = parameters if isinstance(parameters, ParameterSet) else read_parameters(parameters)
     B = _check_param("field_mT", field_mT, "mT")
-    m, sm = ps.moment_at_field(B)
+    m, sm = ps.moment_at_field(B, bead_diameter_um=bead_diameter_um)
     if bead_diameter_um is None:
         q = ps.get("bead_diameter")
         d, sd = float(q.value), q.stderr

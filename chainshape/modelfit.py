@@ -25,8 +25,10 @@ lower bound.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -498,6 +500,9 @@ def _contour_groups(contours: pd.DataFrame, file=None) -> dict:
     return out
 
 
+_N_REFINE = 3  # grid points refined by least squares in fit_contours
+
+
 def fit_contours(
     contours: pd.DataFrame,
     *,
@@ -616,7 +621,7 @@ def fit_contours(
         if len(initial) != 2 or not all(math.isfinite(v) and v > 0 for v in initial):
             raise InputError(f"{initial!r}", field="initial", expected="two positive numbers")
         p0 = np.log(np.asarray(initial, dtype=float))
-    else:
+    if initial is None:
         # linear wavenumber guess: one wavelength over the median chain length
         Lm = float(np.median([ch.n_beads * ch.d_um for ch in chains]))
         q = 2 * math.pi / Lm
@@ -632,20 +637,37 @@ def fit_contours(
                 ch.last_theta = None
             r = resid(g)
             costs.append(float(r @ r))
-        p0 = grid[int(np.argmin(costs))]
+        # refine the best few grid points: the lowest grid cost alone can sit in the basin of a
+        # distant local minimum (a noise-free 26-bead model contour was missed by 3 um RMS)
+        order = np.argsort(costs)
+        candidates = [grid[int(k)] for k in order[:_N_REFINE]]
+    else:
+        candidates = [p0]
+
+    def refine(start):
         for ch in chains:
             ch.last_theta = None
-    x0 = p0[:1] if fix_cd else p0
-    res = optimize.least_squares(
-        (lambda p: resid(np.array([p[0], 0.0]))) if fix_cd else resid,
-        x0,
-        method="trf",
-        diff_step=1e-3,
-        x_scale=1.0,
-        xtol=1e-8,
-        ftol=1e-10,
-        max_nfev=200,
-    )
+        x0 = start[:1] if fix_cd else start
+        out = optimize.least_squares(
+            (lambda p: resid(np.array([p[0], 0.0]))) if fix_cd else resid,
+            x0,
+            method="trf",
+            diff_step=1e-3,
+            x_scale=1.0,
+            xtol=1e-8,
+            ftol=1e-10,
+            max_nfev=200,
+        )
+        return out, 2.0 * float(out.cost)
+
+    res, best_cost, best_thetas = None, math.inf, None
+    for start in candidates:
+        out, cost = refine(start)
+        if cost < best_cost:
+            res, best_cost = out, cost
+            best_thetas = [ch.last_theta for ch in chains]
+    for ch, th in zip(chains, best_thetas, strict=True):
+        ch.last_theta = th  # the final shapes follow the branch the best refinement ended on
     pbest = np.array([res.x[0], 0.0]) if fix_cd else res.x
     final = shapes(pbest)
     r = np.concatenate([x[1] for x in final])
@@ -838,20 +860,66 @@ _BUCKLED_CLASSES = {"buckled"}
 def _read_csv(path, what, required):
     from pathlib import Path
 
+    from microrheo.tables import read_csv_table
+
     p = Path(path)
-    if not p.is_file():
-        raise InputError("file not found", file=p, expected=what)
-    try:
-        df = pd.read_csv(p, comment="#")
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot parse: {exc}", file=p, expected=what) from None
-    df.columns = [str(c).strip() for c in df.columns]
+    df = read_csv_table(p, what=what)
     for col in required:
         if col not in df.columns:
-            raise InputError("column missing", file=p, field=col, expected=what)
-    if len(df) == 0:
-        raise InputError("no data rows", file=p, expected=what)
+            raise InputError(
+                f"column missing (found {list(df.columns)[:12]})", file=p, field=col, expected=what
+            )
     return df
+
+
+def _select_frame(contours: pd.DataFrame, frame, path) -> pd.DataFrame:
+    """One frame of a time series (``frame`` column of chainshape contour's tables)."""
+    if "frame" not in contours.columns:
+        if frame is not None:
+            raise InputError(
+                "no frame column: not a time series", file=path, field="--frame",
+                expected="no --frame for a single stack",
+            )  # fmt: skip
+        return contours
+    frames = pd.to_numeric(contours["frame"], errors="coerce")
+    present = sorted(int(f) for f in frames.dropna().unique())
+    if frame is None:
+        if len(present) > 1:
+            raise InputError(
+                f"a time series of {len(present)} frames ({_ids(present)}): the field and the "
+                "chains change between frames",
+                file=path,
+                field="--frame",
+                expected="--frame N to fit one frame",
+            )
+        return contours
+    if int(frame) not in present:
+        raise InputError(
+            f"frame {frame} is not in the table ({_ids(present)})", file=path, field="--frame",
+            expected="one of the frames present",
+        )  # fmt: skip
+    return contours[frames == int(frame)]
+
+
+def _psi_by_construction(chains_path) -> bool:
+    """True if chains.csv was written by ``chainshape contour`` without a field direction or an
+    undeformed axis: then each chain's own principal axis is its frame x axis and psi = 0."""
+    rec_p = Path(chains_path).parent / "record.json"
+    try:
+        rec = json.loads(rec_p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(rec, dict) or rec.get("command") != "chainshape contour":
+        return False
+    par = rec.get("parameters") or {}
+    return par.get("field_direction") is None and par.get("undeformed_axis") is None
+
+
+def _ids(ids) -> str:
+    shown = sorted(ids, key=str)[:5]
+    return ", ".join(str(i.item() if hasattr(i, "item") else i) for i in shown) + (
+        ", ..." if len(ids) > 5 else ""
+    )
 
 
 def chain_summary(
@@ -937,6 +1005,7 @@ def fit_command(
     psi_sigma_deg: float | None = None,
     fix_Cd_from_psi: bool = False,
     span: str = "auto",
+    frame: int | None = None,
 ) -> dict:
     """``chainshape model fit``: fit C_b/W and C_d/W; write result.json, fit_chains.csv,
     model_contours.csv, fit.png and record.json into ``out_dir`` (nothing on bad input).
@@ -966,11 +1035,44 @@ def fit_command(
     from microrheo.common import check_finite_columns
 
     check_finite_columns(contours, ["s_um", "x_um", "y_um"], file=contours_path)
+    contours = _select_frame(contours, frame, contours_path)
     chains = None
+    pre_warns: list[str] = []
     inputs = {"contours": contours_path}
     if chains_path is not None:
         chains = _read_csv(chains_path, "chains.csv with chain, length_um, n_beads, ...", ["chain"])
         inputs["chains"] = chains_path
+        if "frame" in chains.columns and frame is not None:
+            chains = chains[pd.to_numeric(chains["frame"], errors="coerce") == int(frame)]
+        c_ids, t_ids = set(contours["chain"].unique()), set(chains["chain"].unique())
+        if not c_ids & t_ids:
+            raise InputError(
+                f"no chain id of the contours ({_ids(c_ids)}) is in the chain table "
+                f"({_ids(t_ids)})",
+                file=chains_path,
+                field="chain",
+                expected="the chains.csv written with this contours.csv",
+            )
+        if "psi_deg" in chains.columns and _psi_by_construction(chains_path):
+            chains = chains.drop(columns=["psi_deg"])
+            pre_warns.append(
+                f"{Path(chains_path).name} comes from chainshape contour without "
+                "--field-direction / --undeformed-axis: its psi_deg is 0 by construction and is "
+                "not used"
+                + (
+                    "; psi is measured from the contours and --field-angle-deg"
+                    if field_angle_deg is not None
+                    else "; give --field-angle-deg (or rerun contour with --field-direction)"
+                )
+            )
+        useful = {"length_um", "n_beads", "psi_deg", "shape_class"}
+        if not useful & set(chains.columns):
+            raise InputError(
+                f"none of the columns {sorted(useful)} (found {list(chains.columns)[:8]})",
+                file=chains_path,
+                field="n_beads",
+                expected="a chains.csv from chainshape contour",
+            )
     if field_angle_deg is not None and not math.isfinite(float(field_angle_deg)):
         raise InputError(
             f"{field_angle_deg!r}", field="--field-angle-deg", expected="an angle in degrees"
@@ -1007,7 +1109,7 @@ def fit_command(
         raise InputError(
             exc.message, file=exc.file or contours_path, field=exc.field, expected=exc.expected
         ) from None
-    warns: list[str] = []
+    warns: list[str] = list(pre_warns)
     cls = summary["shape_class"].str.lower()
     straight = summary[cls.isin(_STRAIGHT_CLASSES) & summary["psi_deg"].notna()]
     buckled = summary[cls.isin(_BUCKLED_CLASSES)]
@@ -1076,6 +1178,28 @@ def fit_command(
             psi_fit.Cd_over_W_stderr_per_um2,
             "psi(L) fit",
         )
+    if psi_fit is not None and contour_fit is not None and not contour_fit.Cd_fixed:
+        a, sa = contour_fit.Cd_over_W_per_um2, contour_fit.Cd_over_W_stderr_per_um2
+        b, sb = psi_fit.Cd_over_W_per_um2, psi_fit.Cd_over_W_stderr_per_um2
+        if a > 0 and b > 0 and sa and sb and math.isfinite(sa) and math.isfinite(sb):
+            z = abs(math.log(a / b)) / math.hypot(sa / a, sb / b)
+            if z > 3:
+                warns.append(
+                    f"C_d/W from the contours ({a:.3g} +- {sa:.2g} 1/um^2) and from psi(L) "
+                    f"({b:.3g} +- {sb:.2g} 1/um^2) disagree by {z:.1f} sigma; the headline is "
+                    "the contour fit's (--fix-Cd-from-psi uses psi(L))"
+                )
+    if contour_fit is not None:
+        d_ref = bead_diameter_um
+        if d_ref is None:
+            d_ref = float(np.nanmedian(buckled["length_um"] / buckled["n_beads"]))
+        rms = contour_fit.rms_residual_um
+        if math.isfinite(rms) and math.isfinite(d_ref) and rms > 0.25 * d_ref:
+            warns.append(
+                f"the model's equilibrium shapes miss the buckled contours by {rms:.3g} um RMS "
+                f"({rms / d_ref:.2f} bead diameters): a poor fit, C_b/W and C_d/W from it are "
+                "doubtful"
+            )
     cbw = None if contour_fit is None else contour_fit.Cb_over_W_um2
     s_cbw = None if contour_fit is None else contour_fit.Cb_over_W_stderr_um2
     result: dict[str, Any] = {
@@ -1156,6 +1280,7 @@ def fit_command(
             "psi_sigma_deg": psi_sigma_deg,
             "fix_Cd_from_psi": fix_Cd_from_psi,
             "span": span,
+            "frame": frame,
         }
         rec = build_record(
             "chainshape model fit",

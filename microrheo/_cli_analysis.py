@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from microrheo import columns as C
+from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import (
     InputError,
     atomic_write_json,
@@ -190,7 +191,7 @@ def register(subparsers) -> None:
         help="subtract the ensemble-mean displacement per frame first (for raw tracks)",
     )
     _add_msd_options(p)
-    p.set_defaults(func=run_msd)
+    p.set_defaults(func=one_line_warnings("microrheo msd")(run_msd))
 
     p = subparsers.add_parser(
         "gser",
@@ -223,7 +224,7 @@ def register(subparsers) -> None:
         help="bootstrap resamples for the bands (default 200)",
     )
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
-    p.set_defaults(func=run_gser)
+    p.set_defaults(func=one_line_warnings("microrheo gser")(run_gser))
 
     p = subparsers.add_parser(
         "run",
@@ -325,27 +326,16 @@ def register(subparsers) -> None:
     )
     _add_msd_options(p)
     _add_gser_options(p)
-    p.set_defaults(func=run_run)
+    p.set_defaults(func=one_line_warnings("microrheo run")(run_run))
 
 
 # --------------------------------------------------------------------------- readers
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
-    if not path.is_file():
-        raise InputError("file not found", file=path, field=what, expected="a CSV file")
-    try:
-        df = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(
-            f"not a readable CSV ({exc.__class__.__name__})",
-            file=path,
-            field=what,
-            expected="a CSV file",
-        ) from None
-    if len(df) == 0:
-        raise InputError("no data rows", file=path, field=what, expected="at least one row")
-    return df
+    from microrheo.tables import read_csv_table
+
+    return read_csv_table(path, what=f"{what} CSV", field=what)
 
 
 def _check_dims_against_record(msd_path: Path, dims: int) -> None:
@@ -381,6 +371,16 @@ def run_msd(args) -> int:
     path = Path(args.tracks)
     tracks = _read_csv(path, "TRACKS")
     pos = [C.X_UM, C.Y_UM, C.Z_UM][: args.dims]
+    missing = [c for c in pos if c not in tracks.columns]
+    px = [c[:-3] for c in missing if c[:-3] in tracks.columns]
+    if missing and len(px) == len(missing):
+        raise InputError(
+            f"column missing; only the pixel column(s) {px} are present: tracks in pixels?",
+            file=path,
+            field=missing[0],
+            expected=f"positions in um ({', '.join(pos)}): `microrheo track` writes them, or "
+            "add x_um = x * pixel size",
+        )
     check_finite_columns(tracks, [C.PARTICLE, C.FRAME, *pos], file=path)
     if C.T_S in tracks.columns and args.frame_interval_s is None:
         check_finite_columns(tracks, [C.T_S], file=path)

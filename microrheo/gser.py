@@ -433,8 +433,16 @@ def gser_analysis(
             "static error or no data)"
         )
     if good.sum() < 3:
+        hint = ""
+        if noise_floor_um2 is not None and noise_floor_um2 > 0:
+            hint = (
+                f" after subtracting the static-error floor {noise_floor_um2:.3g} um^2: the "
+                "tracks are dominated by localisation noise (noise features tracked? raise "
+                "--minmass / --min-length), or use --localization-error-um none or a measured "
+                "value"
+            )
         raise InputError(
-            "fewer than 3 lags with MSD > 0",
+            f"fewer than 3 lags with MSD > 0 ({int(good.sum())} of {good.size}){hint}",
             file=source,
             field=C.MSD_UM2,
             expected=">= 3 positive MSD values",
@@ -470,6 +478,12 @@ def gser_analysis(
         if miss:
             raise InputError(
                 "column missing in the per-particle MSD", field=miss[0], expected=f"columns {need}"
+            )
+        if int(n_bootstrap) < 2:
+            raise InputError(
+                f"{n_bootstrap!r} resamples",
+                field="n_bootstrap",
+                expected=">= 2 bootstrap resamples for the bands (200 by default)",
             )
         pp = per_particle[per_particle["weight"] > 0]
         lag_key = np.round(tau / tau[0], 6)

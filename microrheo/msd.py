@@ -653,7 +653,14 @@ def compute_msd(
     boot_ens = None
     boot_b = None
     if error == "bootstrap" or auto:
-        nb = max(int(n_bootstrap), 2)
+        if int(n_bootstrap) < 2:
+            raise InputError(
+                f"{n_bootstrap!r} resamples",
+                field="n_bootstrap",
+                expected=">= 2 bootstrap resamples (200 by default), or error='qian' with a "
+                "given localization error",
+            )
+        nb = int(n_bootstrap)
         counts = rng.multinomial(n_p, np.full(n_p, 1.0 / n_p), size=nb).astype(float)
         wm = np.where(w > 0, np.nan_to_num(msd_p) * w, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -743,8 +750,21 @@ def compute_msd(
                 f"{table[C.LAG_S][low].max():.3g} s) is below the static-error noise floor "
                 f"2 d sigma^2 = {floor:.3g} um^2: those lags are dominated by localisation error"
             )
-    if (table[C.MSD_UM2] <= 0).any():
-        warn_list.append("MSD is <= 0 at some lags after subtracting the static error")
+    nonpos = table[C.MSD_UM2] <= 0
+    if nonpos.all() and not auto and localization_error_um is not None:
+        raise InputError(
+            f"the given static error ({float(localization_error_um):g} um per axis: 2 d sigma^2 = "
+            f"{b:.3g} um^2) exceeds the MSD at every lag (largest uncorrected MSD "
+            f"{float(np.nanmax(table['msd_uncorrected_um2'])):.3g} um^2)",
+            file=source,
+            field="localization_error_um",
+            expected="sigma in um (15 nm = 0.015 um), 'auto' or none",
+        )
+    if nonpos.any():
+        warn_list.append(
+            f"MSD is <= 0 at {int(nonpos.sum())} of {len(table)} lags after subtracting the "
+            "static error"
+        )
     if loc > 0.2:
         warnings.warn(
             f"static localisation error {loc * 1e3:.0f} nm is implausibly large",

@@ -64,6 +64,36 @@ MSD_OPTION_DEFAULTS: dict[str, Any] = {
 }
 
 
+def _check_msd_options(msd_kw: dict, band_level: float) -> None:
+    """The MSD / GSER option checks of compute_msd and gser, done before the slow tracking."""
+    import math
+
+    if int(msd_kw["n_lags"]) < 1:
+        raise InputError(f"{msd_kw['n_lags']!r}", field="n_lags", expected=">= 1")
+    mx = msd_kw["max_lag_s"]
+    if mx is not None and not (math.isfinite(float(mx)) and float(mx) > 0):
+        raise InputError(f"{mx!r}", field="max_lag_s", expected="> 0 s")
+    if msd_kw["error"] not in ("bootstrap", "qian"):
+        raise InputError(f"{msd_kw['error']!r}", field="error", expected="'bootstrap' or 'qian'")
+    boot = msd_kw["error"] == "bootstrap" or isinstance(msd_kw["localization_error_um"], str)
+    if boot and int(msd_kw["n_bootstrap"]) < 2:
+        raise InputError(f"{msd_kw['n_bootstrap']!r}", field="n_bootstrap", expected=">= 2")
+    loc = msd_kw["localization_error_um"]
+    if isinstance(loc, str):
+        if loc != "auto":
+            raise InputError(
+                f"{loc!r}",
+                field="localization_error_um",
+                expected="'auto', a number in um, or None",
+            )
+        if int(msd_kw["n_fit_lags"]) < 2:
+            raise InputError(f"{msd_kw['n_fit_lags']!r}", field="n_fit_lags", expected=">= 2")
+    elif loc is not None and not (math.isfinite(float(loc)) and float(loc) >= 0):
+        raise InputError(f"{loc!r}", field="localization_error_um", expected=">= 0 um")
+    if not (0.0 < float(band_level) < 1.0):
+        raise InputError(f"{band_level!r}", field="band_level", expected="0 < level < 1")
+
+
 def _summary_results(summary: dict) -> dict:
     keys = (
         "plateau_G_storage_Pa",
@@ -161,6 +191,7 @@ def run_microrheology(
     check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
     if dims not in (1, 2, 3):
         raise InputError(f"{dims!r}", field="dims", expected="1, 2 or 3")
+    _check_msd_options(msd_kw, band_level)
     src = Path(input)
     if not src.exists():
         raise InputError(
@@ -182,6 +213,13 @@ def run_microrheology(
             frame_interval_s=track_kw["frame_interval_s"],
             z_step_um=track_kw["z_step_um"],
         )
+        if len(frames) < 2:
+            raise InputError(
+                f"{len(frames)} frame(s): an MSD needs a time series",
+                file=src,
+                field="INPUT",
+                expected="at least 2 frames (a video or a TZYX stack)",
+            )
         first_frame = frames[0]
         source = frames
     notes: list[str] = []
