@@ -6,7 +6,6 @@ import argparse
 import json
 
 from calib import steps
-from microrheo._cli_warnings import one_line_warnings
 
 __all__ = ["register"]
 
@@ -17,7 +16,7 @@ def _print_result(res: dict) -> int:
     for k, q in step_quantities(res).items():
         se = "" if q["stderr"] is None else f" +- {q['stderr']:.3g}"
         print(f"{k} = {q['value']:.6g}{se} {q['unit']}")
-    # the step's warnings are emitted (calib.steps._emit) and shown by one_line_warnings
+    # the step's warnings are emitted (calib.steps._emit) and shown one line each by microrheo.common.run_cli
     return 0
 
 
@@ -175,7 +174,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--magnetization-unit", choices=["A m^2/kg", "emu/g"], help="unit of a bare M column"
     )
-    p.set_defaults(func=one_line_warnings("calib magnetization")(_cmd_magnetization))
+    p.set_defaults(func=_cmd_magnetization)
 
     p = subparsers.add_parser(
         "magnetophoresis",
@@ -253,7 +252,7 @@ def register(subparsers) -> None:
     g.add_argument("--diameter-px", type=int, help="feature diameter, px (odd)")
     g.add_argument("--minmass", type=float, help="minimum integrated brightness")
     g.add_argument("--invert", action="store_true", help="dark beads on a bright background")
-    p.set_defaults(func=one_line_warnings("calib magnetophoresis")(_cmd_magnetophoresis))
+    p.set_defaults(func=_cmd_magnetophoresis)
 
     p = subparsers.add_parser(
         "percolation",
@@ -277,7 +276,7 @@ def register(subparsers) -> None:
         metavar="ERR",
         help="their standard errors, Pa",
     )
-    p.set_defaults(func=one_line_warnings("calib percolation")(_cmd_percolation))
+    p.set_defaults(func=_cmd_percolation)
 
     p = subparsers.add_parser(
         "field",
@@ -303,7 +302,7 @@ def register(subparsers) -> None:
         metavar=("X", "Y"),
         help="array centre in scan coordinates, mm",
     )
-    p.set_defaults(func=one_line_warnings("calib field")(_cmd_field))
+    p.set_defaults(func=_cmd_field)
 
     p = subparsers.add_parser(
         "diameter",
@@ -319,7 +318,7 @@ def register(subparsers) -> None:
         default="tip-to-tip",
         help="L = N d, or L = (N - 1) d",
     )
-    p.set_defaults(func=one_line_warnings("calib diameter")(_cmd_diameter))
+    p.set_defaults(func=_cmd_diameter)
 
     p = subparsers.add_parser(
         "report", formatter_class=fmt, help="one self-contained HTML page from calib step folders"
@@ -327,7 +326,7 @@ def register(subparsers) -> None:
     _out(p)
     p.add_argument("input_dirs", nargs="+", metavar="INPUT_DIRS", help="calib step folders")
     p.add_argument("--title", default="Calibration report", help="page title")
-    p.set_defaults(func=one_line_warnings("calib report")(_cmd_report))
+    p.set_defaults(func=_cmd_report)
 
     p = subparsers.add_parser("params", help="parameters.json: merge step folders, show")
     sp = p.add_subparsers(dest="params_command", metavar="ACTION", required=True)
@@ -345,8 +344,8 @@ def register(subparsers) -> None:
     )
     m.add_argument("--sample-id", help="sample identifier stored in parameters.json")
     m.add_argument("--sample-notes", help="free-text sample notes stored in parameters.json")
-    m.set_defaults(func=one_line_warnings("calib params merge")(_cmd_merge))
+    m.set_defaults(func=_cmd_merge)
     s = sp.add_parser("show", help="validate and print a parameters.json")
     s.add_argument("file", help="parameters.json (or a calib step folder holding one)")
     s.add_argument("--moment-at-field-mT", type=float, help="also print m at this field")
-    s.set_defaults(func=one_line_warnings("calib params show")(_cmd_show))
+    s.set_defaults(func=_cmd_show)

@@ -9,7 +9,6 @@ import sys
 import warnings
 from pathlib import Path
 
-from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import (
     InputError,
     PlausibilityWarning,
@@ -106,7 +105,7 @@ def register(subparsers) -> None:
         help="time series: reuse the frames finished by an interrupted run with the "
         "same input and options (kept in DIR/.contour-checkpoint)",
     )
-    p.set_defaults(func=one_line_warnings("chainshape contour")(run))
+    p.set_defaults(func=run)
 
 
 CHECKPOINT_NAME = ".contour-checkpoint"

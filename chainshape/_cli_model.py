@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import sys
 
-from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import subcommand_group
 
 
@@ -137,7 +136,7 @@ def register(subparsers) -> None:
         help="contours run tip to tip (n d) or between outer bead centres "
         "((n-1) d); auto: from chains.csv length_um",
     )
-    p.set_defaults(func=one_line_warnings("chainshape model fit")(_cmd_fit))
+    p.set_defaults(func=_cmd_fit)
 
     q = grp.add_parser(
         "solve",
@@ -198,4 +197,4 @@ def register(subparsers) -> None:
         default="paper",
         help="paper: C_d int dx y^2 (1+y'^2)^(3/2); arclength: C_d int ds y^2",
     )
-    q.set_defaults(func=one_line_warnings("chainshape model solve")(_cmd_solve))
+    q.set_defaults(func=_cmd_solve)

@@ -12,7 +12,6 @@ import numpy as np
 import pandas as pd
 
 from microrheo import columns as C
-from microrheo._cli_warnings import one_line_warnings
 from microrheo.common import (
     InputError,
     atomic_write_json,
@@ -191,7 +190,7 @@ def register(subparsers) -> None:
         help="subtract the ensemble-mean displacement per frame first (for raw tracks)",
     )
     _add_msd_options(p)
-    p.set_defaults(func=one_line_warnings("microrheo msd")(run_msd))
+    p.set_defaults(func=run_msd)
 
     p = subparsers.add_parser(
         "gser",
@@ -224,7 +223,7 @@ def register(subparsers) -> None:
         help="bootstrap resamples for the bands (default 200)",
     )
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
-    p.set_defaults(func=one_line_warnings("microrheo gser")(run_gser))
+    p.set_defaults(func=run_gser)
 
     p = subparsers.add_parser(
         "run",
@@ -326,7 +325,7 @@ def register(subparsers) -> None:
     )
     _add_msd_options(p)
     _add_gser_options(p)
-    p.set_defaults(func=one_line_warnings("microrheo run")(run_run))
+    p.set_defaults(func=run_run)
 
 
 # --------------------------------------------------------------------------- readers

@@ -1,8 +1,8 @@
 """Terminal behaviour shared by the command-line tools: one-line warnings, rerun notices.
 
-``run_cli`` shows warnings with Python's default format (source path, line number and the code
-line), which reads like a crash to a user. :func:`one_line_warnings` wraps a command function so
-that each warning it emits is shown as one line, ``PROG: warning: message``. Only the *format* is
+Python's default warning format (source path, line number and the code line) reads like a crash
+to a user. :func:`one_line_warnings`, which ``run_cli`` applies to every command, wraps a command
+function so that each warning it emits is shown as one line, ``PROG: warning: message``. Only the *format* is
 changed (``warnings.formatwarning``), so ``pytest.warns`` and other recorders still see them.
 
 It also says when the output folder already held results: ``staged_output`` replaces files of

@@ -147,8 +147,10 @@ def check_finite_columns(df, columns: Iterable[str], *, file: str | os.PathLike 
         bad = ~np.isfinite(values.to_numpy(dtype=float))
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
+            value = df[col].iloc[row]
+            value = value.item() if isinstance(value, np.generic) else value
             raise InputError(
-                f"non-numeric or NaN value {df[col].iloc[row]!r} in data row {row + 1}",
+                f"non-numeric or NaN value {value!r} in data row {row + 1}",
                 file=file,
                 field=col,
                 expected="finite numbers",
@@ -396,19 +398,40 @@ def run_cli(
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in command_modules:
         importlib.import_module(name).register(subparsers)
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     func: Callable | None = getattr(args, "func", None)
     if func is None:
         parser.print_help()
         return EXIT_BAD_INPUT
+    name = " ".join([prog, *_command_path(parser, argv)])
+    from microrheo._cli_warnings import one_line_warnings
+
+    func = one_line_warnings(name)(func)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
             rc = func(args)
     except InputError as exc:
-        print(f"{prog} {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"{prog} {args.command}: interrupted", file=sys.stderr)
+        print(f"{name}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     return int(rc or 0)
+
+
+def _command_path(parser: argparse.ArgumentParser, argv: Sequence[str]) -> list[str]:
+    """The sub-command names that argparse followed for ``argv`` (e.g. ``["model", "fit"]``)."""
+    names: list[str] = []
+    tokens = [t for t in argv if not t.startswith("-")]
+    while True:
+        action = next(
+            (a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None
+        )
+        token = next((t for t in tokens if action is not None and t in action.choices), None)
+        if token is None:
+            return names
+        names.append(token)
+        parser = action.choices[token]
+        tokens = tokens[tokens.index(token) + 1 :]

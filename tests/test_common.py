@@ -43,14 +43,17 @@ def test_staged_output_leaves_nothing_on_failure(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.txt").write_text("keep")
-    with pytest.raises(RuntimeError), staged_output(out) as stage:
-        (stage / "partial.csv").write_text("half")
-        raise RuntimeError("boom")
+    def failing_step(target, exc):
+        with staged_output(target) as stage:
+            (stage / "partial.csv").write_text("half")
+            raise exc
+
+    with pytest.raises(RuntimeError):
+        failing_step(out, RuntimeError("boom"))
     assert [p.name for p in out.iterdir()] == ["old.txt"]
     fresh = tmp_path / "fresh"
-    with pytest.raises(InputError), staged_output(fresh) as stage:
-        (stage / "x").write_text("1")
-        raise InputError("bad")
+    with pytest.raises(InputError):
+        failing_step(fresh, InputError("bad"))
     assert not fresh.exists()  # created by the call, removed again
 
 
@@ -79,7 +82,8 @@ def test_json_is_strict_and_record_hashes_inputs(tmp_path):
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
     )
     assert file_sha256(f) == rec["inputs"]["tracks"]["sha256"]
-    assert rec["parameters"] == {"dims": 2} and "numpy" in rec["software"]
+    assert rec["parameters"] == {"dims": 2}
+    assert "numpy" in rec["software"]
 
 
 def test_run_cli_turns_input_error_into_exit_2(tmp_path, capsys, monkeypatch):
@@ -113,3 +117,29 @@ def test_atomic_writes_honour_umask(tmp_path):
     finally:
         os.umask(old)
     assert (p.stat().st_mode & 0o777) == 0o644
+
+
+def test_nested_command_is_named_in_errors(capsys, monkeypatch):
+    import sys
+    import types
+    import warnings
+
+    from microrheo.common import subcommand_group
+
+    mod = types.ModuleType("_fake_nested")
+
+    def fail(args):
+        warnings.warn("suspicious value", UserWarning, stacklevel=1)
+        raise InputError("bad", field="y")
+
+    def register(subparsers):
+        group = subcommand_group(subparsers, "model", help="models")
+        group.add_parser("fit").set_defaults(func=fail)
+
+    mod.register = register
+    monkeypatch.setitem(sys.modules, "_fake_nested", mod)
+    with pytest.warns(UserWarning, match="suspicious value"):  # still visible to recorders
+        assert run_cli("tool", "d", ["_fake_nested"], ["model", "fit"]) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err.strip().splitlines() == ["tool model fit: error: field 'y': bad"]
+    fmt = warnings.formatwarning  # restored after the command
+    assert "tool model fit" not in fmt("x", UserWarning, "f.py", 1)

@@ -417,8 +417,8 @@ def build_system(config: SimConfig) -> System:
         [config.angle_K, config.angle_theta0, config.angle_min, config.angle_max],
         dtype=np.float64,
     )
-    # tables: the stiff one is clipped at r = 0 (r_min = -2a is below any distance; clipping
-    # keeps its node spacing comparable and matches what LAMMPS can store).
+    # tables span [r_min, r_max] of each potential, as the paper's; the stiff one starts at
+    # r_min = -2a (below any distance). LAMMPS cannot store r < 0: its export clips at 0.
     tables = tuple(make_table(FeneParams(*bond_params[k]), config.table_points) for k in range(2))
     angle_table = make_table(FeneParams(*angle_params), config.table_points)
     field_angle, strength = field_at_step(config, 0)
