@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from microrheo import columns as C
+from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
 from microrheo.common import (
     InputError,
     atomic_write_json,
@@ -235,94 +236,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "-o", "--out", dest="out_dir", required=True, metavar="DIR", help="output folder"
     )
-    cal = p.add_argument_group("calibration")
-    cal.add_argument(
-        "--pixel-size-um",
-        type=float,
-        metavar="F",
-        help="lateral pixel size, um per pixel (default: from the metadata)",
-    )
-    cal.add_argument(
-        "--frame-interval-s",
-        type=float,
-        metavar="F",
-        help="time between frames, s (default: from the metadata)",
-    )
-    cal.add_argument(
-        "--z-step-um",
-        type=float,
-        metavar="F",
-        help="z step of 3D stacks, um (default: from the metadata)",
-    )
-    tr = p.add_argument_group("tracking (as microrheo track)")
-    tr.add_argument(
-        "--diameter-px",
-        type=int,
-        nargs="+",
-        metavar="N",
-        help="odd feature diameter, px (3 values z y x for anisotropic 3D)",
-    )
-    tr.add_argument("--channel", type=int, metavar="N", help="colour channel of RGB(A) frames")
-    tr.add_argument("--invert", action="store_true", help="dark beads on a bright background")
-    tr.add_argument(
-        "--minmass",
-        type=float,
-        default=0.0,
-        metavar="F",
-        help="minimum integrated brightness while locating (default 0)",
-    )
-    tr.add_argument(
-        "--separation-px",
-        type=float,
-        metavar="F",
-        help="minimum feature separation, px (default: diameter + 1)",
-    )
-    tr.add_argument(
-        "--percentile",
-        type=float,
-        default=64.0,
-        metavar="F",
-        help="trackpy percentile threshold, %% (default 64)",
-    )
-    tr.add_argument(
-        "--processes", type=int, default=2, metavar="N", help="processes for locating (default 2)"
-    )
-    tr.add_argument(
-        "--search-range-um",
-        type=float,
-        metavar="F",
-        help="largest displacement between frames, um (default for images: half "
-        "the feature diameter)",
-    )
-    tr.add_argument(
-        "--memory",
-        type=int,
-        default=0,
-        metavar="N",
-        help="frames a bead may vanish and keep its trajectory (default 0)",
-    )
-    tr.add_argument(
-        "--adaptive-stop-um", type=float, metavar="F", help="adaptive search down to this range, um"
-    )
-    tr.add_argument(
-        "--min-length",
-        type=int,
-        default=1,
-        metavar="N",
-        help="drop trajectories with fewer located frames (default 1)",
-    )
-    tr.add_argument(
-        "--min-mass-filter", type=float, metavar="F", help="keep features with mass > F"
-    )
-    tr.add_argument("--max-size-px", type=float, metavar="F", help="keep features with size < F px")
-    tr.add_argument(
-        "--max-ecc", type=float, metavar="F", help="keep features with eccentricity < F"
-    )
-    tr.add_argument(
-        "--no-drift-correction",
-        action="store_true",
-        help="report the ensemble drift but do not subtract it",
-    )
+    add_track_arguments(p)  # the same options as `microrheo track`, defined once
     _add_msd_options(p)
     _add_gser_options(p)
     p.set_defaults(func=run_run)
@@ -513,17 +427,10 @@ def run_run(args) -> int:
     from microrheo.pipeline import run_microrheology
     from microrheo.track import stderr_progress
 
-    diameter = None
-    if args.diameter_px is not None:
-        diameter = args.diameter_px[0] if len(args.diameter_px) == 1 else tuple(args.diameter_px)
+    track_kw = track_kwargs(args)
     src = Path(args.input)
-    if src.suffix.lower() != ".csv" and diameter is None and src.exists():
-        raise InputError(
-            "the feature diameter is needed to locate beads in images",
-            file=src,
-            field="--diameter-px",
-            expected="an odd integer number of pixels",
-        )
+    if src.exists():
+        require_diameter(src, track_kw["diameter_px"])
     out = run_microrheology(
         src,
         args.out_dir,
@@ -533,24 +440,7 @@ def run_run(args) -> int:
         method=args.method,
         band_level=args.band_level,
         progress=stderr_progress("microrheo run: locating"),
-        pixel_size_um=args.pixel_size_um,
-        frame_interval_s=args.frame_interval_s,
-        z_step_um=args.z_step_um,
-        channel=args.channel,
-        diameter_px=diameter,
-        minmass=args.minmass,
-        invert=args.invert,
-        separation_px=args.separation_px,
-        percentile=args.percentile,
-        processes=args.processes,
-        search_range_um=args.search_range_um,
-        memory=args.memory,
-        adaptive_stop_um=args.adaptive_stop_um,
-        min_length=args.min_length,
-        min_mass=args.min_mass_filter,
-        max_size_px=args.max_size_px,
-        max_ecc=args.max_ecc,
-        drift_correction=not args.no_drift_correction,
+        **track_kw,
         n_lags=args.n_lags,
         max_lag_s=args.max_lag_s,
         error=args.error,

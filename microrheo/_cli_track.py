@@ -54,7 +54,18 @@ def register(subparsers) -> None:
     p.add_argument(
         "-o", "--out", dest="out_dir", required=True, metavar="DIR", help="output folder"
     )
-    cal = p.add_argument_group("calibration")
+    add_track_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_track_arguments(parser) -> None:
+    """Add the tracking options (calibration, locating, linking, filters) to ``parser``.
+
+    Shared by ``microrheo track`` and ``microrheo run``, so both accept the same options with
+    the same defaults; :func:`track_kwargs` turns the parsed options into keyword arguments of
+    :func:`microrheo.track.track`.
+    """
+    cal = parser.add_argument_group("calibration")
     cal.add_argument(
         "--pixel-size-um",
         type=float,
@@ -81,7 +92,7 @@ def register(subparsers) -> None:
         help="voxel size z y x, um (alternative to --z-step-um/--pixel-size-um; "
         "y and x must be equal)",
     )
-    loc = p.add_argument_group("locating (trackpy.locate)")
+    loc = parser.add_argument_group("locating (trackpy.locate)")
     loc.add_argument(
         "--diameter-px",
         type=int,
@@ -120,7 +131,7 @@ def register(subparsers) -> None:
     loc.add_argument(
         "--processes", type=int, default=2, metavar="N", help="processes for locating (default 2)"
     )
-    lnk = p.add_argument_group("linking (trackpy.link)")
+    lnk = parser.add_argument_group("linking (trackpy.link)")
     lnk.add_argument(
         "--search-range-um",
         type=float,
@@ -148,7 +159,7 @@ def register(subparsers) -> None:
         metavar="F",
         help="shrink factor of the adaptive search (default 0.95)",
     )
-    flt = p.add_argument_group("filters and drift")
+    flt = parser.add_argument_group("filters and drift")
     flt.add_argument(
         "--min-length",
         type=int,
@@ -180,16 +191,15 @@ def register(subparsers) -> None:
         action="store_true",
         help="report the ensemble drift but do not subtract it",
     )
-    p.set_defaults(func=run)
 
 
-def run(args) -> int:
-    from microrheo.io import is_features_csv
-    from microrheo.track import stderr_progress, track
+def track_kwargs(args) -> dict:
+    """Keyword arguments of :func:`microrheo.track.track` from options of :func:`add_track_arguments`.
 
-    src = Path(args.input)
-    if not src.exists():
-        raise InputError("file or folder not found", file=src, field="INPUT")
+    ``--voxel-um Z Y X`` fills ``pixel_size_um`` and ``z_step_um`` where those were not given
+    (InputError when y and x differ); one ``--diameter-px`` value gives an int, three a tuple.
+    The keys are those of :data:`microrheo.pipeline.TRACK_OPTION_DEFAULTS` (no ``progress``).
+    """
     pixel, z_step = args.pixel_size_um, args.z_step_um
     if args.voxel_um is not None:
         vz, vy, vx = args.voxel_um
@@ -199,34 +209,20 @@ def run(args) -> int:
             )
         pixel = pixel if pixel is not None else vx
         z_step = z_step if z_step is not None else vz
-    features = is_features_csv(src)
     diameter = None
     if args.diameter_px is not None:
         diameter = args.diameter_px[0] if len(args.diameter_px) == 1 else tuple(args.diameter_px)
-    search = args.search_range_um
-    notes = []
-    if not features and diameter is None:
-        raise InputError(
-            "the feature diameter is needed to locate beads in images",
-            file=src,
-            field="--diameter-px",
-            expected="an odd integer number of pixels, a little larger than the bead image",
-        )
-    if search is None and features:
-        raise InputError(
-            "the search range is needed to link features",
-            file=src,
-            field="--search-range-um",
-            expected="a distance in um",
-        )
-    kwargs = dict(
+    return dict(
         pixel_size_um=pixel,
         frame_interval_s=args.frame_interval_s,
+        channel=args.channel,
+        z_step_um=z_step,
         diameter_px=diameter,
         minmass=args.minmass,
         invert=args.invert,
         separation_px=args.separation_px,
         percentile=args.percentile,
+        search_range_um=args.search_range_um,
         memory=args.memory,
         adaptive_stop_um=args.adaptive_stop_um,
         adaptive_step=args.adaptive_step,
@@ -236,20 +232,55 @@ def run(args) -> int:
         min_mass=args.min_mass_filter,
         drift_correction=not args.no_drift_correction,
         processes=args.processes,
-        progress=stderr_progress("microrheo track: locating"),
-        z_step_um=z_step,
         min_trajectories=args.min_trajectories,
     )
+
+
+def require_diameter(src: Path, diameter) -> None:
+    """InputError unless a feature diameter is given for image input (not for a features CSV)."""
+    from microrheo.io import is_features_csv
+
+    if diameter is None and not is_features_csv(src):
+        raise InputError(
+            "the feature diameter is needed to locate beads in images",
+            file=src,
+            field="--diameter-px",
+            expected="an odd integer number of pixels, a little larger than the bead image",
+        )
+
+
+def run(args) -> int:
+    from microrheo.io import is_features_csv
+    from microrheo.track import stderr_progress, track
+
+    src = Path(args.input)
+    if not src.exists():
+        raise InputError("file or folder not found", file=src, field="INPUT")
+    kwargs = track_kwargs(args)
+    channel = kwargs.pop("channel")
+    search = kwargs.pop("search_range_um")
+    diameter = kwargs["diameter_px"]
+    features = is_features_csv(src)
+    notes = []
+    require_diameter(src, diameter)
+    if search is None and features:
+        raise InputError(
+            "the search range is needed to link features",
+            file=src,
+            field="--search-range-um",
+            expected="a distance in um",
+        )
+    kwargs["progress"] = stderr_progress("microrheo track: locating")
     source = src
     if not features:
         from microrheo.io import open_frames
 
         source = open_frames(
             src,
-            channel=args.channel,
-            pixel_size_um=pixel,
-            frame_interval_s=args.frame_interval_s,
-            z_step_um=z_step,
+            channel=channel,
+            pixel_size_um=kwargs["pixel_size_um"],
+            frame_interval_s=kwargs["frame_interval_s"],
+            z_step_um=kwargs["z_step_um"],
         )
         if search is None:
             lateral = diameter if isinstance(diameter, int) else diameter[-1]

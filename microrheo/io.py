@@ -27,18 +27,37 @@ PNG ``dpi`` is never used. Where neither metadata nor argument gives a value tha
 
 Axes
 ----
-``T`` is time and ``Z`` depth. A stack with a single non-spatial axis (``Z``, ``I``, ``Q``...)
-and no ``T`` is read by :func:`open_frames` as a 2D *time series* (ImageJ saves plain time-lapse
-stacks as "slices"), and by :func:`read_stack` as a z-stack. Colour (``S``) or channel (``C``)
-axes need ``channel=`` unless all colour channels are equal.
+``T`` is time and ``Z`` depth. A stack with a single non-spatial axis (ImageJ ``Z`` "slices",
+generic ``I``, ``Q``...) and no ``T`` is read by :func:`open_frames` as a 2D *time series*
+(ImageJ saves plain time-lapse stacks as "slices"), and by :func:`read_stack` as a z-stack. An
+OME-TIFF (or tifffile-shaped file) whose metadata *label* that axis ``Z`` holds one z-stack:
+:func:`open_frames` refuses it (a time series needs ``T``). Colour (``S``) or channel (``C``)
+axes need ``channel=`` unless all colour channels are equal; a channel that does not exist
+(e.g. ``channel=5`` of a grey or RGB image) is refused.
+
+Damaged files
+-------------
+tifffile only logs a truncated file and reads what it can (e.g. the first page). Here a file
+whose chain of pages ends early, whose ImageJ description announces more images than are
+present, or whose pixel data reach past the end of the file is refused (InputError with the
+number of readable pages).
+
+Plausibility of the pixel size
+------------------------------
+Accepted: 1 nm .. 100 um per pixel (:data:`PIXEL_SIZE_RANGE_UM`); a value outside that which
+would be inside read as nm gets the hint "did you give nm? 351 nm = 0.351 um". A pixel larger than
+:data:`SUSPICIOUS_PIXEL_UM` (20 um; optical microscopes image beads with 0.05-2 um pixels) is
+accepted with a :class:`~microrheo.common.PlausibilityWarning`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import re
+import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -48,7 +67,7 @@ import numpy as np
 import pandas as pd
 
 from microrheo import columns as C
-from microrheo.common import InputError, check_finite_columns, check_range
+from microrheo.common import InputError, PlausibilityWarning, check_finite_columns, check_range
 
 __all__ = [
     "FrameSequence",
@@ -63,10 +82,15 @@ TIFF_SUFFIXES = (".tif", ".tiff")
 IMAGE_SUFFIXES = (".png", *TIFF_SUFFIXES)
 
 #: physical ranges accepted for calibrations (microscopy: 1 nm .. 100 um pixels; fast cameras up
-#: to ~1 MHz, time-lapse down to one frame a day)
+#: to ~1 MHz, time-lapse down to one frame a day). A length outside the range that would be inside
+#: it read as nm gets the hint "did you give nm?"
 PIXEL_SIZE_RANGE_UM = (1e-3, 100.0)
 FRAME_INTERVAL_RANGE_S = (1e-7, 86400.0)
 _MAX_METADATA_PIXEL_UM = 20.0
+#: a lateral pixel larger than this (um) is accepted but warned about: optical microscopes image
+#: beads with 0.05-2 um pixels (100x .. 4x objectives on usual cameras); 20-100 um pixels
+#: occur only for macro imaging, and often mean a value given in nm (or mm) by mistake
+SUSPICIOUS_PIXEL_UM = 20.0
 
 _LENGTH_TO_UM = {
     "m": 1e6,
@@ -248,6 +272,39 @@ def _tiff_calibration(tif, path: Path) -> _Calibration:
     return cal
 
 
+def _check_calibration_value(name, value, rng, unit, path) -> float:
+    """``check_range`` with a hint when a length in um looks like one given in nm."""
+    try:
+        return check_range(name, value, rng[0], rng[1], unit, file=path)
+    except InputError as exc:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise exc from None
+        if unit == "um" and math.isfinite(v) and rng[0] <= v * 1e-3 <= rng[1]:
+            raise InputError(
+                f"{v:g} um is outside the physical range; did you give nm? "
+                f"{v:g} nm = {v * 1e-3:g} um",
+                file=path,
+                field=name,
+                expected=f"{rng[0]:g} <= {name} <= {rng[1]:g} {unit}",
+            ) from None
+        raise
+
+
+def _warn_large_pixel(name, value, unit, path, notes) -> None:
+    """PlausibilityWarning (and a note) for a lateral pixel above :data:`SUSPICIOUS_PIXEL_UM`."""
+    if name != "pixel_size_um" or value <= SUSPICIOUS_PIXEL_UM:
+        return
+    msg = (
+        f"{Path(path).name}: pixel size {value:g} um per pixel is unusually large for optical "
+        f"microscopy (> {SUSPICIOUS_PIXEL_UM:g} um; a 10x objective gives ~0.65 um); check the "
+        f"unit (did you mean {value * 1e-3:g} um = {value:g} nm?)"
+    )
+    notes.append(msg)
+    warnings.warn(msg, PlausibilityWarning, stacklevel=4)
+
+
 def _resolve(
     name: str,
     argument: float | None,
@@ -260,7 +317,8 @@ def _resolve(
     needed: bool,
 ) -> float | None:
     if argument is not None:
-        value = check_range(name, argument, rng[0], rng[1], unit, file=path)
+        value = _check_calibration_value(name, argument, rng, unit, path)
+        _warn_large_pixel(name, value, unit, path, notes)
         if metadata is not None and abs(metadata - value) > 0.01 * value:
             notes.append(
                 f"{name} = {value:g} {unit} given overrides the metadata value "
@@ -269,7 +327,7 @@ def _resolve(
         return value
     if metadata is not None:
         try:
-            return check_range(name, metadata, rng[0], rng[1], unit, file=path)
+            value = check_range(name, metadata, rng[0], rng[1], unit, file=path)
         except InputError as exc:
             raise InputError(
                 f"metadata ({meta_origin}) gives {metadata:g} {unit}, outside the physical "
@@ -278,6 +336,8 @@ def _resolve(
                 field=name,
                 expected=f"{rng[0]:g} <= {name} <= {rng[1]:g} {unit}",
             ) from exc
+        _warn_large_pixel(name, value, unit, path, notes)
+        return value
     if needed:
         raise InputError(
             "missing calibration: the file's metadata does not give it and no value was passed",
@@ -395,6 +455,13 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
             )
         channel = int(channel)
     else:
+        if channel is not None and int(channel) != 0:
+            raise InputError(
+                f"channel {channel} does not exist: the image has 1 channel (grey)",
+                file=path,
+                field="channel",
+                expected="no --channel (or channel 0) for a single-channel image",
+            )
         channel = None
     return _AxisPlan(axes, shape, time_axis, z_axis, channel_axis, channel)
 
@@ -429,17 +496,46 @@ def _quiet_tifffile():
     logging.getLogger("tifffile").setLevel(logging.ERROR)
 
 
+class _LogList(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@contextlib.contextmanager
+def _tifffile_log():
+    """Collect tifffile's log messages (it logs, and reads on, where a file is damaged)."""
+    logger = logging.getLogger("tifffile")
+    handler = _LogList()
+    old = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield handler.messages
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = old
+
+
 def _open_tiff(path: Path, **flags):
+    """Open a TIFF; its pages and series are parsed here, tifffile's messages kept in ``log``."""
     import tifffile
 
     _quiet_tifffile()
     try:
-        tif = tifffile.TiffFile(path, **flags)
-        if not flags and _is_split_series(tif):
-            # a stack written page by page as one-page series of one shape: read the pages
-            # as one generic series instead
-            tif.close()
-            tif = tifffile.TiffFile(path, is_shaped=False)
+        with _tifffile_log() as log:
+            tif = tifffile.TiffFile(path, **flags)
+            if not flags and _is_split_series(tif):
+                # a stack written page by page as one-page series of one shape: read the pages
+                # as one generic series instead
+                tif.close()
+                tif = tifffile.TiffFile(path, is_shaped=False)
+            len(tif.pages)  # parse the chain of pages and the series while collecting messages
+            _ = tif.series
+        tif.microrheo_log = list(log)
         return tif
     except FileNotFoundError:
         raise InputError("file not found", file=path, field="input") from None
@@ -465,38 +561,100 @@ def _is_split_series(tif) -> bool:
     )
 
 
+def _next_ifd_offset(tif, page) -> int | None:
+    """Offset of the IFD that follows ``page`` in the file (0 at the end of the chain)."""
+    import struct
+
+    t = tif.tiff
+    fh = tif.filehandle
+    try:
+        fh.seek(page.offset)
+        (n_tags,) = struct.unpack(t.tagnoformat, fh.read(t.tagnosize))
+        fh.seek(page.offset + t.tagnosize + n_tags * t.tagsize)
+        (nxt,) = struct.unpack(t.offsetformat, fh.read(t.offsetsize))
+    except Exception:  # the IFD itself is cut off
+        return None
+    return int(nxt)
+
+
+def _page_end(page) -> int:
+    offsets, counts = page.dataoffsets, page.databytecounts
+    return max((o + c for o, c in zip(offsets, counts, strict=True)), default=0)
+
+
+def _truncated_error(tif, path: Path, size: int, detail: str, n_expected=None) -> InputError:
+    n_ok = 0
+    try:
+        for page in tif.pages:
+            if page is None or _page_end(page) > size:
+                break
+            n_ok += 1
+    except Exception:  # a damaged page header ends the readable part
+        pass
+    of = f" of {n_expected}" if n_expected else ""
+    return InputError(
+        f"truncated or corrupt TIFF, the file is incomplete ({detail}); "
+        f"only {n_ok}{of} readable page(s)",
+        file=path,
+        field="image data",
+        expected="a complete file (was the copy or the acquisition interrupted?)",
+    )
+
+
+#: tifffile log messages that mean the file ends early or its structure is damaged
+_DAMAGE_MESSAGE = re.compile(r"invalid (value|page) offset|corrupt|truncat", re.IGNORECASE)
+
+
 def _check_tiff_complete(tif, series, path: Path) -> None:
-    """Raise InputError if the image data extend past the end of the file (truncated file)."""
+    """Raise InputError if the file is truncated (tifffile only logs and reads what it can).
+
+    Checks that tifffile reported no tag or page beyond the end of the file, that the chain of
+    image file directories ends properly (the last page points to no next page), that an ImageJ stack has the number of images its description announces, and
+    that every page's pixel data (offsets + byte counts) lie inside the file.
+    """
     size = os.path.getsize(path)
+    try:
+        pages = tif.pages
+        n_pages = len(pages)
+        last = pages[-1] if n_pages else None
+    except Exception as exc:  # tifffile raises TiffFileError on a cut page header
+        raise _truncated_error(tif, path, size, f"{exc}; file size {size} bytes") from None
+    damaged = [m for m in getattr(tif, "microrheo_log", []) if _DAMAGE_MESSAGE.search(m)]
+    if damaged:  # e.g. the OME-XML at the end of the file is cut off: tifffile drops the tag
+        raise _truncated_error(tif, path, size, f"tifffile: {damaged[0]}; file size {size} bytes")
+    if n_pages:
+        nxt = _next_ifd_offset(tif, last) if last is not None else None
+        if nxt is None or nxt != 0:
+            where = "" if nxt is None else f" at byte {nxt}"
+            raise _truncated_error(
+                tif, path, size, f"the next page's header{where} is missing; file size {size} bytes"
+            )
+    ij = tif.imagej_metadata if tif.is_imagej else None
+    if ij and ij.get("images"):
+        n_images = int(ij["images"])
+        n_planes = int(
+            np.prod([n for ax, n in zip(series.axes, series.shape, strict=True) if ax not in "YXS"])
+        )
+        if n_planes < n_images:
+            raise _truncated_error(
+                tif, path, size, f"ImageJ announces {n_images} images", n_expected=n_images
+            )
     if series.dataoffset is not None:
         end = series.dataoffset + series.nbytes
         if end > size:
-            raise InputError(
-                f"truncated TIFF: image data need {end} bytes, the file has {size}",
-                file=path,
-                field="image data",
-                expected="a complete file",
+            raise _truncated_error(
+                tif, path, size, f"image data need {end} bytes, the file has {size}"
             )
         return
     n_expected = int(np.prod(series.shape[: len(series.shape) - len(series.keyframe.shape)]))
-    pages = series.pages
-    if len(pages) < n_expected:
-        raise InputError(
-            f"truncated TIFF: {len(pages)} of {n_expected} image pages present",
-            file=path,
-            field="image data",
-            expected="a complete file",
+    if len(series.pages) < n_expected:
+        raise _truncated_error(
+            tif, path, size, f"{len(series.pages)} of {n_expected} pages present", n_expected
         )
-    for k, page in enumerate(pages):
-        if page is None:
-            raise InputError(f"truncated TIFF: page {k} missing", file=path, field="image data")
-        offsets, counts = page.dataoffsets, page.databytecounts
-        if len(offsets) and max(o + c for o, c in zip(offsets, counts, strict=True)) > size:
-            raise InputError(
-                f"truncated TIFF: page {k} extends past the end of the file ({size} bytes)",
-                file=path,
-                field="image data",
-                expected="a complete file",
+    for k, page in enumerate(series.pages):
+        if page is None or _page_end(page) > size:
+            raise _truncated_error(
+                tif, path, size, f"page {k} extends past the end of the file ({size} bytes)"
             )
 
 
@@ -612,23 +770,33 @@ def _image_header(path: Path) -> tuple[tuple[int, ...], str, np.dtype | None]:
     return ((h, w) if bands == 1 else (h, w, bands)), ("YX" if bands == 1 else "YXS"), None
 
 
+def _read_tiff(path: Path, *, calibration: bool = True):
+    """(pixel data of series 0, its axes, calibration or None) of a whole TIFF.
+
+    Refuses truncated files.
+    """
+    tif = _open_tiff(path)
+    try:
+        series = tif.series[0]
+        _check_tiff_complete(tif, series, path)
+        cal = _tiff_calibration(tif, path) if calibration else None
+        return series.asarray(), series.axes, cal
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(
+            f"image data could not be read ({type(exc).__name__}: {exc})",
+            file=path,
+            field="image data",
+        ) from None
+    finally:
+        tif.close()
+
+
 def _read_image_file(path: Path) -> tuple[np.ndarray, str]:
     if path.suffix.lower() in TIFF_SUFFIXES:
-        tif = _open_tiff(path)
-        try:
-            s = tif.series[0]
-            _check_tiff_complete(tif, s, path)
-            return s.asarray(), s.axes
-        except InputError:
-            raise
-        except Exception as exc:
-            raise InputError(
-                f"image data could not be read ({type(exc).__name__}: {exc})",
-                file=path,
-                field="image data",
-            ) from None
-        finally:
-            tif.close()
+        data, axes, _ = _read_tiff(path, calibration=False)
+        return data, axes
     from PIL import Image
 
     try:
@@ -868,6 +1036,8 @@ def open_frames(
             raise InputError(f"not a readable TIFF ({exc})", file=path, field="input") from None
         _check_tiff_complete(tif, series, path)
         cal = _tiff_calibration(tif, path)
+        cal.notes.extend(f"{path.name}: tifffile: {m}" for m in tif.microrheo_log)
+        _refuse_single_z_stack(tif, series, path)
         plan = _plan_axes(series.axes, series.shape, channel=channel, path=path, lone_axis="T")
         page_ndim = len(series.keyframe.shape)
         contiguous = series.dataoffset is not None
@@ -896,6 +1066,30 @@ def open_frames(
         z_step_um,
         channel=plan.channel,
     )
+
+
+def _refuse_single_z_stack(tif, series, path: Path) -> None:
+    """InputError for a file whose metadata label its only non-spatial axis as depth (Z).
+
+    OME-TIFF and tifffile's shaped files say ``Z`` explicitly: such a file is one z-stack, not a
+    time series. ImageJ's ``slices`` (also ``Z`` in tifffile) stay time, because ImageJ saves a
+    plain time-lapse as slices.
+    """
+    if tif.is_imagej or not (tif.is_ome or tif.is_shaped):
+        return
+    sizes = dict(zip(series.axes, series.shape, strict=True))
+    if sizes.get("Z", 1) > 1 and sizes.get("T", 1) == 1:
+        others = [a for a, n in sizes.items() if a not in "ZYXCS" and n > 1]
+        if others:
+            return
+        axes = "".join(a for a in series.axes if a in "ZYX")
+        raise InputError(
+            f"the file holds one z-stack (axes {axes}) of {sizes['Z']} planes, not a time series; "
+            "tracking needs a time series (a T axis: a 2D video or a TZYX stack)",
+            file=path,
+            field="axes",
+            expected="T as the time axis (for chain shapes of one stack use chainshape contour)",
+        )
 
 
 def _finish(path, reader, plan, dtype, cal, pixel_size_um, frame_interval_s, z_step_um, *, channel):
@@ -1112,23 +1306,7 @@ def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
     lateral_arg = arg_x if arg_x is not None else arg_y
     cal = _Calibration()
     if path.suffix.lower() in TIFF_SUFFIXES:
-        tif = _open_tiff(path)
-        try:
-            series = tif.series[0]
-            _check_tiff_complete(tif, series, path)
-            cal = _tiff_calibration(tif, path)
-            data = series.asarray()
-            axes = series.axes
-        except InputError:
-            raise
-        except Exception as exc:
-            raise InputError(
-                f"image data could not be read ({type(exc).__name__}: {exc})",
-                file=path,
-                field="image data",
-            ) from None
-        finally:
-            tif.close()
+        data, axes, cal = _read_tiff(path)
     elif path.suffix.lower() == ".png":
         data, axes = _read_image_file(path)
     else:

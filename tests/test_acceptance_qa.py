@@ -667,3 +667,32 @@ def test_rerun_into_a_results_folder_is_said(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "of 'calib magnetization'" in err
     assert "curve.csv" in err
+
+
+# --------------------------------------------------------------------------- input layer follow-up
+
+
+def test_contour_and_track_refuse_a_channel_that_does_not_exist(tmp_path, capsys):
+    import tifffile
+
+    from chainshape.cli import main as cs_main
+    from microrheo.cli import main as mr_main
+
+    stack = np.random.default_rng(0).poisson(5, (6, 32, 32)).astype(np.uint16)
+    path = tmp_path / "one_channel.ome.tif"
+    meta = {"axes": "ZYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5}
+    tifffile.imwrite(path, stack, ome=True, metadata=meta)
+    out = tmp_path / "out"
+    assert cs_main(["contour", str(path), "-o", str(out), "--channel", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "one_channel.ome.tif" in err
+    assert "channel 5 does not exist" in err
+    assert "1 channel" in err
+    video = tmp_path / "video.tif"
+    tifffile.imwrite(video, stack, photometric="minisblack")
+    argv = ["track", str(video), "-o", str(out), "--frame-interval-s", "0.1", "--diameter-px", "5"]
+    assert mr_main([*argv, "--pixel-size-um", "0.2", "--channel", "5"]) == 2
+    assert "channel 5 does not exist" in capsys.readouterr().err
+    assert mr_main([*argv, "--pixel-size-um", "351"]) == 2
+    assert "did you give nm? 351 nm = 0.351 um" in capsys.readouterr().err
+    assert not out.exists()

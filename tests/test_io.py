@@ -361,3 +361,110 @@ def test_features_csv_bad_values(tmp_path, text, field):
         read_features_csv(path)
     assert "bad.csv" in str(exc.value)
     assert "\n" not in str(exc.value)
+
+
+# --------------------------------------------------------------------------- follow-up defects
+
+
+def _cut(full, frac, tmp_path):
+    raw = full.read_bytes()
+    cut = tmp_path / f"cut_{full.name}"
+    cut.write_bytes(raw[: int(len(raw) * frac)])
+    return cut
+
+
+def _complete_pages(path):
+    # oracle: pages tifffile finds in the cut file whose pixel data lie wholly inside it
+    size = path.stat().st_size
+    with tifffile.TiffFile(path) as tif:
+        return sum(
+            max(o + c for o, c in zip(p.dataoffsets, p.databytecounts, strict=True)) <= size
+            for p in tif.pages
+        )
+
+
+@pytest.mark.parametrize(
+    ("kind", "kw"),
+    [
+        ("ome", {"ome": True, "metadata": {"axes": "TYX", "PhysicalSizeX": 0.2}}),
+        ("imagej", {"imagej": True, "metadata": {"axes": "TYX"}}),
+        ("shaped", {"photometric": "minisblack"}),
+    ],
+)
+def test_truncated_multipage_tiff_is_refused_with_readable_page_count(tmp_path, kind, kw):
+    full = tmp_path / f"{kind}.tif"
+    tifffile.imwrite(full, _frames(10, (32, 32)), **kw)
+    cut = _cut(full, 0.6, tmp_path)  # an interrupted copy: 60 % of the bytes
+    n_ok = _complete_pages(cut)
+    assert n_ok < 10
+    pattern = rf"cut_{kind}\.tif.*truncated.*{n_ok} readable page"
+    with pytest.raises(InputError, match=pattern):
+        open_frames(cut, pixel_size_um=0.2, frame_interval_s=0.1)
+    with pytest.raises(InputError, match=pattern):
+        read_stack(cut, voxel_um=(0.5, 0.2, 0.2))
+    # the complete file still reads
+    assert len(open_frames(full, pixel_size_um=0.2, frame_interval_s=0.1)) == 10
+
+
+def test_ome_zyx_stack_is_not_a_time_series(tmp_path):
+    path = tmp_path / "z.ome.tif"
+    meta = {"axes": "ZYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5}
+    tifffile.imwrite(path, _frames(20, (16, 16)), ome=True, metadata=meta)
+    with pytest.raises(InputError, match=r"z\.ome\.tif.*one z-stack \(axes ZYX\).*time series"):
+        open_frames(path, frame_interval_s=0.1)
+    # read_stack (chain shapes) still takes it as a z-stack
+    assert read_stack(path).axes == "ZYX"
+    # an OME time series of z-stacks is fine
+    t_path = tmp_path / "tz.ome.tif"
+    tifffile.imwrite(t_path, _frames(6, (3, 16, 16)), ome=True, metadata={**meta, "axes": "TZYX"})
+    assert len(open_frames(t_path, frame_interval_s=0.1)) == 6
+
+
+def test_pixel_size_given_in_nm_gets_a_hint_and_large_pixels_warn(tmp_path):
+    from microrheo.common import PlausibilityWarning
+
+    path = tmp_path / "a.tif"
+    tifffile.imwrite(path, _frames(3), photometric="minisblack")
+    with pytest.raises(InputError, match=r"pixel_size_um.*did you give nm\? 351 nm = 0\.351 um"):
+        open_frames(path, pixel_size_um=351, frame_interval_s=0.1)
+    with pytest.raises(InputError, match=r"did you give nm\? 351 nm = 0\.351 um"):
+        read_stack(path, voxel_um=351)
+    with pytest.warns(PlausibilityWarning, match=r"50 um per pixel.*optical microscopy"):
+        seq = open_frames(path, pixel_size_um=50, frame_interval_s=0.1)
+    assert any("50 um per pixel" in n for n in seq.notes)
+    assert open_frames(path, pixel_size_um=0.35, frame_interval_s=0.1).notes == []
+
+
+def test_channel_that_does_not_exist_is_refused(tmp_path):
+    grey = tmp_path / "grey.tif"
+    tifffile.imwrite(grey, _frames(3), photometric="minisblack")
+    with pytest.raises(InputError, match=r"grey\.tif.*channel.*1 channel"):
+        open_frames(grey, channel=5, pixel_size_um=0.2, frame_interval_s=0.1)
+    with pytest.raises(InputError, match=r"grey\.tif.*channel.*1 channel"):
+        read_stack(grey, channel=5, voxel_um=(0.5, 0.2, 0.2))
+    # channel 0 of a grey image is the image itself
+    seq = open_frames(grey, channel=0, pixel_size_um=0.2, frame_interval_s=0.1)
+    np.testing.assert_array_equal(seq.raw(1), _frames(3)[1])
+    rgb = tmp_path / "rgb.tif"
+    tifffile.imwrite(rgb, _frames(2, (16, 20, 3), dtype=np.uint8), photometric="rgb")
+    with pytest.raises(InputError, match=r"rgb\.tif.*channel.*3 channels"):
+        open_frames(rgb, channel=3, pixel_size_um=0.2, frame_interval_s=0.1)
+    folder = tmp_path / "pngs"
+    folder.mkdir()
+    for i in range(2):
+        Image.fromarray(np.full((8, 8), i, np.uint8)).save(folder / f"f_{i}.png")
+    with pytest.raises(InputError, match=r"channel.*1 channel"):
+        open_frames(folder, channel=2, pixel_size_um=0.2, frame_interval_s=0.1)
+
+
+def test_tiff_cut_in_its_trailing_ome_metadata_is_refused(tmp_path):
+    # compressed OME: the pixel data of all 10 pages are whole, only the OME-XML at the end is
+    # cut; tifffile would drop the tag (and the calibration) and read on
+    full = tmp_path / "m.ome.tif"
+    tifffile.imwrite(full, _frames(10, (32, 32)), ome=True, compression="zlib")
+    raw = full.read_bytes()
+    cut = tmp_path / "m_cut.ome.tif"
+    cut.write_bytes(raw[: len(raw) - 20])
+    assert _complete_pages(cut) == 10
+    with pytest.raises(InputError, match=r"m_cut\.ome\.tif.*truncated.*10 readable page"):
+        open_frames(cut, pixel_size_um=0.2, frame_interval_s=0.1)

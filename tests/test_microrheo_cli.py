@@ -363,3 +363,89 @@ def test_plots_write_pngs(tmp_path, tracks_csv):
     for path in (p, q, r):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert path.stat().st_size > 5000
+
+
+# --------------------------------------------------------------------------- shared track options
+
+
+def _subparsers():
+    import argparse
+
+    from microrheo import _cli_analysis, _cli_track
+
+    parser = argparse.ArgumentParser(prog="microrheo")
+    sub = parser.add_subparsers(dest="command")
+    _cli_track.register(sub)
+    _cli_analysis.register(sub)
+    return parser, sub.choices
+
+
+def _options(p):
+    return {
+        s: (a.default, a.nargs, a.type)
+        for a in p._actions
+        for s in a.option_strings
+        if s not in ("-h", "--help")
+    }
+
+
+def test_run_accepts_every_track_option_with_the_same_defaults():
+    from microrheo._cli_track import track_kwargs
+    from microrheo.pipeline import TRACK_OPTION_DEFAULTS
+
+    parser, cmds = _subparsers()
+    track_opts, run_opts = _options(cmds["track"]), _options(cmds["run"])
+    for opt in ("--voxel-um", "--adaptive-step", "--min-trajectories", "--z-step-um"):
+        assert opt in run_opts, opt
+    missing = {k for k in track_opts if k not in run_opts}
+    assert not missing, missing
+    assert all(run_opts[k] == v for k, v in track_opts.items())
+    argv = [
+        "--voxel-um", "0.5", "0.2", "0.2", "--diameter-px", "7", "--adaptive-stop-um", "0.1",
+        "--adaptive-step", "0.9", "--min-trajectories", "4", "--channel", "1",
+        "--no-drift-correction", "--memory", "2",
+    ]  # fmt: skip
+    run_only = [
+        "--bead-radius-um",
+        "0.5",
+        "--temperature-K",
+        "295",
+        "--dims",
+        "2",
+        "--method",
+        "mason",
+    ]
+    kw_t = track_kwargs(parser.parse_args(["track", "in.tif", "-o", "o", *argv]))
+    kw_r = track_kwargs(parser.parse_args(["run", "in.tif", "-o", "o", *argv, *run_only]))
+    assert kw_t == kw_r
+    assert set(kw_t) == set(TRACK_OPTION_DEFAULTS)
+    assert kw_t["pixel_size_um"] == 0.2
+    assert kw_t["z_step_um"] == 0.5
+    assert kw_t["adaptive_step"] == 0.9
+    assert kw_t["min_trajectories"] == 4
+    assert kw_t["drift_correction"] is False
+    assert kw_t["diameter_px"] == 7
+    # defaults equal the API's
+    kw0 = track_kwargs(parser.parse_args(["track", "in.tif", "-o", "o"]))
+    assert kw0 == TRACK_OPTION_DEFAULTS
+
+
+def test_run_refuses_a_single_z_stack(tmp_path, capsys):
+    import tifffile
+
+    path = tmp_path / "z.ome.tif"
+    meta = {"axes": "ZYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5}
+    data = np.random.default_rng(0).integers(0, 100, (20, 16, 16)).astype(np.uint16)
+    tifffile.imwrite(path, data, ome=True, metadata=meta)
+    out = tmp_path / "o"
+    common = ["-o", str(out), "--diameter-px", "5", "--frame-interval-s", "0.1"]
+    gser = ["--bead-radius-um", "0.5", "--temperature-K", "295", "--dims", "2", "--method", "mason"]
+    rc = main(["run", str(path), *common, *gser])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "z.ome.tif" in err
+    assert "z-stack (axes ZYX)" in err
+    assert "time series" in err
+    assert main(["track", str(path), *common]) == 2
+    assert "z-stack (axes ZYX)" in capsys.readouterr().err
+    assert not out.exists()
