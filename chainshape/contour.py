@@ -34,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import logging
 import math
 import os
 import pickle
@@ -189,34 +188,17 @@ def parse_direction(value, *, name: str) -> np.ndarray | None:
     return vec / np.linalg.norm(vec)
 
 
-class _LogCapture(logging.Handler):
-    def __init__(self):
-        super().__init__(logging.WARNING)
-        self.messages: list[str] = []
-
-    def emit(self, record):
-        self.messages.append(record.getMessage())
-
-
 _CALIBRATION_FIELDS = {"pixel_size_um": "y x", "z_step_um": "z", "voxel_um": "z y x"}
 
 
 def _read_stack_checked(read_stack, path: Path, **kw):
-    """``read_stack`` that refuses truncated TIFFs and names this command's --voxel-um option.
+    """``read_stack`` whose calibration errors name this command's --voxel-um option.
 
-    tifffile only logs a truncated file (missing pages, bad offsets) and returns what it could
-    read, e.g. the first slice of a 3D stack as a 2D image.
+    (Truncated or corrupt TIFFs are refused by ``microrheo.io`` itself.)
     """
-    logger = logging.getLogger("tifffile")
-    cap = _LogCapture()
-    logger.addHandler(cap)
-    old_propagate = logger.propagate
-    logger.propagate = False
     try:
-        st = read_stack(path, **kw)
+        return read_stack(path, **kw)
     except InputError as exc:
-        if cap.messages:
-            raise _truncated(path, cap.messages) from None
         if exc.field in _CALIBRATION_FIELDS and "--voxel-um" not in str(exc):
             raise InputError(
                 exc.message,
@@ -226,21 +208,6 @@ def _read_stack_checked(read_stack, path: Path, **kw):
                 f"(here: {_CALIBRATION_FIELDS[exc.field]}; a pixel of 351 nm is 0.351 um)",
             ) from None
         raise
-    finally:
-        logger.removeHandler(cap)
-        logger.propagate = old_propagate
-    if cap.messages:
-        raise _truncated(path, cap.messages)
-    return st
-
-
-def _truncated(path, messages) -> InputError:
-    return InputError(
-        f"truncated or corrupt TIFF ({messages[0]})",
-        file=path,
-        field="STACK",
-        expected="a complete TIFF / OME-TIFF file (was the copy or the acquisition interrupted?)",
-    )
 
 
 def _load(source, *, voxel_um, axes, channel):
