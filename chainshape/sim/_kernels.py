@@ -2,12 +2,13 @@
 
 The mesh is structured, so the bulk uses neighbour index offsets (``mesh.OFFSETS_EVEN/ODD``)
 instead of neighbour lists, and every site computes its own force by *gathering* from its
-neighbours (no scattered writes, so ``prange`` over rows is race-free). One step is
+neighbours (no scattered writes, so ``prange`` over row blocks is race-free). One step is
 
-1. :func:`pass_angles` (parallel over rows, all sites): for each site s and direction k the
-   angle coefficient ``c[s, k] = dV/dtheta`` of the angle between springs k and k + 1 at s and,
-   for k < 3, the bond coefficient ``g[s, k] = (-dV/dr) / r`` of the bond to neighbour k;
-2. :func:`pass_forces` (parallel over rows, interior sites): the force on s is
+1. per row j, :func:`_row_coeffs` (pass 1): for each site s and direction k the angle
+   coefficient ``c[k, i] = dV/dtheta`` of the angle between springs k and k + 1 at s and, for
+   k < 3, the bond coefficient ``g[k, i] = (-dV/dr) / r`` and ``1 / r^2`` of the bond to
+   neighbour k, into a rolling 3-row buffer;
+2. in :func:`step_mesh`, per row (gather): the force on s is
    ``sum_k g_k e_k + A_k (e_ky, -e_kx) / r_k^2`` with ``e_k = r_s - r_{n_k}`` and
    ``A_k = c[n, k' - 1] - c[n, k'] + c[s, k - 1] - c[s, k]``, ``k' = (k + 3) % 6`` (the four
    angles that contain the bond s-n_k: two at n_k with s as an end, two at s); free sites are then
@@ -15,6 +16,14 @@ neighbours (no scattered writes, so ``prange`` over rows is race-free). One step
    virtual sites' forces are stored for
 3. :func:`step_bodies` (serial, small): force and torque on each body from its 7 sites, dipole
    and WCA between bodies, Langevin update, new virtual-site positions.
+
+Speed (see ``benchmarks/bench_md_kernels.py``): the row buffers are structure-of-arrays
+``(k, i)`` and every hot loop runs over the columns i of a row through column-shifted views
+(non-negative, affine indices), with ``error_model="numpy"`` (no zero-division branch) and
+the fast-math flags ``_FM`` (reassociation/contraction only, NaN checks intact), so that LLVM
+vectorises them; table look-ups split into a vectorised index/fraction loop and a gather from
+paired tables ``(y_k, y_{k+1} - y_k)``. Boundary sites, the analytic form and rows with a term
+past its limit take the scalar :func:`_lookup_site`, which reports the error as before.
 
 The random stream is counter based: the uniform number for degree of freedom q at step n is a
 splitmix64 hash of (seed, n, q), independent of threads and chunking, so runs are reproducible and
@@ -28,6 +37,10 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+#: fast-math flags of the mesh kernels: reassociation and FMA contraction only; no nnan/ninf
+#: (NaN detection must keep working)
+_FM = {"contract", "reassoc", "nsz", "arcp"}
 
 # error codes written into err_code
 ERR_NONE, ERR_BOND, ERR_ANGLE, ERR_NAN = 0, 1, 2, 3
@@ -192,8 +205,82 @@ def _atan2_branchless(y, x):
     return math.copysign(r, y)
 
 
-@njit(cache=True)
-def _angle_row(
+# neighbour (column, row) steps per direction k for even / odd rows (see mesh.py)
+_DI = np.array([[1, 0, -1, -1, -1, 0], [1, 1, 0, -1, 0, 1]], dtype=np.int64)
+_DJ = np.array([0, 1, 1, 0, -1, -1], dtype=np.int64)
+
+
+@njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
+def _lookup_site(
+    i,
+    s,
+    neighbors,
+    dir_kind,
+    bparams,
+    btab_f,
+    bx0,
+    binvh,
+    aparams,
+    atab_f,
+    ax0,
+    ainvh,
+    analytic,
+    th,
+    rr,
+    c_out,
+    g_out,
+    err_code,
+    err_site,
+    err_val,
+    eslot,
+):
+    """Scalar table/analytic look-ups of site s (column i) into c_out (6, nx), g_out (3, nx),
+    recording a past-limit term in err_* (slot eslot); missing neighbours give 0."""
+    nt = btab_f.shape[1]
+    na = atab_f.shape[0]
+    for k in range(3):
+        if neighbors[s, k] >= 0:
+            r = rr[k, i]
+            kind = dir_kind[s, k]
+            f = _fene_coef(
+                r,
+                bparams[kind, 0],
+                bparams[kind, 1],
+                bparams[kind, 2],
+                bparams[kind, 3],
+                btab_f[kind],
+                bx0[kind],
+                binvh[kind],
+                nt,
+                analytic,
+            )
+            if not (f == f):
+                err_code[eslot] = ERR_BOND
+                err_site[eslot] = s
+                err_val[eslot] = r
+                f = 0.0
+            g_out[k, i] = f / r
+        else:
+            g_out[k, i] = 0.0
+    for k in range(6):
+        k1 = k + 1 if k < 5 else 0
+        if neighbors[s, k] >= 0 and neighbors[s, k1] >= 0:
+            t = th[k, i]
+            f = _fene_coef(
+                t, aparams[0], aparams[1], aparams[2], aparams[3], atab_f, ax0, ainvh, na, analytic
+            )
+            if not (f == f):
+                err_code[eslot] = ERR_ANGLE
+                err_site[eslot] = s
+                err_val[eslot] = t
+                f = 0.0
+            c_out[k, i] = -f
+        else:
+            c_out[k, i] = 0.0
+
+
+@njit(error_model="numpy", fastmath=_FM, cache=True)
+def _row_coeffs(
     x,
     j,
     nx,
@@ -203,6 +290,9 @@ def _angle_row(
     dir_kind,
     bparams,
     btab_f,
+    apair,
+    bpair,
+    kind3,
     bx0,
     binvh,
     aparams,
@@ -210,144 +300,174 @@ def _angle_row(
     ax0,
     ainvh,
     analytic,
-    crow,
-    grow,
-    irow,
+    c_out,
+    g_out,
+    ir_out,
     err_code,
     err_site,
     err_val,
     eslot,
     ux,
     uy,
-    ok,
-    cr,
+    th,
     dp,
+    sidx,
+    sfr,
+    uxm,
+    uym,
+    have_prev,
 ):
-    """Pass 1 for row j: crow (nx, 6) = dV/dtheta of angle (k, k+1), grow (nx, 3) = -V'(r)/r,
-    irow (nx, 6) = 1 / r_k^2 of the bond to neighbour k (1 where there is none).
-    ux, uy, ok, cr, dp: scratch arrays of length 6 nx (preallocated by the caller).
+    """Pass 1 of row j in structure-of-arrays form (every loop runs over the columns i, so
+    that it vectorises): c_out (6, nx) = dV/dtheta of the angle between springs k and k + 1,
+    g_out (3, nx) = -V'(r) / r and ir_out (3, nx) = 1 / r^2 of the bonds k = 0..2 (1 where
+    there is no neighbour; those of k = 3..5 are the neighbours' k - 3). Scratch: ux, uy, th,
+    dp (6, nx) float64, sidx (6, nx) uint64, sfr (6, nx) float64.
 
-    Staged over the whole row (bond vectors, then cross/dot products, then the arctangents and
-    square roots in flat loops that vectorise, then the table look-ups).
+    Interior sites use the index offsets and branch-free table look-ups; boundary sites
+    (first/last column, first/last row) and any row with a term past its limit go through
+    the scalar :func:`_lookup_site`, which records the error exactly as the site loop does.
     """
-    nt = btab_f.shape[1]
-    na = atab_f.shape[0]
-    ak, a0, amin, amax = aparams[0], aparams[1], aparams[2], aparams[3]
-    m = nx * 6  # ux, uy, ok, cr, dp: scratch arrays of length >= 6 nx
     par = j & 1
-    interior_row = j > 0 and j < ny - 1
     base = j * nx
-    for i in range(nx):
+    interior_row = j > 0 and j < ny - 1
+    if interior_row:
+        i_lo = 1
+        i_hi = nx - 1
+    else:
+        i_lo = 0
+        i_hi = 0
+    # bond vectors u_k = r_nb - r_s; boundary columns first (via the neighbour lists)
+    n_edge = 2 if interior_row else nx
+    for ie in range(n_edge):
+        i = ie
+        if interior_row and ie == 1:
+            i = nx - 1
         s = base + i
-        xs = x[s, 0]
-        ys = x[s, 1]
-        interior = interior_row and i > 0 and i < nx - 1
         for k in range(6):
-            if interior:
-                nb = s + offsets[par, k]
-            else:
-                nb = neighbors[s, k]
-            q = 6 * i + k
+            nb = neighbors[s, k]
             if nb >= 0:
-                ux[q] = x[nb, 0] - xs
-                uy[q] = x[nb, 1] - ys
-                ok[q] = True
+                ux[k, i] = x[nb, 0] - x[s, 0]
+                uy[k, i] = x[nb, 1] - x[s, 1]
             else:
-                ux[q] = 1.0
-                uy[q] = 0.0
-                ok[q] = False
-    for i in range(nx):
+                ux[k, i] = 1.0
+                uy[k, i] = 0.0
+    n_in = i_hi - i_lo
+    b1 = base + i_lo
+    xc = x[b1 : b1 + n_in]  # views: index ii >= 0, affine addresses (vectorises)
+    n_direct = 3 if have_prev else 6
+    for k in range(n_direct):
+        o = offsets[par, k]
+        xo = x[b1 + o : b1 + o + n_in]
+        uxk = ux[k, i_lo:i_hi]
+        uyk = uy[k, i_lo:i_hi]
+        for ii in range(n_in):
+            uxk[ii] = xo[ii, 0] - xc[ii, 0]
+            uyk[ii] = xo[ii, 1] - xc[ii, 1]
+    if have_prev and n_in > 0:
+        # u_3, u_4, u_5 are the negated u_0 of the left neighbour and u_1, u_2 of the row
+        # below (uxm, uym: row j - 1 of this step), exactly: x_a - x_b = -(x_b - x_a)
+        for k in range(3, 6):
+            if k == 3:
+                srcx = ux[0, i_lo - 1 : i_hi - 1]
+                srcy = uy[0, i_lo - 1 : i_hi - 1]
+            else:
+                p = i_lo + _DI[par, k]
+                srcx = uxm[k - 3, p : p + n_in]
+                srcy = uym[k - 3, p : p + n_in]
+            uxk = ux[k, i_lo:i_hi]
+            uyk = uy[k, i_lo:i_hi]
+            for ii in range(n_in):
+                uxk[ii] = -srcx[ii]
+                uyk[ii] = -srcy[ii]
+    # angles (signed, atan2 of cross and dot of springs k, k + 1), 1 / r^2, bond lengths
+    for k in range(6):
+        k1 = k + 1 if k < 5 else 0
+        ax_ = ux[k]
+        ay_ = uy[k]
+        bx_ = ux[k1]
+        by_ = uy[k1]
+        thk = th[k]
+        for i in range(nx):
+            thk[i] = _atan2_branchless(
+                ax_[i] * by_[i] - ay_[i] * bx_[i], ax_[i] * bx_[i] + ay_[i] * by_[i]
+            )
+    for k in range(3):
+        ax_ = ux[k]
+        ay_ = uy[k]
+        dk = dp[k]
+        irk = ir_out[k]
+        for i in range(nx):
+            r2 = ax_[i] * ax_[i] + ay_[i] * ay_[i]
+            dk[i] = math.sqrt(r2)
+            irk[i] = 1.0 / r2
+    nbad = 0
+    if analytic:
+        nbad = 1  # the analytic form goes through the scalar path
+    else:
+        # index/fraction in flat (vectorised) loops, then the gathers from the paired tables
+        # (value, next - value): the same interpolation t0 + f (t1 - t0) as the scalar path
+        lim_a = atab_f.shape[0] - 1.0
         for k in range(6):
-            q = 6 * i + k
-            q1 = q + 1 if k < 5 else q - 5
-            cr[q] = ux[q] * uy[q1] - uy[q] * ux[q1]
-            dp[q] = ux[q] * ux[q1] + uy[q] * uy[q1]
-    for q in range(m):  # vectorised: theta overwrites cr
-        cr[q] = _atan2_branchless(cr[q], dp[q])
-    for i in range(nx):  # vectorised: 1 / r^2 for the gather
+            thk = th[k, i_lo:i_hi]
+            mk = sidx[k, i_lo:i_hi]
+            fk = sfr[k, i_lo:i_hi]
+            for ii in range(n_in):
+                t = (thk[ii] - ax0) * ainvh
+                good = (t >= 0.0) & (t < lim_a)
+                tc = t if good else 0.0
+                m = np.uint64(tc)
+                mk[ii] = m
+                fk[ii] = tc - np.float64(m)
+                nbad += 0 if good else 1
         for k in range(6):
-            q = 6 * i + k
-            irow[i, k] = 1.0 / (ux[q] * ux[q] + uy[q] * uy[q])
-    for i in range(nx):  # bond lengths, directions 0..2, into dp
+            mk = sidx[k, i_lo:i_hi]
+            fk = sfr[k, i_lo:i_hi]
+            ck = c_out[k, i_lo:i_hi]
+            for ii in range(n_in):
+                m = mk[ii]
+                ck[ii] = -(apair[m, 0] + fk[ii] * apair[m, 1])
+        nt = btab_f.shape[1]
+        lim_b = nt - 1.0
+        x00 = bx0[0]
+        x01 = bx0[1]
+        ih0 = binvh[0]
+        ih1 = binvh[1]
         for k in range(3):
-            q = 6 * i + k
-            dp[q] = math.sqrt(ux[q] * ux[q] + uy[q] * uy[q])
-    for i in range(nx):
-        s = base + i
+            dk = dp[k, i_lo:i_hi]
+            kk = kind3[k, b1 : b1 + n_in]
+            mk = sidx[k, i_lo:i_hi]
+            fk = sfr[k, i_lo:i_hi]
+            for ii in range(n_in):
+                stiff = kk[ii] == 1
+                t = (dk[ii] - (x01 if stiff else x00)) * (ih1 if stiff else ih0)
+                good = (t >= 0.0) & (t < lim_b)
+                tc = t if good else 0.0
+                m = np.uint64(tc)
+                fk[ii] = tc - np.float64(m)
+                mk[ii] = m + (np.uint64(nt) if stiff else np.uint64(0))
+                nbad += 0 if good else 1
         for k in range(3):
-            q = 6 * i + k
-            if ok[q]:
-                r = dp[q]
-                kind = dir_kind[s, k]
-                f = _fene_coef(
-                    r,
-                    bparams[kind, 0],
-                    bparams[kind, 1],
-                    bparams[kind, 2],
-                    bparams[kind, 3],
-                    btab_f[kind],
-                    bx0[kind],
-                    binvh[kind],
-                    nt,
-                    analytic,
-                )
-                if not (f == f):
-                    err_code[eslot] = ERR_BOND
-                    err_site[eslot] = s
-                    err_val[eslot] = r
-                    f = 0.0
-                grow[i, k] = f / r
-            else:
-                grow[i, k] = 0.0
-        for k in range(6):
-            q = 6 * i + k
-            q1 = q + 1 if k < 5 else q - 5
-            if ok[q] and ok[q1]:
-                th = cr[q]
-                f = _fene_coef(th, ak, a0, amin, amax, atab_f, ax0, ainvh, na, analytic)
-                if not (f == f):
-                    err_code[eslot] = ERR_ANGLE
-                    err_site[eslot] = s
-                    err_val[eslot] = th
-                    f = 0.0
-                crow[i, k] = -f
-            else:
-                crow[i, k] = 0.0
-
-
-@njit(cache=True, parallel=True)
-def pass_angles(
-    x,
-    nx,
-    ny,
-    neighbors,
-    offsets,
-    dir_kind,
-    bparams,
-    btab_f,
-    bx0,
-    binvh,
-    aparams,
-    atab_f,
-    ax0,
-    ainvh,
-    analytic,
-    c,
-    g,
-    err_code,
-    err_site,
-    err_val,
-):
-    """Angle coefficients c (n_sites, 6) = dV/dtheta and bond coefficients g (n_sites, 3)
-    (two-pass form, kept as the reference of the fused :func:`step_mesh`)."""
-    for j in prange(ny):
-        _angle_row(
-            x,
-            j,
-            nx,
-            ny,
+            mk = sidx[k, i_lo:i_hi]
+            fk = sfr[k, i_lo:i_hi]
+            gk = g_out[k, i_lo:i_hi]
+            for ii in range(n_in):
+                m = mk[ii]
+                gk[ii] = bpair[m, 0] + fk[ii] * bpair[m, 1]
+        for k in range(3):  # -V'(r) / r as (-V'(r) / r^2) r: no division (1 / r^2 is known)
+            dk = dp[k, i_lo:i_hi]
+            irk = ir_out[k, i_lo:i_hi]
+            gk = g_out[k, i_lo:i_hi]
+            for ii in range(n_in):
+                gk[ii] = gk[ii] * irk[ii] * dk[ii]
+    n_scalar = nx if (nbad > 0 or not interior_row) else 2
+    for ib_ in range(n_scalar):
+        i = ib_
+        if n_scalar == 2 and ib_ == 1:
+            i = nx - 1
+        _lookup_site(
+            i,
+            base + i,
             neighbors,
-            offsets,
             dir_kind,
             bparams,
             btab_f,
@@ -358,27 +478,18 @@ def pass_angles(
             ax0,
             ainvh,
             analytic,
-            c[j * nx : (j + 1) * nx],
-            g[j * nx : (j + 1) * nx],
-            np.empty((nx, 6)),
+            th,
+            dp,
+            c_out,
+            g_out,
             err_code,
             err_site,
             err_val,
-            j,
-            np.empty(6 * nx),
-            np.empty(6 * nx),
-            np.empty(6 * nx, dtype=np.bool_),
-            np.empty(6 * nx),
-            np.empty(6 * nx),
+            eslot,
         )
 
 
-# neighbour (column, row) steps per direction k for even / odd rows (see mesh.py)
-_DI = np.array([[1, 0, -1, -1, -1, 0], [1, 1, 0, -1, 0, 1]], dtype=np.int64)
-_DJ = np.array([0, 1, 1, 0, -1, -1], dtype=np.int64)
-
-
-@njit(cache=True, parallel=True)
+@njit(error_model="numpy", fastmath=_FM, cache=True, parallel=True)
 def step_mesh(
     x,
     x_new,
@@ -392,6 +503,9 @@ def step_mesh(
     dir_kind,
     bparams,
     btab_f,
+    apair,
+    bpair,
+    kind3,
     bx0,
     binvh,
     aparams,
@@ -413,25 +527,36 @@ def step_mesh(
     err_site,
     err_val,
 ):
-    """One fused mesh step: per block of rows, pass 1 into a rolling 3-row buffer, then the
-    gather and the Langevin update of each interior site (x -> x_new, v in place); virtual sites'
-    forces go to f_virtual. Each block recomputes the pass-1 rows just outside it, so blocks are
-    independent (no shared writes). ke_rows[block] gets sum(v_n^2) when want_ke."""
+    """One fused mesh step: per block of rows, pass 1 (:func:`_row_coeffs`) into a rolling
+    3-row buffer, then the gather and the Langevin update of each interior site (x -> x_new,
+    v -> v_new); the conservative forces of virtual sites go to f_virtual. Each block
+    recomputes the pass-1 rows just outside it, so blocks are independent (no shared writes)
+    and every row is computed by the same code whatever the blocking (bit-identical results).
+    ke_rows[block] gets sum(v_n^2) of the free sites when want_ke.
+
+    The gather for site s: ``F = sum_k g_k e_k + A_k (e_ky, -e_kx) / r_k^2`` with
+    ``e_k = r_s - r_{n_k}``, ``A_k = c[n, k' - 1] - c[n, k'] + c[s, k - 1] - c[s, k]``,
+    ``k' = (k + 3) % 6`` (the four angles containing the bond s - n_k).
+    """
     n_int = ny - 2
     nblocks = (n_int + block_rows - 1) // block_rows
     for blk in prange(nblocks):
         j0 = 1 + blk * block_rows
         j1 = min(j0 + block_rows, ny - 1)
-        cb = np.empty((3, nx, 6))
-        gb = np.empty((3, nx, 3))
-        ib = np.empty((3, nx, 6))
-        sux = np.empty(6 * nx)
-        suy = np.empty(6 * nx)
-        sok = np.empty(6 * nx, dtype=np.bool_)
-        scr = np.empty(6 * nx)
-        sdp = np.empty(6 * nx)
-        for jj in (j0 - 1, j0):
-            _angle_row(
+        cb = np.empty((3, 6, nx))
+        gb = np.empty((3, 3, nx))
+        ib = np.empty((3, 3, nx))
+        sux = np.empty((3, 6, nx))  # bond vectors, kept per row for the gather
+        suy = np.empty((3, 6, nx))
+        sth = np.empty((6, nx))
+        sdp = np.empty((6, nx))
+        sidx = np.empty((6, nx), dtype=np.uint64)
+        sfr = np.empty((6, nx))
+        fr = np.empty((2, nx))
+        ke = 0.0
+        for jj in range(j0 - 1, j1 + 1):
+            sl = jj % 3
+            _row_coeffs(
                 x,
                 jj,
                 nx,
@@ -441,6 +566,9 @@ def step_mesh(
                 dir_kind,
                 bparams,
                 btab_f,
+                apair,
+                bpair,
+                kind3,
                 bx0,
                 binvh,
                 aparams,
@@ -448,185 +576,165 @@ def step_mesh(
                 ax0,
                 ainvh,
                 analytic,
-                cb[jj % 3],
-                gb[jj % 3],
-                ib[jj % 3],
+                cb[sl],
+                gb[sl],
+                ib[sl],
                 err_code,
                 err_site,
                 err_val,
                 blk,
-                sux,
-                suy,
-                sok,
-                scr,
+                sux[sl],
+                suy[sl],
+                sth,
                 sdp,
+                sidx,
+                sfr,
+                sux[(jj + 2) % 3],
+                suy[(jj + 2) % 3],
+                jj >= j0,
             )
-        ke = 0.0
-        for j in range(j0, j1):
-            _angle_row(
-                x,
-                j + 1,
-                nx,
-                ny,
-                neighbors,
-                offsets,
-                dir_kind,
-                bparams,
-                btab_f,
-                bx0,
-                binvh,
-                aparams,
-                atab_f,
-                ax0,
-                ainvh,
-                analytic,
-                cb[(j + 1) % 3],
-                gb[(j + 1) % 3],
-                ib[(j + 1) % 3],
-                err_code,
-                err_site,
-                err_val,
-                blk,
-                sux,
-                suy,
-                sok,
-                scr,
-                sdp,
-            )
+            if jj < j0 + 1:
+                continue
+            j = jj - 1
             par = j & 1
             s0 = j % 3
             sp = (j + 1) % 3
             sm = (j + 2) % 3  # (j - 1) % 3
-            cs = cb[s0]
-            gs = gb[s0]
-            iv = ib[s0]
-            for i in range(1, nx - 1):
-                s = j * nx + i
-                st = site_type[s]
-                if st == 1:
-                    continue
-                xs = x[s, 0]
-                ys = x[s, 1]
-                fx = 0.0
-                fy = 0.0
-                for k in range(6):
-                    nb = s + offsets[par, k]
-                    ni = i + _DI[par, k]
-                    if k == 0 or k == 3:
-                        sl = s0
-                    elif k < 3:
-                        sl = sp
-                    else:
-                        sl = sm
-                    ex = xs - x[nb, 0]
-                    ey = ys - x[nb, 1]
-                    kp = k + 3 if k < 3 else k - 3
-                    kpm = kp - 1 if kp > 0 else 5
-                    km = k - 1 if k > 0 else 5
-                    if k < 3:
-                        gk = gs[i, k]
-                    else:
-                        gk = gb[sl, ni, kp]
-                    a = (cb[sl, ni, kpm] - cb[sl, ni, kp] + cs[i, km] - cs[i, k]) * iv[i, k]
-                    fx += gk * ex + a * ey
-                    fy += gk * ey - a * ex
-                if st == 2:
-                    f_virtual[s, 0] = fx
-                    f_virtual[s, 1] = fy
-                    continue
-                vx = v[s, 0]
-                vy = v[s, 1]
-                q = 2 * s
+            base = j * nx
+            c0 = cb[s0]
+            cp = cb[sp]
+            cm = cb[sm]
+            g0 = gb[s0]
+            gm = gb[sm]
+            i0 = ib[s0]
+            im = ib[sm]
+            n2 = nx - 2
+            # column-shifted views (index ii = i - 1 >= 0: affine addresses, no wrap-around
+            # selects, so that the loop vectorises); neighbour column shifts 1 + DI >= 0
+            p1 = 1 + _DI[par, 1]
+            p2 = 1 + _DI[par, 2]
+            p4 = 1 + _DI[par, 4]
+            p5 = 1 + _DI[par, 5]
+            b1 = base + 1
+            xc = x[b1 : b1 + n2]
+            # e_k = r_s - r_nb = -u_k of this row (pass 1), exactly
+            u0x = sux[s0, 0, 1 : 1 + n2]
+            u1x = sux[s0, 1, 1 : 1 + n2]
+            u2x = sux[s0, 2, 1 : 1 + n2]
+            u3x = sux[s0, 3, 1 : 1 + n2]
+            u4x = sux[s0, 4, 1 : 1 + n2]
+            u5x = sux[s0, 5, 1 : 1 + n2]
+            u0y = suy[s0, 0, 1 : 1 + n2]
+            u1y = suy[s0, 1, 1 : 1 + n2]
+            u2y = suy[s0, 2, 1 : 1 + n2]
+            u3y = suy[s0, 3, 1 : 1 + n2]
+            u4y = suy[s0, 4, 1 : 1 + n2]
+            u5y = suy[s0, 5, 1 : 1 + n2]
+            c00 = c0[0, 1 : 1 + n2]
+            c01 = c0[1, 1 : 1 + n2]
+            c02 = c0[2, 1 : 1 + n2]
+            c03 = c0[3, 1 : 1 + n2]
+            c04 = c0[4, 1 : 1 + n2]
+            c05 = c0[5, 1 : 1 + n2]
+            ce2 = c0[2, 2 : 2 + n2]
+            ce3 = c0[3, 2 : 2 + n2]
+            cw5 = c0[5, 0:n2]
+            cw0 = c0[0, 0:n2]
+            cp3 = cp[3, p1 : p1 + n2]
+            cp4 = cp[4, p1 : p1 + n2]
+            cq4 = cp[4, p2 : p2 + n2]
+            cq5 = cp[5, p2 : p2 + n2]
+            cm0 = cm[0, p4 : p4 + n2]
+            cm1 = cm[1, p4 : p4 + n2]
+            cn1 = cm[1, p5 : p5 + n2]
+            cn2 = cm[2, p5 : p5 + n2]
+            g00 = g0[0, 1 : 1 + n2]
+            g01 = g0[1, 1 : 1 + n2]
+            g02 = g0[2, 1 : 1 + n2]
+            g0w = g0[0, 0:n2]
+            gm1 = gm[1, p4 : p4 + n2]
+            gm2 = gm[2, p5 : p5 + n2]
+            # 1 / r^2 of the bonds k = 3, 4, 5 are those of the neighbours' bonds k - 3
+            # (the same arithmetic on the negated vector: bit-identical)
+            i00 = i0[0, 1 : 1 + n2]
+            i01 = i0[1, 1 : 1 + n2]
+            i02 = i0[2, 1 : 1 + n2]
+            i0w = i0[0, 0:n2]
+            im1 = im[1, p4 : p4 + n2]
+            im2 = im[2, p5 : p5 + n2]
+            frx = fr[0]
+            fry = fr[1]
+            for ii in range(n2):
+                # k = 0: neighbour (i + 1, j)
+                ex = -u0x[ii]
+                ey = -u0y[ii]
+                g = g00[ii]
+                a = (ce2[ii] - ce3[ii] + c05[ii] - c00[ii]) * i00[ii]
+                fx = g * ex + a * ey
+                fy = g * ey - a * ex
+                # k = 1: row j + 1
+                ex = -u1x[ii]
+                ey = -u1y[ii]
+                g = g01[ii]
+                a = (cp3[ii] - cp4[ii] + c00[ii] - c01[ii]) * i01[ii]
+                fx += g * ex + a * ey
+                fy += g * ey - a * ex
+                # k = 2: row j + 1
+                ex = -u2x[ii]
+                ey = -u2y[ii]
+                g = g02[ii]
+                a = (cq4[ii] - cq5[ii] + c01[ii] - c02[ii]) * i02[ii]
+                fx += g * ex + a * ey
+                fy += g * ey - a * ex
+                # k = 3: neighbour (i - 1, j)
+                ex = -u3x[ii]
+                ey = -u3y[ii]
+                g = g0w[ii]
+                a = (cw5[ii] - cw0[ii] + c02[ii] - c03[ii]) * i0w[ii]
+                fx += g * ex + a * ey
+                fy += g * ey - a * ex
+                # k = 4: row j - 1
+                ex = -u4x[ii]
+                ey = -u4y[ii]
+                g = gm1[ii]
+                a = (cm0[ii] - cm1[ii] + c03[ii] - c04[ii]) * im1[ii]
+                fx += g * ex + a * ey
+                fy += g * ey - a * ex
+                # k = 5: row j - 1
+                ex = -u5x[ii]
+                ey = -u5y[ii]
+                g = gm2[ii]
+                a = (cn1[ii] - cn2[ii] + c04[ii] - c05[ii]) * im2[ii]
+                fx += g * ex + a * ey
+                fy += g * ey - a * ex
+                frx[ii] = fx
+                fry[ii] = fy
+            stc = site_type[b1 : b1 + n2]
+            vc = v[b1 : b1 + n2]
+            vn = v_new[b1 : b1 + n2]
+            xn = x_new[b1 : b1 + n2]
+            fv = f_virtual[b1 : b1 + n2]
+            for ii in range(n2):
+                fx = frx[ii]
+                fy = fry[ii]
+                fv[ii, 0] = fx
+                fv[ii, 1] = fy
+                free = stc[ii] == 0
+                vx = vc[ii, 0]
+                vy = vc[ii, 1]
+                q = 2 * (b1 + ii)
                 fx += -gamma * vx + noise_amp * (uniform01(seed_key, step, q) - 0.5)
                 fy += -gamma * vy + noise_amp * (uniform01(seed_key, step, q + 1) - 0.5)
-                if want_ke:
-                    hx = vx + 0.5 * dt * inv_mass * fx
-                    hy = vy + 0.5 * dt * inv_mass * fy
-                    ke += hx * hx + hy * hy
-                vx += dt * inv_mass * fx
-                vy += dt * inv_mass * fy
-                v_new[s, 0] = vx
-                v_new[s, 1] = vy
-                x_new[s, 0] = xs + dt * vx
-                x_new[s, 1] = ys + dt * vy
-        ke_rows[blk] = ke
-
-
-@njit(cache=True, inline="always")
-def _site_force(x, s, par, offsets, c, g):
-    xs = x[s, 0]
-    ys = x[s, 1]
-    fx = 0.0
-    fy = 0.0
-    for k in range(6):
-        nb = s + offsets[par, k]
-        ex = xs - x[nb, 0]
-        ey = ys - x[nb, 1]
-        r2 = ex * ex + ey * ey
-        kp = k + 3 if k < 3 else k - 3
-        kpm = kp - 1 if kp > 0 else 5
-        km = k - 1 if k > 0 else 5
-        if k < 3:
-            gk = g[s, k]
-        else:
-            gk = g[nb, kp]
-        a = (c[nb, kpm] - c[nb, kp] + c[s, km] - c[s, k]) / r2
-        fx += gk * ex + a * ey
-        fy += gk * ey - a * ex
-    return fx, fy
-
-
-@njit(cache=True, parallel=True)
-def pass_forces(
-    x,
-    x_new,
-    v,
-    nx,
-    ny,
-    offsets,
-    site_type,
-    c,
-    g,
-    f_virtual,
-    dt,
-    inv_mass,
-    gamma,
-    noise_amp,
-    seed_key,
-    step,
-    want_ke,
-    ke_rows,
-):
-    """Forces on interior sites; advance free sites (x -> x_new, v in place); store virtual."""
-    for j in prange(1, ny - 1):
-        par = j & 1
-        ke = 0.0
-        for i in range(1, nx - 1):
-            s = j * nx + i
-            st = site_type[s]
-            if st == 1:
-                continue
-            fx, fy = _site_force(x, s, par, offsets, c, g)
-            if st == 2:
-                f_virtual[s, 0] = fx
-                f_virtual[s, 1] = fy
-                continue
-            vx = v[s, 0]
-            vy = v[s, 1]
-            q = 2 * s
-            fx += -gamma * vx + noise_amp * (uniform01(seed_key, step, q) - 0.5)
-            fy += -gamma * vy + noise_amp * (uniform01(seed_key, step, q + 1) - 0.5)
-            if want_ke:
                 hx = vx + 0.5 * dt * inv_mass * fx
                 hy = vy + 0.5 * dt * inv_mass * fy
-                ke += hx * hx + hy * hy
-            vx += dt * inv_mass * fx
-            vy += dt * inv_mass * fy
-            v[s, 0] = vx
-            v[s, 1] = vy
-            x_new[s, 0] = x[s, 0] + dt * vx
-            x_new[s, 1] = x[s, 1] + dt * vy
-        ke_rows[j] = ke
+                ke += (hx * hx + hy * hy) if (free and want_ke) else 0.0
+                vnx = vx + dt * inv_mass * fx
+                vny = vy + dt * inv_mass * fy
+                vn[ii, 0] = vnx if free else vx
+                vn[ii, 1] = vny if free else vy
+                xn[ii, 0] = xc[ii, 0] + dt * vnx if free else xc[ii, 0]
+                xn[ii, 1] = xc[ii, 1] + dt * vny if free else xc[ii, 1]
+        ke_rows[blk] = ke
 
 
 @njit(cache=True)
@@ -758,6 +866,9 @@ def run_steps(
     dir_kind,
     bparams,
     btab_f,
+    apair,
+    bpair,
+    kind3,
     bx0,
     binvh,
     aparams,
@@ -826,6 +937,9 @@ def run_steps(
             dir_kind,
             bparams,
             btab_f,
+            apair,
+            bpair,
+            kind3,
             bx0,
             binvh,
             aparams,

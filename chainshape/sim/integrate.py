@@ -69,6 +69,9 @@ class Workspace:
     btab_e: np.ndarray
     bx0: np.ndarray
     binvh: np.ndarray
+    apair: np.ndarray
+    bpair: np.ndarray
+    kind3: np.ndarray
 
     @classmethod
     def for_system(cls, s: System) -> Workspace:
@@ -94,7 +97,19 @@ class Workspace:
             btab_e=np.ascontiguousarray(np.stack([t0.energy, t1.energy])),
             bx0=np.array([t0.x_first, t1.x_first]),
             binvh=np.array([1.0 / t0.h, 1.0 / t1.h]),
+            apair=_paired(s.angle_table.force),
+            bpair=np.concatenate([_paired(t0.force), _paired(t1.force)]),
+            kind3=np.ascontiguousarray(s.dir_kind[:, :3].T),
         )
+
+
+def _paired(tab: np.ndarray) -> np.ndarray:
+    """(n, 2) table rows ``(y_k, y_{k+1} - y_k)`` (last difference 0) for the kernels' linear
+    interpolation with one look-up: the same ``y_k + f (y_{k+1} - y_k)`` as the plain table."""
+    out = np.zeros((tab.size, 2))
+    out[:, 0] = tab
+    out[:-1, 1] = tab[1:] - tab[:-1]
+    return out
 
 
 def _block_rows(s: System) -> int:
@@ -245,6 +260,9 @@ def _run(s, ws, n_steps, u0, ang):
         s.dir_kind,
         s.bond_params,
         ws.btab_f,
+        ws.apair,
+        ws.bpair,
+        ws.kind3,
         ws.bx0,
         ws.binvh,
         s.angle_params,
