@@ -9,7 +9,11 @@ FRAME = "frame"  #: frame number, int (0-based)
 PARTICLE = "particle"  #: trajectory id, int
 T_S = "t_s"  #: time of the frame, s
 X_UM, Y_UM, Z_UM = "x_um", "y_um", "z_um"  #: drift-corrected positions, um
-X_PX, Y_PX, Z_PX = "x", "y", "z"  #: positions in pixels as trackpy writes them (not drift-corrected)
+X_PX, Y_PX, Z_PX = (
+    "x",
+    "y",
+    "z",
+)  #: positions in pixels as trackpy writes them (not drift-corrected)
 MASS, SIZE, ECC, SIGNAL = "mass", "size", "ecc", "signal"  #: trackpy feature properties
 
 # msd.csv (microrheo msd)

@@ -311,8 +311,17 @@ def toolkit_version() -> str:
 def software_versions() -> dict[str, str]:
     """Versions of Python, the toolkit and the scientific libraries it computes with."""
     out = {"python": sys.version.split()[0], "softgel-toolkit": toolkit_version()}
-    for dist in ("numpy", "scipy", "pandas", "trackpy", "scikit-image", "tifffile", "numba",
-                 "matplotlib", "h5py"):
+    for dist in (
+        "numpy",
+        "scipy",
+        "pandas",
+        "trackpy",
+        "scikit-image",
+        "tifffile",
+        "numba",
+        "matplotlib",
+        "h5py",
+    ):
         try:
             out[dist] = importlib.metadata.version(dist)
         except importlib.metadata.PackageNotFoundError:

@@ -43,6 +43,7 @@ def test_staged_output_leaves_nothing_on_failure(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.txt").write_text("keep")
+
     def failing_step(target, exc):
         with staged_output(target) as stage:
             (stage / "partial.csv").write_text("half")
