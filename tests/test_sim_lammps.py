@@ -9,14 +9,16 @@ The table tests run everywhere; the cross-checks need the optional ``lammps`` mo
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from chainshape.sim import build_system, compute_energy_forces, config_from_dict
 from chainshape.sim import lammps as L
 from chainshape.sim.system import VIRTUAL, update_virtual_sites
-from microrheo.common import InputError, run_cli
+from microrheo.common import InputError, PlausibilityWarning, run_cli
 
 
 def s22(x, K, x0, xmin, xmax):
@@ -302,6 +304,74 @@ def test_run_lammps_outputs_resume_and_mpi(lammps_module, tmp_path):
     row0 = res2.energies.iloc[0]
     for term in ("bond", "angle", "dipole", "wca"):
         assert row0[f"E_{term}"] == pytest.approx(e0[term], rel=1e-6, abs=1e-9)
+
+
+def test_sim_run_engine_lammps_forwards_mpi_ranks_and_omp_threads(lammps_module, tmp_path):
+    import json
+
+    cfg = tmp_path / "c.json"
+    cfg.write_text(
+        json.dumps(
+            {
+                "nx": 31,
+                "ny": 21,
+                "chains": [{"n_beads": 3}],
+                "dipole_coupling": 5.0,
+                "field_angle_deg": 80.0,
+                "n_steps": 20,
+                "energy_every": 10,
+                "trajectory_every": 10,
+                "table_points": 5000,
+            }
+        )
+    )
+    e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
+    out = tmp_path / "run"
+    argv = ["sim", "run", str(cfg), "-o", str(out), "--engine", "lammps", "--no-plots"]
+    argv += ["--mpi-ranks", "2", "--omp-threads", "2"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 0
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["parameters"]["engine"] == "lammps"
+    assert rec["parameters"]["mpi_ranks"] == 2
+    assert rec["parameters"]["omp_threads"] == 2
+    assert rec["results"]["step"] == 20
+    assert not (out / "mesh.png").exists()  # --no-plots reaches run_lammps
+    log = (out / "lammps" / "log.lammps").read_text()
+    # LAMMPS's own log says how it ran: 2 MPI ranks x 2 OpenMP threads
+    assert re.search(r"2 by 1 by 1 MPI processor grid", log)
+    assert re.search(r"using 2 OpenMP thread", log)
+    en = pd.read_csv(out / "energies.csv")
+    assert list(en.step) == [0, 10, 20]
+    for term in ("bond", "angle", "dipole", "wca"):  # the initial state, as our reference
+        assert en[f"E_{term}"].iloc[0] == pytest.approx(e0[term], rel=1e-6, abs=1e-9)
+
+
+def test_both_engines_refuse_the_same_unstable_time_step(lammps_module, tmp_path):
+    # one prologue (run.prepare_run) for both engines: same error fields, nothing written
+    from chainshape.sim.run import run_simulation
+
+    cfg = small_config(dt=0.05, n_steps=5)
+    errors = []
+    for engine in ("native", "lammps"):
+        out = tmp_path / engine
+        with pytest.raises(InputError) as info:
+            run_simulation(cfg, out, engine=engine, progress=False, make_plots=False)
+        errors.append((info.value.message, info.value.field, info.value.expected))
+        assert not out.exists()
+    assert errors[0] == errors[1]
+    assert errors[0][1] == "dt"
+    # and the same coarse-time-step warning (omega dt ~ 0.9 at dt = 0.003, stiff layer)
+    cfg = small_config(dt=0.003, n_steps=2, energy_every=1, table_points=5000)
+    found = []
+    for engine in ("native", "lammps"):
+        with pytest.warns(PlausibilityWarning, match="steps per period"):
+            res = run_simulation(
+                cfg, tmp_path / f"w_{engine}", engine=engine, progress=False, make_plots=False
+            )
+        assert res.system.step == 2
+        found.append([w for w in res.warnings if "steps per period" in w])
+    assert len(found[0]) == 1
+    assert found[0] == found[1]
 
 
 def test_run_lammps_without_lammps_says_how_to_install(monkeypatch, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -169,6 +170,43 @@ def test_bad_inputs_exit_2_with_reason(tmp_path, capsys):
     assert "unstable" in err
     assert "dt" in err
     assert not (tmp_path / "o").exists()  # nothing written
+
+
+def test_lammps_only_options_refused_by_native_engine(tmp_path, capsys):
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"nx": 25, "ny": 17, "n_steps": 2, "chains": [{"n_beads": 2}]}))
+    for option in ("--mpi-ranks", "--omp-threads"):
+        out = tmp_path / "o"
+        rc = _cli(["sim", "run", str(cfg), "-o", str(out), option, "2"])
+        err = capsys.readouterr().err
+        assert rc == 2
+        assert option in err
+        assert "--engine lammps" in err
+        assert not out.exists()  # refused before anything is written
+    with pytest.raises(InputError) as info:
+        run_simulation(config_from_dict({"nx": 25, "ny": 17}), tmp_path / "p", mpi_ranks=3)
+    assert info.value.field == "--mpi-ranks"
+
+
+def test_prepare_run_checks_and_creates_out_dir(tmp_path):
+    from chainshape.sim.run import prepare_run
+
+    cfg = SimConfig(nx=25, ny=17, n_steps=7, chains=[ChainSpec(2)])
+    out = tmp_path / "a" / "b"
+    cfg2, system, ts, warn_list = prepare_run(cfg, n_steps=40, out_dir=out)
+    assert cfg2.n_steps == 40
+    assert cfg.n_steps == 7  # the caller's config is not changed
+    assert system.n_bodies == 2
+    assert 0 < ts["omega_dt"] < 0.5
+    assert warn_list == []
+    assert out.is_dir()
+    bad = tmp_path / "bad"
+    with pytest.raises(InputError) as info:
+        prepare_run(dataclasses.replace(cfg, dt=0.05), out_dir=bad)
+    assert info.value.field == "dt"
+    assert info.value.expected.startswith("dt < ")
+    assert "unstable" in info.value.message
+    assert not bad.exists()
 
 
 def test_run_past_limit_stops_with_step_site_and_keeps_checkpoint(tmp_path, capsys):

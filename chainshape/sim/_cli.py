@@ -30,6 +30,8 @@ def _cmd_run(args) -> int:
             n_steps=args.steps,
             kernel_engine=args.kernel,
             make_plots=not args.no_plots,
+            mpi_ranks=args.mpi_ranks,
+            omp_threads=args.omp_threads,
         )
     except SimulationError as exc:
         print(
@@ -163,6 +165,20 @@ def register(subparsers) -> None:
         choices=["numba", "python"],
         default="numba",
         help="native force engine (python: the slow NumPy reference)",
+    )
+    p.add_argument(
+        "--mpi-ranks",
+        type=int,
+        default=1,
+        help="--engine lammps only: MPI ranks (> 1 runs mpiexec -n N lmp; no checkpoints, "
+        "no --resume) (default 1)",
+    )
+    p.add_argument(
+        "--omp-threads",
+        type=int,
+        default=1,
+        help="--engine lammps only: OpenMP threads per rank (-sf omp) (default 1; the native "
+        "engine's numba threads follow NUMBA_NUM_THREADS)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip mesh.png / energies.png")
     p.set_defaults(func=_cmd_run)

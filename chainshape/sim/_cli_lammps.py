@@ -58,8 +58,8 @@ def register(subparsers):
         "run-lammps",
         help="run CONFIG in LAMMPS (serial, MPI ranks or OpenMP threads); outputs as sim run",
         description=(
-            "Run CONFIG with LAMMPS instead of the built-in engine (as 'sim run --engine "
-            "lammps', plus MPI ranks and OpenMP threads). Needs the optional lammps module: "
+            "Run CONFIG with LAMMPS instead of the built-in engine (the same as 'sim run "
+            "--engine lammps', which takes --mpi-ranks and --omp-threads too). Needs the optional lammps module: "
             "pip install 'softgel-toolkit[lammps]'. Outputs as 'chainshape sim run' (energies "
             "in kT, lengths in um in contours.csv) plus lammps/ (deck, log)."
         ),

@@ -59,9 +59,9 @@ exported deck with the wheel's ``mpiexec``::
     LD_LIBRARY_PATH=$VIRTUAL_ENV/lib mpiexec -n 2 $(python -c "import lammps, os; \\
         print(os.path.join(os.path.dirname(lammps.__file__), 'lmp'))") -in in.chainshape
 
-or ``chainshape sim run-lammps CONFIG -o OUT --mpi-ranks 2`` (which does the same);
-``chainshape sim run CONFIG -o OUT --engine lammps`` runs serially in this process. OpenMP
-threads: ``--omp-threads 2`` (``-sf omp -pk omp 2``).
+or ``chainshape sim run CONFIG -o OUT --engine lammps --mpi-ranks 2`` (or ``sim run-lammps
+... --mpi-ranks 2``; both do the same); with one rank (the default) the run is in this process.
+OpenMP threads: ``--omp-threads 2`` (``-sf omp -pk omp 2``).
 """
 
 from __future__ import annotations
@@ -1171,8 +1171,8 @@ def run_lammps(
     Raises
     ------
     InputError
-        LAMMPS not installed (with the install command), a bad config or time step, or a bad
-        resume.
+        LAMMPS not installed (with the install command), a bad config or time step (checked by
+        :func:`chainshape.sim.run.prepare_run`, as for the native engine), or a bad resume.
     SimulationError
         LAMMPS stopped (its message, e.g. "Bond length > table outer cutoff"); its log stays
         in ``out_dir/lammps.partial``.
@@ -1185,9 +1185,8 @@ def run_lammps(
 
     from .checkpoint import load_checkpoint, save_checkpoint
     from .h5md import H5MDWriter
-    from .integrate import check_time_step
-    from .run import ENERGY_COLUMNS, SimResult, _Interrupt, chain_tables
-    from .system import build_system, field_at_step
+    from .run import ENERGY_COLUMNS, SimResult, _Interrupt, chain_tables, prepare_run
+    from .system import field_at_step
     from .units import unit_system
 
     try:
@@ -1198,11 +1197,6 @@ def run_lammps(
             field="engine",
             expected="an installed lammps module, or --engine native",
         ) from None
-    import dataclasses
-
-    if n_steps is not None:
-        config = dataclasses.replace(config, n_steps=int(n_steps))
-    config.validate()
     mpi_ranks, omp_threads = int(mpi_ranks), int(omp_threads)
     if mpi_ranks < 1 or omp_threads < 1:
         raise InputError(
@@ -1216,20 +1210,9 @@ def run_lammps(
             field="mpi_ranks",
             expected="--mpi-ranks 1 with --resume",
         )
+    config, system, ts, warn_list = prepare_run(config, n_steps=n_steps, out_dir=out_dir)
     out = Path(out_dir)
     cfg_dict = config.to_dict()
-    warn_list: list[str] = []
-    system = build_system(config)
-    ts = check_time_step(system)
-    if ts["omega_dt"] >= 2.0:
-        raise InputError(
-            f"time step {config.dt} tau is unstable (omega dt = {ts['omega_dt']:.2f} >= 2 for "
-            f"{ts['where']})",
-            file=config.source,
-            field="dt",
-            expected=f"dt < {0.5 * ts['period_min'] / math.pi:.3g}",
-        )
-    out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.npz"
     traj_path = out / "trajectory.partial.h5"
     energy_rows: list[dict] = []

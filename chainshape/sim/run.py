@@ -46,7 +46,7 @@ from .integrate import Workspace, advance, check_time_step, energies
 from .system import FREE, SimulationError, System, build_system, field_at_step
 from .units import unit_system
 
-__all__ = ["ENERGY_COLUMNS", "SimResult", "chain_tables", "run_simulation"]
+__all__ = ["ENERGY_COLUMNS", "SimResult", "chain_tables", "prepare_run", "run_simulation"]
 
 ENERGY_COLUMNS = [
     "step",
@@ -210,55 +210,41 @@ def _n_dof(system: System) -> int:
     return int(2 * np.sum(system.site_type == FREE) + 3 * system.n_bodies)
 
 
-def run_simulation(
-    config: SimConfig,
-    out_dir,
-    *,
-    resume: bool = False,
-    engine: str = "native",
-    n_steps: int | None = None,
-    progress: bool = True,
-    kernel_engine: str = "numba",
-    make_plots: bool = True,
-    _interrupt_after_steps: int | None = None,
-) -> SimResult:
-    """Run ``config`` (``n_steps`` overrides ``config.n_steps``) and write the outputs.
+def prepare_run(
+    config: SimConfig, *, n_steps: int | None = None, out_dir=None
+) -> tuple[SimConfig, System, dict, list[str]]:
+    """The prologue shared by every engine (native and LAMMPS): validate, build, check dt.
 
     Parameters
     ----------
     config : SimConfig
-    out_dir : path
-    resume : bool
-        Continue from ``out_dir/checkpoint.npz`` (same config); bit-identical to an
-        uninterrupted run.
-    engine : {"native", "lammps"}
-        "lammps" hands over to :func:`chainshape.sim.lammps.run_lammps`.
-    kernel_engine : {"numba", "python"}
-        Force/integration engine of the native run ("python" is the slow NumPy reference).
-    _interrupt_after_steps : int, optional
-        Testing aid: behave as if Ctrl-C arrived once this many steps are done.
+    n_steps : int, optional
+        Overrides ``config.n_steps``.
+    out_dir : path, optional
+        Created (with its parents) once the checks have passed, so a refused config leaves
+        nothing behind.
+
+    Returns
+    -------
+    config : SimConfig
+        ``config`` with ``n_steps`` applied.
+    system : System
+        The initial state (:func:`~chainshape.sim.system.build_system`).
+    time_step_info : dict
+        :func:`~chainshape.sim.integrate.check_time_step` of the system.
+    warnings_list : list of str
+        The coarse-time-step warning (also issued as a :class:`PlausibilityWarning`) when the
+        stiffest oscillation gets fewer than ~12.6 steps per period (omega dt > 0.5).
 
     Raises
     ------
     InputError
-        Bad config, a time step too large for the stiffest term (omega dt >= 2), or a bad resume.
-    SimulationError
-        The run had to stop (bond/angle past its limit, NaN, exploding energy); the last good
-        checkpoint is kept and ``failure.json`` says where and why.
-    KeyboardInterrupt
-        After Ctrl-C, once a checkpoint of the current state is written.
+        Bad config, or a time step too large for the stiffest term (omega dt >= 2; field
+        ``dt``, file = the config's source).
     """
-    if engine == "lammps":
-        from .lammps import run_lammps
-
-        return run_lammps(config, out_dir, resume=resume, n_steps=n_steps)
-    if engine != "native":
-        raise InputError(f"engine {engine!r}", field="engine", expected="'native' or 'lammps'")
     if n_steps is not None:
         config = dataclasses.replace(config, n_steps=int(n_steps))
     config.validate()
-    out = Path(out_dir)
-    cfg_dict = config.to_dict()
     warn_list: list[str] = []
     system = build_system(config)
     ts = check_time_step(system)
@@ -276,9 +262,84 @@ def run_simulation(
             f"period {ts['period_min']:.3g} tau) with only {ts['steps_per_period']:.1f} steps "
             "per period; results may be inaccurate"
         )
-        warnings.warn(msg, PlausibilityWarning, stacklevel=2)
+        warnings.warn(msg, PlausibilityWarning, stacklevel=3)
         warn_list.append(msg)
-    out.mkdir(parents=True, exist_ok=True)
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    return config, system, ts, warn_list
+
+
+def run_simulation(
+    config: SimConfig,
+    out_dir,
+    *,
+    resume: bool = False,
+    engine: str = "native",
+    n_steps: int | None = None,
+    progress: bool = True,
+    kernel_engine: str = "numba",
+    make_plots: bool = True,
+    mpi_ranks: int = 1,
+    omp_threads: int = 1,
+    _interrupt_after_steps: int | None = None,
+) -> SimResult:
+    """Run ``config`` (``n_steps`` overrides ``config.n_steps``) and write the outputs.
+
+    Parameters
+    ----------
+    config : SimConfig
+    out_dir : path
+    resume : bool
+        Continue from ``out_dir/checkpoint.npz`` (same config); bit-identical to an
+        uninterrupted run.
+    engine : {"native", "lammps"}
+        "lammps" hands over to :func:`chainshape.sim.lammps.run_lammps`.
+    kernel_engine : {"numba", "python"}
+        Force/integration engine of the native run ("python" is the slow NumPy reference).
+    mpi_ranks, omp_threads : int
+        MPI ranks and OpenMP threads per rank of a LAMMPS run (forwarded to
+        :func:`~chainshape.sim.lammps.run_lammps`). The native engine takes neither (values
+        > 1 are an InputError); its numba thread count follows ``NUMBA_NUM_THREADS``.
+    _interrupt_after_steps : int, optional
+        Testing aid: behave as if Ctrl-C arrived once this many steps are done.
+
+    Raises
+    ------
+    InputError
+        Bad config, a time step too large for the stiffest term (omega dt >= 2), or a bad resume.
+    SimulationError
+        The run had to stop (bond/angle past its limit, NaN, exploding energy); the last good
+        checkpoint is kept and ``failure.json`` says where and why.
+    KeyboardInterrupt
+        After Ctrl-C, once a checkpoint of the current state is written.
+    """
+    if engine == "lammps":
+        from .lammps import run_lammps
+
+        return run_lammps(
+            config,
+            out_dir,
+            resume=resume,
+            n_steps=n_steps,
+            mpi_ranks=mpi_ranks,
+            omp_threads=omp_threads,
+            progress=progress,
+            make_plots=make_plots,
+            _interrupt_after_steps=_interrupt_after_steps,
+        )
+    if engine != "native":
+        raise InputError(f"engine {engine!r}", field="engine", expected="'native' or 'lammps'")
+    for option, value in (("--mpi-ranks", mpi_ranks), ("--omp-threads", omp_threads)):
+        if int(value) != 1:
+            raise InputError(
+                f"{option} {value} is for --engine lammps only",
+                field=option,
+                expected=f"{option} 1 with --engine native (its numba threads follow "
+                "NUMBA_NUM_THREADS), or --engine lammps",
+            )
+    config, system, ts, warn_list = prepare_run(config, n_steps=n_steps, out_dir=out_dir)
+    out = Path(out_dir)
+    cfg_dict = config.to_dict()
     ckpt_path = out / CHECKPOINT
     traj_path = out / PARTIAL_TRAJ
     energy_rows: list[dict] = []
