@@ -1,0 +1,271 @@
+"""``chainshape feed | compare | sweep | report | demo``: the lab pipeline's commands.
+
+Thin argparse layer over :mod:`chainshape.feed`, :mod:`chainshape.compare`,
+:mod:`chainshape.sweep`, :mod:`chainshape.report` and :mod:`chainshape.demo`; the modules are
+imported when a command runs, so ``chainshape --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def _progress_printer(prefix: str):
+    def show(done, total, rec):
+        status = rec.get("status", "?")
+        extra = ""
+        if status == "done":
+            res = rec.get("results", {})
+            if "shape_class" in res:
+                extra = f" -> {res['shape_class']}"
+            if rec.get("cached"):
+                extra += " (from checkpoint)"
+        else:
+            extra = f" {rec.get('error', '')}"
+        print(
+            f"{prefix} [{done}/{total}] {rec.get('member')} {rec.get('parameters')} "
+            f"{status}{extra}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
+def _cmd_feed(args) -> int:
+    from chainshape.feed import feed_command
+
+    res = feed_command(
+        args.out,
+        calibration=args.calibration,
+        moduli=args.moduli,
+        chains=args.chains,
+        field_mT=args.field_mT,
+        temperature_K=args.temperature_K,
+        allow_si_defaults=args.allow_si_defaults,
+        thickness_um=args.thickness_um,
+        field_angle_deg=args.field_angle_deg,
+    )
+    print(res.report(), file=sys.stderr)
+    print(
+        f"feed: wrote {Path(args.out) / 'model_input.json'} and "
+        f"{Path(args.out) / 'sim_config.json'}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from chainshape.compare import compare_command
+
+    result = compare_command(
+        args.out,
+        chains=args.chains,
+        simulation=args.simulation,
+        model=args.model,
+        images=args.images,
+        length_tol_rel=args.length_tol_rel,
+        field_angle_deg=args.field_angle_deg,
+        ansatz=tuple(args.ansatz),
+        n_bootstrap=args.n_bootstrap,
+        seed=args.seed,
+    )
+    print(result.report(), file=sys.stderr)
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from chainshape.sweep import run_sweep
+
+    result = run_sweep(
+        args.config,
+        args.out,
+        scheduler="serial" if args.serial else args.scheduler,
+        n_workers=args.workers,
+        progress=_progress_printer("sweep"),
+    )
+    print(result.report(), file=sys.stderr)
+    if result.failed:
+        print(
+            f"chainshape sweep: {len(result.failed)} member(s) failed after retries; see "
+            f"{Path(args.out) / 'members.csv'}; rerun the same command to retry them "
+            "(finished members are kept)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from chainshape.report import build_report
+
+    path = build_report(args.out, args.inputs, title=args.title)
+    print(f"report: {path}", file=sys.stderr)
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from chainshape.demo import run_demo
+
+    summary = run_demo(args.out, quick=args.quick, workers=args.workers)
+    return 0 if summary["ok"] else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "feed",
+        help="collect calibration, gel modulus and measured chains into a model input and a "
+        "simulator config (every conversion recorded)",
+        description="Collect parameters.json (calib), the gel's plateau modulus (microrheo "
+        "summary.json) and measured chains (chainshape contour: chains.csv, contours.csv) into "
+        "model_input.json (W in J/m, bead diameter in um, beads per chain) and sim_config.json "
+        "(dipole strength mu0 m^2/(4 pi d^3 kT), mesh constants from G' in Pa), with "
+        "conversions.json listing every conversion and its source.",
+    )
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--calibration", help="folder holding parameters.json (or the file itself)")
+    p.add_argument(
+        "--moduli",
+        help="microrheo run output folder holding summary.json (plateau_G_storage_Pa, Pa)",
+    )
+    p.add_argument("--chains", help="chainshape contour output folder (chains.csv, contours.csv)")
+    p.add_argument(
+        "--field-mT",
+        dest="field_mT",
+        type=float,
+        default=None,
+        help="field of the chain experiment, mT (default: the calibration's center_field)",
+    )
+    p.add_argument(
+        "--temperature-K",
+        dest="temperature_K",
+        type=float,
+        default=None,
+        help="temperature, K (default: 300 K, the SI's simulation temperature; "
+        "recorded as a default)",
+    )
+    p.add_argument(
+        "--allow-si-defaults",
+        action="store_true",
+        help="fill missing inputs with the SI's values (bead diameter 1.48 um, "
+        "rho 1.7 g/cm^3, ...); every such value is marked 'SI default' in all outputs",
+    )
+    p.add_argument(
+        "--thickness-um",
+        type=float,
+        default=None,
+        help="gel thickness, um, that the 2D mesh stands for when its measured shear modulus "
+        "is matched to G' (default: the simulator's, 1 um)",
+    )
+    p.add_argument(
+        "--field-angle-deg",
+        type=float,
+        default=90.0,
+        help="field direction in the images, degrees from +x (default 90); the simulated "
+        "chains start perpendicular to it",
+    )
+    p.set_defaults(func=_cmd_feed)
+
+    p = subparsers.add_parser(
+        "compare",
+        help="measured chains vs the minimal model vs a simulation: metrics and figures",
+        description="For each measured chain: the matched model shapes (ansatz and "
+        "ansatz-free) and the simulated shape, metrics (RMS distance after alignment, um; "
+        "rotation angle, deg; end deflection, um; wavelength, um; amplitude, um; bead count) "
+        "with measurement uncertainties, and a three-panel figure per chain.",
+    )
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--chains", required=True, help="chainshape contour output folder")
+    p.add_argument(
+        "--simulation",
+        required=True,
+        help="simulated contours: contours.csv of 'chainshape sim run' (or its folder)",
+    )
+    p.add_argument(
+        "--model",
+        nargs="+",
+        metavar="DIR",
+        help="folder(s) with the model parameters: 'chainshape feed' output (W, J/m) "
+        "and a contour fit (C_b/W in um^2, C_d/W in 1/um^2, or C_b in J m and C_d in "
+        "Pa); without it no model shapes are drawn",
+    )
+    p.add_argument(
+        "--images",
+        help="the confocal stack(s) the chains came from (file or "
+        "folder) for the figure's image panel",
+    )
+    p.add_argument(
+        "--length-tol-rel",
+        type=float,
+        default=0.25,
+        help="largest relative difference of chain length between a measured chain "
+        "and its simulated match (default 0.25)",
+    )
+    p.add_argument(
+        "--field-angle-deg",
+        type=float,
+        default=90.0,
+        help="field direction in the image, degrees from +x (default 90: along y; the "
+        "simulation's field is along its y axis)",
+    )
+    p.add_argument(
+        "--ansatz",
+        nargs="+",
+        default=["none", "cubic"],
+        choices=["none", "cubic", "odd5", "sine"],
+        help="model shapes to draw (none = the ansatz-free discrete chain)",
+    )
+    p.add_argument(
+        "--n-bootstrap",
+        type=int,
+        default=40,
+        help="bootstrap replicas for the measurement uncertainties (default 40)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and model starts")
+    p.set_defaults(func=_cmd_compare)
+
+    p = subparsers.add_parser(
+        "sweep",
+        help="shape vs field and gel modulus: many independent simulations, checkpointed",
+        description="Run a sweep configuration (JSON: runner, base, vary, seeds, retries) as "
+        "independent members on a dask LocalCluster (default), a dask scheduler "
+        "(--scheduler tcp://host:8786) or serially; each member is checkpointed, rerunning "
+        "resumes; failed members are retried and reported (exit 1).",
+    )
+    p.add_argument("config", help="sweep configuration JSON")
+    p.add_argument("-o", "--out", required=True, help="output folder (rerun to resume)")
+    p.add_argument("--scheduler", default=None, help="address of a dask scheduler")
+    p.add_argument("--serial", action="store_true", help="run in this process, one by one")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes of the LocalCluster (default: config's n_workers)",
+    )
+    p.set_defaults(func=_cmd_sweep)
+
+    p = subparsers.add_parser(
+        "report",
+        help="one self-contained HTML page from pipeline output folders",
+        description="Render report.html: calibration summary, gel modulus, the chain table, the "
+        "side-by-side figures, the sweep diagram and every parameter with its provenance, from "
+        "the output folders of calib, microrheo run, chainshape contour/feed/compare/sweep.",
+    )
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("inputs", nargs="+", help="output folders of the pipeline's commands")
+    p.add_argument("--title", default="Bead chains in a soft gel: pipeline report")
+    p.set_defaults(func=_cmd_report)
+
+    p = subparsers.add_parser(
+        "demo",
+        help="the whole pipeline on data the toolkit generates itself, ending in the report",
+        description="Generate a synthetic microrheology video, magnetization curve, "
+        "magnetophoresis set, percolation table and confocal stacks of buckled chains rendered "
+        "from a simulation; run every stage of the pipeline on them; write summary.json and "
+        "report/report.html.",
+    )
+    p.add_argument("--out", "-o", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="smaller data (for tests)")
+    p.add_argument("--workers", type=int, default=2, help="sweep worker processes")
+    p.set_defaults(func=_cmd_demo)

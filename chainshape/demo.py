@@ -1,0 +1,807 @@
+"""``chainshape demo``: the whole lab pipeline on data the toolkit generates itself.
+
+Stages, each calling the owning package's public API (no re-implementation here):
+
+1. ``microrheology`` -- :mod:`microrheo.synthetic` makes a video of beads in a Kelvin-Voigt gel,
+   :func:`microrheo.pipeline.run_microrheology` tracks it and returns the plateau G'.
+2. ``calibration`` -- :mod:`calib` synthetic magnetization curve, magnetophoresis set and
+   percolation table, run through the ``calib`` commands into ``parameters.json``.
+3. ``simulation`` -- :func:`chainshape.sim.run.run_simulation` of chains in a gel mesh with a
+   stiff boundary layer (they buckle), at the calibrated dipole strength.
+4. ``microscopy`` -- :func:`chainshape.render.render_state` renders the simulated state as a
+   confocal stack (the lab's voxel size, PSF and noise).
+5. ``contours`` -- ``chainshape contour`` extracts the chains from the stacks.
+6. ``feed`` -- :func:`chainshape.feed.feed` collects calibration, modulus and chains.
+7. ``compare`` -- :func:`chainshape.compare.compare` : images vs model vs simulation.
+8. ``sweep`` -- :func:`chainshape.sweep.run_sweep` over field and gel modulus (small).
+9. ``report`` -- :func:`chainshape.report.build_report`, one HTML page.
+
+A stage whose package is not installed (yet) is listed as ``unavailable`` with the missing
+module; a stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its
+error (and the demo returns ``ok = False``). ``summary.json`` lists all of them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib.util
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+from microrheo.common import atomic_write_json, atomic_write_text, build_record
+
+__all__ = ["STAGES", "run_demo"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    name: str
+    func: Callable[[dict], dict]
+    needs_modules: tuple[str, ...] = ()
+    needs_stages: tuple[str, ...] = ()
+    description: str = ""
+
+
+def _have(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+# --------------------------------------------------------------------------- stages
+# Each stage function gets the context dict (``out``: demo folder, ``quick``, ``results``: what
+# earlier stages returned) and returns a dict of its outputs (paths as str, small numbers).
+
+
+#: The synthetic lab of the demo: what the generators are told (the "truth").
+DEMO_TRUTH = {
+    "gel_G_storage_Pa": 0.6,
+    "gel_viscosity_Pa_s": 0.02,
+    "probe_radius_um": 0.75,
+    "temperature_K": 295.0,
+    "Ms_Am2_per_kg": 20.0,
+    "langevin_core_moment_Am2": 2e-19,
+    "density_kg_per_m3": 1700.0,
+    "bead_diameter_um": 1.48,
+    "magnetophoresis_field_mT": 32.7,
+    "magnetophoresis_gradient_T_per_m": 36.3,
+    "magnetophoresis_viscosity_Pa_s": 0.61,
+    "experiment_field_mT": 8.0,
+    "c_star_wt_percent": 2.74,
+    "percolation_G0_Pa": 600.0,
+    "percolation_t": 1.9,
+}
+
+
+def _moment_true_Am2(field_mT: float) -> float:
+    """m = (4/3) pi R^3 rho Ms L(mu_p B / kT) of the demo's beads (the generators' truth)."""
+    import math
+
+    from microrheo.common import K_B_J_PER_K
+
+    t = DEMO_TRUTH
+    x = t["langevin_core_moment_Am2"] * field_mT * 1e-3 / (K_B_J_PER_K * t["temperature_K"])
+    L = 1.0 / math.tanh(x) - 1.0 / x
+    R = t["bead_diameter_um"] * 0.5e-6
+    return 4.0 / 3.0 * math.pi * R**3 * t["density_kg_per_m3"] * t["Ms_Am2_per_kg"] * L
+
+
+@contextlib.contextmanager
+def _quiet():
+    """The demo reports plausibility warnings in its outputs, not on the console."""
+    import warnings
+
+    from microrheo.common import PlausibilityWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PlausibilityWarning)
+        yield
+
+
+def _stage_microrheology(ctx: dict) -> dict:
+    from microrheo.pipeline import run_microrheology
+    from microrheo.synthetic import make_synthetic_video
+
+    t = DEMO_TRUTH
+    d = ctx["out"] / "microrheology"
+    video = d / "input" / "video.tif"
+    video.parent.mkdir(parents=True, exist_ok=True)
+    make_synthetic_video(
+        video,
+        model="kelvin_voigt",
+        G_Pa=t["gel_G_storage_Pa"],
+        viscosity_Pa_s=t["gel_viscosity_Pa_s"],
+        n_particles=20,
+        n_frames=120 if ctx["quick"] else 200,
+        frame_interval_s=0.01,
+        bead_radius_um=t["probe_radius_um"],
+        temperature_K=t["temperature_K"],
+        shape_px=(128, 128),
+        pixel_size_um=0.1,
+        psf_sigma_um=0.2,
+        photons_per_bead=5000.0,
+        background_photons=20.0,
+        seed=1,
+    )
+    with _quiet():
+        s = run_microrheology(
+            video,
+            d / "run",
+            bead_radius_um=t["probe_radius_um"],
+            temperature_K=t["temperature_K"],
+            dims=2,
+            method="crocker",
+            search_range_um=0.4,
+            diameter_px=9,
+            minmass=1500.0,
+            min_length=50,
+            processes=1,
+            n_bootstrap=20 if ctx["quick"] else 100,
+        )
+    G, se = s.get("plateau_G_storage_Pa"), s.get("plateau_G_storage_stderr_Pa")
+    if G is None or not G == G:
+        raise RuntimeError(
+            f"the microrheology found no elastic plateau (see {d / 'run' / 'summary.json'})"
+        )
+    return {
+        "dir": str(d / "run"),
+        "video": str(video),
+        "G_storage_Pa": G,
+        "G_storage_stderr_Pa": se,
+        "truth_G_storage_Pa": t["gel_G_storage_Pa"],
+        "headline": f"G' = {G:.3g} +- {se:.2g} Pa (generated with {t['gel_G_storage_Pa']} Pa)",
+    }
+
+
+def _stage_calibration(ctx: dict) -> dict:
+    import numpy as np
+
+    from calib import steps
+    from calib import synthetic as cs
+    from microrheo.common import atomic_write_csv
+
+    t = DEMO_TRUTH
+    d = ctx["out"] / "calibration"
+    inp = d / "input"
+    inp.mkdir(parents=True, exist_ok=True)
+    with _quiet():
+        atomic_write_csv(
+            inp / "vsm.csv",
+            cs.vsm_curve(
+                Ms_Am2_per_kg=t["Ms_Am2_per_kg"],
+                core_moment_Am2=t["langevin_core_moment_Am2"],
+                temperature_K=t["temperature_K"],
+                noise_sd_Am2_per_kg=0.05,
+                seed=2,
+            ),
+        )
+        steps.run_magnetization(
+            inp / "vsm.csv", d / "magnetization", temperature_K=t["temperature_K"]
+        )
+        m_mp = _moment_true_Am2(t["magnetophoresis_field_mT"])
+        atomic_write_csv(
+            inp / "magnetophoresis_tracks.csv",
+            cs.magnetophoresis_tracks(
+                n_particles=60,
+                moment_mean_Am2=m_mp,
+                moment_spread_rel=0.2,
+                viscosity_Pa_s=t["magnetophoresis_viscosity_Pa_s"],
+                gradient_T_per_m=t["magnetophoresis_gradient_T_per_m"],
+                bead_diameter_um=t["bead_diameter_um"],
+                frame_interval_s=1.0,
+                n_frames=40,
+                temperature_K=t["temperature_K"],
+                localization_sd_um=0.05,
+                seed=3,
+            ),
+        )
+        steps.run_magnetophoresis(
+            inp / "magnetophoresis_tracks.csv",
+            d / "magnetophoresis",
+            viscosity_Pa_s=t["magnetophoresis_viscosity_Pa_s"],
+            gradient_T_per_m=t["magnetophoresis_gradient_T_per_m"],
+            field_mT=t["magnetophoresis_field_mT"],
+            bead_diameter_um=t["bead_diameter_um"],
+            magnetization=d / "magnetization",
+            temperature_K=t["temperature_K"],
+        )
+        atomic_write_csv(
+            inp / "percolation.csv",
+            cs.percolation_table(
+                G0_Pa=t["percolation_G0_Pa"],
+                c_star_wt_percent=t["c_star_wt_percent"],
+                t=t["percolation_t"],
+                c_wt_percent=np.linspace(2.76, 3.3, 10),
+                rel_noise=0.08,
+                seed=4,
+            ),
+        )
+        rheo = ctx["results"].get("microrheology")
+        inv = [rheo["G_storage_Pa"]] if rheo else []
+        inv_err = [rheo["G_storage_stderr_Pa"]] if rheo else None
+        steps.run_percolation(
+            inp / "percolation.csv",
+            d / "percolation",
+            invert_G_storage_Pa=inv,
+            invert_G_storage_err_Pa=inv_err,
+        )
+        grid = np.linspace(-1.5, 1.5, 13)
+        atomic_write_csv(
+            inp / "field_scan.csv",
+            cs.field_grid_scan(
+                B0_mT=t["experiment_field_mT"],
+                kx_per_mm2=-4e-4,
+                ky_per_mm2=3e-4,
+                x_mm=grid,
+                y_mm=grid,
+                noise_mT=0.0005,
+                seed=5,
+            ),
+        )
+        steps.run_field(inp / "field_scan.csv", d / "field", region_mm2=2.0)
+        atomic_write_csv(
+            inp / "chain_lengths.csv",
+            cs.chain_table(
+                bead_diameter_um=t["bead_diameter_um"], bead_sd_um=0.05, n_chains=20, seed=6
+            ),
+        )
+        steps.run_diameter(inp / "chain_lengths.csv", d / "diameter")
+        step_dirs = [
+            d / k for k in ("magnetization", "magnetophoresis", "percolation", "field", "diameter")
+        ]
+        ps = steps.run_merge(
+            step_dirs,
+            d / "parameters",
+            sample_id="demo-sample",
+            sample_notes="chainshape demo: synthetic data",
+        )
+    B = ps.get("center_field").value
+    m, m_se = ps.moment_at_field(B)
+    return {
+        "dir": str(d / "parameters"),
+        "step_dirs": [str(p) for p in step_dirs],
+        "field_mT": B,
+        "moment_Am2": m,
+        "moment_stderr_Am2": m_se,
+        "truth_moment_Am2": _moment_true_Am2(B),
+        "headline": f"m({B:.3g} mT) = {m:.3g} +- {m_se:.2g} A m^2 "
+        f"(generated {_moment_true_Am2(B):.3g})",
+    }
+
+
+def _demo_chains(quick: bool) -> list[dict]:
+    if quick:
+        return [{"n_beads": 12, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}]
+    return [
+        {"n_beads": 12, "x_um": -1.5, "y_um": -5.0, "angle_deg": 0.0},
+        {"n_beads": 16, "x_um": 1.5, "y_um": 5.0, "angle_deg": 0.0},
+    ]
+
+
+def _sim_base(quick: bool, chains: list[dict] | None = None) -> dict:
+    """Simulator settings of the demo (lab-unit keys are filled by the feed)."""
+    base = {
+        "nx": 61 if quick else 71,
+        "ny": 41 if quick else 61,
+        "n_steps": 5000 if quick else 8000,
+        "dt": 0.001,
+        "field_angle_deg": 90.0,
+        "field_schedule": [
+            {"step": 0, "angle_deg": 90.0, "strength": 0.0},
+            {"step": 2500 if quick else 4000, "angle_deg": 90.0, "strength": 1.0},
+        ],
+        "energy_every": 500,
+        "progress_every_s": 1e9,
+    }
+    if chains is not None:
+        base["chains"] = chains
+    return base
+
+
+def _run_sim(config_dict: dict, out_dir, *, seed: int = 0):
+    from chainshape.sim.config import config_from_dict
+    from chainshape.sim.run import run_simulation
+
+    cfg = dict(config_dict)
+    cfg["seed"] = seed
+    with _quiet():
+        config = config_from_dict(cfg)
+        return run_simulation(config, out_dir, progress=False)
+
+
+def _stage_simulation(ctx: dict) -> dict:
+    """The synthetic experiment: chains in the generated gel at the generated bead moment.
+
+    A lab-unit config with the generators' true values (bead diameter, moment at the experiment
+    field, gel modulus, temperature); the simulator converts it itself.
+    """
+    from microrheo.common import atomic_write_json
+
+    t = DEMO_TRUTH
+    cfg = _sim_base(ctx["quick"], _demo_chains(ctx["quick"]))
+    cfg.update(
+        {
+            "units": "lab",
+            "bead_diameter_um": t["bead_diameter_um"],
+            "temperature_K": t["temperature_K"],
+            "moment_Am2": _moment_true_Am2(t["experiment_field_mT"]),
+            "gel_shear_modulus_Pa": t["gel_G_storage_Pa"],
+        }
+    )
+    d = ctx["out"] / "simulation"
+    atomic_write_json(d / "experiment_config.json", cfg)
+    res = _run_sim(cfg, d / "experiment", seed=11)
+    classes = ", ".join(res.chains["shape_class"].astype(str))
+    ctx["_experiment_system"] = res.system
+    return {
+        "dir": str(d / "experiment"),
+        "config": str(d / "experiment_config.json"),
+        "shape_classes": classes,
+        "steps_per_s": res.steps_per_s,
+        "headline": f"{len(res.chains)} chain(s): {classes} "
+        f"({res.steps_done} steps, {res.steps_per_s:.0f} steps/s)",
+    }
+
+
+def _stage_microscopy(ctx: dict) -> dict:
+    from chainshape.render import render_state
+
+    system = ctx.get("_experiment_system")
+    if system is None:
+        raise RuntimeError("no simulated state in memory")
+    rs = render_state(system, seed=21)
+    d = ctx["out"] / "microscopy"
+    path = rs.write(d)
+    return {
+        "dir": str(d),
+        "stack": str(path),
+        "voxel_um": list(rs.voxel_um),
+        "origin_um": list(rs.origin_um),
+        "shape": list(rs.data.shape),
+        "headline": f"stack {rs.data.shape} (z, y, x) at {rs.voxel_um} um",
+    }
+
+
+def _stage_contours(ctx: dict) -> dict:
+    from chainshape.cli import main as chainshape_main
+
+    st = ctx["results"]["microscopy"]
+    d = ctx["out"] / "contours"
+    argv = [
+        "contour",
+        st["stack"],
+        "-o",
+        str(d),
+        "--bead-diameter-um",
+        str(DEMO_TRUTH["bead_diameter_um"]),
+        "--field-direction",
+        "90",
+    ]
+    with _quiet():
+        rc = _cli_in_process(chainshape_main, argv, fallback=("chainshape._cli_contour",))
+    if rc != 0:
+        raise RuntimeError(f"chainshape contour exited {rc}")
+    import pandas as pd
+
+    ch = pd.read_csv(d / "chains.csv")
+    return {
+        "dir": str(d),
+        "n_chains": len(ch),
+        "headline": f"{len(ch)} chain(s): "
+        + ", ".join(f"{int(r.n_beads)} beads {r.shape_class}" for r in ch.itertuples()),
+    }
+
+
+def _cli_in_process(main, argv, *, fallback=()):
+    """Run a package's CLI main in-process; fall back to only the named command modules when
+    another (unrelated) command module of the package cannot be imported yet."""
+    try:
+        return main(argv)
+    except ImportError:
+        from microrheo.common import run_cli
+
+        return run_cli("chainshape", "chainshape (demo)", list(fallback), argv)
+
+
+def _stage_feed(ctx: dict) -> dict:
+    from chainshape.feed import feed_command
+
+    d = ctx["out"] / "feed"
+    with _quiet():
+        res = feed_command(
+            d,
+            calibration=ctx["results"]["calibration"]["dir"],
+            moduli=ctx["results"]["microrheology"]["dir"],
+            chains=ctx["results"]["contours"]["dir"],
+        )
+    W = res.model_input["W_J_per_m"]
+    lam = next(c for c in res.conversions if c["quantity"] == "dipole_strength_kT")
+    return {
+        "dir": str(d),
+        "W_J_per_m": W["value"],
+        "dipole_strength_kT": lam["value"],
+        "headline": f"W = {W['value']:.3g} J/m, dipole strength {lam['value']:.3g} kT",
+    }
+
+
+def _stage_model(ctx: dict) -> dict:
+    import json
+
+    from chainshape.cli import main as chainshape_main
+
+    cdir = Path(ctx["results"]["contours"]["dir"])
+    cal = ctx["results"]["calibration"]
+    d = ctx["out"] / "model"
+    argv = [
+        "model",
+        "fit",
+        str(cdir / "contours.csv"),
+        "-o",
+        str(d),
+        "--chains",
+        str(cdir / "chains.csv"),
+        "--parameters",
+        str(Path(cal["dir"]) / "parameters.json"),
+        "--field-mT",
+        str(cal["field_mT"]),
+        "--field-angle-deg",
+        "90",
+    ]
+    with _quiet():
+        rc = _cli_in_process(chainshape_main, argv, fallback=("chainshape._cli_model",))
+    if rc != 0:
+        raise RuntimeError(f"chainshape model fit exited {rc}")
+    res = json.loads((d / "result.json").read_text())
+
+    def val(key):
+        v = _find(res, key)
+        return v.get("value") if isinstance(v, dict) else v
+
+    cb, cd = val("Cb_over_W_um2"), val("Cd_over_W_per_um2")
+    return {
+        "dir": str(d),
+        "Cb_over_W_um2": cb,
+        "Cd_over_W_per_um2": cd,
+        "headline": f"C_b/W = {cb:.3g} um^2, C_d/W = {cd:.3g} 1/um^2"
+        if isinstance(cb, float) and isinstance(cd, float)
+        else "fit written",
+    }
+
+
+def _find(obj, key):
+    if isinstance(obj, dict):
+        if key in obj:
+            return obj[key]
+        for v in obj.values():
+            r = _find(v, key)
+            if r is not None:
+                return r
+    elif isinstance(obj, list):
+        for v in obj:
+            r = _find(v, key)
+            if r is not None:
+                return r
+    return None
+
+
+def _stage_compare(ctx: dict) -> dict:
+    import json
+
+    from chainshape.compare import compare_command
+
+    fdir = Path(ctx["results"]["feed"]["dir"])
+    # the prediction: a simulation from the feed's config (measured chains, calibrated moment,
+    # measured modulus), run as 'chainshape sim run' would
+    cfg = json.loads((fdir / "sim_config.json").read_text())
+    cfg.update({k: v for k, v in _sim_base(ctx["quick"]).items() if k not in ("nx", "ny")})
+    if ctx["quick"]:  # a shorter prediction run (the comparison still has all its parts)
+        cfg["n_steps"] = 3000
+        cfg["field_schedule"][1]["step"] = 1500
+    sim_dir = ctx["out"] / "simulation" / "prediction"
+    _run_sim(cfg, sim_dir, seed=12)
+    model_dirs = [fdir]
+    if ctx["results"].get("model"):
+        model_dirs.append(Path(ctx["results"]["model"]["dir"]))
+    d = ctx["out"] / "compare"
+    with _quiet():
+        res = compare_command(
+            d,
+            chains=ctx["results"]["contours"]["dir"],
+            simulation=sim_dir,
+            model=model_dirs if len(model_dirs) > 1 else None,
+            images=ctx["results"]["microscopy"]["stack"],
+            n_bootstrap=20 if ctx["quick"] else 40,
+        )
+    tab = res.table
+    sim_rms = tab.loc[tab["source"] == "simulation", "rms_to_measured_um"]
+    return {
+        "dir": str(d),
+        "simulation_dir": str(sim_dir),
+        "median_rms_simulation_um": float(sim_rms.median()) if len(sim_rms) else None,
+        "headline": res.report().splitlines()[0]
+        + (f"; simulation RMS {sim_rms.median():.3g} um" if len(sim_rms) else ""),
+    }
+
+
+def _stage_sweep(ctx: dict) -> dict:
+    from chainshape.sweep import run_sweep
+    from microrheo.common import atomic_write_json
+
+    t = DEMO_TRUTH
+    cal = ctx["results"].get("calibration")
+    base = _sim_base(True, [{"n_beads": 12, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}])
+    base["temperature_K"] = t["temperature_K"]
+    base["n_steps"] = 2000 if ctx["quick"] else 8000
+    base["field_schedule"][1]["step"] = 1000 if ctx["quick"] else 4000
+    vary = (
+        {"field_mT": [4.0, 8.0]}
+        if ctx["quick"]
+        else {"field_mT": [4.0, 8.0], "G_storage_Pa": [0.6, 1.2]}
+    )
+    if ctx["quick"]:
+        base["gel_shear_modulus_Pa"] = t["gel_G_storage_Pa"]
+    cfg = {
+        "schema": "softgel-toolkit/sweep/1",
+        "runner": "sim",
+        "base": base,
+        "vary": vary,
+        "seeds": [0],
+        "retries": 1,
+        "n_workers": ctx["workers"],
+    }
+    if cal is not None:
+        cfg["calibration"] = str(Path(cal["dir"]) / "parameters.json")
+    d = ctx["out"] / "sweep"
+    atomic_write_json(ctx["out"] / "sweep_config.json", cfg)
+    progress = ctx["progress"]
+
+    def show(done, total, rec):
+        res = rec.get("results", {})
+        progress(
+            f"    sweep [{done}/{total}] {rec['parameters']} -> "
+            f"{res.get('shape_class', rec.get('status'))}"
+        )
+
+    with _quiet():
+        res = run_sweep(
+            cfg,
+            d,
+            n_workers=ctx["workers"],
+            progress=show,
+            scheduler="serial" if ctx["workers"] <= 1 else None,
+        )
+    if res.failed:
+        raise RuntimeError(res.report())
+    return {
+        "dir": str(d),
+        "n_members": len(res.members),
+        "engine": res.engine,
+        "headline": res.report().splitlines()[0],
+    }
+
+
+def _stage_report(ctx: dict) -> dict:
+    from chainshape.report import build_report
+
+    inputs = []
+    for name in ("calibration", "microrheology", "contours", "feed", "model", "compare", "sweep"):
+        r = ctx["results"].get(name)
+        if r is None:
+            continue
+        if name == "calibration":
+            inputs.append(r["dir"])
+            inputs += r["step_dirs"]
+        else:
+            inputs.append(r["dir"])
+    sim = ctx["results"].get("simulation")
+    if sim is not None:
+        inputs.append(sim["dir"])
+    if not inputs:
+        raise RuntimeError("no stage produced anything to report")
+    path = build_report(
+        ctx["out"] / "report", inputs, title="chainshape demo: synthetic lab, whole pipeline"
+    )
+    return {
+        "dir": str(path.parent),
+        "report_html": str(path),
+        "headline": f"{path} ({path.stat().st_size / 1e6:.2f} MB)",
+    }
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage(
+        "microrheology",
+        _stage_microrheology,
+        ("microrheo.synthetic", "microrheo.pipeline"),
+        (),
+        "synthetic video of beads in a gel -> tracks -> MSD -> GSER -> plateau G'",
+    ),
+    Stage(
+        "calibration",
+        _stage_calibration,
+        ("calib.parameters", "calib.steps", "calib.synthetic"),
+        (),
+        "synthetic magnetization curve, magnetophoresis and percolation -> parameters.json",
+    ),
+    Stage(
+        "simulation",
+        _stage_simulation,
+        ("chainshape.sim.config", "chainshape.sim.run"),
+        (),
+        "MD simulation of bead chains in a gel mesh (stiff boundary layer)",
+    ),
+    Stage(
+        "microscopy",
+        _stage_microscopy,
+        ("chainshape.microscopy", "chainshape.render"),
+        ("simulation",),
+        "simulated state -> synthetic confocal stack",
+    ),
+    Stage(
+        "contours",
+        _stage_contours,
+        ("chainshape.contour", "chainshape._cli_contour"),
+        ("microscopy",),
+        "confocal stack -> chains.csv, contours.csv",
+    ),
+    Stage(
+        "feed",
+        _stage_feed,
+        ("chainshape.feed", "chainshape.sim.units"),
+        ("calibration", "microrheology", "contours"),
+        "parameters + G' + chains -> model input and simulator config",
+    ),
+    Stage(
+        "model",
+        _stage_model,
+        ("chainshape.model", "chainshape.modelfit"),
+        ("contours",),
+        "fit C_b/W and C_d/W of the minimal model to the extracted contours",
+    ),
+    Stage(
+        "compare",
+        _stage_compare,
+        ("chainshape.compare", "chainshape.sim.run"),
+        ("contours", "feed", "microscopy"),
+        "predicted simulation from the feed; measured chains vs model vs simulation",
+    ),
+    Stage(
+        "sweep",
+        _stage_sweep,
+        ("chainshape.sweep", "chainshape.sim.run", "chainshape.feed"),
+        (),
+        "shape vs field and gel modulus (dask LocalCluster; serial with --workers 1)",
+    ),
+    Stage("report", _stage_report, ("chainshape.report",), (), "everything in one HTML page"),
+)
+
+
+def run_demo(
+    out_dir: str | Path,
+    *,
+    quick: bool = False,
+    workers: int = 2,
+    stages: tuple[str, ...] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run the whole pipeline on self-generated data; write ``summary.json`` and the report.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Demo folder; one sub-folder per stage (``microrheology/``, ``calibration/``, ...,
+        ``report/report.html``).
+    quick : bool
+        Smaller data everywhere (fewer frames, a smaller mesh, fewer steps, a 2-member
+        sweep): for tests. The full demo is what the README promises in under 5 minutes.
+    workers : int
+        Worker processes of the sweep's LocalCluster.
+    stages : tuple of str, optional
+        Run only these stages (and report the others as not requested).
+    progress : callable(str), optional
+        Called with one line per stage start and end (default: print to stderr).
+
+    Returns
+    -------
+    dict
+        The summary: ``ok`` (no stage failed), ``stages`` (name, status, elapsed_s, outputs or
+        error), ``elapsed_s``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if progress is None:
+
+        def progress(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+    ctx: dict = {
+        "out": out,
+        "quick": quick,
+        "workers": workers,
+        "results": {},
+        "progress": progress,
+    }
+    records = []
+    t_start = time.perf_counter()
+    n = len(STAGES)
+    for i, stage in enumerate(STAGES, start=1):
+        head = f"[demo {i}/{n}] {stage.name}"
+        rec = {"stage": stage.name, "description": stage.description}
+        if stages is not None and stage.name not in stages:
+            rec.update(status="not requested")
+            records.append(rec)
+            continue
+        missing = [m for m in stage.needs_modules if not _have(m)]
+        blocked = [s for s in stage.needs_stages if ctx["results"].get(s) is None]
+        if missing:
+            rec.update(status="unavailable", reason=f"module(s) not installed yet: {missing}")
+            progress(f"{head}: unavailable ({', '.join(missing)} not present)")
+        elif blocked:
+            rec.update(status="skipped", reason=f"needs the output of: {blocked}")
+            progress(f"{head}: skipped (needs {', '.join(blocked)})")
+        else:
+            progress(f"{head}: {stage.description} ...")
+            t0 = time.perf_counter()
+            ctx["summary_so_far"] = records
+            try:
+                outputs = stage.func(ctx)
+            except KeyboardInterrupt:
+                raise
+            except Exception as exc:
+                dt = time.perf_counter() - t0
+                log = out / "logs" / f"{stage.name}.log"
+                atomic_write_text(log, traceback.format_exc())
+                rec.update(
+                    status="failed",
+                    elapsed_s=dt,
+                    error=f"{type(exc).__name__}: {exc}",
+                    log=str(log),
+                )
+                progress(
+                    f"{head}: FAILED after {dt:.1f} s: {type(exc).__name__}: {exc} "
+                    f"(traceback in {log})"
+                )
+            else:
+                dt = time.perf_counter() - t0
+                ctx["results"][stage.name] = outputs
+                rec.update(status="done", elapsed_s=dt, outputs=outputs)
+                headline = outputs.get("headline", "")
+                progress(f"{head}: done in {dt:.1f} s{': ' + headline if headline else ''}")
+        records.append(rec)
+    elapsed = time.perf_counter() - t_start
+    summary = {
+        "ok": not any(r["status"] == "failed" for r in records),
+        "quick": quick,
+        "elapsed_s": elapsed,
+        "stages": records,
+    }
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_json(
+        out / "record.json",
+        build_record(
+            "chainshape demo",
+            parameters={"quick": quick, "workers": workers},
+            results={
+                "ok": summary["ok"],
+                "elapsed_s": elapsed,
+                "stages": {r["stage"]: r["status"] for r in records},
+            },
+        ),
+    )
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    progress(
+        f"[demo] finished in {elapsed:.1f} s: "
+        + ", ".join(f"{v} {k}" for k, v in counts.items())
+        + f"; summary in {out / 'summary.json'}"
+    )
+    report = ctx["results"].get("report", {}).get("report_html")
+    if report:
+        progress(f"[demo] report: {report}")
+    return summary

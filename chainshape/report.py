@@ -1,0 +1,612 @@
+"""``chainshape report``: one self-contained HTML page from the pipeline's output folders.
+
+Each input folder is recognised by what it holds (and searched one level down, so a
+``chainshape demo`` folder can be given as a whole):
+
+==========================  ===================================================================
+kind                        recognised by
+==========================  ===================================================================
+calibration parameters      ``parameters.json`` (``calib params merge``, or any calib step)
+calibration step            ``result.json`` whose ``step`` starts with ``calib``
+microrheology               ``summary.json`` with ``plateau_G_storage_Pa`` (``microrheo run``)
+measured chains             ``chains.csv`` + ``contours.csv`` with a ``chainshape contour`` record
+simulation                  ``chains.csv`` + ``energies.csv`` (``chainshape sim run``)
+feed                        ``model_input.json`` + ``conversions.json`` (``chainshape feed``)
+model fit                   ``result.json`` of ``chainshape model fit`` (or ``model_fit.json``)
+comparison                  ``comparison.csv`` + ``figures/`` (``chainshape compare``)
+sweep                       ``members.csv`` + ``sweep.json`` (``chainshape sweep``)
+==========================  ===================================================================
+
+The page (built with :mod:`microrheo.htmlreport`, inline CSS and base64 figures, no network):
+calibration summary, gel modulus, the chain table, the side-by-side figures, the sweep's phase
+diagram, and every parameter with its provenance (conversions of the feed, calibration
+quantities with their step and method, every input's record with SHA-256).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from microrheo.common import InputError, atomic_write_json, build_record, staged_output
+
+__all__ = ["build_report", "classify_folder", "collect_inputs", "report_sections"]
+
+_KINDS = (
+    "parameters",
+    "calib_step",
+    "microrheology",
+    "chains",
+    "simulation",
+    "feed",
+    "model_fit",
+    "comparison",
+    "sweep",
+)
+
+
+def _read_json(p: Path):
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+
+
+def _command_of(folder: Path) -> str:
+    rec = _read_json(folder / "record.json")
+    return rec.get("command", "") if isinstance(rec, dict) else ""
+
+
+def classify_folder(folder: str | Path) -> list[str]:
+    """The kinds of pipeline output a folder holds (possibly several, possibly none)."""
+    f = Path(folder)
+    kinds = []
+    cmd = _command_of(f)
+    if (f / "result.json").is_file():
+        res = _read_json(f / "result.json")
+        if isinstance(res, dict) and str(res.get("step", "")).startswith("calib"):
+            kinds.append("calib_step")
+        elif cmd.startswith("chainshape model fit"):
+            kinds.append("model_fit")
+    if (f / "parameters.json").is_file() and "calib_step" not in kinds:
+        kinds.append("parameters")
+    if (f / "summary.json").is_file():
+        s = _read_json(f / "summary.json")
+        if isinstance(s, dict) and "plateau_G_storage_Pa" in s:
+            kinds.append("microrheology")
+    if (f / "chains.csv").is_file() and (f / "contours.csv").is_file():
+        if (f / "energies.csv").is_file() or cmd.startswith("chainshape sim"):
+            kinds.append("simulation")
+        else:
+            kinds.append("chains")
+    if (f / "model_input.json").is_file() and (f / "conversions.json").is_file():
+        kinds.append("feed")
+    if (f / "model_fit.json").is_file() or (
+        cmd.startswith("chainshape model fit") and any(f.glob("*.json"))
+    ):
+        kinds.append("model_fit")
+    if (f / "comparison.csv").is_file():
+        kinds.append("comparison")
+    if (f / "members.csv").is_file() and (f / "sweep.json").is_file():
+        kinds.append("sweep")
+    return kinds
+
+
+def collect_inputs(input_dirs: Sequence[str | Path]) -> dict[str, list[Path]]:
+    """Map each kind to the folders that hold it; folders are searched one level down."""
+    found: dict[str, list[Path]] = {k: [] for k in _KINDS}
+    if not input_dirs:
+        raise InputError(
+            "no input folders",
+            field="INPUT_DIRS",
+            expected="output folders of the pipeline's commands",
+        )
+    for d in input_dirs:
+        p = Path(d)
+        if not p.is_dir():
+            raise InputError("not a folder", file=p, expected="an output folder")
+        candidates = [p]
+        if not classify_folder(p):
+            candidates = sorted(q for q in p.iterdir() if q.is_dir() and not q.name.startswith("."))
+            # two levels for a demo folder's calibration/<step>/ sub-folders
+            candidates += sorted(
+                r
+                for q in candidates
+                for r in q.iterdir()
+                if r.is_dir() and not r.name.startswith(".")
+            )
+        hit = False
+        for c in candidates:
+            for k in classify_folder(c):
+                if c not in found[k]:
+                    found[k].append(c)
+                    hit = True
+        if not hit:
+            raise InputError(
+                "no pipeline output recognised here",
+                file=p,
+                expected="a folder of calib / microrheo run / chainshape "
+                "contour, feed, compare, sweep or sim run",
+            )
+    return found
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _find_key(obj, key, depth=0):
+    if depth > 6:
+        return None
+    if isinstance(obj, dict):
+        if key in obj:
+            return obj[key]
+        for v in obj.values():
+            r = _find_key(v, key, depth + 1)
+            if r is not None:
+                return r
+    return None
+
+
+def _flatten(d, prefix: str = "", depth: int = 0):
+    """(dotted key, value) pairs of a nested dict, values as short strings or floats."""
+    out = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and depth < 4:
+            out += _flatten(v, key + ".", depth + 1)
+        elif isinstance(v, float):
+            out.append((key, _fmt_float(v)))
+        else:
+            text = json.dumps(v, default=str) if not isinstance(v, str) else v
+            out.append((key, text if len(text) <= 300 else text[:297] + "..."))
+    return out
+
+
+def _fmt_float(v):
+    if isinstance(v, float) and math.isfinite(v):
+        return float(f"{v:.4g}")
+    return v
+
+
+def _table_rows(df: pd.DataFrame, cols: Sequence[str], max_rows: int = 200):
+    cols = [c for c in cols if c in df.columns]
+    rows = []
+    for _, r in df.head(max_rows).iterrows():
+        rows.append(
+            [
+                _fmt_float(r[c]) if isinstance(r[c], float) else ("" if r[c] is None else r[c])
+                for c in cols
+            ]
+        )
+    return cols, rows
+
+
+def _calibration_section(found, prov):
+    from microrheo.htmlreport import QuantityRow, Section
+
+    sec = Section("Calibration summary")
+    for p in found["parameters"]:
+        from calib.parameters import read_parameters
+
+        try:
+            ps = read_parameters(p / "parameters.json")
+        except InputError as exc:
+            sec.warnings.append(str(exc))
+            continue
+        sec.paragraphs.append(
+            f"Parameter set {p / 'parameters.json'} (sample {ps.sample_id or 'not named'})."
+        )
+        for k, q in sorted(ps.quantities.items()):
+            pv = q.provenance or {}
+            note = f"{pv.get('step', '')}: {pv.get('method', '')}"
+            if pv.get("input_file"):
+                note += f" [{Path(str(pv['input_file'])).name}]"
+            sec.quantities.append(QuantityRow(k, q.value, q.stderr, q.unit, note))
+            prov.append(
+                (
+                    f"calibration {k}",
+                    f"{q.value:.6g} {q.unit}; step {pv.get('step')}; "
+                    f"method {pv.get('method')}; input {pv.get('input_file')} "
+                    f"sha256 {pv.get('input_sha256')}; {pv.get('date')}",
+                )
+            )
+        if ps.magnetization_curve:
+            mc = ps.magnetization_curve
+            sec.paragraphs.append(
+                f"Magnetization curve: {mc.get('model')} "
+                f"({mc.get('formula', '')}), parameters "
+                f"{mc.get('parameters')}."
+            )
+    for p in found["calib_step"]:
+        res = _read_json(p / "result.json") or {}
+        for w in res.get("warnings", []) or []:
+            sec.warnings.append(f"{res.get('step')}: {w}")
+        for fig in res.get("figures", []) or []:
+            fp = p / fig
+            if fp.is_file():
+                sec.figures.append((f"{res.get('step')} ({p.name}/{fig})", fp))
+        if not found["parameters"]:
+            for k, v in res.items():
+                if isinstance(v, dict) and "value" in v and "unit" in v:
+                    sec.quantities.append(
+                        QuantityRow(k, v["value"], v.get("stderr"), v["unit"], str(res.get("step")))
+                    )
+    if not (found["parameters"] or found["calib_step"]):
+        sec.paragraphs.append("No calibration folder was given.")
+    return sec
+
+
+def _moduli_section(found):
+    from microrheo.htmlreport import QuantityRow, Section
+
+    sec = Section("Gel modulus (passive microrheology)")
+    for p in found["microrheology"]:
+        s = _read_json(p / "summary.json") or {}
+        sec.paragraphs.append(f"{p}: {s.get('n_particles', '?')} particles.")
+        sec.quantities += [
+            QuantityRow(
+                "plateau G'",
+                s.get("plateau_G_storage_Pa"),
+                s.get("plateau_G_storage_stderr_Pa"),
+                "Pa",
+                "low-frequency plateau",
+            ),
+            QuantityRow(
+                "viscosity",
+                s.get("viscosity_Pa_s"),
+                s.get("viscosity_stderr_Pa_s"),
+                "Pa s",
+                "terminal regime (if any)",
+            ),
+            QuantityRow(
+                "localisation error",
+                s.get("localization_error_um"),
+                s.get("localization_error_stderr_um"),
+                "um",
+                "subtracted from the MSD",
+            ),
+        ]
+        sec.warnings += [str(w) for w in (s.get("warnings") or [])]
+        for fig in ("msd.png", "moduli.png", "trajectories.png"):
+            if (p / fig).is_file():
+                sec.figures.append((f"{fig[:-4]} ({p.name})", p / fig))
+    if not found["microrheology"]:
+        sec.paragraphs.append("No microrheology folder was given.")
+    return sec
+
+
+_CHAIN_COLS = (
+    "chain",
+    "n_beads",
+    "length_um",
+    "psi_deg",
+    "max_deflection_um",
+    "wavelength_um",
+    "amplitude_um",
+    "shape_class",
+)
+
+
+def _chains_section(found):
+    from microrheo.htmlreport import Section
+
+    sec = Section("Measured chains")
+    for p in found["chains"]:
+        ch = pd.read_csv(p / "chains.csv")
+        cols, rows = _table_rows(
+            ch,
+            _CHAIN_COLS
+            + tuple(c for c in ch.columns if c.endswith("_stderr_deg") or c.endswith("_stderr_um")),
+        )
+        sec.tables.append((f"{p / 'chains.csv'} ({len(ch)} chains)", cols, rows))
+        rec = _read_json(p / "record.json") or {}
+        sec.warnings += [str(w) for w in rec.get("warnings", []) or []]
+        for fig in sorted(p.glob("*.png"))[:6]:
+            sec.figures.append((f"{fig.name} ({p.name})", fig))
+    if not found["chains"]:
+        sec.paragraphs.append("No 'chainshape contour' folder was given.")
+    return sec
+
+
+def _comparison_section(found):
+    from microrheo.htmlreport import Section
+
+    sec = Section("Images vs model vs simulation")
+    for p in found["comparison"]:
+        tab = pd.read_csv(p / "comparison.csv")
+        cols, rows = _table_rows(
+            tab,
+            (
+                "chain",
+                "source",
+                "n_beads",
+                "rms_to_measured_um",
+                "rms_to_measured_stderr_um",
+                "psi_deg",
+                "psi_deg_stderr",
+                "end_deflection_um",
+                "end_deflection_um_stderr",
+                "amplitude_um",
+                "amplitude_um_stderr",
+                "wavelength_um",
+                "wavelength_um_stderr",
+                "length_um",
+            ),
+        )
+        sec.tables.append(
+            (
+                f"{p / 'comparison.csv'}: metrics per chain and source (RMS after "
+                "rigid alignment; stderr from the measurement)",
+                cols,
+                rows,
+            )
+        )
+        s = _read_json(p / "summary.json") or {}
+        sec.warnings += [str(w) for w in s.get("warnings", []) or []]
+        for fig in sorted((p / "figures").glob("*.png")):
+            sec.figures.append(
+                (
+                    f"{fig.stem}: image with extracted contour | model | "
+                    "simulation (same scale) | overlay",
+                    fig,
+                )
+            )
+    if not found["comparison"]:
+        sec.paragraphs.append("No 'chainshape compare' folder was given.")
+    return sec
+
+
+def _simulation_section(found):
+    from microrheo.htmlreport import Section
+
+    sec = Section("Simulation")
+    for p in found["simulation"]:
+        ch = pd.read_csv(p / "chains.csv")
+        cols, rows = _table_rows(ch, _CHAIN_COLS + ("n_pieces", "max_gap_um"))
+        sec.tables.append((f"{p / 'chains.csv'}: final state", cols, rows))
+        rec = _read_json(p / "record.json") or {}
+        us = (rec.get("parameters") or {}).get("unit_system") or (rec.get("results") or {}).get(
+            "unit_system"
+        )
+        if isinstance(us, dict):
+            sec.paragraphs.append(
+                "Unit system: "
+                + "; ".join(f"{k} = {v}" for k, v in us.items() if isinstance(v, (str, int, float)))
+            )
+        sec.warnings += [str(w) for w in rec.get("warnings", []) or []]
+        if (p / "mesh.png").is_file():
+            sec.figures.append((f"mesh and particles ({p.name})", p / "mesh.png"))
+    return sec
+
+
+def _sweep_section(found):
+    from microrheo.htmlreport import Section
+
+    sec = Section("Sweep: shape vs field and gel modulus")
+    for p in found["sweep"]:
+        tab = pd.read_csv(p / "members.csv")
+        cfg = _read_json(p / "sweep.json") or {}
+        sec.paragraphs.append(
+            f"{p}: {len(tab)} members, runner {cfg.get('runner')}, varied "
+            f"{list((cfg.get('vary') or {}).keys())}, seeds "
+            f"{cfg.get('seeds')}."
+        )
+        if (p / "phase_diagram.png").is_file():
+            sec.figures.append(
+                ("phase diagram (straight / rotated / buckled / broken)", p / "phase_diagram.png")
+            )
+        cols = [
+            "member",
+            "status",
+            "attempts",
+            *(cfg.get("vary") or {}).keys(),
+            "shape_class",
+            "psi_deg",
+            "max_deflection_um",
+            "n_pieces",
+            "error",
+        ]
+        cols, rows = _table_rows(tab, cols)
+        sec.tables.append(("members", cols, rows))
+        failed = tab[tab["status"] != "done"] if "status" in tab else tab.iloc[0:0]
+        for _, r in failed.iterrows():
+            sec.warnings.append(
+                f"sweep member {r['member']} failed after {r.get('attempts')} "
+                f"attempt(s): {r.get('error', '')}"
+            )
+    if not found["sweep"]:
+        sec.paragraphs.append("No 'chainshape sweep' folder was given.")
+    return sec
+
+
+def _parameters_section(found, prov):
+    from microrheo.htmlreport import Section
+
+    sec = Section("Every parameter with its provenance")
+    for p in found["feed"]:
+        conv = _read_json(p / "conversions.json") or []
+        rows = []
+        for c in conv:
+            rows.append(
+                [
+                    c.get("quantity"),
+                    _fmt_float(c.get("value")),
+                    _fmt_float(c.get("stderr")) if c.get("stderr") is not None else "",
+                    c.get("unit"),
+                    c.get("formula", ""),
+                    c.get("source", ""),
+                    "SI DEFAULT" if c.get("si_default") else "measured",
+                ]
+            )
+            prov.append(
+                (
+                    f"feed {c.get('quantity')}",
+                    f"{c.get('value')} {c.get('unit')} <- "
+                    f"{c.get('source')}" + (" [SI default]" if c.get("si_default") else ""),
+                )
+            )
+        sec.tables.append(
+            (
+                f"conversions of the feed ({p})",
+                ["quantity", "value", "stderr", "unit", "formula", "source", "origin"],
+                rows,
+            )
+        )
+        mi = _read_json(p / "model_input.json") or {}
+        if mi.get("si_defaults"):
+            sec.warnings.append("SI defaults were used for: " + ", ".join(mi["si_defaults"]))
+        sc = _read_json(p / "sim_conversion.json") or {}
+        if sc.get("conversion"):
+            rows = [[k, v] for k, v in _flatten(sc["conversion"])]
+            sec.tables.append(
+                (
+                    "how the simulator converted the lab values "
+                    "(chainshape.sim.units, recorded by the simulator)",
+                    ["item", "value"],
+                    rows,
+                )
+            )
+    from microrheo.htmlreport import QuantityRow
+
+    for p in found["model_fit"]:
+        name = "model_fit.json" if (p / "model_fit.json").is_file() else "result.json"
+        raw = _read_json(p / name) or {}
+        fit = {}
+        for key in (
+            "Cb_over_W_um2",
+            "Cb_over_W_stderr_um2",
+            "Cd_over_W_per_um2",
+            "Cd_over_W_stderr_per_um2",
+            "Cd_fixed",
+            "rms_residual_um",
+            "warnings",
+            "Cb_J_m",
+            "Cd_Pa",
+            "W_J_per_m",
+        ):
+            v = _find_key(raw, key)
+            fit[key] = v.get("value") if isinstance(v, dict) and "value" in v else v
+        for key in ("Cb_J_m", "Cd_Pa", "W_J_per_m"):
+            if isinstance(fit.get(key), (int, float)):
+                sec.quantities.append(
+                    QuantityRow(
+                        key,
+                        fit[key],
+                        None,
+                        key.split("_", 1)[1].replace("_", " "),
+                        f"{p.name}/{name}",
+                    )
+                )
+        sec.quantities += [
+            QuantityRow(
+                "C_b / W",
+                fit.get("Cb_over_W_um2"),
+                fit.get("Cb_over_W_stderr_um2"),
+                "um^2",
+                f"contour fit ({p.name}/model_fit.json)",
+            ),
+            QuantityRow(
+                "C_d / W",
+                fit.get("Cd_over_W_per_um2"),
+                fit.get("Cd_over_W_stderr_per_um2"),
+                "1/um^2",
+                "fixed" if fit.get("Cd_fixed") else "contour fit",
+            ),
+            QuantityRow("fit RMS residual", fit.get("rms_residual_um"), None, "um", ""),
+        ]
+        sec.warnings += [f"model fit: {w}" for w in fit.get("warnings") or [] if isinstance(w, str)]
+    if not found["feed"]:
+        sec.paragraphs.append(
+            "No 'chainshape feed' folder was given: the parameters below "
+            "are those of the individual steps."
+        )
+    return sec
+
+
+def _record_provenance(found, prov):
+    seen = set()
+    for kind, folders in found.items():
+        for p in folders:
+            if p in seen:
+                continue
+            seen.add(p)
+            rec = _read_json(p / "record.json")
+            if not isinstance(rec, dict):
+                prov.append((f"{kind}: {p}", "no record.json"))
+                continue
+            ins = "; ".join(
+                f"{k}={Path(str(v.get('path'))).name} sha256 {v.get('sha256', '?')}"
+                for k, v in (rec.get("inputs") or {}).items()
+                if isinstance(v, dict)
+            )
+            prov.append(
+                (
+                    f"{kind}: {p}",
+                    f"{rec.get('command')} on {rec.get('date')} "
+                    f"(softgel-toolkit {(rec.get('software') or {}).get('softgel-toolkit')}"
+                    f"); inputs: {ins or 'none'}",
+                )
+            )
+
+
+def report_sections(found: dict[str, list[Path]]):
+    """The page's sections and provenance rows for the collected folders."""
+    prov: list[tuple[str, str]] = []
+    sections = [
+        _calibration_section(found, prov),
+        _moduli_section(found),
+        _chains_section(found),
+        _comparison_section(found),
+        _sweep_section(found),
+    ]
+    if found["simulation"]:
+        sections.append(_simulation_section(found))
+    sections.append(_parameters_section(found, prov))
+    _record_provenance(found, prov)
+    return sections, prov
+
+
+def build_report(
+    out_dir,
+    input_dirs: Sequence[str | Path],
+    *,
+    title: str = "Bead chains in a soft gel: pipeline report",
+) -> Path:
+    """Write ``report.html`` (self-contained) and ``record.json`` into ``out_dir``.
+
+    Returns the path of ``report.html``. InputError when an input folder holds nothing the
+    report knows.
+    """
+    from microrheo.htmlreport import build_html, write_html
+
+    found = collect_inputs(input_dirs)
+    sections, prov = report_sections(found)
+    summary_of = {k: [str(p) for p in v] for k, v in found.items() if v}
+    page = build_html(
+        title,
+        sections,
+        provenance=prov,
+        subtitle="Inputs: " + "; ".join(f"{k}: {len(v)}" for k, v in summary_of.items()),
+    )
+    with staged_output(out_dir) as stage:
+        write_html(stage / "report.html", page)
+        warn = [w for s in sections for w in s.warnings]
+        atomic_write_json(
+            stage / "record.json",
+            build_record(
+                "chainshape report",
+                inputs={f"input{i}": Path(d) for i, d in enumerate(input_dirs)},
+                parameters={"title": title},
+                results={
+                    "found": summary_of,
+                    "n_figures": sum(len(s.figures) for s in sections),
+                    "n_warnings": len(warn),
+                },
+                warnings_list=warn,
+            ),
+        )
+    return Path(out_dir) / "report.html"

@@ -1,0 +1,748 @@
+"""Parameter sweeps: chain shape vs applied field and gel modulus, as many independent runs.
+
+A sweep is the Cartesian product of the values in ``vary`` (e.g. ``field_mT`` x
+``G_storage_Pa``) times the listed ``seeds``. Every member is one independent job with its own
+folder ``members/<member_id>/``; a finished member writes ``result.json`` there (atomically), so a
+rerun, or a scheduler that lost a worker, never repeats finished work. The member runner gets
+``resume=True`` and its folder, so a partly done member continues from its own checkpoint
+(``chainshape sim run`` checkpoints itself).
+
+Engines, chosen per call:
+
+* ``scheduler="serial"``: one after the other in this process (reference, and debugging);
+* ``scheduler=None`` (default): a ``dask.distributed.LocalCluster`` of local worker processes;
+* ``scheduler="tcp://host:8786"``: an existing dask scheduler, to scale out on a cluster.
+
+A member that raises (or whose worker dies more often than dask tolerates) is retried up to
+``retries`` times; one that still fails is listed in ``members.csv`` with ``status = failed`` and
+its error, and :func:`run_sweep` reports it (the CLI exits 1) -- never dropped silently.
+
+The seeds of the members are fixed by the configuration, so a distributed run gives the same
+results as a serial one.
+
+Sweep configuration (JSON)
+--------------------------
+``{"schema": "softgel-toolkit/sweep/1", "runner": "sim" | "module:function",
+"base": {...}, "vary": {"field_mT": [..], "G_storage_Pa": [..]}, "seeds": [0],
+"retries": 2, "n_workers": 2, "calibration": "parameters.json" (for lab-unit sim sweeps)}``
+
+The ``sim`` runner builds a :class:`chainshape.sim.config.SimConfig` from ``base`` plus the
+member's values (lab quantities ``field_mT`` / ``G_storage_Pa`` go through
+:func:`chainshape.feed.sim_overrides_for` and the calibration; any other key is a config field),
+runs :func:`chainshape.sim.run.run_simulation` and classifies the final shape. A custom runner is
+any importable ``f(parameters, *, seed, out_dir, resume) -> dict`` returning JSON-able results
+(with ``shape_class`` for the phase diagram).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import itertools
+import json
+import math
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from microrheo.common import InputError, atomic_write_bytes, atomic_write_csv, atomic_write_json
+
+__all__ = [
+    "SHAPE_CLASSES",
+    "MemberSpec",
+    "SweepConfig",
+    "SweepResult",
+    "classify_shape",
+    "load_sweep_config",
+    "plot_phase_diagram",
+    "run_member",
+    "run_sweep",
+]
+
+SCHEMA = "softgel-toolkit/sweep/1"
+#: The four shape classes of the phase diagram, in order.
+SHAPE_CLASSES = ("straight", "rotated", "buckled", "broken")
+RESULT_FILE = "result.json"
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclasses.dataclass(frozen=True)
+class MemberSpec:
+    """One sweep member: its id, the varied values, its seed and its folder."""
+
+    member_id: str
+    index: int
+    parameters: dict
+    seed: int
+    runner: str
+    base: dict
+    out_dir: str
+    calibration: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A validated sweep configuration (see the module docstring for the JSON form)."""
+
+    runner: str
+    base: dict
+    vary: dict
+    seeds: tuple
+    retries: int = 2
+    n_workers: int = 2
+    calibration: str | None = None
+    source: str | None = None
+
+    def members(self, out_dir: str | Path) -> list[MemberSpec]:
+        """All members in a fixed order (vary keys in the given order, seeds innermost)."""
+        keys = list(self.vary)
+        combos = list(itertools.product(*[self.vary[k] for k in keys])) if keys else [()]
+        specs = []
+        width = max(4, len(str(len(combos) * len(self.seeds))))
+        idx = 0
+        for combo in combos:
+            for seed in self.seeds:
+                mid = f"m{idx:0{width}d}"
+                specs.append(
+                    MemberSpec(
+                        member_id=mid,
+                        index=idx,
+                        parameters=dict(zip(keys, combo, strict=True)),
+                        seed=int(seed),
+                        runner=self.runner,
+                        base=dict(self.base),
+                        out_dir=str(Path(out_dir) / "members" / mid),
+                        calibration=self.calibration,
+                    )
+                )
+                idx += 1
+        return specs
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": SCHEMA,
+            "runner": self.runner,
+            "base": self.base,
+            "vary": self.vary,
+            "seeds": list(self.seeds),
+            "retries": self.retries,
+            "n_workers": self.n_workers,
+            "calibration": self.calibration,
+        }
+
+
+def _config_from_dict(raw: Mapping, *, file=None) -> SweepConfig:
+    if not isinstance(raw, Mapping):
+        raise InputError("a sweep configuration must be a JSON object", file=file)
+    schema = raw.get("schema", SCHEMA)
+    if schema != SCHEMA:
+        raise InputError(f"unknown schema {schema!r}", file=file, field="schema", expected=SCHEMA)
+    runner = raw.get("runner", "sim")
+    if not isinstance(runner, str) or not (runner == "sim" or ":" in runner):
+        raise InputError(
+            f"bad runner {runner!r}",
+            file=file,
+            field="runner",
+            expected="'sim' or 'package.module:function'",
+        )
+    vary = raw.get("vary", {})
+    if not isinstance(vary, Mapping) or not vary:
+        raise InputError(
+            "nothing to vary",
+            file=file,
+            field="vary",
+            expected='an object of lists, e.g. {"field_mT": [20, 40], "G_storage_Pa": [0.5, 1]}',
+        )
+    clean_vary = {}
+    for key, values in vary.items():
+        if not isinstance(values, Sequence) or isinstance(values, str) or len(values) == 0:
+            raise InputError("must be a non-empty list of values", file=file, field=f"vary.{key}")
+        clean_vary[str(key)] = list(values)
+    if "seeds" in raw:
+        seeds = raw["seeds"]
+        if (
+            not isinstance(seeds, Sequence)
+            or not seeds
+            or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
+        ):
+            raise InputError("bad seeds", file=file, field="seeds", expected="a list of integers")
+    else:
+        seeds = [int(raw.get("seed", 0))]
+    retries = raw.get("retries", 2)
+    n_workers = raw.get("n_workers", 2)
+    for name, value in (("retries", retries), ("n_workers", n_workers)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < (name == "n_workers"):
+            raise InputError(f"bad value {value!r}", file=file, field=name, expected="an integer")
+    base = raw.get("base", {})
+    if not isinstance(base, Mapping):
+        raise InputError("must be an object", file=file, field="base")
+    calibration = raw.get("calibration")
+    if calibration is not None and file is not None:
+        calibration = str((Path(file).parent / calibration).resolve())
+    return SweepConfig(
+        runner=runner,
+        base=dict(base),
+        vary=clean_vary,
+        seeds=tuple(int(s) for s in seeds),
+        retries=int(retries),
+        n_workers=int(n_workers),
+        calibration=calibration,
+        source=None if file is None else str(file),
+    )
+
+
+def load_sweep_config(path_or_dict: str | Path | Mapping) -> SweepConfig:
+    """Read and validate a sweep configuration (JSON file or dict); InputError when bad."""
+    if isinstance(path_or_dict, Mapping):
+        return _config_from_dict(path_or_dict)
+    path = Path(path_or_dict)
+    if not path.is_file():
+        raise InputError("sweep configuration not found", file=path, expected="a JSON file")
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc})", file=path) from None
+    return _config_from_dict(raw, file=path)
+
+
+# --------------------------------------------------------------------------- shape classes
+
+
+def classify_shape(
+    contours: pd.DataFrame,
+    *,
+    n_chains_expected: int | None = None,
+    bead_diameter_um: float,
+    field_angle_deg: float = 90.0,
+    straight_tol_deg: float = 5.0,
+    deflection_tol_d: float = 0.25,
+) -> dict:
+    """Classify a (simulated or measured) configuration as straight / rotated / buckled / broken.
+
+    Parameters
+    ----------
+    contours : DataFrame
+        ``chain, s_um, x_um, y_um[, z_um]`` (the contours.csv format).
+    n_chains_expected : int, optional
+        Chains at the start; more pieces at the end means ``broken``.
+    bead_diameter_um : float
+        Bead diameter d, um; the deflection threshold is ``deflection_tol_d * d``.
+    field_angle_deg : float
+        Direction of the field in the x-y plane, degrees from x (the chains start
+        perpendicular to it in the paper's geometry; only used to report the angle to it).
+    straight_tol_deg : float
+        Largest rotation of the chain's end-to-end axis, degrees, still called straight.
+    deflection_tol_d : float
+        Largest RMS distance from the end-to-end line, in bead diameters, still called straight
+        or rotated (not buckled).
+
+    Returns
+    -------
+    dict
+        ``shape_class``, ``n_pieces``, ``psi_deg`` (largest |rotation| of a chain's end-to-end
+        axis from the x axis), ``max_deflection_um`` (largest distance of a contour point from
+        its chain's end-to-end line), ``rms_deflection_um``.
+    """
+    if contours is None or len(contours) == 0:
+        raise InputError("no contour points to classify", field="contours")
+    pieces = sorted(contours["chain"].unique())
+    n_pieces = len(pieces)
+    psi_max = 0.0
+    dmax = 0.0
+    drms = 0.0
+    for cid in pieces:
+        c = contours[contours["chain"] == cid].sort_values("s_um")
+        x = c["x_um"].to_numpy(float)
+        y = c["y_um"].to_numpy(float)
+        if len(x) < 2:
+            continue
+        dx, dy = x[-1] - x[0], y[-1] - y[0]
+        length = math.hypot(dx, dy)
+        if length == 0:
+            continue
+        psi = math.degrees(math.atan2(dy, dx))
+        psi = (psi + 90.0) % 180.0 - 90.0  # axis orientation, -90..90
+        psi_max = max(psi_max, abs(psi))
+        dist = np.abs((x - x[0]) * dy - (y - y[0]) * dx) / length
+        dmax = max(dmax, float(dist.max()))
+        drms = max(drms, float(np.sqrt(np.mean(dist**2))))
+    if n_chains_expected is not None and n_pieces > n_chains_expected:
+        cls = "broken"
+    elif drms > deflection_tol_d * bead_diameter_um:
+        cls = "buckled"
+    elif psi_max > straight_tol_deg:
+        cls = "rotated"
+    else:
+        cls = "straight"
+    return {
+        "shape_class": cls,
+        "n_pieces": n_pieces,
+        "psi_deg": psi_max,
+        "max_deflection_um": dmax,
+        "rms_deflection_um": drms,
+        "field_angle_deg": field_angle_deg,
+    }
+
+
+# --------------------------------------------------------------------------- members
+
+
+def _resolve_runner(name: str) -> Callable:
+    if name == "sim":
+        return _sim_runner
+    module, _, func = name.partition(":")
+    try:
+        return getattr(importlib.import_module(module), func)
+    except (ImportError, AttributeError) as exc:
+        raise InputError(
+            f"cannot import runner {name!r} ({exc})",
+            field="runner",
+            expected="'sim' or an importable 'package.module:function'",
+        ) from None
+
+
+def _sim_runner(
+    parameters: dict,
+    *,
+    seed: int,
+    out_dir: Path,
+    resume: bool,
+    base: dict,
+    calibration: str | None = None,
+) -> dict:
+    """Run one simulation with ``base`` + ``parameters`` and classify its final shape."""
+    from chainshape.feed import sim_overrides_for
+    from chainshape.sim.config import config_from_dict
+    from chainshape.sim.run import CHECKPOINT, run_simulation
+
+    cfg = dict(base)
+    lab = {k: parameters[k] for k in ("field_mT", "G_storage_Pa") if k in parameters}
+    conversions = {}
+    if lab:
+        overrides, conversions = sim_overrides_for(calibration=calibration, base=cfg, **lab)
+        cfg.update(overrides)
+    for k, v in parameters.items():
+        if k not in lab:
+            cfg[k] = v
+    cfg["seed"] = int(seed)
+    config = config_from_dict(cfg)
+    if cfg.get("checkpoint_every", 0) == 0 and config.n_steps >= 2000:
+        config.checkpoint_every = max(500, config.n_steps // 10)
+    result = run_simulation(
+        config, out_dir, resume=resume and (Path(out_dir) / CHECKPOINT).is_file(), progress=False
+    )
+    contours = result.contours
+    d_um = _bead_diameter_um_of(config)
+    n0 = _n_chains_of(config)
+    shape = classify_shape(contours, n_chains_expected=n0, bead_diameter_um=d_um)
+    sim_classes = []
+    chains = getattr(result, "chains", None)
+    if isinstance(chains, pd.DataFrame) and "shape_class" in chains:
+        sim_classes = [str(c) for c in chains["shape_class"]]
+        # the simulator's own classes (gaps between beads, deflection > d/2) decide broken and
+        # buckled; the geometric classifier above separates straight from rotated
+        if "broken" in sim_classes:
+            shape["shape_class"] = "broken"
+        elif "buckled" in sim_classes:
+            shape["shape_class"] = "buckled"
+        elif shape["shape_class"] in ("broken", "buckled"):
+            shape["shape_class"] = "rotated" if shape["psi_deg"] > 5.0 else "straight"
+        if "n_pieces" in chains:
+            shape["n_pieces"] = int(chains["n_pieces"].sum())
+    out = dict(shape)
+    out["sim_shape_classes"] = ",".join(sim_classes)
+    out["conversions"] = conversions
+    energies = getattr(result, "energies", None)
+    if isinstance(energies, pd.DataFrame) and len(energies):
+        last = energies.iloc[-1]
+        out["final_energies"] = {
+            str(k): float(v) for k, v in last.items() if isinstance(v, (int, float, np.floating))
+        }
+    return out
+
+
+def _bead_diameter_um_of(config) -> float:
+    """d in um of a SimConfig (d = 3 a, times the length unit)."""
+    return float(config.bead_diameter) * float(config.length_unit_um)
+
+
+def _n_chains_of(config) -> int | None:
+    n = len(getattr(config, "chains", []) or [])
+    return n or None
+
+
+def run_member(spec: MemberSpec) -> dict:
+    """Run one member, or return its stored result when it finished before.
+
+    Writes ``result.json`` in the member folder atomically when done; the runner is called with
+    ``resume=True`` so a partly done member continues from its checkpoint.
+    """
+    out = Path(spec.out_dir)
+    done = out / RESULT_FILE
+    if done.is_file():
+        stored = json.loads(done.read_text())
+        stored["cached"] = True
+        return stored
+    out.mkdir(parents=True, exist_ok=True)
+    runner = _resolve_runner(spec.runner)
+    t0 = time.perf_counter()
+    kwargs: dict[str, Any] = {"seed": spec.seed, "out_dir": out, "resume": True}
+    if spec.runner == "sim":
+        kwargs.update(base=spec.base, calibration=spec.calibration)
+    elif spec.base:
+        kwargs["base"] = spec.base
+    results = runner(dict(spec.parameters), **kwargs)
+    if not isinstance(results, Mapping):
+        raise TypeError(f"runner {spec.runner} returned {type(results).__name__}, not a dict")
+    record = {
+        "member": spec.member_id,
+        "index": spec.index,
+        "parameters": spec.parameters,
+        "seed": spec.seed,
+        "status": "done",
+        "results": dict(results),
+        "elapsed_s": time.perf_counter() - t0,
+    }
+    atomic_write_json(done, record)
+    record["cached"] = False
+    return record
+
+
+# --------------------------------------------------------------------------- engines
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """Outcome of a sweep: one row per member (``members``), and which ones failed."""
+
+    members: pd.DataFrame
+    records: tuple
+    failed: tuple
+    engine: str
+    elapsed_s: float
+
+    @property
+    def complete(self) -> bool:
+        return not self.failed
+
+    def report(self) -> str:
+        n = len(self.members)
+        lines = [
+            f"sweep: {n - len(self.failed)}/{n} members done ({self.engine}, "
+            f"{self.elapsed_s:.1f} s)"
+        ]
+        if "shape_class" in self.members:
+            counts = self.members["shape_class"].value_counts()
+            lines.append("  " + ", ".join(f"{k}: {int(v)}" for k, v in counts.items()))
+        for f in self.failed:
+            lines.append(f"  FAILED {f['member']} {f['parameters']}: {f['error']}")
+        return "\n".join(lines)
+
+
+def _failure(spec: MemberSpec, attempts: int, exc: BaseException) -> dict:
+    return {
+        "member": spec.member_id,
+        "index": spec.index,
+        "parameters": spec.parameters,
+        "seed": spec.seed,
+        "status": "failed",
+        "attempts": attempts,
+        "error": f"{type(exc).__name__}: {exc}",
+        "results": {},
+    }
+
+
+def _run_serial(specs, retries, progress):
+    records = []
+    for spec in specs:
+        attempt = 0
+        while True:
+            attempt += 1
+            try:
+                rec = run_member(spec)
+                rec["attempts"] = attempt
+                break
+            except InputError:
+                raise
+            except Exception as exc:  # reported and retried, never dropped
+                if attempt > retries:
+                    rec = _failure(spec, attempt, exc)
+                    rec["traceback"] = traceback.format_exc()
+                    break
+        records.append(rec)
+        if progress:
+            progress(len(records), len(specs), rec)
+    return records
+
+
+def _run_dask(specs, retries, progress, *, scheduler, n_workers, client=None):
+    from distributed import Client, LocalCluster, as_completed
+
+    own_cluster = None
+    own_client = None
+    if client is None:
+        if scheduler is None:
+            own_cluster = LocalCluster(
+                n_workers=n_workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=50,
+            )
+            own_client = Client(own_cluster)
+        else:
+            own_client = Client(scheduler)
+        client = own_client
+    try:
+        attempts = {s.member_id: 1 for s in specs}
+        futures = {}
+        for s in specs:
+            fut = client.submit(run_member, s, key=f"sweep-{s.member_id}-{_token(s)}-1", pure=False)
+            futures[fut] = s
+        records = []
+        ac = as_completed(list(futures))
+        for fut in ac:
+            spec = futures.pop(fut)
+            try:
+                rec = fut.result()
+                rec["attempts"] = attempts[spec.member_id]
+            except InputError:
+                raise
+            except Exception as exc:  # incl. KilledWorker: retry, then report
+                if attempts[spec.member_id] <= retries:
+                    attempts[spec.member_id] += 1
+                    n = attempts[spec.member_id]
+                    nf = client.submit(
+                        run_member,
+                        spec,
+                        key=f"sweep-{spec.member_id}-{_token(spec)}-{n}",
+                        pure=False,
+                    )
+                    futures[nf] = spec
+                    ac.add(nf)
+                    continue
+                rec = _failure(spec, attempts[spec.member_id], exc)
+            records.append(rec)
+            if progress:
+                progress(len(records), len(specs), rec)
+        return records
+    finally:
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
+
+
+def _token(spec: MemberSpec) -> str:
+    import hashlib
+
+    return hashlib.sha1(spec.out_dir.encode()).hexdigest()[:10]
+
+
+def run_sweep(
+    config: SweepConfig | str | Path | Mapping,
+    out_dir: str | Path,
+    *,
+    scheduler: str | None = None,
+    client=None,
+    n_workers: int | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+    plot: bool = True,
+) -> SweepResult:
+    """Run every member of a sweep, checkpointed per member, and write the summary tables.
+
+    Parameters
+    ----------
+    config : SweepConfig, path or dict
+        The sweep (see the module docstring).
+    out_dir : str or Path
+        Output folder: ``members/<id>/`` (checkpoints, per-member outputs), ``members.csv``,
+        ``sweep.json`` (the configuration as run), ``phase_diagram.png`` (with ``plot=True``).
+        Rerunning into the same folder skips finished members.
+    scheduler : None, "serial" or str
+        None: a LocalCluster of ``n_workers`` local processes; "serial": in this process; any
+        other string: the address of a running dask scheduler.
+    client : distributed.Client, optional
+        Use this client instead of creating one (overrides ``scheduler``).
+    n_workers : int, optional
+        Workers of the LocalCluster (default: the configuration's ``n_workers``).
+    progress : callable(done, total, record), optional
+        Called after each finished (or finally failed) member.
+
+    Returns
+    -------
+    SweepResult
+        ``failed`` lists members that failed after all retries (they are also in the table).
+    """
+    cfg = config if isinstance(config, SweepConfig) else load_sweep_config(config)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    prev = out / "sweep.json"
+    if prev.is_file():
+        old = json.loads(prev.read_text())
+        if {k: old.get(k) for k in ("runner", "base", "vary", "seeds")} != {
+            k: cfg.to_dict()[k] for k in ("runner", "base", "vary", "seeds")
+        }:
+            raise InputError(
+                "this folder holds a different sweep; its finished members would be mixed in",
+                file=prev,
+                expected="the same configuration, or a new output folder",
+            )
+    atomic_write_json(prev, cfg.to_dict())
+    specs = cfg.members(out)
+    _resolve_runner(cfg.runner)  # fail early, in this process, on a bad runner name
+    t0 = time.perf_counter()
+    # finished members come from their result.json, without starting any worker
+    records = []
+    todo = []
+    for spec in specs:
+        if (Path(spec.out_dir) / RESULT_FILE).is_file():
+            rec = run_member(spec)
+            rec.setdefault("attempts", 0)
+            records.append(rec)
+            if progress:
+                progress(len(records), len(specs), rec)
+        else:
+            todo.append(spec)
+    n_cached = len(records)
+
+    def shifted(done, total, rec):
+        if progress:
+            progress(n_cached + done, len(specs), rec)
+
+    if not todo:
+        engine = "checkpoints only"
+    elif client is None and scheduler == "serial":
+        engine = "serial"
+        records += _run_serial(todo, cfg.retries, shifted)
+    else:
+        engine = "dask" if client is not None or scheduler else "dask LocalCluster"
+        records += _run_dask(
+            todo,
+            cfg.retries,
+            shifted,
+            scheduler=scheduler,
+            n_workers=n_workers or cfg.n_workers,
+            client=client,
+        )
+    records.sort(key=lambda r: r["index"])
+    table = members_table(records)
+    atomic_write_csv(out / "members.csv", table)
+    failed = tuple(r for r in records if r["status"] != "done")
+    atomic_write_json(out / "failures.json", list(failed))
+    if plot and "shape_class" in table and len(vary_keys := list(cfg.vary)) >= 1:
+        plot_phase_diagram(
+            table,
+            out / "phase_diagram.png",
+            x=vary_keys[0],
+            y=vary_keys[1] if len(vary_keys) > 1 else None,
+        )
+    return SweepResult(
+        members=table,
+        records=tuple(records),
+        failed=failed,
+        engine=engine,
+        elapsed_s=time.perf_counter() - t0,
+    )
+
+
+def members_table(records: Sequence[dict]) -> pd.DataFrame:
+    """One row per member: id, seed, status, attempts, varied values, scalar results.
+
+    ``attempts`` is 0 for a member taken from the checkpoint of an earlier run.
+    """
+    rows = []
+    for r in records:
+        row = {
+            "member": r["member"],
+            "seed": r["seed"],
+            "status": r["status"],
+            "attempts": r.get("attempts", 1),
+        }
+        row.update(r["parameters"])
+        for k, v in r.get("results", {}).items():
+            if isinstance(v, (str, int, float, bool, np.floating, np.integer)) or v is None:
+                row[k] = v
+        if r["status"] != "done":
+            row["error"] = r.get("error", "")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------- phase diagram
+
+_CLASS_STYLE = {
+    "straight": ("#1b9e77", "s"),
+    "rotated": ("#7570b3", "D"),
+    "buckled": ("#d95f02", "o"),
+    "broken": ("#e7298a", "X"),
+}
+
+
+def plot_phase_diagram(
+    table: pd.DataFrame,
+    path: str | Path,
+    *,
+    x: str,
+    y: str | None = None,
+    title: str = "Chain shape over the sweep",
+):
+    """Scatter the shape class of every member over two varied quantities and save a PNG.
+
+    Parameters
+    ----------
+    table : DataFrame
+        ``members.csv`` rows with the varied columns and ``shape_class``.
+    path : path
+        Output PNG.
+    x, y : str
+        Columns for the axes (``y=None``: a one-dimensional strip).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 4.0), dpi=110)
+    ok = table[table["status"] == "done"] if "status" in table else table
+    yv = ok[y] if y else pd.Series(np.zeros(len(ok)), index=ok.index)
+    for cls in SHAPE_CLASSES:
+        sel = ok["shape_class"] == cls
+        color, marker = _CLASS_STYLE[cls]
+        ax.scatter(
+            ok.loc[sel, x],
+            yv[sel],
+            c=color,
+            marker=marker,
+            s=70,
+            label=cls,
+            edgecolors="k",
+            linewidths=0.5,
+        )
+    if "status" in table:
+        bad = table[table["status"] != "done"]
+        if len(bad):
+            ax.scatter(
+                bad[x], bad[y] if y else np.zeros(len(bad)), marker="x", c="k", s=70, label="failed"
+            )
+    ax.set_xlabel(x)
+    if y:
+        ax.set_ylabel(y)
+    else:
+        ax.set_yticks([])
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(Path(path), buf.getvalue())
