@@ -376,3 +376,26 @@ def test_lab_field_ramp_in_mT_uses_magnetization_curve(monkeypatch, tmp_path):
                 "field_schedule": [{"step": 0, "field_mT": 5.0}],
             }
         )
+
+
+def test_config_carries_provenance_notes_and_a_failed_run_releases_its_trajectory(tmp_path):
+    import h5py
+
+    from chainshape.sim import config_from_dict
+    from chainshape.sim.run import _close_on_error
+
+    cfg = config_from_dict(
+        {"nx": 21, "ny": 11, "chains": [], "provenance": {"dipole": "SI default"}, "notes": "x"}
+    )
+    assert cfg.nx == 21
+    path = tmp_path / "t.h5"
+    f = h5py.File(path, "w")
+
+    class W:
+        def close(self):
+            f.close()
+
+    with pytest.raises(RuntimeError), _close_on_error(W()):
+        raise RuntimeError("not a SimulationError")
+    with h5py.File(path, "w"):  # reopening for writing works: the failed run released it
+        pass

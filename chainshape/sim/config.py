@@ -252,6 +252,9 @@ def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -
     if units not in ("sim", "lab"):
         raise InputError(f"units = {units!r}", file=file, field="units", expected="'sim' or 'lab'")
     names = {f.name for f in dataclasses.fields(SimConfig)} - {"conversion", "source"}
+    # free-text annotations (where a value came from, e.g. SI defaults) travel with the file
+    for key in ("provenance", "notes"):
+        raw.pop(key, None)
     lab_raw = {k: raw.pop(k) for k in list(raw) if k in _LAB_KEYS}
     if lab_raw and units != "lab":
         raise InputError(

@@ -15,6 +15,7 @@ Outputs in ``out_dir`` (published together when the run succeeds):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -269,6 +270,16 @@ def prepare_run(
     return config, system, ts, warn_list
 
 
+@contextlib.contextmanager
+def _close_on_error(writer):
+    """Close the trajectory file on any error, so that a retry in the same process can reopen it."""
+    try:
+        yield
+    except BaseException:
+        writer.close()
+        raise
+
+
 def run_simulation(
     config: SimConfig,
     out_dir,
@@ -404,7 +415,7 @@ def run_simulation(
     t_last = t_start
     chunk_cap = 50
     n_dof = _n_dof(system)
-    with _Interrupt() as intr:
+    with _Interrupt() as intr, _close_on_error(writer):
         while system.step < total:
             step = system.step
             ee = config.energy_every
