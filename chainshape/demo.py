@@ -383,7 +383,7 @@ def _stage_contours(ctx: dict) -> dict:
         "90",
     ]
     with _quiet():
-        rc = _cli_in_process(chainshape_main, argv, fallback=("chainshape._cli_contour",))
+        rc = chainshape_main(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape contour exited {rc}")
     import pandas as pd
@@ -395,17 +395,6 @@ def _stage_contours(ctx: dict) -> dict:
         "headline": f"{len(ch)} chain(s): "
         + ", ".join(f"{int(r.n_beads)} beads {r.shape_class}" for r in ch.itertuples()),
     }
-
-
-def _cli_in_process(main, argv, *, fallback=()):
-    """Run a package's CLI main in-process; fall back to only the named command modules when
-    another (unrelated) command module of the package cannot be imported yet."""
-    try:
-        return main(argv)
-    except ImportError:
-        from microrheo.common import run_cli
-
-        return run_cli("chainshape", "chainshape (demo)", list(fallback), argv)
 
 
 def _stage_feed(ctx: dict) -> dict:
@@ -453,7 +442,7 @@ def _stage_model(ctx: dict) -> dict:
         "90",
     ]
     with _quiet():
-        rc = _cli_in_process(chainshape_main, argv, fallback=("chainshape._cli_model",))
+        rc = chainshape_main(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape model fit exited {rc}")
     res = json.loads((d / "result.json").read_text())
@@ -709,7 +698,7 @@ def run_demo(
     Returns
     -------
     dict
-        The summary: ``ok`` (no stage failed), ``stages`` (name, status, elapsed_s, outputs or
+        The summary: ``ok`` (every requested stage done), ``stages`` (name, status, elapsed_s, outputs or
         error), ``elapsed_s``.
     """
     out = Path(out_dir)
@@ -775,7 +764,7 @@ def run_demo(
         records.append(rec)
     elapsed = time.perf_counter() - t_start
     summary = {
-        "ok": not any(r["status"] == "failed" for r in records),
+        "ok": all(r["status"] in ("done", "not requested") for r in records),
         "quick": quick,
         "elapsed_s": elapsed,
         "stages": records,

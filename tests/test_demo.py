@@ -84,6 +84,6 @@ def test_demo_runs_what_exists_and_names_what_does_not(tmp_path, monkeypatch):
     assert status["microscopy"] == "skipped"
     assert status["microrheology"] == "not requested"
     assert status["report"] == "done"
-    assert summary["ok"]  # nothing failed
+    assert not summary["ok"]  # a requested stage did not run: the demo must not say "ok"
     assert any("unavailable" in ln for ln in lines)
     assert (tmp_path / "d" / "report" / "report.html").is_file()
