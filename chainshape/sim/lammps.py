@@ -1113,21 +1113,6 @@ def read_lammps_energies(path, system: System, config) -> list[dict]:
     return rows
 
 
-def _progress(step, total, start_step, t_start, n_sites):
-    import time
-
-    now = time.perf_counter()
-    done = step - start_step
-    rate = done / (now - t_start) if now > t_start else math.nan
-    eta = (total - step) / rate if rate and rate > 0 else math.inf
-    print(
-        f"chainshape sim (lammps): step {step}/{total} ({100.0 * step / max(total, 1):.1f} %), "
-        f"{rate:.1f} steps/s, {rate * n_sites / 1e6:.2f} M site-steps/s, ETA {eta:.0f} s",
-        file=sys.stderr,
-        flush=True,
-    )
-
-
 def run_lammps(
     config,
     out_dir,
@@ -1185,7 +1170,15 @@ def run_lammps(
 
     from .checkpoint import load_checkpoint, save_checkpoint
     from .h5md import H5MDWriter
-    from .run import ENERGY_COLUMNS, SimResult, _Interrupt, chain_tables, prepare_run
+    from .run import (
+        ENERGY_COLUMNS,
+        SimResult,
+        _Interrupt,
+        chain_tables,
+        prepare_run,
+        print_progress,
+        stop_for_interrupt,
+    )
     from .system import field_at_step
     from .units import unit_system
 
@@ -1293,7 +1286,9 @@ def run_lammps(
                     tail = (tail + [line.rstrip()])[-20:]
                     if progress and re.match(r"^\s*\d+\s+[-\d.eE+]", line):
                         step = int(line.split()[0])
-                        _progress(step, total, start_step, t_start, system.n_sites)
+                        print_progress(
+                            step, total, start_step, t_start, system.n_sites, engine="lammps"
+                        )
                 rc = proc.wait()
             except KeyboardInterrupt:
                 proc.terminate()
@@ -1391,21 +1386,20 @@ def run_lammps(
                         if config.checkpoint_every and system.step % config.checkpoint_every == 0:
                             checkpoint()
                         if progress:
-                            _progress(system.step, total, start_step, t_start, system.n_sites)
+                            print_progress(
+                                system.step,
+                                total,
+                                start_step,
+                                t_start,
+                                system.n_sites,
+                                engine="lammps",
+                            )
                         hit = intr.hit or (
                             _interrupt_after_steps is not None
                             and system.step - start_step >= _interrupt_after_steps
                         )
                         if hit:
-                            checkpoint()
-                            writer.close()
-                            print(
-                                f"chainshape sim: interrupted at step {system.step}; "
-                                f"checkpoint written to {ckpt_path}; continue with --resume",
-                                file=sys.stderr,
-                                flush=True,
-                            )
-                            raise KeyboardInterrupt
+                            stop_for_interrupt(checkpoint, writer, system.step, ckpt_path)
             if not runs or remaining == 0:
                 sync()
         finally:

@@ -270,6 +270,34 @@ def prepare_run(
     return config, system, ts, warn_list
 
 
+def print_progress(step, total, start_step, t_start, n_sites, *, engine=""):
+    """One progress line on stderr: step, percentage, steps/s, site-steps/s and ETA."""
+    now = time.perf_counter()
+    done = step - start_step
+    rate = done / (now - t_start) if now > t_start else math.nan
+    eta = (total - step) / rate if rate and rate > 0 else math.inf
+    label = f"chainshape sim{f' ({engine})' if engine else ''}"
+    print(
+        f"{label}: step {step}/{total} ({100.0 * step / max(total, 1):.1f} %), "
+        f"{rate:.1f} steps/s, {rate * n_sites / 1e6:.2f} M site-steps/s, ETA {eta:.0f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def stop_for_interrupt(checkpoint, writer, step, ckpt_path):
+    """Ctrl-C during a run: write the checkpoint, close the trajectory, say how to resume."""
+    checkpoint()
+    writer.close()
+    print(
+        f"chainshape sim: interrupted at step {step}; checkpoint written to {ckpt_path}; "
+        "continue with --resume",
+        file=sys.stderr,
+        flush=True,
+    )
+    raise KeyboardInterrupt
+
+
 @contextlib.contextmanager
 def _close_on_error(writer):
     """Close the trajectory file on any error, so that a retry in the same process can reopen it."""
@@ -482,30 +510,13 @@ def run_simulation(
             now = time.perf_counter()
             if progress and now - t_last >= config.progress_every_s:
                 t_last = now
-                done = system.step - start_step
-                rate = done / (now - t_start)
-                eta = (total - system.step) / rate if rate > 0 else math.inf
-                print(
-                    f"chainshape sim: step {system.step}/{total} "
-                    f"({100.0 * system.step / total:.1f} %), {rate:.1f} steps/s, "
-                    f"{rate * system.n_sites / 1e6:.2f} M site-steps/s, ETA {eta:.0f} s",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                print_progress(system.step, total, start_step, t_start, system.n_sites)
             interrupted = intr.hit or (
                 _interrupt_after_steps is not None
                 and system.step - start_step >= _interrupt_after_steps
             )
             if interrupted:
-                checkpoint()
-                writer.close()
-                print(
-                    f"chainshape sim: interrupted at step {system.step}; checkpoint written to "
-                    f"{ckpt_path}; continue with --resume",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                raise KeyboardInterrupt
+                stop_for_interrupt(checkpoint, writer, system.step, ckpt_path)
     wall = time.perf_counter() - t_start
     steps_done = system.step - start_step
     rate = steps_done / wall if wall > 0 and steps_done else math.nan
