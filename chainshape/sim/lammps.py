@@ -1164,17 +1164,11 @@ def run_lammps(
     """
     import time
 
-    import pandas as pd
-
-    from microrheo.common import atomic_write_csv, atomic_write_json, build_record, staged_output
-
     from .checkpoint import load_checkpoint, save_checkpoint
     from .h5md import H5MDWriter
     from .run import (
-        ENERGY_COLUMNS,
-        SimResult,
         _Interrupt,
-        chain_tables,
+        finish_run,
         prepare_run,
         print_progress,
         stop_for_interrupt,
@@ -1412,67 +1406,40 @@ def run_lammps(
     energy_rows += read_lammps_energies(work / "energies.lammps.txt", system, config)
     a, st = field_at_step(config, system.step)
     system.field_angle_rad, system.extra["field_strength"] = a, st
-    if steps_done > 0 or not resume:
-        writer.append(system)
-    writer.close()
-    save_checkpoint(ckpt_path, system, config_dict=cfg_dict, extra={"energy_rows": energy_rows})
-    energies_df = pd.DataFrame(energy_rows, columns=ENERGY_COLUMNS)
-    contours, chains = chain_tables(system)
     final_e = energy_rows[-1] if energy_rows else {}
-    with staged_output(out) as stage:
-        os.replace(traj_path, stage / "trajectory.h5")
-        with H5MDWriter(stage / "final_state.h5", system, cfg_dict, unit_system(config)) as w:
-            w.append(system, velocities=True)
-        atomic_write_csv(stage / "energies.csv", energies_df)
-        atomic_write_csv(stage / "contours.csv", contours)
-        atomic_write_csv(stage / "chains.csv", chains)
+
+    def copy_lammps_files(stage):
         (stage / "lammps").mkdir()
         for name in (exp.input_file.name, "log.lammps", "energies.lammps.txt"):
             if (work / name).exists():
                 shutil.copy2(work / name, stage / "lammps" / name)
-        if make_plots:
-            from .plots import plot_energies, plot_mesh
 
-            plot_mesh(system, stage / "mesh.png")
-            plot_energies(energies_df, stage / "energies.png")
-        inputs = {"config": config.source} if config.source else {}
-        rec = build_record(
-            "chainshape sim run",
-            inputs=inputs,
-            parameters={
-                **cfg_dict,
-                "engine": "lammps",
-                "resume": resume,
-                "mpi_ranks": mpi_ranks,
-                "omp_threads": omp_threads,
-                "field_update_every": field_update_every,
-                **exp.parameters,
-            },
-            results={
-                "lammps_version": lammps_version(),
-                "unit_system": unit_system(config),
-                "conversion": config.conversion,
-                "time_step_check": ts,
-                "step": system.step,
-                "steps_this_call": steps_done,
-                "steps_per_s": rate,
-                "site_steps_per_s": rate * system.n_sites if steps_done else math.nan,
-                "final_energies_E": {
-                    k: final_e.get(f"E_{k}") for k in ("bond", "angle", "dipole", "wca")
-                },
-                "chains": chains.to_dict(orient="records"),
-            },
-            warnings_list=warn_list,
-        )
-        atomic_write_json(stage / "record.json", rec)
-    shutil.rmtree(work, ignore_errors=True)
-    return SimResult(
+    result = finish_run(
+        out,
         system=system,
-        energies=energies_df,
-        contours=contours,
-        chains=chains,
-        out_dir=out,
+        config=config,
+        cfg_dict=cfg_dict,
+        writer=writer,
+        traj_path=traj_path,
+        ckpt_path=ckpt_path,
+        energy_rows=energy_rows,
         steps_done=steps_done,
-        steps_per_s=rate,
-        warnings=warn_list,
+        rate=rate,
+        resume=resume,
+        make_plots=make_plots,
+        time_step_check=ts,
+        warn_list=warn_list,
+        final_energies={k: final_e.get(f"E_{k}") for k in ("bond", "angle", "dipole", "wca")},
+        parameters={
+            "engine": "lammps",
+            "resume": resume,
+            "mpi_ranks": mpi_ranks,
+            "omp_threads": omp_threads,
+            "field_update_every": field_update_every,
+            **exp.parameters,
+        },
+        results={"lammps_version": lammps_version()},
+        stage_extra=copy_lammps_files,
     )
+    shutil.rmtree(work, ignore_errors=True)
+    return result

@@ -270,6 +270,86 @@ def prepare_run(
     return config, system, ts, warn_list
 
 
+def finish_run(
+    out: Path,
+    *,
+    system: System,
+    config: SimConfig,
+    cfg_dict: dict,
+    writer: H5MDWriter,
+    traj_path: Path,
+    ckpt_path: Path,
+    energy_rows: list[dict],
+    steps_done: int,
+    rate: float,
+    resume: bool,
+    make_plots: bool,
+    time_step_check: dict,
+    warn_list: list[str],
+    final_energies: dict,
+    parameters: dict,
+    results: dict | None = None,
+    stage_extra=None,
+) -> SimResult:
+    """The end of a run, shared by both engines: last frame and checkpoint, then every output
+    (trajectory, final state, energies, contours, chains, plots, record.json) published at once.
+
+    ``stage_extra(stage)`` may add engine-specific files to the staging folder.
+    """
+    if steps_done > 0 or not resume:
+        writer.append(system)
+    writer.close()
+    save_checkpoint(ckpt_path, system, config_dict=cfg_dict, extra={"energy_rows": energy_rows})
+    energies_df = pd.DataFrame(energy_rows, columns=ENERGY_COLUMNS)
+    contours, chains = chain_tables(system)
+    with staged_output(out) as stage:
+        os.replace(traj_path, stage / "trajectory.h5")
+        with H5MDWriter(stage / "final_state.h5", system, cfg_dict, unit_system(config)) as w:
+            w.append(system, velocities=True)
+        atomic_write_csv(stage / "energies.csv", energies_df)
+        atomic_write_csv(stage / "contours.csv", contours)
+        atomic_write_csv(stage / "chains.csv", chains)
+        if stage_extra is not None:
+            stage_extra(stage)
+        if make_plots:
+            from .plots import plot_energies, plot_mesh
+
+            plot_mesh(system, stage / "mesh.png")
+            plot_energies(energies_df, stage / "energies.png")
+        inputs = {"config": config.source} if config.source else {}
+        if config.chains_file:
+            inputs["chains_file"] = config.chains_file
+        rec = build_record(
+            "chainshape sim run",
+            inputs=inputs,
+            parameters={**cfg_dict, **parameters},
+            results={
+                **(results or {}),
+                "unit_system": unit_system(config),
+                "conversion": config.conversion,
+                "time_step_check": time_step_check,
+                "step": system.step,
+                "steps_this_call": steps_done,
+                "steps_per_s": rate,
+                "site_steps_per_s": rate * system.n_sites if steps_done else math.nan,
+                "final_energies_E": final_energies,
+                "chains": chains.to_dict(orient="records"),
+            },
+            warnings_list=warn_list,
+        )
+        atomic_write_json(stage / "record.json", rec)
+    return SimResult(
+        system=system,
+        energies=energies_df,
+        contours=contours,
+        chains=chains,
+        out_dir=out,
+        steps_done=steps_done,
+        steps_per_s=rate,
+        warnings=warn_list,
+    )
+
+
 def print_progress(step, total, start_step, t_start, n_sites, *, engine=""):
     """One progress line on stderr: step, percentage, steps/s, site-steps/s and ETA."""
     now = time.perf_counter()
@@ -540,57 +620,21 @@ def run_simulation(
                 "field_strength": system.extra.get("field_strength", 1.0),
             }
         )
-    if steps_done > 0 or not resume:
-        writer.append(system)
-    writer.close()
-    checkpoint()
-    energies_df = pd.DataFrame(energy_rows, columns=ENERGY_COLUMNS)
-    contours, chains = chain_tables(system)
-    with staged_output(out) as stage:
-        os.replace(traj_path, stage / "trajectory.h5")
-        with H5MDWriter(stage / "final_state.h5", system, cfg_dict, unit_system(config)) as w:
-            w.append(system, velocities=True)
-        atomic_write_csv(stage / "energies.csv", energies_df)
-        atomic_write_csv(stage / "contours.csv", contours)
-        atomic_write_csv(stage / "chains.csv", chains)
-        if make_plots:
-            from .plots import plot_energies, plot_mesh
-
-            plot_mesh(system, stage / "mesh.png")
-            plot_energies(energies_df, stage / "energies.png")
-        inputs = {"config": config.source} if config.source else {}
-        if config.chains_file:
-            inputs["chains_file"] = config.chains_file
-        rec = build_record(
-            "chainshape sim run",
-            inputs=inputs,
-            parameters={
-                **cfg_dict,
-                "engine": engine,
-                "kernel_engine": kernel_engine,
-                "resume": resume,
-            },
-            results={
-                "unit_system": unit_system(config),
-                "conversion": config.conversion,
-                "time_step_check": ts,
-                "step": system.step,
-                "steps_this_call": steps_done,
-                "steps_per_s": rate,
-                "site_steps_per_s": rate * system.n_sites if steps_done else math.nan,
-                "final_energies_E": epot,
-                "chains": chains.to_dict(orient="records"),
-            },
-            warnings_list=warn_list,
-        )
-        atomic_write_json(stage / "record.json", rec)
-    return SimResult(
+    return finish_run(
+        out,
         system=system,
-        energies=energies_df,
-        contours=contours,
-        chains=chains,
-        out_dir=out,
+        config=config,
+        cfg_dict=cfg_dict,
+        writer=writer,
+        traj_path=traj_path,
+        ckpt_path=ckpt_path,
+        energy_rows=energy_rows,
         steps_done=steps_done,
-        steps_per_s=rate,
-        warnings=warn_list,
+        rate=rate,
+        resume=resume,
+        make_plots=make_plots,
+        time_step_check=ts,
+        warn_list=warn_list,
+        final_energies=epot,
+        parameters={"engine": engine, "kernel_engine": kernel_engine, "resume": resume},
     )
