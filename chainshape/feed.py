@@ -525,14 +525,16 @@ def feed(
     if q is not None:
         d_entry = _entry(q[0], q[1], "um", f"{ps_file.name}: quantities.bead_diameter")
     elif chain_data is not None:
-        ch = chain_data["chains"]
-        dd = (ch["length_um"] / ch["n_beads"]).to_numpy(float)
-        se = float(np.std(dd, ddof=1) / np.sqrt(len(dd))) if len(dd) > 1 else None
+        from calib.diameter import bead_diameter_from_chains
+
+        dres = bead_diameter_from_chains(chain_data["chains"], file=chain_data["files"]["chains"])
+        se = dres.stderr_um if dres.n_chains > 1 and math.isfinite(dres.stderr_um) else None
         d_entry = _entry(
-            float(np.mean(dd)),
+            dres.diameter_um,
             se,
             "um",
-            "chains.csv: mean of length_um / n_beads (the SI's method)",
+            "chains.csv: mean of length_um / n_beads over chains with counted beads "
+            "(calib.diameter, the SI's method)",
             formula="d = <L / N>",
         )
     else:

@@ -257,3 +257,20 @@ def test_measured_moment_is_used_only_at_its_own_field(lab, tmp_path):
     assert W["stderr"] / W["value"] == pytest.approx(math.hypot(0.1, 4 * 0.05 / 1.5), rel=1e-6)
     with pytest.raises(InputError, match="cannot get the moment at 50 mT"):
         feed(calibration=tmp_path / "mp", moduli=lab / "rheo", chains=lab / "ch", field_mT=50.0)
+
+
+def test_bead_diameter_from_chains_uses_only_counted_beads(lab, tmp_path):
+    """Without a calibrated diameter, d = <L / N> over chains whose beads were counted
+    (an estimated count is round(L / d_assumed) and would just return the assumed d)."""
+    ch = pd.read_csv(lab / "ch" / "chains.csv")
+    extra = ch.iloc[[0]].assign(chain=2, length_um=20.0, n_beads=10)  # uncounted: 2.0 um/bead
+    ch = pd.concat([ch, extra], ignore_index=True).assign(n_beads_counted=[True, True, False])
+    folder = tmp_path / "ch_counted"
+    folder.mkdir()
+    ch.to_csv(folder / "chains.csv", index=False)
+    contours = pd.read_csv(lab / "ch" / "contours.csv")
+    s = np.linspace(0.0, 20.0, 40)
+    chain2 = pd.DataFrame({"chain": 2, "s_um": s, "x_um": s, "y_um": 20.0, "z_um": 0.0})
+    pd.concat([contours, chain2]).to_csv(folder / "contours.csv", index=False)
+    res = feed(moduli=lab / "rheo", chains=folder, allow_si_defaults=True)
+    assert res.model_input["bead_diameter_um"]["value"] == pytest.approx(1.5)  # not (1.5*2+2)/3
