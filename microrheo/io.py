@@ -153,24 +153,21 @@ class _Calibration:
     origin: dict[str, str] = field(default_factory=dict)
 
 
-def _length_um(value, unit) -> float | None:
+def _converted(value, unit, factors: dict[str, float], default_unit: str) -> float | None:
+    """``value`` in ``unit`` (a metadata unit string) scaled by ``factors``; None if unknown."""
     if value is None:
         return None
-    unit = "um" if unit is None else str(unit).strip().lower()
-    factor = _LENGTH_TO_UM.get(unit)
-    if factor is None:
-        return None
-    return float(value) * factor
+    unit = default_unit if unit is None else str(unit).strip().lower()
+    factor = factors.get(unit)
+    return None if factor is None else float(value) * factor
+
+
+def _length_um(value, unit) -> float | None:
+    return _converted(value, unit, _LENGTH_TO_UM, "um")
 
 
 def _time_s(value, unit) -> float | None:
-    if value is None:
-        return None
-    unit = "s" if unit is None else str(unit).strip().lower()
-    factor = _TIME_TO_S.get(unit)
-    if factor is None:
-        return None
-    return float(value) * factor
+    return _converted(value, unit, _TIME_TO_S, "s")
 
 
 def _resolution_px_per_unit(page) -> tuple[float | None, float | None, int]:
