@@ -5,7 +5,7 @@ gel modulus, field-map homogeneity, bead size, and the ``parameters.json`` recor
 ``chainshape`` reads.
 """
 
-from microrheo.common import toolkit_version
+from labframe.records import toolkit_version
 
 __version__ = toolkit_version()
 

@@ -16,7 +16,7 @@ def _print_result(res: dict) -> int:
     for k, q in step_quantities(res).items():
         se = "" if q["stderr"] is None else f" +- {q['stderr']:.3g}"
         print(f"{k} = {q['value']:.6g}{se} {q['unit']}")
-    # the step's warnings are emitted (calib.steps._emit) and shown one line each by microrheo.common.run_cli
+    # the step's warnings are emitted (calib.steps._emit) and shown one line each by labframe.cli.run_cli
     return 0
 
 

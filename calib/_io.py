@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from microrheo.common import check_finite_columns
+from labframe.errors import check_finite_columns
 
 __all__ = ["quantity", "read_table", "require_columns"]
 
@@ -16,9 +16,9 @@ __all__ = ["quantity", "read_table", "require_columns"]
 def read_table(path, *, what: str = "table") -> pd.DataFrame:
     """Read a CSV or TSV into a DataFrame (delimiter and decimal comma detected; ``#`` comments).
 
-    See :func:`microrheo.tables.read_csv_table`.
+    See :func:`labframe.tables.read_csv_table`.
     """
-    from microrheo.tables import read_csv_table
+    from labframe.tables import read_csv_table
 
     return read_csv_table(path, what=what)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from microrheo.common import run_cli
+from labframe.cli import run_cli
 
 COMMAND_MODULES = ["calib._cli"]
 

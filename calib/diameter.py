@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from calib._io import read_table, require_columns
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = ["DiameterResult", "bead_diameter_from_chains"]
 
@@ -83,7 +83,7 @@ def bead_diameter_from_chains(
                 "no chain has counted beads (n_beads_counted is false everywhere):"
                 " the counts were estimated from an assumed diameter",
                 file=file,
-                field="n_beads_counted",
+                key="n_beads_counted",
                 expected="chains with resolved beads",
             )
         if (~counted).any():
@@ -99,7 +99,7 @@ def bead_diameter_from_chains(
         raise InputError(
             f"bead count {float(N[i]):g} in data row {i + 1}",
             file=file,
-            field="n_beads",
+            key="n_beads",
             expected="integers >= 1",
         )
     if np.any(L <= 0):
@@ -107,7 +107,7 @@ def bead_diameter_from_chains(
         raise InputError(
             f"length {float(L[i]):g} um in data row {i + 1}",
             file=file,
-            field="length_um",
+            key="length_um",
             expected="positive lengths",
         )
     if convention == "tip-to-tip":
@@ -117,14 +117,14 @@ def bead_diameter_from_chains(
             raise InputError(
                 "a centre-to-centre length needs at least 2 beads",
                 file=file,
-                field="n_beads",
+                key="n_beads",
                 expected="n_beads >= 2",
             )
         per = L / (N - 1)
     else:
         raise InputError(
             f"convention {convention!r}",
-            field="convention",
+            key="convention",
             expected="'tip-to-tip' or 'center-to-center'",
         )
     if (
@@ -145,7 +145,7 @@ def bead_diameter_from_chains(
         raise InputError(
             f"{n} chain",
             file=file,
-            field="length_um",
+            key="length_um",
             expected="at least 2 chains for a standard error",
         )
     mean = float(per.mean())

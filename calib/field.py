@@ -28,7 +28,7 @@ import pandas as pd
 from scipy import interpolate, optimize
 
 from calib._io import read_table, require_columns
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = [
     "FieldCalibration",
@@ -47,7 +47,7 @@ def read_field_table(path) -> pd.DataFrame:
         raise InputError(
             f"no B_mT column (found {alt or list(df.columns)})",
             file=path,
-            field="B_mT",
+            key="B_mT",
             expected="x_mm, B_mT | x_mm, y_mm, B_mT | separation_mm, B_mT",
         )
     if "separation_mm" in df.columns:
@@ -60,7 +60,7 @@ def read_field_table(path) -> pd.DataFrame:
         raise InputError(
             f"no position column in {list(df.columns)}",
             file=path,
-            field="x_mm",
+            key="x_mm",
             expected="x_mm (mm), x_mm + y_mm, or separation_mm",
         )
     d = require_columns(df, cols, file=path)
@@ -151,27 +151,27 @@ def analyze_field_scan(
         raise InputError(
             "this is a separation calibration table",
             file=file,
-            field="separation_mm",
+            key="separation_mm",
             expected="a line or grid scan (x_mm, B_mT)",
         )
     if (region_mm is None) == (region_mm2 is None):
         raise InputError(
             "give exactly one of region_mm and region_mm2",
             file=file,
-            field="region_mm",
+            key="region_mm",
             expected="the central region's size",
         )
     if region_mm2 is not None and kind == "line":
         raise InputError(
             "an area needs a grid scan",
             file=file,
-            field="region_mm2",
+            key="region_mm2",
             expected="--region-mm (length) for a line scan",
         )
     size = region_mm if region_mm is not None else math.sqrt(float(region_mm2))
     if not (math.isfinite(size) and size > 0):
         raise InputError(
-            f"region size {size}", file=file, field="region_mm", expected="a positive size"
+            f"region size {size}", file=file, key="region_mm", expected="a positive size"
         )
     half = size / 2
     x = scan["x_mm"].to_numpy(float) - center_mm[0]
@@ -181,7 +181,7 @@ def analyze_field_scan(
     pos = np.column_stack([x] if y is None else [x, y])
     if len(np.unique(pos, axis=0)) < len(pos):
         raise InputError(
-            "duplicated scan positions", file=file, field="x_mm", expected="one B per position"
+            "duplicated scan positions", file=file, key="x_mm", expected="one B per position"
         )
     if kind == "line":
         inside = np.abs(x) <= half + 1e-12
@@ -195,7 +195,7 @@ def analyze_field_scan(
             raise InputError(
                 f"the centre x = {center_mm[0]} mm is outside the scan",
                 file=file,
-                field="x_mm",
+                key="x_mm",
                 expected="a scan through the centre",
             )
     else:
@@ -210,7 +210,7 @@ def analyze_field_scan(
         raise InputError(
             f"only {n_in} scan points inside the region of {region}",
             file=file,
-            field="region_mm",
+            key="region_mm",
             expected=f"at least {npar} points in the region",
         )
     A = _design(kind, x[inside], None if y is None else y[inside])
@@ -230,7 +230,7 @@ def analyze_field_scan(
         raise InputError(
             f"centre field {B0:.3g} mT is not positive",
             file=file,
-            field="B_mT",
+            key="B_mT",
             expected="field magnitudes > 0",
         )
     Bin = B[inside]
@@ -288,7 +288,7 @@ class FieldCalibration:
             raise InputError(
                 f"separation {separation_mm} mm is outside the calibrated range "
                 f"{self.separation_mm[0]:g}-{self.separation_mm[-1]:g} mm",
-                field="separation_mm",
+                key="separation_mm",
                 expected="no extrapolation",
             )
         return interpolate.PchipInterpolator(self.separation_mm, self.B_mT)(s)
@@ -299,7 +299,7 @@ class FieldCalibration:
         if not (np.all(dB > 0) or np.all(dB < 0)):
             raise InputError(
                 "the field is not monotonic in the separation",
-                field="B_mT",
+                key="B_mT",
                 expected="a monotonic calibration curve to invert",
             )
         b = np.atleast_1d(np.asarray(field_mT, dtype=float))
@@ -307,7 +307,7 @@ class FieldCalibration:
             raise InputError(
                 f"field {field_mT} mT is outside the calibrated range "
                 f"{self.B_mT.min():g}-{self.B_mT.max():g} mT",
-                field="field_mT",
+                key="field_mT",
                 expected="no extrapolation",
             )
         f = interpolate.PchipInterpolator(self.separation_mm, self.B_mT)
@@ -339,7 +339,7 @@ class FieldCalibration:
             raise InputError(
                 f"not a separation calibration: {exc}",
                 file=p,
-                field="details.calibration",
+                key="details.calibration",
                 expected="'calib field' output of a separation_mm, B_mT table",
             ) from None
         return separation_calibration(table, file=str(p))
@@ -354,14 +354,14 @@ def separation_calibration(table, *, file=None) -> FieldCalibration:
         raise InputError(
             "no separation_mm column",
             file=file,
-            field="separation_mm",
+            key="separation_mm",
             expected="separation_mm, B_mT",
         )
     s = table["separation_mm"].to_numpy(float)
     B = table["B_mT"].to_numpy(float)
     if s.size < 3:
         raise InputError(
-            f"{s.size} points", file=file, field="separation_mm", expected="at least 3 separations"
+            f"{s.size} points", file=file, key="separation_mm", expected="at least 3 separations"
         )
     o = np.argsort(s, kind="stable")
     s, B = s[o], B[o]
@@ -369,12 +369,12 @@ def separation_calibration(table, *, file=None) -> FieldCalibration:
         raise InputError(
             "duplicated separation values",
             file=file,
-            field="separation_mm",
+            key="separation_mm",
             expected="one field per separation",
         )
     if np.any(s < 0) or np.any(B < 0):
         raise InputError(
-            "negative separation or field", file=file, field="separation_mm", expected="values >= 0"
+            "negative separation or field", file=file, key="separation_mm", expected="values >= 0"
         )
     warns = []
     dB = np.diff(B)

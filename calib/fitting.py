@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = ["FitError", "FitResult", "fit_least_squares"]
 
@@ -168,11 +168,11 @@ def fit_least_squares(
         raise FitError(
             f"{y.size} data points cannot determine {npar} parameters",
             file=file,
-            field="data",
+            key="data",
             expected=f"at least {npar} points",
         )
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise FitError("non-finite data", file=file, field="data", expected="finite numbers")
+        raise FitError("non-finite data", file=file, key="data", expected="finite numbers")
     if sigma is None:
         w = np.ones_like(y)
     else:
@@ -181,7 +181,7 @@ def fit_least_squares(
             raise FitError(
                 "sigma must be positive and finite for every point",
                 file=file,
-                field="sigma",
+                key="sigma",
                 expected="sigma > 0",
             )
         w = 1.0 / sigma
@@ -209,12 +209,12 @@ def fit_least_squares(
         try:
             res = optimize.least_squares(fun, p0, jac=jac_fun, method=method, **kwargs)
         except ValueError as exc:
-            raise FitError(f"least-squares fit failed: {exc}", file=file, field="fit") from None
+            raise FitError(f"least-squares fit failed: {exc}", file=file, key="fit") from None
     if not np.all(np.isfinite(res.fun)) or res.status <= 0:
         raise FitError(
             f"fit did not converge: {res.message}",
             file=file,
-            field="fit",
+            key="fit",
             expected="data the model can describe, or better starting values",
         )
     p = res.x

@@ -34,7 +34,8 @@ from calib.units import (
     find_magnetization_column,
     magnetization_to_Am2_per_kg,
 )
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, InputError
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError
 
 __all__ = [
     "HysteresisCheck",
@@ -137,7 +138,7 @@ def split_branches(H, *, file=None) -> tuple[np.ndarray, tuple[str, ...]]:
     H = np.asarray(H, dtype=float)
     if H.size < 3:
         raise InputError(
-            f"only {H.size} points", file=file, field="field", expected="at least 3 points"
+            f"only {H.size} points", file=file, key="field", expected="at least 3 points"
         )
     dH = np.diff(H)
     if np.any(dH == 0):
@@ -146,7 +147,7 @@ def split_branches(H, *, file=None) -> tuple[np.ndarray, tuple[str, ...]]:
             f"duplicated field value {float(H[i]):g} A/m in data rows {i + 1} and {i + 2} "
             "(within a branch)",
             file=file,
-            field="field",
+            key="field",
             expected="strictly monotonic field within each branch",
         )
     sign = np.sign(dH)
@@ -161,7 +162,7 @@ def split_branches(H, *, file=None) -> tuple[np.ndarray, tuple[str, ...]]:
             raise InputError(
                 f"the field reverses direction at data row {s + 1} after only {npts - 1} step(s)",
                 file=file,
-                field="field",
+                key="field",
                 expected="monotonic branches of at least 3 points (non-monotonic "
                 "field within a branch)",
             )
@@ -190,8 +191,8 @@ def read_magnetization(
     fcol, funit = find_field_column(df.columns, unit=field_unit, file=path)
     mcol, munit = find_magnetization_column(df.columns, unit=magnetization_unit, file=path)
     cols = require_columns(df, [fcol, mcol], file=path)
-    H = field_to_A_per_m(cols[fcol], funit, file=path, field=fcol)
-    M = magnetization_to_Am2_per_kg(cols[mcol], munit, file=path, field=mcol)
+    H = field_to_A_per_m(cols[fcol], funit, file=path, key=fcol)
+    M = magnetization_to_Am2_per_kg(cols[mcol], munit, file=path, key=mcol)
     branch, direction = split_branches(H, file=path)
     return MagnetizationData(H, M, branch, direction, str(path), fcol, funit, mcol, munit)
 
@@ -404,7 +405,7 @@ class LangevinFit:
             raise InputError(
                 f"bad magnetization_curve entry: {exc}",
                 file=file,
-                field="magnetization_curve",
+                key="magnetization_curve",
                 expected="model, parameters, covariance, temperature_K",
             ) from None
         scale = K_B_J_PER_K * T / MU0_T_M_PER_A
@@ -481,14 +482,14 @@ def fit_langevin(
         raise InputError(
             f"{H.size} points cannot determine {npar} parameters with a residual",
             file=file,
-            field="data",
+            key="data",
             expected=f"at least {npar + 1} points",
         )
     if np.ptp(H) == 0 or np.max(np.abs(M)) == 0:
         raise InputError(
             "field or magnetization is constant",
             file=file,
-            field="data",
+            key="data",
             expected="a magnetization curve",
         )
     absH = np.abs(H)
@@ -630,7 +631,7 @@ def analyze_magnetization(
         )
     )
     file = data.source
-    from microrheo.common import check_range
+    from labframe.errors import check_range
 
     check_range("temperature_K", temperature_K, 1.0, 1000.0, "K", file=file)
     hyst = compare_branches(data)

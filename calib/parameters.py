@@ -28,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from microrheo.common import MU0_T_M_PER_A, InputError, atomic_write_json, toolkit_version
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
+from labframe.records import atomic_write_json, toolkit_version
 
 __all__ = [
     "QUANTITY_UNITS",
@@ -133,7 +135,7 @@ class ParameterSet:
             raise InputError(
                 f"quantity '{key}' is not in the parameter set (has: {sorted(self.quantities)})",
                 file=self.source,
-                field=key,
+                key=key,
                 expected=f"a calib step that provides '{key}'",
             )
         return self.quantities[key]
@@ -149,7 +151,7 @@ class ParameterSet:
             raise InputError(
                 "no magnetization curve in the parameter set",
                 file=self.source,
-                field="magnetization_curve",
+                key="magnetization_curve",
                 expected="the output of 'calib magnetization' merged in",
             )
         return LangevinFit.from_dict(self.magnetization_curve, file=self.source)
@@ -177,12 +179,12 @@ class ParameterSet:
         f = float(field_mT)
         if not math.isfinite(f) or f < 0:
             raise InputError(
-                f"field {field_mT!r} mT", field="field_mT", expected="a finite field >= 0 mT"
+                f"field {field_mT!r} mT", key="field_mT", expected="a finite field >= 0 mT"
             )
         if bead_diameter_um is None:
             d = self.get("bead_diameter")
         else:
-            from microrheo.common import check_range
+            from labframe.errors import check_range
 
             dv = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
             d = Quantity(value=dv, stderr=None, unit="um", provenance={})
@@ -253,7 +255,7 @@ def validate_parameters(d: Any, *, file=None) -> None:
     """Raise :class:`InputError` naming the first field that breaks the schema."""
 
     def bad(field_, msg, expected=None):
-        raise InputError(msg, file=file, field=field_, expected=expected)
+        raise InputError(msg, file=file, key=field_, expected=expected)
 
     if not isinstance(d, Mapping):
         bad("(root)", "not a JSON object", "a parameters.json object")
@@ -387,7 +389,7 @@ def merge_parameters(
                 raise InputError(
                     f"quantity '{k}' is in both {origin[k]} and {name}",
                     file=name,
-                    field=k,
+                    key=k,
                     expected="each quantity from one step (or overwrite)",
                 )
             qs[k], origin[k] = q, name
@@ -400,12 +402,12 @@ def merge_parameters(
                 raise InputError(
                     f"two different magnetization curves ({curve_from}, {name})",
                     file=name,
-                    field="magnetization_curve",
+                    key="magnetization_curve",
                     expected="one magnetization step",
                 )
             curve, curve_from = ps.magnetization_curve, name
         sid = sid if sid is not None else ps.sample_id
         notes = notes if notes is not None else ps.sample_notes
     if n == 0:
-        raise InputError("nothing to merge", field="sources", expected="at least one source")
+        raise InputError("nothing to merge", key="sources", expected="at least one source")
     return ParameterSet(qs, curve, sid, notes)

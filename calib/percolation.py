@@ -31,7 +31,7 @@ import numpy as np
 from scipy import optimize, stats
 
 from calib._io import read_table, require_columns
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = ["PercolationFit", "fit_percolation", "read_percolation"]
 
@@ -113,7 +113,7 @@ class PercolationFit:
         G = float(G_storage_Pa)
         if not (math.isfinite(G) and G > 0):
             raise InputError(
-                f"G' = {G_storage_Pa!r} Pa", field="G_storage_Pa", expected="a positive modulus"
+                f"G' = {G_storage_Pa!r} Pa", key="G_storage_Pa", expected="a positive modulus"
             )
         a, cs, t = self.ln_G0, self.c_star_wt_percent, self.t
         q = (math.log(G) - a) / t
@@ -199,19 +199,19 @@ def fit_percolation(
     c = np.asarray(c_wt_percent, dtype=float)
     G = np.asarray(G_storage_Pa, dtype=float)
     if c.shape != G.shape or c.ndim != 1:
-        raise InputError("c and G' differ in length", file=file, field="G_storage_Pa")
+        raise InputError("c and G' differ in length", file=file, key="G_storage_Pa")
     if c.size < 4:
         raise InputError(
             f"{c.size} points cannot fit 3 parameters with a residual",
             file=file,
-            field="c_wt_percent",
+            key="c_wt_percent",
             expected="at least 4 points",
         )
     if np.unique(c).size < 3:
         raise InputError(
             "fewer than 3 distinct concentrations",
             file=file,
-            field="c_wt_percent",
+            key="c_wt_percent",
             expected=">= 3 distinct concentrations",
         )
     if np.any(G <= 0):
@@ -220,12 +220,12 @@ def fit_percolation(
             f"non-positive modulus {float(G[i]):g} Pa in data row {i + 1} (at or below "
             "c*, or a failed measurement)",
             file=file,
-            field="G_storage_Pa",
+            key="G_storage_Pa",
             expected="G' > 0",
         )
     if np.any(c < 0):
         raise InputError(
-            "negative concentration", file=file, field="c_wt_percent", expected="c >= 0 wt%"
+            "negative concentration", file=file, key="c_wt_percent", expected="c >= 0 wt%"
         )
     absolute = G_storage_err_Pa is not None
     if absolute:
@@ -234,7 +234,7 @@ def fit_percolation(
             raise InputError(
                 "errors must be positive",
                 file=file,
-                field="G_storage_err_Pa",
+                key="G_storage_err_Pa",
                 expected="G_storage_err_Pa > 0 for every row",
             )
         w = (G / e) ** 2
@@ -249,7 +249,7 @@ def fit_percolation(
         raise InputError(
             f"all concentrations must exceed the c* lower bound {lo_bound}",
             file=file,
-            field="c_wt_percent",
+            key="c_wt_percent",
             expected="c > c*",
         )
     span = float(c.max() - cmin) or cmin

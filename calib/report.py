@@ -6,8 +6,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from microrheo.common import InputError
-from microrheo.htmlreport import QuantityRow, Section, build_html
+from labframe.errors import InputError
+from labframe.htmlreport import QuantityRow, Section, build_html
 
 __all__ = ["build_report", "step_quantities"]
 
@@ -121,7 +121,7 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
                 raise InputError(
                     "figure listed in result.json is missing",
                     file=p,
-                    field="figures",
+                    key="figures",
                     expected="the step folder as written",
                 )
             sec.figures.append((f"{step}: {fig}", p))

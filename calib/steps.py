@@ -9,7 +9,7 @@
 * a figure (PNG) and step tables (CSV) where useful.
 
 All outputs are staged: on any error nothing is written. Warnings are also emitted as
-:class:`~microrheo.common.PlausibilityWarning`.
+:class:`~labframe.errors.PlausibilityWarning`.
 """
 
 from __future__ import annotations
@@ -30,9 +30,8 @@ from calib.parameters import (
     read_parameters,
     write_parameters,
 )
-from microrheo.common import (
-    InputError,
-    PlausibilityWarning,
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import (
     atomic_write_csv,
     atomic_write_json,
     build_record,
@@ -338,7 +337,7 @@ def run_percolation(
     if len(errs) != len(invert_G_storage_Pa):
         raise InputError(
             "as many errors as moduli to invert",
-            field="invert_G_storage_err_Pa",
+            key="invert_G_storage_err_Pa",
             expected=f"{len(invert_G_storage_Pa)} values",
         )
     warns = list(f.warnings)
@@ -573,7 +572,7 @@ def _read_step_dir(d: Path) -> tuple[dict, dict]:
         raise InputError(
             "not a calib result",
             file=res_p,
-            field="step",
+            key="step",
             expected="result.json written by a calib step",
         )
     return res, rec
@@ -585,11 +584,11 @@ def run_report(input_dirs, out_dir, *, title: str = "Calibration report") -> dic
 
     dirs = [Path(p) for p in input_dirs]
     if not dirs:
-        raise InputError("no input folders", field="INPUT_DIRS", expected="calib step folders")
+        raise InputError("no input folders", key="INPUT_DIRS", expected="calib step folders")
     steps = [(d, *_read_step_dir(d)) for d in dirs]
     page, summary = build_report(steps, title=title)
     with staged_output(out_dir) as st:
-        from microrheo.htmlreport import write_html
+        from labframe.htmlreport import write_html
 
         write_html(st / "report.html", page)
         rec = build_record(

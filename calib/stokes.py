@@ -43,7 +43,8 @@ import numpy as np
 import pandas as pd
 
 from calib._io import read_table, require_columns
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, InputError, check_range
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError, check_range
 
 __all__ = [
     "MagnetophoresisResult",
@@ -63,7 +64,7 @@ def faxen_parallel_factor(radius_um: float, height_um: float) -> float:
     if not height_um > radius_um:
         raise InputError(
             f"height above the wall {height_um} um is not above the bead radius {radius_um} um",
-            field="height_um",
+            key="height_um",
             expected="height_um > radius",
         )
     r = radius_um / height_um
@@ -101,7 +102,7 @@ def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
             "these tracks were drift-corrected (record.json) and drift.csv is missing: the "
             "common drift is the magnetophoresis signal",
             file=path,
-            field="drift_correction",
+            key="drift_correction",
             expected="tracks from 'microrheo track --no-drift-correction'",
         )
     drift = read_table(drift_p, what="drift table")
@@ -111,7 +112,7 @@ def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
         raise InputError(
             "drift.csv does not cover every frame of the tracks",
             file=drift_p,
-            field="frame",
+            key="frame",
             expected="one drift row per tracked frame",
         )
     df = df.copy()
@@ -147,7 +148,7 @@ def particle_velocities(tracks: pd.DataFrame, *, min_frames: int = 10, file=None
             raise InputError(
                 "column missing",
                 file=file,
-                field=c,
+                key=c,
                 expected="a tracks table with particle, t_s, x_um, y_um",
             )
     rows = []
@@ -161,7 +162,7 @@ def particle_velocities(tracks: pd.DataFrame, *, min_frames: int = 10, file=None
             raise InputError(
                 f"particle {pid} has repeated or unordered times",
                 file=file,
-                field="t_s",
+                key="t_s",
                 expected="one detection per particle per frame",
             )
         T = float(t[-1] - t[0])
@@ -208,13 +209,13 @@ def load_magnetization_curve(source):
         raise InputError(
             "not found",
             file=p,
-            field="magnetization",
+            key="magnetization",
             expected="a 'calib magnetization' output folder or its parameters.json",
         )
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"not valid JSON: {exc}", file=p, field="magnetization") from None
+        raise InputError(f"not valid JSON: {exc}", file=p, key="magnetization") from None
     if isinstance(d, dict) and d.get("schema"):
         return read_parameters(p).magnetization()
     if isinstance(d, dict) and "magnetization_curve" in d:
@@ -310,7 +311,7 @@ def _track_video(path, video_options: dict[str, Any]) -> pd.DataFrame:
         raise InputError(
             f"video input needs {', '.join(missing)}",
             file=path,
-            field=missing[0],
+            key=missing[0],
             expected="--pixel-size-um, --frame-interval-s, --search-range-um",
         )
     res = track(path, drift_correction=False, **video_options)
@@ -402,7 +403,7 @@ def analyze_magnetophoresis(
         raise InputError(
             f"only {len(pp)} trajectories with >= {min_frames} frames",
             file=file,
-            field="particle",
+            key="particle",
             expected="at least 2 trajectories",
         )
 
@@ -412,7 +413,7 @@ def analyze_magnetophoresis(
     if background_velocity_um_per_s is not None and reference_tracks is not None:
         raise InputError(
             "give either background_velocity_um_per_s or reference_tracks",
-            field="background",
+            key="background",
             expected="one background estimate",
         )
     if background_velocity_um_per_s is not None:
@@ -427,7 +428,7 @@ def analyze_magnetophoresis(
         if len(rp) < 2:
             raise InputError(
                 "fewer than 2 usable reference trajectories",
-                field="reference",
+                key="reference",
                 expected="tracks of tracers or of beads with the field off",
             )
         bg = np.array([rp["vx_um_per_s"].mean(), rp["vy_um_per_s"].mean()])
@@ -455,7 +456,7 @@ def analyze_magnetophoresis(
             raise InputError(
                 "zero mean drift: cannot take the gradient direction from it",
                 file=file,
-                field="gradient_axis",
+                key="gradient_axis",
                 expected="--gradient-axis x|y",
             )
         u = mv / nrm
@@ -471,7 +472,7 @@ def analyze_magnetophoresis(
     else:
         raise InputError(
             f"gradient axis {gradient_axis!r}",
-            field="gradient_axis",
+            key="gradient_axis",
             expected="'x', 'y' or None (from the mean drift)",
         )
     uperp = np.array([-u[1], u[0]])
@@ -604,7 +605,7 @@ def analyze_magnetophoresis(
         if M <= 0:
             raise InputError(
                 f"magnetization at {B:g} mT is {M:.3g} A m^2/kg",
-                field="magnetization",
+                key="magnetization",
                 expected="a positive magnetization at the field",
             )
         vol = 4.0 / 3.0 * math.pi * R_m**3

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 
 __all__ = [
     "chain_table",

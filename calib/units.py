@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 __all__ = [
     "FIELD_COLUMNS",
@@ -43,13 +44,13 @@ _FIELD_UNITS = {
 _M_UNITS = {"A m^2/kg": 1.0, "Am2/kg": 1.0, "A m2/kg": 1.0, "emu/g": 1.0}
 
 
-def field_to_A_per_m(values, unit: str, *, file=None, field=None):
+def field_to_A_per_m(values, unit: str, *, file=None, key=None):
     """Convert field values in ``unit`` (kA/m, A/m, Oe, mT, T) to H in A/m."""
     if unit not in _FIELD_UNITS:
         raise InputError(
             f"unknown field unit {unit!r}",
             file=file,
-            field=field,
+            key=key,
             expected=f"one of {sorted(_FIELD_UNITS)}",
         )
     factor, kind = _FIELD_UNITS[unit]
@@ -58,13 +59,13 @@ def field_to_A_per_m(values, unit: str, *, file=None, field=None):
     return values * factor / MU0_T_M_PER_A
 
 
-def magnetization_to_Am2_per_kg(values, unit: str, *, file=None, field=None):
+def magnetization_to_Am2_per_kg(values, unit: str, *, file=None, key=None):
     """Convert mass magnetization in ``unit`` (A m^2/kg or emu/g) to A m^2/kg."""
     if unit not in _M_UNITS:
         raise InputError(
             f"unknown magnetization unit {unit!r}",
             file=file,
-            field=field,
+            key=key,
             expected=f"one of {sorted(_M_UNITS)}",
         )
     return values * _M_UNITS[unit]
@@ -81,7 +82,7 @@ def find_field_column(columns, *, unit: str | None = None, file=None) -> tuple[s
         raise InputError(
             f"several field columns {found}",
             file=file,
-            field="field column",
+            key="field column",
             expected="exactly one of " + ", ".join(FIELD_COLUMNS),
         )
     if found:
@@ -91,7 +92,7 @@ def find_field_column(columns, *, unit: str | None = None, file=None) -> tuple[s
             raise InputError(
                 f"header says {declared} but the option says {unit}",
                 file=file,
-                field=col,
+                key=col,
                 expected="consistent units",
             )
         return col, declared
@@ -102,14 +103,14 @@ def find_field_column(columns, *, unit: str | None = None, file=None) -> tuple[s
             raise InputError(
                 f"unknown field unit {unit!r}",
                 file=file,
-                field=col,
+                key=col,
                 expected=f"one of {sorted(_FIELD_UNITS)}",
             )
         if _FIELD_UNITS[unit][1] != col:
             raise InputError(
                 f"column {col} cannot be in {unit}",
                 file=file,
-                field=col,
+                key=col,
                 expected="H in kA/m, A/m or Oe; B in mT or T",
             )
         return col, unit
@@ -117,14 +118,14 @@ def find_field_column(columns, *, unit: str | None = None, file=None) -> tuple[s
         raise InputError(
             "field column has no unit",
             file=file,
-            field=bare[0],
+            key=bare[0],
             expected="a unit in the header (H_kA_per_m, H_A_per_m, H_Oe, B_mT, "
             "B_T) or the --field-unit option",
         )
     raise InputError(
         f"no field column in {cols}",
         file=file,
-        field="field column",
+        key="field column",
         expected="one of " + ", ".join(FIELD_COLUMNS),
     )
 
@@ -137,7 +138,7 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
         raise InputError(
             f"several magnetization columns {found}",
             file=file,
-            field="magnetization column",
+            key="magnetization column",
             expected="exactly one",
         )
     if found:
@@ -147,7 +148,7 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
             raise InputError(
                 f"unknown magnetization unit {unit!r}",
                 file=file,
-                field=col,
+                key=col,
                 expected=f"one of {sorted(_M_UNITS)}",
             )
         return col, declared
@@ -156,7 +157,7 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
             raise InputError(
                 "magnetization column has no unit",
                 file=file,
-                field="M",
+                key="M",
                 expected="M_Am2_per_kg or M_emu_per_g in the header, or the "
                 "--magnetization-unit option",
             )
@@ -164,7 +165,7 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
             raise InputError(
                 f"unknown magnetization unit {unit!r}",
                 file=file,
-                field="M",
+                key="M",
                 expected=f"one of {sorted(_M_UNITS)}",
             )
         return "M", unit
@@ -178,6 +179,6 @@ def find_magnetization_column(columns, *, unit: str | None = None, file=None) ->
     raise InputError(
         f"no magnetization column in {cols}{hint}",
         file=file,
-        field="magnetization column",
+        key="magnetization column",
         expected="M_Am2_per_kg or M_emu_per_g",
     )

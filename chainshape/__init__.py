@@ -2,6 +2,6 @@
 chain, a 2D coarse-grained MD simulator of chains in a gel mesh, and their comparison.
 """
 
-from microrheo.common import toolkit_version
+from labframe.records import toolkit_version
 
 __version__ = toolkit_version()

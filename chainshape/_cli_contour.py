@@ -9,14 +9,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from microrheo.common import (
-    InputError,
-    PlausibilityWarning,
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    staged_output,
-)
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
 HELP = "find bead chains in a confocal stack, extract sub-voxel centre lines, measure them"
 
@@ -142,13 +136,13 @@ def run(args: argparse.Namespace) -> int:
             z_scale = float(z_scale)
         except ValueError:
             raise InputError(
-                f"bad --z-scale {args.z_scale!r}", field="--z-scale", expected="a number or 'auto'"
+                f"bad --z-scale {args.z_scale!r}", key="--z-scale", expected="a number or 'auto'"
             ) from None
     vox = args.voxel_um
     if vox is not None and len(vox) not in (1, 2, 3):
         raise InputError(
             f"--voxel-um takes 1-3 values, got {len(vox)}",
-            field="--voxel-um",
+            key="--voxel-um",
             expected="Z Y X in um",
         )
     if vox is not None and len(vox) == 1:
@@ -157,11 +151,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             "is a directory, not an image file",
             file=args.stack,
-            field="STACK",
+            key="STACK",
             expected="a TIFF / OME-TIFF / PNG stack",
         )
     if not args.stack.is_file():
-        raise InputError("file not found", file=args.stack, field="STACK")
+        raise InputError("file not found", file=args.stack, key="STACK")
 
     def progress(done, total):
         if total > 1:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from microrheo.common import subcommand_group
+from labframe.cli import subcommand_group
 
 
 def _cmd_fit(args) -> int:

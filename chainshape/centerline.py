@@ -36,7 +36,7 @@ from scipy.interpolate import make_interp_spline, make_lsq_spline
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = [
     "Centerline",
@@ -296,7 +296,7 @@ def resolve_engine(engine: str) -> str:
     """``"auto"`` -> ``"numba"`` where numba imports, else ``"python"``; validates the name."""
     if engine not in ("auto", "numba", "python"):
         raise InputError(
-            f"unknown engine {engine!r}", field="engine", expected="'auto', 'numba' or 'python'"
+            f"unknown engine {engine!r}", key="engine", expected="'auto', 'numba' or 'python'"
         )
     if engine == "python":
         return "python"
@@ -305,7 +305,7 @@ def resolve_engine(engine: str) -> str:
     except ImportError:
         if engine == "numba":
             raise InputError(
-                "numba is not installed", field="engine", expected="engine='python' or 'auto'"
+                "numba is not installed", key="engine", expected="engine='python' or 'auto'"
             ) from None
         return "python"
     return "numba"

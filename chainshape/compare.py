@@ -6,7 +6,7 @@ For every measured chain (``chainshape contour`` output) this module finds
   fitted (or given) ``W, C_b, C_d``, ansatz-free (``"none"``) and with an ansatz (``"cubic"``);
 * the simulated shape: the chain of the simulation's ``contours.csv`` with a matching length
   (a simulation of another geometry -- no chain of similar length, another bead diameter -- is
-  an :class:`~microrheo.common.InputError`);
+  an :class:`~labframe.errors.InputError`);
 
 and computes, for each shape, in the frame whose x axis is perpendicular to the field:
 
@@ -51,9 +51,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from microrheo.common import (
-    InputError,
-    PlausibilityWarning,
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import (
     atomic_write_bytes,
     atomic_write_csv,
     atomic_write_json,
@@ -127,10 +126,10 @@ def resample_by_arclength(xy, n: int, *, half_length_um: float | None = None) ->
     """
     xy = np.asarray(xy, dtype=float)
     if xy.ndim != 2 or xy.shape[0] < 2:
-        raise InputError("a contour needs at least two points", field="contour")
+        raise InputError("a contour needs at least two points", key="contour")
     s = _param_arclength(xy)
     if s[-1] <= 0:
-        raise InputError("a contour of zero length", field="contour")
+        raise InputError("a contour of zero length", key="contour")
     mid = s[-1] / 2
     h = mid if half_length_um is None else min(half_length_um, mid)
     t = np.linspace(mid - h, mid + h, n)
@@ -342,7 +341,7 @@ def _read_contours(path, *, what: str) -> tuple[pd.DataFrame, pd.DataFrame | Non
             raise InputError(
                 "column missing",
                 file=cp,
-                field=col,
+                key=col,
                 expected="chain, s_um, x_um, y_um[, z_um] (um)",
             )
     if len(df) == 0:
@@ -465,7 +464,7 @@ def read_model_parameters(folder) -> dict:
         raise InputError(
             f"model parameters {missing} not found",
             file=base,
-            field=missing[0],
+            key=missing[0],
             expected="a folder with 'chainshape model fit' output (C_b, C_d) and/or "
             "'chainshape feed' output (W)",
         )
@@ -571,7 +570,7 @@ def _match_simulated(meas: dict, sim: dict, length_tol_rel: float, warn: list) -
             raise InputError(
                 f"no simulated chain matches measured chain {cid} (length {L:.2f} um); "
                 f"simulated chain lengths (um): {lengths}: a simulation of another geometry",
-                field="simulation",
+                key="simulation",
                 expected=f"a simulated chain within {length_tol_rel:.0%} of the length",
             )
     out = {}
@@ -647,7 +646,7 @@ def compare(
     rng = np.random.default_rng(seed)
     chain_ids = sorted(measured_contours["chain"].unique())
     if not chain_ids:
-        raise InputError("no measured chains", field="chain", expected="at least one chain")
+        raise InputError("no measured chains", key="chain", expected="at least one chain")
     d_meas = _bead_diameter(measured_chains)
     d_sim = _bead_diameter(simulated_chains)
     if model_parameters and model_parameters.get("bead_diameter_um"):
@@ -659,7 +658,7 @@ def compare(
             f"the simulation's beads (d = {d_sim:.3g} um) differ from the image's "
             f"(d = {d_meas:.3g} um) by more than {bead_diameter_tol_rel:.0%}: a simulation of "
             "another geometry",
-            field="simulation",
+            key="simulation",
             expected="a simulation of the imaged chains (same bead diameter)",
         )
     sim_curves = {}
@@ -669,7 +668,7 @@ def compare(
             if len(c) >= 2:
                 sim_curves[sid] = c
         if not sim_curves:
-            raise InputError("the simulation has no chain contours", field="simulation")
+            raise InputError("the simulation has no chain contours", key="simulation")
     sigma_col = _sigma_column(measured_contours)
     rows, shapes, matches = [], [], {}
     assignment = {}
@@ -685,7 +684,7 @@ def compare(
         if len(meas) < 3:
             raise InputError(
                 f"chain {cid} has {len(meas)} contour points",
-                field="chain",
+                key="chain",
                 expected=">= 3 points per chain",
             )
         L = float(_arclength(meas)[-1])
@@ -795,7 +794,7 @@ def compare(
             if n_beads is None or n_beads < 2:
                 raise InputError(
                     f"chain {cid}: bead count unknown",
-                    field="n_beads",
+                    key="n_beads",
                     expected="chains.csv with n_beads, or a bead diameter",
                 )
             model = ChainModel(

@@ -61,8 +61,9 @@ from chainshape.centerline import (
 )
 from chainshape.measure import chain_frame, measure_chain, orient_centerline
 from chainshape.segment import REJECTED_COLUMNS, segment
-from microrheo import columns as C
-from microrheo.common import InputError, PlausibilityWarning, atomic_write_bytes
+from labframe import columns as C
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import atomic_write_bytes
 
 __all__ = [
     "CHAINS_COLUMNS",
@@ -169,7 +170,7 @@ def parse_direction(value, *, name: str) -> np.ndarray | None:
         except ValueError:
             raise InputError(
                 f"cannot read direction {value!r}",
-                field=name,
+                key=name,
                 expected="an angle in degrees, 'x', 'y', 'z' or 'X,Y[,Z]'",
             ) from None
         value = nums[0] if len(nums) == 1 else nums
@@ -182,7 +183,7 @@ def parse_direction(value, *, name: str) -> np.ndarray | None:
     if vec.size != 3 or not np.all(np.isfinite(vec)) or np.linalg.norm(vec) == 0:
         raise InputError(
             f"bad direction {value!r}",
-            field=name,
+            key=name,
             expected="an angle in degrees or a non-zero vector (x, y[, z])",
         )
     return vec / np.linalg.norm(vec)
@@ -199,13 +200,13 @@ def _read_stack_checked(read_stack, path: Path, **kw):
     try:
         return read_stack(path, **kw)
     except InputError as exc:
-        if exc.field in _CALIBRATION_FIELDS and "--voxel-um" not in str(exc):
+        if exc.key in _CALIBRATION_FIELDS and "--voxel-um" not in str(exc):
             raise InputError(
                 exc.message,
                 file=exc.file,
-                field=exc.field,
+                key=exc.key,
                 expected=f"the voxel size from the metadata or --voxel-um Z Y X in um "
-                f"(here: {_CALIBRATION_FIELDS[exc.field]}; a pixel of 351 nm is 0.351 um)",
+                f"(here: {_CALIBRATION_FIELDS[exc.key]}; a pixel of 351 nm is 0.351 um)",
             ) from None
         raise
 
@@ -237,7 +238,7 @@ def _load(source, *, voxel_um, axes, channel):
         if data.ndim not in (2, 3, 4):
             raise InputError(
                 f"array has {data.ndim} dimensions",
-                field="stack",
+                key="stack",
                 expected="(y, x), (z, y, x) or (t, z, y, x)",
             )
         inferred = axes is None
@@ -249,14 +250,14 @@ def _load(source, *, voxel_um, axes, channel):
         raise InputError(
             f"axes {ax!r} do not fit an array of shape {data.shape}",
             file=path,
-            field="axes",
+            key="axes",
             expected="'YX', 'ZYX' or 'TZYX' matching the dimensions",
         )
     if vox is None:
         raise InputError(
             "voxel size unknown: not in the metadata and not given",
             file=path,
-            field="voxel_um",
+            key="voxel_um",
             expected="(z, y, x) in um, e.g. --voxel-um 0.5 0.2 0.2",
         )
     vox = list(vox) if not np.isscalar(vox) else [None, float(vox), float(vox)]
@@ -266,7 +267,7 @@ def _load(source, *, voxel_um, axes, channel):
         raise InputError(
             f"voxel_um has {len(vox)} values",
             file=path,
-            field="voxel_um",
+            key="voxel_um",
             expected="(z, y, x) in um",
         )
     if ax == "YX":
@@ -280,7 +281,7 @@ def _load(source, *, voxel_um, axes, channel):
             raise InputError(
                 f"lateral voxel size {v!r} um is missing or implausible",
                 file=path,
-                field=nm,
+                key=nm,
                 expected="0.005 - 50 um",
             )
     if is2d:
@@ -289,7 +290,7 @@ def _load(source, *, voxel_um, axes, channel):
         raise InputError(
             f"z step {vz!r} um is missing or implausible",
             file=path,
-            field="voxel_um[z]",
+            key="voxel_um[z]",
             expected="0.005 - 50 um",
         )
     vz, vy, vx = float(vz), float(vy), float(vx)
@@ -300,7 +301,7 @@ def _load(source, *, voxel_um, axes, channel):
                 f"stack shape {data.shape[1:]} looks like (y, x, z) order: its last axis is the "
                 "shortest, while confocal stacks have fewer z slices than pixels per line",
                 file=path,
-                field="axes",
+                key="axes",
                 expected="a (z, y, x) array (np.moveaxis(a, -1, 0)) or axes given explicitly",
             )
         if vz < 0.5 * min(vy, vx) and nz > max(ny, nx):
@@ -309,7 +310,7 @@ def _load(source, *, voxel_um, axes, channel):
                 "transposed: more z slices than pixels per line and a z step much finer than "
                 "the pixels",
                 file=path,
-                field="axes",
+                key="axes",
                 expected="a (z, y, x) array or axes given explicitly",
             )
     return data, (vz, vy, vx), is2d, dt, path
@@ -481,7 +482,7 @@ def calibrate_z_scale(
             f"cannot calibrate the z-scale: only {D.shape[0]} neighbouring bead pairs differ in "
             f"z by more than {min_dz_fraction:g} d (chains lie in the focal plane, or beads are "
             "not resolved)",
-            field="z_scale",
+            key="z_scale",
             expected="a number (e.g. --z-scale 0.85)",
         )
     lat2 = D[:, 0] ** 2 + D[:, 1] ** 2
@@ -550,7 +551,7 @@ def _frame_record(
     except InputError as exc:
         if n_frames == 1:
             raise InputError(
-                exc.message, file=path, field=exc.field, expected=exc.expected
+                exc.message, file=path, key=exc.key, expected=exc.expected
             ) from None
         return dict(error=f"frame {t}: {exc.message}")
     rows = []
@@ -782,16 +783,16 @@ def extract_chains(
     """
     engine = resolve_engine(engine)
     if route not in ROUTES:
-        raise InputError(f"unknown route {route!r}", field="route", expected=" | ".join(ROUTES))
+        raise InputError(f"unknown route {route!r}", key="route", expected=" | ".join(ROUTES))
     d = float(bead_diameter_um)
     if not 0.05 <= d <= 100:
         raise InputError(
             f"bead diameter {d:g} um is implausible",
-            field="bead_diameter_um",
+            key="bead_diameter_um",
             expected="0.05 - 100 um",
         )
     if int(min_beads) < 1:
-        raise InputError("min_beads must be >= 1", field="min_beads", expected=">= 1")
+        raise InputError("min_beads must be >= 1", key="min_beads", expected=">= 1")
     for name, value, low, high, unit in (
         ("sampling_um", sampling_um, 1e-3, 0.5 * float(bead_diameter_um), "um"),
         ("straight_tolerance_um", straight_tolerance_um, 0.0, 10.0 * float(bead_diameter_um), "um"),
@@ -801,13 +802,13 @@ def extract_chains(
         if not (math.isfinite(v) and low <= v <= high):
             raise InputError(
                 f"{value!r} {unit} is outside {low:g} - {high:g} {unit}",
-                field=name,
+                key=name,
                 expected=f"{low:g} <= {name} <= {high:g} (from the bead diameter)",
             )
     if threshold is not None and not (math.isfinite(float(threshold)) and float(threshold) > 0):
         raise InputError(
             f"{threshold!r} grey values",
-            field="threshold",
+            key="threshold",
             expected="a positive threshold above the background (or none: automatic)",
         )
     fdir = parse_direction(field_direction, name="field_direction")
@@ -820,20 +821,20 @@ def extract_chains(
     zs_auto = isinstance(z_scale, str)
     if zs_auto and z_scale.lower() != "auto":
         raise InputError(
-            f"bad z_scale {z_scale!r}", field="z_scale", expected="a positive number or 'auto'"
+            f"bad z_scale {z_scale!r}", key="z_scale", expected="a positive number or 'auto'"
         )
     if not zs_auto:
         zsf = float(z_scale)
         if not 0.2 <= zsf <= 5:
             raise InputError(
                 f"z-scale {zsf:g} is implausible",
-                field="z_scale",
+                key="z_scale",
                 expected="0.2 - 5 (1 = no correction)",
             )
     else:
         if is2d:
             raise InputError(
-                "cannot calibrate the z-scale of a 2D image", field="z_scale", expected="a number"
+                "cannot calibrate the z-scale of a 2D image", key="z_scale", expected="a number"
             )
         found0, _, _ = _extract_frame(
             data[0],
@@ -852,7 +853,7 @@ def extract_chains(
         )
         warns.append(f"z-scale calibrated to {zsf:.4f} from {npairs} neighbouring bead pairs")
     if not 0.2 <= zsf <= 5:
-        raise InputError(f"calibrated z-scale {zsf:g} is implausible", field="z_scale")
+        raise InputError(f"calibrated z-scale {zsf:g} is implausible", key="z_scale")
     vox_eff = (voxel[0] * zsf, voxel[1], voxel[2])
     n_frames = data.shape[0]
     match_d = 3 * d if match_distance_um is None else float(match_distance_um)
@@ -939,7 +940,7 @@ def extract_chains(
         raise InputError(
             f"no chains found ({detail})",
             file=path,
-            field="stack",
+            key="stack",
             expected="chains of at least min_beads beads",
         )
     chains = pd.DataFrame(rows_all)

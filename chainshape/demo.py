@@ -32,7 +32,7 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
-from microrheo.common import atomic_write_json, atomic_write_text, build_record
+from labframe.records import atomic_write_json, atomic_write_text, build_record
 
 __all__ = ["STAGES", "run_demo"]
 
@@ -82,7 +82,7 @@ def _moment_true_Am2(field_mT: float) -> float:
     """m = (4/3) pi R^3 rho Ms L(mu_p B / kT) of the demo's beads (the generators' truth)."""
     import math
 
-    from microrheo.common import K_B_J_PER_K
+    from labframe.constants import K_B_J_PER_K
 
     t = DEMO_TRUTH
     x = t["langevin_core_moment_Am2"] * field_mT * 1e-3 / (K_B_J_PER_K * t["temperature_K"])
@@ -96,7 +96,7 @@ def _quiet():
     """The demo reports plausibility warnings in its outputs, not on the console."""
     import warnings
 
-    from microrheo.common import PlausibilityWarning
+    from labframe.errors import PlausibilityWarning
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PlausibilityWarning)
@@ -163,7 +163,7 @@ def _stage_calibration(ctx: dict) -> dict:
 
     from calib import steps
     from calib import synthetic as cs
-    from microrheo.common import atomic_write_csv
+    from labframe.records import atomic_write_csv
 
     t = DEMO_TRUTH
     d = ctx["out"] / "calibration"
@@ -320,7 +320,7 @@ def _stage_simulation(ctx: dict) -> dict:
     A lab-unit config with the generators' true values (bead diameter, moment at the experiment
     field, gel modulus, temperature); the simulator converts it itself.
     """
-    from microrheo.common import atomic_write_json
+    from labframe.records import atomic_write_json
 
     t = DEMO_TRUTH
     cfg = _sim_base(ctx["quick"], _demo_chains(ctx["quick"]))
@@ -519,7 +519,7 @@ def _stage_compare(ctx: dict) -> dict:
 
 def _stage_sweep(ctx: dict) -> dict:
     from chainshape.sweep import run_sweep
-    from microrheo.common import atomic_write_json
+    from labframe.records import atomic_write_json
 
     t = DEMO_TRUTH
     cal = ctx["results"].get("calibration")

@@ -18,7 +18,7 @@ and computes, writing every conversion with its formula, inputs and source:
 * the simulator's mesh constants from the gel modulus, through the simulator's own measured
   mesh shear modulus (:mod:`chainshape.sim.units`, not re-derived here).
 
-Missing inputs raise :class:`~microrheo.common.InputError` naming them. With
+Missing inputs raise :class:`~labframe.errors.InputError` naming them. With
 ``allow_si_defaults=True`` the SI's values fill the gaps and every such value is marked
 ``"si_default": true`` in all outputs.
 
@@ -41,15 +41,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from microrheo.common import (
-    K_B_J_PER_K,
-    MU0_T_M_PER_A,
-    InputError,
-    PlausibilityWarning,
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError, PlausibilityWarning, check_range
+from labframe.records import (
     atomic_write_csv,
     atomic_write_json,
     build_record,
-    check_range,
     file_sha256,
     staged_output,
 )
@@ -190,7 +187,7 @@ def read_moduli(path) -> dict:
         raise InputError(
             "no plateau modulus" + hint,
             file=p,
-            field="plateau_G_storage_Pa",
+            key="plateau_G_storage_Pa",
             expected="the plateau G' in Pa from 'microrheo run'",
         )
     G = flat["plateau_G_storage_Pa"]
@@ -198,7 +195,7 @@ def read_moduli(path) -> dict:
         raise InputError(
             "the plateau modulus is null: the gel showed no plateau",
             file=p,
-            field="plateau_G_storage_Pa",
+            key="plateau_G_storage_Pa",
             expected="a finite modulus in Pa",
         )
     G = float(G)
@@ -206,7 +203,7 @@ def read_moduli(path) -> dict:
         raise InputError(
             f"non-positive modulus {G} Pa",
             file=p,
-            field="plateau_G_storage_Pa",
+            key="plateau_G_storage_Pa",
             expected="G' > 0 Pa",
         )
     se = flat.get("plateau_G_storage_stderr_Pa")
@@ -262,7 +259,7 @@ def read_chains(path) -> dict:
             raise InputError(
                 "column missing",
                 file=chains_p,
-                field=col,
+                key=col,
                 expected="chains.csv of 'chainshape contour'",
             )
     for col in ("chain", "s_um", "x_um", "y_um"):
@@ -272,7 +269,7 @@ def read_chains(path) -> dict:
             raise InputError(
                 "column missing" + hint,
                 file=contours_p,
-                field=col,
+                key=col,
                 expected="contours.csv with chain, s_um, x_um, y_um[, z_um]",
             )
     if len(chains) == 0:
@@ -282,7 +279,7 @@ def read_chains(path) -> dict:
         raise InputError(
             f"chains {missing} have no contour points",
             file=contours_p,
-            field="chain",
+            key="chain",
             expected="every chain of chains.csv in contours.csv",
         )
     return {
@@ -345,7 +342,7 @@ def _checked_quantity(ps, key, file):
         raise InputError(
             f"unit {unit!r} differs from the schema's",
             file=file,
-            field=f"quantities.{key}.unit",
+            key=f"quantities.{key}.unit",
             expected=expected_unit,
         )
     return float(value), None if stderr is None else float(stderr), unit, prov
@@ -420,7 +417,7 @@ def _si(name, allow, missing_what):
     if not allow:
         raise InputError(
             f"missing input: {missing_what}",
-            field=name,
+            key=name,
             expected="the measured value, or --allow-si-defaults to use the SI's "
             f"{SI_DEFAULTS[name]['value']} {SI_DEFAULTS[name]['unit']} (marked as such)",
         )
@@ -517,7 +514,7 @@ def feed(
         si_used.append("field_mT")
     B = field["value"]
     if B <= 0:
-        raise InputError(f"field {B} mT", field="field_mT", expected="a field > 0 mT")
+        raise InputError(f"field {B} mT", key="field_mT", expected="a field > 0 mT")
 
     # ---- bead diameter
     q = _checked_quantity(ps, "bead_diameter", ps_file) if ps is not None else None
@@ -576,7 +573,7 @@ def feed(
                 raise InputError(
                     f"cannot get the moment at {B:g} mT: {exc.message}",
                     file=ps_file,
-                    field=exc.field or "magnetization_curve",
+                    key=exc.key or "magnetization_curve",
                     expected="a magnetization curve + density + bead diameter, or moment_mean "
                     "measured at the experiment field",
                 ) from None
@@ -596,7 +593,7 @@ def feed(
         if not allow_si_defaults:
             raise InputError(
                 "missing input: the bead moment (needs --calibration with parameters.json)",
-                field="calibration",
+                key="calibration",
                 expected="a parameters.json from 'calib', or --allow-si-defaults",
             )
         rho = SI_DEFAULTS["density_kg_per_m3"]["value"]
@@ -748,7 +745,7 @@ def feed(
     elif require_chains:
         raise InputError(
             "missing input: the measured chains (--chains: 'chainshape contour' output)",
-            field="chains",
+            key="chains",
             expected="a folder with chains.csv",
         )
     if len(set(samples.values())) > 1:

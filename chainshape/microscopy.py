@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = [
     "FWHM_PER_SIGMA",
@@ -151,7 +151,7 @@ def chain_from_curve(
     curve = np.asarray(curve_um, dtype=float)
     d = float(bead_diameter_um)
     if n_beads < 1:
-        raise InputError("need at least one bead", field="n_beads", expected=">= 1")
+        raise InputError("need at least one bead", key="n_beads", expected=">= 1")
     mid = (curve.shape[0] - 1) // 2
     if n_beads % 2 == 1:
         first, first_i = curve[mid], float(mid)
@@ -327,7 +327,7 @@ def hairpin_chain(
     if R < 0.5 * d:
         raise InputError(
             "bend radius below d/2: beads would overlap",
-            field="bend_radius_um",
+            key="bend_radius_um",
             expected=f">= {0.5 * d:g} um",
         )
     arm = max(n_beads * d / 2 + 2 * d - np.pi * R / 2, 2 * d)
@@ -441,7 +441,7 @@ def _as_bead_array(chains, bead_diameter_um: float, extra_beads) -> np.ndarray:
         if b.shape[1] != 3:
             raise InputError(
                 "bead positions must be (n, 3) arrays of (x, y, z) in um",
-                field="chains",
+                key="chains",
                 expected="(n, 3) arrays",
             )
         rows.append(np.column_stack([b, np.full(len(b), dd)]))
@@ -450,7 +450,7 @@ def _as_bead_array(chains, bead_diameter_um: float, extra_beads) -> np.ndarray:
         if e.shape[1] != 4:
             raise InputError(
                 "extra beads must be rows (x, y, z, diameter_um)",
-                field="extra_beads",
+                key="extra_beads",
                 expected="(m, 4) array",
             )
         rows.append(e)
@@ -533,13 +533,13 @@ def render_stack(
     """
     shape = tuple(int(s) for s in shape)
     if len(shape) != 3 or min(shape) < 1:
-        raise InputError("shape must be three positive ints (n_z, n_y, n_x)", field="shape")
+        raise InputError("shape must be three positive ints (n_z, n_y, n_x)", key="shape")
     vz, vy, vx = (float(v) for v in voxel_um)
     if min(vz, vy, vx) <= 0:
-        raise InputError("voxel sizes must be positive", field="voxel_um", expected="> 0 um")
+        raise InputError("voxel sizes must be positive", key="voxel_um", expected="> 0 um")
     if labelling not in ("solid", "ring"):
         raise InputError(
-            f"unknown labelling {labelling!r}", field="labelling", expected="'solid' or 'ring'"
+            f"unknown labelling {labelling!r}", key="labelling", expected="'solid' or 'ring'"
         )
     sz = psf_fwhm_um[0] / FWHM_PER_SIGMA
     sl = psf_fwhm_um[1] / FWHM_PER_SIGMA

@@ -59,7 +59,8 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 __all__ = [
     "ANSATZ_NAMES",
@@ -98,12 +99,12 @@ def _check_param(name: str, value, unit: str, *, allow_zero: bool = False) -> fl
         v = float(value)
     except (TypeError, ValueError):
         raise InputError(
-            f"not a number: {value!r}", field=name, expected=f"a positive number in {unit}"
+            f"not a number: {value!r}", key=name, expected=f"a positive number in {unit}"
         ) from None
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
         what = "a finite number >= 0" if allow_zero else "a finite number > 0"
-        raise InputError(f"unphysical value {value!r}", field=name, expected=f"{what} in {unit}")
+        raise InputError(f"unphysical value {value!r}", key=name, expected=f"{what} in {unit}")
     return v
 
 
@@ -116,7 +117,7 @@ def _check_n_beads(n) -> int:
     if not ok or n_int < 2 or n_int > _MAX_BEADS:
         raise InputError(
             f"unphysical bead count {n!r}",
-            field="n_beads",
+            key="n_beads",
             expected=f"an integer 2 <= n_beads <= {_MAX_BEADS}",
         )
     return n_int
@@ -212,7 +213,7 @@ class ChainModel:
         if self.displacement not in DISPLACEMENT_FORMS:
             raise InputError(
                 f"unknown displacement form {self.displacement!r}",
-                field="displacement",
+                key="displacement",
                 expected=" or ".join(DISPLACEMENT_FORMS),
             )
 
@@ -442,11 +443,11 @@ def curve_energy_terms(x, y, *, W, Cb, Cd, displacement: str = "paper") -> dict[
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     if x.ndim != 1 or x.shape != y.shape or x.size < 2:
-        raise InputError("need two equal 1-D arrays of >= 2 points", field="x, y")
+        raise InputError("need two equal 1-D arrays of >= 2 points", key="x, y")
     dx, dy = np.diff(x), np.diff(y)
     ds = np.hypot(dx, dy)
     if np.any(ds <= 0):
-        raise InputError("repeated consecutive points", field="x, y", expected="distinct points")
+        raise InputError("repeated consecutive points", key="x, y", expected="distinct points")
     theta = np.arctan2(dy, dx)
     cos2 = (dx / ds) ** 2
     ym = 0.5 * (y[:-1] + y[1:])
@@ -456,7 +457,7 @@ def curve_energy_terms(x, y, *, W, Cb, Cd, displacement: str = "paper") -> dict[
     elif displacement == "arclength":
         gw = np.ones_like(cos2)
     else:
-        raise InputError(f"unknown form {displacement!r}", field="displacement")
+        raise InputError(f"unknown form {displacement!r}", key="displacement")
     dth = np.angle(np.exp(1j * np.diff(theta)))
     magn = W * float(ds @ cos2)
     bend = Cb * float(np.sum(dth**2 / (0.5 * (ds[:-1] + ds[1:]))))
@@ -1025,22 +1026,22 @@ def solve(
     True
     """
     if not isinstance(model, ChainModel):
-        raise InputError("not a ChainModel", field="model", expected="chainshape.model.ChainModel")
+        raise InputError("not a ChainModel", key="model", expected="chainshape.model.ChainModel")
     if ansatz not in ANSATZ_NAMES:
         raise InputError(
-            f"unknown ansatz {ansatz!r}", field="ansatz", expected=", ".join(ANSATZ_NAMES)
+            f"unknown ansatz {ansatz!r}", key="ansatz", expected=", ".join(ANSATZ_NAMES)
         )
     if int(n_starts) < 1:
-        raise InputError(f"n_starts = {n_starts!r}", field="n_starts", expected="an integer >= 1")
+        raise InputError(f"n_starts = {n_starts!r}", key="n_starts", expected="an integer >= 1")
     if ansatz == "none":
         if theta0 is not None:
             theta0 = [np.asarray(t, dtype=float) for t in theta0]
             if any(t.shape != (model.n_beads,) or not np.all(np.isfinite(t)) for t in theta0):
                 raise InputError(
-                    "starting angles must be finite arrays of n_beads values", field="theta0"
+                    "starting angles must be finite arrays of n_beads values", key="theta0"
                 )
         if int(n_hops) < 0:
-            raise InputError(f"n_hops = {n_hops!r}", field="n_hops", expected="an integer >= 0")
+            raise InputError(f"n_hops = {n_hops!r}", key="n_hops", expected="an integer >= 0")
         return _solve_discrete(model, int(n_starts), seed, theta0, maxiter, int(n_hops))
     return _solve_ansatz(model, ansatz, int(n_starts), seed)
 
@@ -1111,13 +1112,8 @@ def solve_command(
 
     import pandas as pd
 
-    from microrheo.common import (
-        PlausibilityWarning,
-        atomic_write_csv,
-        atomic_write_json,
-        build_record,
-        staged_output,
-    )
+    from labframe.errors import PlausibilityWarning
+    from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
     from .onset import linear_onset
 
@@ -1127,7 +1123,7 @@ def solve_command(
         if parameters is None or field_mT is None:
             raise InputError(
                 "W is not given",
-                field="--W-J-per-m",
+                key="--W-J-per-m",
                 expected="--W-J-per-m, or --parameters with --field-mT",
             )
         w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
@@ -1135,11 +1131,11 @@ def solve_command(
         bead_diameter_um = w_info["bead_diameter_um"]
         inputs["parameters"] = parameters
     elif parameters is not None:
-        raise InputError("give either --W-J-per-m or --parameters, not both", field="--parameters")
+        raise InputError("give either --W-J-per-m or --parameters, not both", key="--parameters")
     if bead_diameter_um is None:
         raise InputError(
             "bead diameter not given",
-            field="--bead-diameter-um",
+            key="--bead-diameter-um",
             expected="a diameter in um (or a parameters.json with bead_diameter)",
         )
     model = ChainModel(W_J_per_m, Cb_J_m, Cd_Pa, bead_diameter_um, n_beads, displacement)

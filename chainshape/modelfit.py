@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 from .model import ChainModel, chain_positions, solve, straight_chain_psi_rad
 
@@ -181,31 +181,31 @@ def fit_psi_vs_length(length_um, psi_deg, *, psi_sigma_deg: float | None = None)
     L = np.asarray(length_um, dtype=float).ravel()
     psi = np.asarray(psi_deg, dtype=float).ravel()
     if L.shape != psi.shape:
-        raise InputError("length and psi arrays differ in size", field="psi_deg")
+        raise InputError("length and psi arrays differ in size", key="psi_deg")
     if not (np.all(np.isfinite(L)) and np.all(L > 0)):
         raise InputError(
-            "lengths must be finite and > 0", field="length_um", expected="chain lengths in um"
+            "lengths must be finite and > 0", key="length_um", expected="chain lengths in um"
         )
     if not np.all(np.isfinite(psi)) or np.any(np.abs(psi) > 90):
-        raise InputError("angles must be finite with |psi| <= 90 deg", field="psi_deg")
+        raise InputError("angles must be finite with |psi| <= 90 deg", key="psi_deg")
     psi = np.abs(psi)
     n_min = 1 if psi_sigma_deg is not None else 3
     if L.size < n_min:
         raise InputError(
             f"{L.size} straight chain(s)",
-            field="psi_deg",
+            key="psi_deg",
             expected=f"at least {n_min} chains for the psi(L) fit",
         )
     if psi_sigma_deg is not None:
         psi_sigma_deg = float(psi_sigma_deg)
         if not (math.isfinite(psi_sigma_deg) and psi_sigma_deg > 0):
-            raise InputError(f"{psi_sigma_deg!r}", field="psi_sigma_deg", expected="> 0 deg")
+            raise InputError(f"{psi_sigma_deg!r}", key="psi_sigma_deg", expected="> 0 deg")
     warns = []
     inner = (psi > 0.5) & (psi < 89.5)
     if not inner.any():
         raise InputError(
             "no chain with 0.5 < psi < 89.5 deg: C_d/W is not determined",
-            field="psi_deg",
+            key="psi_deg",
             expected="straight chains that rotate partly towards the field",
         )
     # initial guess: invert cos^4 psi = a L^2 / 12 point by point
@@ -336,7 +336,7 @@ def prepare_chain(
     bead centre (length ``(n - 1) d``) and is compared at the ``n`` bead centres.
     """
     if span not in ("tips", "centres"):
-        raise InputError(f"unknown span {span!r}", field="span", expected="tips or centres")
+        raise InputError(f"unknown span {span!r}", key="span", expected="tips or centres")
     xy = np.asarray(xy_um, dtype=float)
     n_nodes = n_beads + 1 if span == "tips" else n_beads
     nodes, length = _resample(np.asarray(s_um, dtype=float), xy, n_nodes)
@@ -471,10 +471,10 @@ def _contour_groups(contours: pd.DataFrame, file=None) -> dict:
             raise InputError(
                 "column missing",
                 file=file,
-                field=col,
+                key=col,
                 expected="contours.csv columns chain, s_um, x_um, y_um, z_um",
             )
-    from microrheo.common import check_finite_columns
+    from labframe.errors import check_finite_columns
 
     check_finite_columns(contours, ["s_um", "x_um", "y_um"], file=file)
     out = {}
@@ -486,14 +486,14 @@ def _contour_groups(contours: pd.DataFrame, file=None) -> dict:
             raise InputError(
                 f"chain {cid!r} has {len(xy)} contour point(s)",
                 file=file,
-                field="chain",
+                key="chain",
                 expected=">= 3 points per chain",
             )
         if np.any(np.diff(s) <= 0):
             raise InputError(
                 f"chain {cid!r}: repeated s_um values",
                 file=file,
-                field="s_um",
+                key="s_um",
                 expected="strictly increasing arclength along each chain",
             )
         out[cid] = (s, xy)
@@ -550,7 +550,7 @@ def fit_contours(
     chains: list[_Chain] = []
     warns: list[str] = []
     if span not in SPANS:
-        raise InputError(f"unknown span {span!r}", field="span", expected=", ".join(SPANS))
+        raise InputError(f"unknown span {span!r}", key="span", expected=", ".join(SPANS))
     for cid, (s_arr, xy) in groups.items():
         length = float(s_arr[-1] - s_arr[0])
         if n_beads is not None and cid in n_beads:
@@ -561,14 +561,14 @@ def fit_contours(
             raise InputError(
                 f"no bead count for chain {cid!r}",
                 file=file,
-                field="n_beads",
+                key="n_beads",
                 expected="chains.csv with n_beads or a bead diameter",
             )
         if n < 4:
             raise InputError(
                 f"chain {cid!r} has {n} bead(s)",
                 file=file,
-                field="n_beads",
+                key="n_beads",
                 expected=">= 4 beads for a contour fit",
             )
         sp = span
@@ -619,7 +619,7 @@ def fit_contours(
 
     if initial is not None:
         if len(initial) != 2 or not all(math.isfinite(v) and v > 0 for v in initial):
-            raise InputError(f"{initial!r}", field="initial", expected="two positive numbers")
+            raise InputError(f"{initial!r}", key="initial", expected="two positive numbers")
         p0 = np.log(np.asarray(initial, dtype=float))
     if initial is None:
         # linear wavenumber guess: one wavelength over the median chain length
@@ -791,7 +791,7 @@ def plot_fit(
 
     n_pan = int(psi_fit is not None) + int(contour_fit is not None)
     if n_pan == 0:
-        raise InputError("nothing to plot", field="psi_fit, contour_fit")
+        raise InputError("nothing to plot", key="psi_fit, contour_fit")
     fig, axes = plt.subplots(1, n_pan, figsize=(5.5 * n_pan, 4.2), squeeze=False)
     k = 0
     if psi_fit is not None:
@@ -860,14 +860,14 @@ _BUCKLED_CLASSES = {"buckled"}
 def _read_csv(path, what, required):
     from pathlib import Path
 
-    from microrheo.tables import read_csv_table
+    from labframe.tables import read_csv_table
 
     p = Path(path)
     df = read_csv_table(p, what=what)
     for col in required:
         if col not in df.columns:
             raise InputError(
-                f"column missing (found {list(df.columns)[:12]})", file=p, field=col, expected=what
+                f"column missing (found {list(df.columns)[:12]})", file=p, key=col, expected=what
             )
     return df
 
@@ -877,7 +877,7 @@ def _select_frame(contours: pd.DataFrame, frame, path) -> pd.DataFrame:
     if "frame" not in contours.columns:
         if frame is not None:
             raise InputError(
-                "no frame column: not a time series", file=path, field="--frame",
+                "no frame column: not a time series", file=path, key="--frame",
                 expected="no --frame for a single stack",
             )  # fmt: skip
         return contours
@@ -889,13 +889,13 @@ def _select_frame(contours: pd.DataFrame, frame, path) -> pd.DataFrame:
                 f"a time series of {len(present)} frames ({_ids(present)}): the field and the "
                 "chains change between frames",
                 file=path,
-                field="--frame",
+                key="--frame",
                 expected="--frame N to fit one frame",
             )
         return contours
     if int(frame) not in present:
         raise InputError(
-            f"frame {frame} is not in the table ({_ids(present)})", file=path, field="--frame",
+            f"frame {frame} is not in the table ({_ids(present)})", file=path, key="--frame",
             expected="one of the frames present",
         )  # fmt: skip
     return contours[frames == int(frame)]
@@ -1017,13 +1017,8 @@ def fit_command(
     """
     import warnings as _warnings
 
-    from microrheo.common import (
-        PlausibilityWarning,
-        atomic_write_csv,
-        atomic_write_json,
-        build_record,
-        staged_output,
-    )
+    from labframe.errors import PlausibilityWarning
+    from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
     from .model import W_from_parameters
 
@@ -1032,7 +1027,7 @@ def fit_command(
         "contours.csv with chain, s_um, x_um, y_um, z_um",
         ["chain", "s_um", "x_um", "y_um"],
     )
-    from microrheo.common import check_finite_columns
+    from labframe.errors import check_finite_columns
 
     check_finite_columns(contours, ["s_um", "x_um", "y_um"], file=contours_path)
     contours = _select_frame(contours, frame, contours_path)
@@ -1050,7 +1045,7 @@ def fit_command(
                 f"no chain id of the contours ({_ids(c_ids)}) is in the chain table "
                 f"({_ids(t_ids)})",
                 file=chains_path,
-                field="chain",
+                key="chain",
                 expected="the chains.csv written with this contours.csv",
             )
         if "psi_deg" in chains.columns and _psi_by_construction(chains_path):
@@ -1070,19 +1065,19 @@ def fit_command(
             raise InputError(
                 f"none of the columns {sorted(useful)} (found {list(chains.columns)[:8]})",
                 file=chains_path,
-                field="n_beads",
+                key="n_beads",
                 expected="a chains.csv from chainshape contour",
             )
     if field_angle_deg is not None and not math.isfinite(float(field_angle_deg)):
         raise InputError(
-            f"{field_angle_deg!r}", field="--field-angle-deg", expected="an angle in degrees"
+            f"{field_angle_deg!r}", key="--field-angle-deg", expected="an angle in degrees"
         )
     w_info = None
     if parameters is not None:
         if field_mT is None:
             raise InputError(
                 "a parameters.json needs the field of the experiment",
-                field="--field-mT",
+                key="--field-mT",
                 expected="the applied field in mT",
             )
         w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
@@ -1091,7 +1086,7 @@ def fit_command(
     elif field_mT is not None:
         raise InputError(
             "--field-mT without --parameters cannot give W",
-            field="--parameters",
+            key="--parameters",
             expected="a calib parameters.json",
         )
     if bead_diameter_um is not None:
@@ -1107,7 +1102,7 @@ def fit_command(
         )
     except InputError as exc:
         raise InputError(
-            exc.message, file=exc.file or contours_path, field=exc.field, expected=exc.expected
+            exc.message, file=exc.file or contours_path, key=exc.key, expected=exc.expected
         ) from None
     warns: list[str] = list(pre_warns)
     cls = summary["shape_class"].str.lower()
@@ -1139,7 +1134,7 @@ def fit_command(
             raise InputError(
                 "bead count unknown for buckled chains",
                 file=chains_path,
-                field="n_beads",
+                key="n_beads",
                 expected="chains.csv with n_beads, --bead-diameter-um or "
                 "--parameters with bead_diameter",
             )
@@ -1162,7 +1157,7 @@ def fit_command(
         raise InputError(
             "nothing to fit: no buckled chains and fewer than 3 straight chains with psi",
             file=contours_path,
-            field="shape_class",
+            key="shape_class",
             expected="buckled chains, or >= 3 straight chains with psi_deg",
         )
     # headline ratios

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import integrate, optimize
 
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 from .model import _centre_weights, _check_n_beads, _check_param, functional_derivative
 
@@ -62,7 +63,7 @@ def _constraint_factor(constraint: str) -> float:
     if constraint == "inextensible":
         return 2.0
     raise InputError(
-        f"unknown constraint {constraint!r}", field="constraint", expected=" or ".join(CONSTRAINTS)
+        f"unknown constraint {constraint!r}", key="constraint", expected=" or ".join(CONSTRAINTS)
     )
 
 
@@ -225,7 +226,7 @@ def finite_chain_onset(n_beads: int, b: float, *, which=("interior", "end")) -> 
     """
     n = _check_n_beads(n_beads)
     if not which or any(w not in ("interior", "end") for w in which):
-        raise InputError(f"{which!r}", field="which", expected="'interior' and/or 'end'")
+        raise InputError(f"{which!r}", key="which", expected="'interior' and/or 'end'")
     b = _check_param("b", b, "1")
     grid = np.linspace(math.log(1e-4 / b), math.log(10.0 / b), 25)
     table = np.array([_mode_energies(n, b, math.exp(g)) for g in grid])
@@ -284,7 +285,7 @@ def _moment_callable(moment_at_field) -> Callable[[float], tuple[float, float | 
         fn = moment_at_field
     else:
         raise InputError(
-            "need a ParameterSet or a callable field_mT -> moment_Am2", field="moment_at_field"
+            "need a ParameterSet or a callable field_mT -> moment_Am2", key="moment_at_field"
         )
 
     def wrapped(B):
@@ -329,7 +330,7 @@ def critical_field_mT(
         raise InputError(
             f"the moment reaches only {mfun(hi)[0]:.3g} A m^2 at {hi:g} mT; the onset needs "
             f"{mc:.3g} A m^2",
-            field="field_mT",
+            key="field_mT",
             expected="a magnetisation curve that reaches the critical moment",
         )
     if f_lo > 0:
@@ -452,7 +453,7 @@ def integrate_s18(
     if not res.success and np.max(np.abs(miss(res.x))) > 1e-9:
         raise InputError(
             f"shooting did not meet y({x_peak:g}) = {y_peak:g}, y'({x_peak:g}) = 0: {res.message}",
-            field="y_peak",
+            key="y_peak",
             expected="a reachable first maximum",
         )
     res.x = res.x * scale

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from microrheo.common import InputError, atomic_write_bytes, atomic_write_json
+from labframe.errors import InputError
+from labframe.records import atomic_write_bytes, atomic_write_json
 
 __all__ = [
     "LAB_MICROSCOPE",
@@ -98,7 +99,7 @@ class RenderedStack:
                 "parameters": self.parameters,
             },
         )
-        from microrheo.common import atomic_write_csv
+        from labframe.records import atomic_write_csv
 
         atomic_write_csv(out / "truth_contours.csv", self.truth)
         atomic_write_csv(out / "beads.csv", self.beads)
@@ -153,13 +154,13 @@ def beads_from_state(state, *, length_unit_um: float | None = None) -> pd.DataFr
         need = ["chain", "x_um", "y_um"]
         for c in need:
             if c not in state.columns:
-                raise InputError("column missing", field=c, expected="chain, bead, x_um, y_um")
+                raise InputError("column missing", key=c, expected="chain, bead, x_um, y_um")
         df = state.copy()
         if "bead" not in df:
             df["bead"] = df.groupby("chain").cumcount()
         if "diameter_um" not in df:
             raise InputError(
-                "column missing", field="diameter_um", expected="the bead diameter in um per bead"
+                "column missing", key="diameter_um", expected="the bead diameter in um per bead"
             )
         return df.sort_values(["chain", "bead"]).reset_index(drop=True)[
             ["chain", "bead", "x_um", "y_um", "diameter_um"]
@@ -168,12 +169,12 @@ def beads_from_state(state, *, length_unit_um: float | None = None) -> pd.DataFr
     def get(name):
         if isinstance(state, Mapping):
             if name not in state:
-                raise InputError("missing from the simulated state", field=name)
+                raise InputError("missing from the simulated state", key=name)
             return state[name]
         if not hasattr(state, name):
             raise InputError(
                 f"{type(state).__name__} has no attribute",
-                field=name,
+                key=name,
                 expected="a chainshape.sim System",
             )
         return getattr(state, name)
@@ -190,7 +191,7 @@ def beads_from_state(state, *, length_unit_um: float | None = None) -> pd.DataFr
     d = float(get("bead_diameter")) * unit
     if pos.ndim != 2 or pos.shape[1] != 2 or len(pos) != len(chain):
         raise InputError(
-            f"body positions of shape {pos.shape}", field="body_positions", expected="(n_bodies, 2)"
+            f"body positions of shape {pos.shape}", key="body_positions", expected="(n_bodies, 2)"
         )
     df = pd.DataFrame(
         {
@@ -220,7 +221,7 @@ def _beads_from_folder(folder: Path) -> pd.DataFrame:
         ("length_um", ch, hp),
     ):
         if col not in df.columns:
-            raise InputError("column missing", file=f, field=col)
+            raise InputError("column missing", file=f, key=col)
     d = dict(zip(ch["chain"], ch["length_um"] / ch["n_beads"], strict=True))
     c = c.sort_values(["chain", "s_um"]).copy()
     if c.groupby("chain").size().to_dict() != dict(zip(ch["chain"], ch["n_beads"], strict=True)):
@@ -316,7 +317,7 @@ def render_state(
     if chains is not None:
         beads = beads[beads["chain"].isin(list(chains))]
     if len(beads) == 0:
-        raise InputError("no beads to render", field="state", expected="a state with chains")
+        raise InputError("no beads to render", key="state", expected="a state with chains")
     vz, vy, vx = (float(v) for v in voxel_um)
     d = float(beads["diameter_um"].max())
     lo = np.array([beads["x_um"].min(), beads["y_um"].min()]) - d / 2 - margin_um
@@ -330,7 +331,7 @@ def render_state(
     if nx * ny * n_z > 200_000_000:
         raise InputError(
             f"the stack would have {nx} x {ny} x {n_z} voxels",
-            field="voxel_um",
+            key="voxel_um",
             expected="a coarser voxel size or fewer chains",
         )
     img_beads = beads.assign(
@@ -345,7 +346,7 @@ def render_state(
         if isinstance(state, (pd.DataFrame, Mapping)) or not hasattr(state, "positions"):
             raise InputError(
                 "mesh tracers need the full simulated state",
-                field="mesh_tracers",
+                key="mesh_tracers",
                 expected="a chainshape.sim System",
             )
         unit = float(getattr(state, "length_unit_um", 1.0))

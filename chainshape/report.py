@@ -17,7 +17,7 @@ comparison                  ``comparison.csv`` + ``figures/`` (``chainshape comp
 sweep                       ``members.csv`` + ``sweep.json`` (``chainshape sweep``)
 ==========================  ===================================================================
 
-The page (built with :mod:`microrheo.htmlreport`, inline CSS and base64 figures, no network):
+The page (built with :mod:`labframe.htmlreport`, inline CSS and base64 figures, no network):
 calibration summary, gel modulus, the chain table, the side-by-side figures, the sweep's phase
 diagram, and every parameter with its provenance (conversions of the feed, calibration
 quantities with their step and method, every input's record with SHA-256).
@@ -32,7 +32,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from microrheo.common import InputError, atomic_write_json, build_record, staged_output
+from labframe.errors import InputError
+from labframe.records import atomic_write_json, build_record, staged_output
 
 __all__ = ["build_report", "classify_folder", "collect_inputs", "report_sections"]
 
@@ -102,7 +103,7 @@ def collect_inputs(input_dirs: Sequence[str | Path]) -> dict[str, list[Path]]:
     if not input_dirs:
         raise InputError(
             "no input folders",
-            field="INPUT_DIRS",
+            key="INPUT_DIRS",
             expected="output folders of the pipeline's commands",
         )
     for d in input_dirs:
@@ -186,7 +187,7 @@ def _table_rows(df: pd.DataFrame, cols: Sequence[str], max_rows: int = 200):
 
 
 def _calibration_section(found, prov):
-    from microrheo.htmlreport import QuantityRow, Section
+    from labframe.htmlreport import QuantityRow, Section
 
     sec = Section("Calibration summary")
     for p in found["parameters"]:
@@ -241,7 +242,7 @@ def _calibration_section(found, prov):
 
 
 def _moduli_section(found):
-    from microrheo.htmlreport import QuantityRow, Section
+    from labframe.htmlreport import QuantityRow, Section
 
     sec = Section("Gel modulus (passive microrheology)")
     for p in found["microrheology"]:
@@ -292,7 +293,7 @@ _CHAIN_COLS = (
 
 
 def _chains_section(found):
-    from microrheo.htmlreport import Section
+    from labframe.htmlreport import Section
 
     sec = Section("Measured chains")
     for p in found["chains"]:
@@ -313,7 +314,7 @@ def _chains_section(found):
 
 
 def _comparison_section(found):
-    from microrheo.htmlreport import Section
+    from labframe.htmlreport import Section
 
     sec = Section("Images vs model vs simulation")
     for p in found["comparison"]:
@@ -361,7 +362,7 @@ def _comparison_section(found):
 
 
 def _simulation_section(found):
-    from microrheo.htmlreport import Section
+    from labframe.htmlreport import Section
 
     sec = Section("Simulation")
     for p in found["simulation"]:
@@ -384,7 +385,7 @@ def _simulation_section(found):
 
 
 def _sweep_section(found):
-    from microrheo.htmlreport import Section
+    from labframe.htmlreport import Section
 
     sec = Section("Sweep: shape vs field and gel modulus")
     for p in found["sweep"]:
@@ -424,7 +425,7 @@ def _sweep_section(found):
 
 
 def _parameters_section(found, prov):
-    from microrheo.htmlreport import Section
+    from labframe.htmlreport import Section
 
     sec = Section("Every parameter with its provenance")
     for p in found["feed"]:
@@ -470,7 +471,7 @@ def _parameters_section(found, prov):
                     rows,
                 )
             )
-    from microrheo.htmlreport import QuantityRow
+    from labframe.htmlreport import QuantityRow
 
     for p in found["model_fit"]:
         name = "model_fit.json" if (p / "model_fit.json").is_file() else "result.json"
@@ -581,7 +582,7 @@ def build_report(
     Returns the path of ``report.html``. InputError when an input folder holds nothing the
     report knows.
     """
-    from microrheo.htmlreport import build_html, write_html
+    from labframe.htmlreport import build_html, write_html
 
     found = collect_inputs(input_dirs)
     sections, prov = report_sections(found)

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 from scipy import ndimage as ndi
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 #: Columns of the table of rejected objects (rejected.csv).
 REJECTED_COLUMNS = [
@@ -250,7 +250,7 @@ def segment(
     """
     data = np.asarray(stack)
     if data.ndim != 3:
-        raise InputError(f"expected a (z, y, x) stack, got {data.ndim} dimensions", field="stack")
+        raise InputError(f"expected a (z, y, x) stack, got {data.ndim} dimensions", key="stack")
     d = float(bead_diameter_um)
     vz, vy, vx = (float(v) for v in voxel_um)
     warns: list[str] = []
@@ -258,14 +258,14 @@ def segment(
     raw = data.astype(np.float32)
     if not np.issubdtype(data.dtype, np.integer) and not np.all(np.isfinite(raw)):
         raise InputError(
-            "stack holds NaN or infinite values", field="stack", expected="finite intensities"
+            "stack holds NaN or infinite values", key="stack", expected="finite intensities"
         )
     if sat_value is not None:
         frac_all = float(np.mean(data == sat_value))
         if frac_all > 0.5:
             raise InputError(
                 f"stack is saturated ({100 * frac_all:.0f} % of voxels at {sat_value})",
-                field="stack",
+                key="stack",
                 expected="an exposure without saturation",
             )
     # a rough noise level (the chains are a minority of the voxels) decides whether the
@@ -304,7 +304,7 @@ def segment(
             "no signal above the noise: the stack is empty or constant "
             f"(robust noise {sigma_raw:.3g}, maximum {raw_max - raw_med:.3g} "
             "above the median)",
-            field="stack",
+            key="stack",
             expected="bright bead chains on a dark background",
         )
     S = float(np.percentile(bright, 99.0))

@@ -50,7 +50,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from microrheo.common import InputError, atomic_write_bytes, atomic_write_csv, atomic_write_json
+from labframe.errors import InputError
+from labframe.records import atomic_write_bytes, atomic_write_csv, atomic_write_json
 
 __all__ = [
     "SHAPE_CLASSES",
@@ -143,13 +144,13 @@ def _config_from_dict(raw: Mapping, *, file=None) -> SweepConfig:
         raise InputError("a sweep configuration must be a JSON object", file=file)
     schema = raw.get("schema", SCHEMA)
     if schema != SCHEMA:
-        raise InputError(f"unknown schema {schema!r}", file=file, field="schema", expected=SCHEMA)
+        raise InputError(f"unknown schema {schema!r}", file=file, key="schema", expected=SCHEMA)
     runner = raw.get("runner", "sim")
     if not isinstance(runner, str) or not (runner == "sim" or ":" in runner):
         raise InputError(
             f"bad runner {runner!r}",
             file=file,
-            field="runner",
+            key="runner",
             expected="'sim' or 'package.module:function'",
         )
     vary = raw.get("vary", {})
@@ -157,13 +158,13 @@ def _config_from_dict(raw: Mapping, *, file=None) -> SweepConfig:
         raise InputError(
             "nothing to vary",
             file=file,
-            field="vary",
+            key="vary",
             expected='an object of lists, e.g. {"field_mT": [20, 40], "G_storage_Pa": [0.5, 1]}',
         )
     clean_vary = {}
     for key, values in vary.items():
         if not isinstance(values, Sequence) or isinstance(values, str) or len(values) == 0:
-            raise InputError("must be a non-empty list of values", file=file, field=f"vary.{key}")
+            raise InputError("must be a non-empty list of values", file=file, key=f"vary.{key}")
         clean_vary[str(key)] = list(values)
     if "seeds" in raw:
         seeds = raw["seeds"]
@@ -172,17 +173,17 @@ def _config_from_dict(raw: Mapping, *, file=None) -> SweepConfig:
             or not seeds
             or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
         ):
-            raise InputError("bad seeds", file=file, field="seeds", expected="a list of integers")
+            raise InputError("bad seeds", file=file, key="seeds", expected="a list of integers")
     else:
         seeds = [int(raw.get("seed", 0))]
     retries = raw.get("retries", 2)
     n_workers = raw.get("n_workers", 2)
     for name, value in (("retries", retries), ("n_workers", n_workers)):
         if not isinstance(value, int) or isinstance(value, bool) or value < (name == "n_workers"):
-            raise InputError(f"bad value {value!r}", file=file, field=name, expected="an integer")
+            raise InputError(f"bad value {value!r}", file=file, key=name, expected="an integer")
     base = raw.get("base", {})
     if not isinstance(base, Mapping):
-        raise InputError("must be an object", file=file, field="base")
+        raise InputError("must be an object", file=file, key="base")
     calibration = raw.get("calibration")
     if calibration is not None and file is not None:
         calibration = str((Path(file).parent / calibration).resolve())
@@ -251,7 +252,7 @@ def classify_shape(
         its chain's end-to-end line), ``rms_deflection_um``.
     """
     if contours is None or len(contours) == 0:
-        raise InputError("no contour points to classify", field="contours")
+        raise InputError("no contour points to classify", key="contours")
     pieces = sorted(contours["chain"].unique())
     n_pieces = len(pieces)
     psi_max = 0.0
@@ -303,7 +304,7 @@ def _resolve_runner(name: str) -> Callable:
     except (ImportError, AttributeError) as exc:
         raise InputError(
             f"cannot import runner {name!r} ({exc})",
-            field="runner",
+            key="runner",
             expected="'sim' or an importable 'package.module:function'",
         ) from None
 

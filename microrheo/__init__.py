@@ -1,11 +1,9 @@
 """microrheo: particle tracking, mean-square displacements and the generalized Stokes-Einstein
 relation (GSER) for passive microrheology of soft gels and fluids.
-
-Also home of the toolkit's shared infrastructure (:mod:`microrheo.common`) used by ``calib`` and
-``chainshape``.
 """
 
-from microrheo.common import InputError, PlausibilityWarning, toolkit_version
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import toolkit_version
 
 __version__ = toolkit_version()
 

@@ -11,15 +11,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from microrheo import columns as C
+from labframe import columns as C
 from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
-from microrheo.common import (
-    InputError,
-    atomic_write_json,
-    build_record,
-    check_finite_columns,
-    staged_output,
-)
+from labframe.errors import InputError, check_finite_columns
+from labframe.records import atomic_write_json, build_record, staged_output
 
 MSD_DESCRIPTION = """\
 Mean-square displacement of tracked beads (sum over --dims axes: x_um[, y_um[, z_um]]), per
@@ -246,9 +241,9 @@ def register(subparsers) -> None:
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
-    from microrheo.tables import read_csv_table
+    from labframe.tables import read_csv_table
 
-    return read_csv_table(path, what=f"{what} CSV", field=what)
+    return read_csv_table(path, what=f"{what} CSV", key=what)
 
 
 def _check_dims_against_record(msd_path: Path, dims: int) -> None:
@@ -269,7 +264,7 @@ def _check_dims_against_record(msd_path: Path, dims: int) -> None:
             f"the MSD was computed over {rec_dims} axes (see {rec_path.name}) but --dims is "
             f"{dims}: the moduli would be off by {dims / int(rec_dims):.3g}x",
             file=msd_path,
-            field="dims",
+            key="dims",
             expected=f"--dims {rec_dims}",
         )
 
@@ -290,7 +285,7 @@ def run_msd(args) -> int:
         raise InputError(
             f"column missing; only the pixel column(s) {px} are present: tracks in pixels?",
             file=path,
-            field=missing[0],
+            key=missing[0],
             expected=f"positions in um ({', '.join(pos)}): `microrheo track` writes them, or "
             "add x_um = x * pixel size",
         )
@@ -357,7 +352,7 @@ def run_gser(args) -> int:
         raise InputError(
             "file not found",
             file=pp_path,
-            field="--per-particle",
+            key="--per-particle",
             expected="msd_per_particle.csv from microrheo msd",
         )
     else:

@@ -8,13 +8,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from microrheo.common import (
-    InputError,
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    staged_output,
-)
+from labframe.errors import InputError
+from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
 DESCRIPTION = """\
 Track probe beads with trackpy (locate in parallel, link, filter, remove the ensemble drift).
@@ -205,7 +200,7 @@ def track_kwargs(args) -> dict:
         vz, vy, vx = args.voxel_um
         if abs(vy - vx) > 0.01 * max(abs(vx), 1e-12):
             raise InputError(
-                "y and x voxel sizes differ", field="--voxel-um", expected="square pixels"
+                "y and x voxel sizes differ", key="--voxel-um", expected="square pixels"
             )
         pixel = pixel if pixel is not None else vx
         z_step = z_step if z_step is not None else vz
@@ -244,7 +239,7 @@ def require_diameter(src: Path, diameter) -> None:
         raise InputError(
             "the feature diameter is needed to locate beads in images",
             file=src,
-            field="--diameter-px",
+            key="--diameter-px",
             expected="an odd integer number of pixels, a little larger than the bead image",
         )
 
@@ -255,7 +250,7 @@ def run(args) -> int:
 
     src = Path(args.input)
     if not src.exists():
-        raise InputError("file or folder not found", file=src, field="INPUT")
+        raise InputError("file or folder not found", file=src, key="INPUT")
     kwargs = track_kwargs(args)
     channel = kwargs.pop("channel")
     search = kwargs.pop("search_range_um")
@@ -267,7 +262,7 @@ def run(args) -> int:
         raise InputError(
             "the search range is needed to link features",
             file=src,
-            field="--search-range-um",
+            key="--search-range-um",
             expected="a distance in um",
         )
     kwargs["progress"] = stderr_progress("microrheo track: locating")
@@ -289,7 +284,7 @@ def run(args) -> int:
     out_dir = Path(args.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(
-            "exists and is not a directory", file=out_dir, field="-o", expected="an output folder"
+            "exists and is not a directory", file=out_dir, key="-o", expected="an output folder"
         )
     created = not out_dir.exists()
     ckpt = None if features else out_dir / CHECKPOINT_NAME

@@ -44,8 +44,9 @@ import pandas as pd
 from scipy.interpolate import CubicSpline
 from scipy.special import gamma as gamma_fn
 
-from microrheo import columns as C
-from microrheo.common import K_B_J_PER_K, InputError, PlausibilityWarning, check_range
+from labframe import columns as C
+from labframe.constants import K_B_J_PER_K
+from labframe.errors import InputError, PlausibilityWarning, check_range
 
 __all__ = [
     "GSERResult",
@@ -91,7 +92,7 @@ def local_log_fit(x, y, *, width: float = 0.7):
     if n < 3:
         raise InputError(
             f"{n} points are too few for a local quadratic fit",
-            field=C.LAG_S,
+            key=C.LAG_S,
             expected=">= 3 lags with MSD > 0",
         )
     dx = x[None, :] - x[:, None]  # (i, j): x_j - x_i
@@ -198,7 +199,7 @@ def moduli_evans(
     tau = np.asarray(tau_s, dtype=float)
     m = np.asarray(msd_um2, dtype=float)
     if m.ndim != 1:
-        raise InputError("one MSD curve at a time", field=C.MSD_UM2)
+        raise InputError("one MSD curve at a time", key=C.MSD_UM2)
     lt, lm = np.log(tau), np.log(m)
     n_dec = (lt[-1] - lt[0]) / math.log(10)
     n_grid = max(int(math.ceil(n_dec * points_per_decade)) + 1, len(tau))
@@ -289,7 +290,7 @@ def _as_msd_table(msd_table):
         return msd_table.table, msd_table.per_particle, msd_table.noise_floor_um2
     if not isinstance(msd_table, pd.DataFrame):
         raise InputError(
-            "expected a DataFrame with lag_s, msd_um2 or an MSDResult", field="msd_table"
+            "expected a DataFrame with lag_s, msd_um2 or an MSDResult", key="msd_table"
         )
     return msd_table, None, None
 
@@ -408,24 +409,24 @@ def gser_analysis(
     radius = check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
     temp = check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
     if dims not in (1, 2, 3):
-        raise InputError(f"{dims!r}", field="dims", expected="1, 2 or 3")
+        raise InputError(f"{dims!r}", key="dims", expected="1, 2 or 3")
     if method not in METHODS:
-        raise InputError(f"{method!r}", field="method", expected=" or ".join(METHODS))
+        raise InputError(f"{method!r}", key="method", expected=" or ".join(METHODS))
     if not (0 < band_level < 1):
-        raise InputError(f"{band_level!r}", field="band_level", expected="0 < level < 1")
+        raise InputError(f"{band_level!r}", key="band_level", expected="0 < level < 1")
     for col in (C.LAG_S, C.MSD_UM2):
         if col not in table.columns:
             raise InputError(
-                "column missing", file=source, field=col, expected=f"columns {C.LAG_S}, {C.MSD_UM2}"
+                "column missing", file=source, key=col, expected=f"columns {C.LAG_S}, {C.MSD_UM2}"
             )
     warn_list: list[str] = []
     tab = table.sort_values(C.LAG_S).reset_index(drop=True)
     tau_all = pd.to_numeric(tab[C.LAG_S], errors="coerce").to_numpy(dtype=float)
     msd_all = pd.to_numeric(tab[C.MSD_UM2], errors="coerce").to_numpy(dtype=float)
     if not np.all(np.isfinite(tau_all) & (tau_all > 0)):
-        raise InputError("lag times must be finite and > 0", file=source, field=C.LAG_S)
+        raise InputError("lag times must be finite and > 0", file=source, key=C.LAG_S)
     if np.any(np.diff(tau_all) <= 0):
-        raise InputError("duplicate lag times", file=source, field=C.LAG_S)
+        raise InputError("duplicate lag times", file=source, key=C.LAG_S)
     good = np.isfinite(msd_all) & (msd_all > 0)
     if (~good).any():
         warn_list.append(
@@ -444,7 +445,7 @@ def gser_analysis(
         raise InputError(
             f"fewer than 3 lags with MSD > 0 ({int(good.sum())} of {good.size}){hint}",
             file=source,
-            field=C.MSD_UM2,
+            key=C.MSD_UM2,
             expected=">= 3 positive MSD values",
         )
     tab = tab[good].reset_index(drop=True)
@@ -477,12 +478,12 @@ def gser_analysis(
         miss = [c for c in need if c not in per_particle.columns]
         if miss:
             raise InputError(
-                "column missing in the per-particle MSD", field=miss[0], expected=f"columns {need}"
+                "column missing in the per-particle MSD", key=miss[0], expected=f"columns {need}"
             )
         if int(n_bootstrap) < 2:
             raise InputError(
                 f"{n_bootstrap!r} resamples",
-                field="n_bootstrap",
+                key="n_bootstrap",
                 expected=">= 2 bootstrap resamples for the bands (200 by default)",
             )
         pp = per_particle[per_particle["weight"] > 0]

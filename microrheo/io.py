@@ -23,7 +23,7 @@ arguments override them:
   larger than 20 um is a display resolution (72 dpi = 353 um) and is ignored.
 
 PNG ``dpi`` is never used. Where neither metadata nor argument gives a value that is needed,
-:class:`~microrheo.common.InputError` names the field.
+:class:`~labframe.errors.InputError` names the field.
 
 Axes
 ----
@@ -47,7 +47,7 @@ Plausibility of the pixel size
 Accepted: 1 nm .. 100 um per pixel (:data:`PIXEL_SIZE_RANGE_UM`); a value outside that which
 would be inside read as nm gets the hint "did you give nm? 351 nm = 0.351 um". A pixel larger than
 :data:`SUSPICIOUS_PIXEL_UM` (20 um; optical microscopes image beads with 0.05-2 um pixels) is
-accepted with a :class:`~microrheo.common.PlausibilityWarning`.
+accepted with a :class:`~labframe.errors.PlausibilityWarning`.
 """
 
 from __future__ import annotations
@@ -66,8 +66,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from microrheo import columns as C
-from microrheo.common import InputError, PlausibilityWarning, check_finite_columns, check_range
+from labframe import columns as C
+from labframe.errors import InputError, PlausibilityWarning, check_finite_columns, check_range
 
 __all__ = [
     "FrameSequence",
@@ -221,7 +221,7 @@ def _set_lateral(cal: _Calibration, sx, sy, origin: str, path: Path) -> None:
         raise InputError(
             f"non-square pixels ({sx:g} x {sy:g} um) in the metadata are not supported",
             file=path,
-            field="pixel_size_um",
+            key="pixel_size_um",
             expected="square pixels (resample the images first)",
         )
     cal.pixel_size_um, cal.origin["pixel_size_um"] = sx, origin
@@ -283,7 +283,7 @@ def _check_calibration_value(name, value, rng, unit, path) -> float:
                 f"{v:g} um is outside the physical range; did you give nm? "
                 f"{v:g} nm = {v * 1e-3:g} um",
                 file=path,
-                field=name,
+                key=name,
                 expected=f"{rng[0]:g} <= {name} <= {rng[1]:g} {unit}",
             ) from None
         raise
@@ -330,7 +330,7 @@ def _resolve(
                 f"metadata ({meta_origin}) gives {metadata:g} {unit}, outside the physical "
                 f"range; give --{name.replace('_', '-')} explicitly",
                 file=path,
-                field=name,
+                key=name,
                 expected=f"{rng[0]:g} <= {name} <= {rng[1]:g} {unit}",
             ) from exc
         _warn_large_pixel(name, value, unit, path, notes)
@@ -339,7 +339,7 @@ def _resolve(
         raise InputError(
             "missing calibration: the file's metadata does not give it and no value was passed",
             file=path,
-            field=name,
+            key=name,
             expected=f"--{name.replace('_', '-')} (or the matching metadata)",
         )
     return None
@@ -395,7 +395,7 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
     shape = tuple(int(n) for n in shape)
     if "Y" not in axes or "X" not in axes:
         raise InputError(
-            f"image axes {axes!r} have no Y and X", file=path, field="axes", expected="...YX"
+            f"image axes {axes!r} have no Y and X", file=path, key="axes", expected="...YX"
         )
     time_axis = z_axis = channel_axis = None
     others = []
@@ -420,7 +420,7 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
             raise InputError(
                 f"cannot tell time from depth in axes {axes!r} with shape {shape}",
                 file=path,
-                field="axes",
+                key="axes",
                 expected="at most a T and a Z axis besides Y, X and a channel axis",
             )
         if time_axis is None and lone_axis == "T":
@@ -435,7 +435,7 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
         raise InputError(
             f"more than one channel axis in {axes!r} with shape {shape}",
             file=path,
-            field="channel",
+            key="channel",
             expected="one channel axis",
         )
     if colour:
@@ -447,7 +447,7 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
             raise InputError(
                 f"channel {channel} does not exist: the image has {n} channels",
                 file=path,
-                field="channel",
+                key="channel",
                 expected=f"0 <= channel < {n}",
             )
         channel = int(channel)
@@ -456,7 +456,7 @@ def _plan_axes(axes: str, shape, *, channel, path: Path, lone_axis: str) -> _Axi
             raise InputError(
                 f"channel {channel} does not exist: the image has 1 channel (grey)",
                 file=path,
-                field="channel",
+                key="channel",
                 expected="no --channel (or channel 0) for a single-channel image",
             )
         channel = None
@@ -481,7 +481,7 @@ def _colour_error(path: Path, n: int) -> InputError:
     return InputError(
         f"image with {n} colour channels that differ; choose one",
         file=path,
-        field="channel",
+        key="channel",
         expected=f"--channel 0..{n - 1} (e.g. 1 for the green channel)",
     )
 
@@ -535,12 +535,12 @@ def _open_tiff(path: Path, **flags):
         tif.microrheo_log = list(log)
         return tif
     except FileNotFoundError:
-        raise InputError("file not found", file=path, field="input") from None
+        raise InputError("file not found", file=path, key="input") from None
     except Exception as exc:  # tifffile raises TiffFileError, ValueError, struct.error...
         raise InputError(
             f"not a readable TIFF ({type(exc).__name__}: {exc})",
             file=path,
-            field="input",
+            key="input",
             expected="a TIFF / OME-TIFF file",
         ) from None
 
@@ -593,7 +593,7 @@ def _truncated_error(tif, path: Path, size: int, detail: str, n_expected=None) -
         f"truncated or corrupt TIFF, the file is incomplete ({detail}); "
         f"only {n_ok}{of} readable page(s)",
         file=path,
-        field="image data",
+        key="image data",
         expected="a complete file (was the copy or the acquisition interrupted?)",
     )
 
@@ -704,7 +704,7 @@ class _TiffReader:
             raise InputError(
                 f"frame {t} could not be read ({type(exc).__name__}: {exc})",
                 file=self.path,
-                field="image data",
+                key="image data",
             ) from None
         return _reorder(arr, self.plan)
 
@@ -759,10 +759,10 @@ def _image_header(path: Path) -> tuple[tuple[int, ...], str, np.dtype | None]:
             w, h = im.size
             bands = len(im.getbands())
     except FileNotFoundError:
-        raise InputError("file not found", file=path, field="input") from None
+        raise InputError("file not found", file=path, key="input") from None
     except Exception as exc:
         raise InputError(
-            f"not a readable image ({type(exc).__name__}: {exc})", file=path, field="input"
+            f"not a readable image ({type(exc).__name__}: {exc})", file=path, key="input"
         ) from None
     return ((h, w) if bands == 1 else (h, w, bands)), ("YX" if bands == 1 else "YXS"), None
 
@@ -784,7 +784,7 @@ def _read_tiff(path: Path, *, calibration: bool = True):
         raise InputError(
             f"image data could not be read ({type(exc).__name__}: {exc})",
             file=path,
-            field="image data",
+            key="image data",
         ) from None
     finally:
         tif.close()
@@ -800,12 +800,12 @@ def _read_image_file(path: Path) -> tuple[np.ndarray, str]:
         with Image.open(path) as im:
             arr = np.asarray(im)
     except FileNotFoundError:
-        raise InputError("file not found", file=path, field="input") from None
+        raise InputError("file not found", file=path, key="input") from None
     except Exception as exc:
         raise InputError(
             f"image data could not be read ({type(exc).__name__}: {exc})",
             file=path,
-            field="image data",
+            key="image data",
         ) from None
     return arr, ("YX" if arr.ndim == 2 else "YXS")
 
@@ -821,7 +821,7 @@ class _FolderReader:
             raise InputError(
                 f"frame shape {arr.shape} differs from the first frame's {self.plan.shape}",
                 file=self.files[t],
-                field="frame shape",
+                key="frame shape",
                 expected="all frames of one shape",
             )
         return _reorder(np.asarray(arr[self.plan.selector(0)]), self.plan)
@@ -1015,14 +1015,14 @@ def open_frames(
     """
     path = Path(path)
     if not path.exists():
-        raise InputError("file or folder not found", file=path, field="input")
+        raise InputError("file or folder not found", file=path, key="input")
     if path.is_dir():
         return _open_folder(path, channel, pixel_size_um, frame_interval_s, z_step_um)
     if path.suffix.lower() not in TIFF_SUFFIXES:
         raise InputError(
             f"unsupported file type {path.suffix!r}",
             file=path,
-            field="input",
+            key="input",
             expected="a .tif/.tiff stack, a folder of PNG/TIFF frames or a features .csv",
         )
     tif = _open_tiff(path)
@@ -1030,7 +1030,7 @@ def open_frames(
         try:
             series = tif.series[0]
         except Exception as exc:
-            raise InputError(f"not a readable TIFF ({exc})", file=path, field="input") from None
+            raise InputError(f"not a readable TIFF ({exc})", file=path, key="input") from None
         _check_tiff_complete(tif, series, path)
         cal = _tiff_calibration(tif, path)
         cal.notes.extend(f"{path.name}: tifffile: {m}" for m in tif.microrheo_log)
@@ -1084,7 +1084,7 @@ def _refuse_single_z_stack(tif, series, path: Path) -> None:
             f"the file holds one z-stack (axes {axes}) of {sizes['Z']} planes, not a time series; "
             "tracking needs a time series (a T axis: a 2D video or a TZYX stack)",
             file=path,
-            field="axes",
+            key="axes",
             expected="T as the time axis (for chain shapes of one stack use chainshape contour)",
         )
 
@@ -1162,7 +1162,7 @@ def _list_frames(folder: Path) -> list[Path]:
         raise InputError(
             "folder holds no PNG or TIFF frames",
             file=folder,
-            field="input",
+            key="input",
             expected="files ending in .png, .tif or .tiff",
         )
     return files
@@ -1177,7 +1177,7 @@ def _open_folder(folder, channel, pixel_size_um, frame_interval_s, z_step_um):
             raise InputError(
                 f"frame shape {shape} differs from {files[0].name}'s {shape0}",
                 file=f,
-                field="frame shape",
+                key="frame shape",
                 expected="all frames of one shape",
             )
     cal = _Calibration()
@@ -1189,14 +1189,14 @@ def _open_folder(folder, channel, pixel_size_um, frame_interval_s, z_step_um):
             tif.close()
     first, axes0 = _read_image_file(files[0])
     if tuple(first.shape) != shape0:  # pragma: no cover - header and data disagree
-        raise InputError("header and data shapes differ", file=files[0], field="frame shape")
+        raise InputError("header and data shapes differ", file=files[0], key="frame shape")
     # a frame file holds one time point: its own leading axis is depth
     plan = _plan_axes(axes0, shape0, channel=channel, path=files[0], lone_axis="Z")
     if plan.time_axis is not None:
         raise InputError(
             f"a frame file holds a time series (axes {axes0!r})",
             file=files[0],
-            field="axes",
+            key="axes",
             expected="one time point per file",
         )
     plan = _decide_channel(plan, lambda p: np.asarray(first[p.selector(0)]), files[0])
@@ -1271,7 +1271,7 @@ def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError("file not found", file=path, field="input")
+        raise InputError("file not found", file=path, key="input")
     arg_z = arg_y = arg_x = None
     if voxel_um is not None:
         if np.isscalar(voxel_um):
@@ -1286,7 +1286,7 @@ def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
                 raise InputError(
                     f"voxel_um has {len(vals)} values",
                     file=path,
-                    field="voxel_um",
+                    key="voxel_um",
                     expected="a float, (y, x) or (z, y, x) in um",
                 )
     if (
@@ -1297,7 +1297,7 @@ def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
         raise InputError(
             "non-square pixels are not supported",
             file=path,
-            field="voxel_um",
+            key="voxel_um",
             expected="equal y and x sizes",
         )
     lateral_arg = arg_x if arg_x is not None else arg_y
@@ -1310,7 +1310,7 @@ def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
         raise InputError(
             f"unsupported file type {path.suffix!r}",
             file=path,
-            field="input",
+            key="input",
             expected="a .tif/.tiff/.png image",
         )
     plan = _plan_axes(axes, data.shape, channel=channel, path=path, lone_axis="Z")
@@ -1389,12 +1389,12 @@ def read_features_csv(path) -> pd.DataFrame:
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError("file not found", file=path, field="input")
+        raise InputError("file not found", file=path, key="input")
     try:
         df = pd.read_csv(path)
     except Exception as exc:
         raise InputError(
-            f"not a readable CSV ({type(exc).__name__}: {exc})", file=path, field="input"
+            f"not a readable CSV ({type(exc).__name__}: {exc})", file=path, key="input"
         ) from None
     return clean_features(df, file=path)
 
@@ -1414,7 +1414,7 @@ def clean_features(df: pd.DataFrame, *, file=None) -> pd.DataFrame:
     pos = [C.X_PX, C.Y_PX] + ([C.Z_PX] if C.Z_PX in df.columns else [])
     check_finite_columns(df, [*pos, C.FRAME], file=path)
     if len(df) == 0:
-        raise InputError("no rows", file=path, field=C.FRAME, expected="at least one feature")
+        raise InputError("no rows", file=path, key=C.FRAME, expected="at least one feature")
     out = pd.DataFrame(index=pd.RangeIndex(len(df)))
     frame = pd.to_numeric(df[C.FRAME]).to_numpy(dtype=float)
     bad = (frame != np.round(frame)) | (frame < 0)
@@ -1424,7 +1424,7 @@ def clean_features(df: pd.DataFrame, *, file=None) -> pd.DataFrame:
             f"frame number {df[C.FRAME].iloc[row]!r} in data row {row + 1} is not a "
             "non-negative integer",
             file=path,
-            field=C.FRAME,
+            key=C.FRAME,
             expected="frame numbers 0, 1, 2, ...",
         )
     out[C.FRAME] = frame.astype(np.int64)

@@ -28,8 +28,8 @@ import numpy as np
 import pandas as pd
 from scipy import fft as sp_fft
 
-from microrheo import columns as C
-from microrheo.common import InputError, PlausibilityWarning
+from labframe import columns as C
+from labframe.errors import InputError, PlausibilityWarning
 
 __all__ = [
     "MSDResult",
@@ -152,9 +152,9 @@ def lag_grid(max_lag_frames: int, n_lags: int) -> np.ndarray:
     """
     max_lag_frames = int(max_lag_frames)
     if max_lag_frames < 1:
-        raise InputError("must be >= 1 frame", field="max_lag_frames")
+        raise InputError("must be >= 1 frame", key="max_lag_frames")
     if n_lags < 1:
-        raise InputError("must be >= 1", field="n_lags")
+        raise InputError("must be >= 1", key="n_lags")
     lags = np.unique(np.round(np.geomspace(1, max_lag_frames, int(n_lags))).astype(np.int64))
     return lags
 
@@ -196,7 +196,7 @@ def qian_effective_n(n_positions, lag_frames):
 
 def _resolve_position_columns(tracks: pd.DataFrame, dims, position_columns, source):
     if dims not in (1, 2, 3):
-        raise InputError(f"{dims!r} is not 1, 2 or 3", field="dims", expected="1, 2 or 3 axes")
+        raise InputError(f"{dims!r} is not 1, 2 or 3", key="dims", expected="1, 2 or 3 axes")
     if position_columns is None:
         cols = list(POSITION_COLUMNS[:dims])
     else:
@@ -204,7 +204,7 @@ def _resolve_position_columns(tracks: pd.DataFrame, dims, position_columns, sour
         if len(cols) != dims:
             raise InputError(
                 f"{len(cols)} position columns given for dims = {dims}",
-                field="position_columns",
+                key="position_columns",
                 expected=f"{dims} column names",
             )
     missing = [c for c in [C.PARTICLE, C.FRAME, *cols] if c not in tracks.columns]
@@ -212,7 +212,7 @@ def _resolve_position_columns(tracks: pd.DataFrame, dims, position_columns, sour
         raise InputError(
             f"column(s) {missing} missing (dims = {dims} needs {cols})",
             file=source,
-            field=missing[0],
+            key=missing[0],
             expected=f"columns {[C.PARTICLE, C.FRAME, *cols]}",
         )
     return cols
@@ -233,19 +233,19 @@ def _frame_interval_from_tracks(tracks: pd.DataFrame, frame_interval_s, source, 
                 raise InputError(
                     "t_s is not proportional to frame (non-uniform frame interval)",
                     file=source,
-                    field=C.T_S,
+                    key=C.T_S,
                     expected="t_s = frame * frame_interval_s",
                 )
             if est <= 0:
                 raise InputError(
-                    "t_s decreases with frame", file=source, field=C.T_S, expected="t_s > 0"
+                    "t_s decreases with frame", file=source, key=C.T_S, expected="t_s > 0"
                 )
         if frame_interval_s is None:
             if est is None:
                 raise InputError(
                     "cannot infer the frame interval (no particle seen in two frames)",
                     file=source,
-                    field="frame_interval_s",
+                    key="frame_interval_s",
                     expected="an explicit frame interval in s",
                 )
             return est
@@ -258,12 +258,12 @@ def _frame_interval_from_tracks(tracks: pd.DataFrame, frame_interval_s, source, 
         raise InputError(
             "no t_s column in the tracks and no frame interval given",
             file=source,
-            field="frame_interval_s",
+            key="frame_interval_s",
             expected="a t_s column or frame_interval_s in s",
         )
     fi = float(frame_interval_s)
     if not (math.isfinite(fi) and fi > 0):
-        raise InputError(f"{frame_interval_s!r}", field="frame_interval_s", expected="> 0 s")
+        raise InputError(f"{frame_interval_s!r}", key="frame_interval_s", expected="> 0 s")
     return fi
 
 
@@ -391,14 +391,14 @@ def particle_msd(frames, positions_um, lag_frames, *, method: str = "fft"):
         pos = pos[:, None]
     lags = np.asarray(lag_frames, dtype=np.int64)
     if np.any(np.diff(frames) <= 0):
-        raise InputError("frames must be strictly increasing", field=C.FRAME)
+        raise InputError("frames must be strictly increasing", key=C.FRAME)
     if method == "fft":
         ssd, cnt = _particle_msd_fft_batch([(frames, pos)], lags)
         ssd, cnt = ssd[0], cnt[0]
     elif method == "direct":
         ssd, cnt = _particle_msd_direct(frames, pos, lags)
     else:
-        raise InputError(f"{method!r}", field="method", expected="'fft' or 'direct'")
+        raise InputError(f"{method!r}", key="method", expected="'fft' or 'direct'")
     with np.errstate(invalid="ignore", divide="ignore"):
         msd = np.where(cnt > 0, ssd / np.maximum(cnt, 1), np.nan)
     return msd, cnt.astype(np.int64)
@@ -414,7 +414,7 @@ def _all_particle_sums(particles, lags, method):
             ssd[i], cnt[i] = _particle_msd_direct(frames, pos, lags)
         return ssd, cnt
     if method != "fft":
-        raise InputError(f"{method!r}", field="method", expected="'fft' or 'direct'")
+        raise InputError(f"{method!r}", key="method", expected="'fft' or 'direct'")
     # batch particles whose FFT length is the same power-of-two class
     spans = np.array([int(f[-1] - f[0] + 1) for f, _ in particles])
     classes = np.ceil(np.log2(np.maximum(spans, 1))).astype(int)
@@ -434,7 +434,7 @@ def _weights(cnt, spans, n_obs, lags, weighting):
     if weighting == "displacements":
         return cnt.astype(float)
     if weighting != "qian":
-        raise InputError(f"{weighting!r}", field="weighting", expected="'qian' or 'displacements'")
+        raise InputError(f"{weighting!r}", key="weighting", expected="'qian' or 'displacements'")
     # trackpy's emsd convention: Qian's effective number for the span, scaled by the fill
     # fraction, zero where the particle has no pair, rescaled to keep the particle's total.
     w = qian_effective_n(spans[:, None], lags[None, :]) * (n_obs / spans)[:, None]
@@ -532,10 +532,10 @@ def compute_msd(
     """
     warn_list: list[str] = []
     if not isinstance(tracks, pd.DataFrame):
-        raise InputError("tracks must be a DataFrame", file=source, field="tracks")
+        raise InputError("tracks must be a DataFrame", file=source, key="tracks")
     cols = _resolve_position_columns(tracks, dims, position_columns, source)
     if len(tracks) == 0:
-        raise InputError("no rows", file=source, field=C.PARTICLE, expected="tracked positions")
+        raise InputError("no rows", file=source, key=C.PARTICLE, expected="tracked positions")
     for c in [C.PARTICLE, C.FRAME, *cols]:
         v = pd.to_numeric(tracks[c], errors="coerce").to_numpy(dtype=float)
         if not np.all(np.isfinite(v)):
@@ -543,21 +543,21 @@ def compute_msd(
             raise InputError(
                 f"non-numeric or NaN value in data row {row + 1}",
                 file=source,
-                field=c,
+                key=c,
                 expected="finite numbers",
             )
     fr = tracks[C.FRAME].to_numpy(dtype=float)
     if np.any(fr != np.round(fr)) or np.any(fr < 0):
-        raise InputError("frames must be non-negative integers", file=source, field=C.FRAME)
+        raise InputError("frames must be non-negative integers", file=source, key=C.FRAME)
     if tracks.duplicated([C.PARTICLE, C.FRAME]).any():
         raise InputError(
             "a particle appears twice in the same frame",
             file=source,
-            field=C.FRAME,
+            key=C.FRAME,
             expected="one row per (particle, frame)",
         )
     if error not in ("bootstrap", "qian"):
-        raise InputError(f"{error!r}", field="error", expected="'bootstrap' or 'qian'")
+        raise InputError(f"{error!r}", key="error", expected="'bootstrap' or 'qian'")
     dt = _frame_interval_from_tracks(tracks, frame_interval_s, source, warn_list)
 
     t = tracks[[C.PARTICLE, C.FRAME, *cols]].copy()
@@ -577,25 +577,25 @@ def compute_msd(
         raise InputError(
             "no particle is seen in more than one frame",
             file=source,
-            field=C.PARTICLE,
+            key=C.PARTICLE,
             expected="trajectories of >= 2 frames",
         )
 
     if lag_frames is not None:
         lags = np.unique(np.asarray(lag_frames, dtype=np.int64))
         if lags.size == 0 or lags[0] < 1:
-            raise InputError("lags must be >= 1 frame", field="lag_frames")
+            raise InputError("lags must be >= 1 frame", key="lag_frames")
     else:
         if max_lag_s is None:
             max_lag = max(1, int(spans.max()) // 4)
         else:
             if not (math.isfinite(float(max_lag_s)) and max_lag_s > 0):
-                raise InputError(f"{max_lag_s!r}", field="max_lag_s", expected="> 0 s")
+                raise InputError(f"{max_lag_s!r}", key="max_lag_s", expected="> 0 s")
             max_lag = int(round(float(max_lag_s) / dt))
             if max_lag < 1:
                 raise InputError(
                     f"{max_lag_s} s is shorter than one frame ({dt:g} s)",
-                    field="max_lag_s",
+                    key="max_lag_s",
                     expected=f">= {dt:g} s",
                 )
         max_lag = min(max_lag, int(spans.max()) - 1)
@@ -605,12 +605,12 @@ def compute_msd(
     if auto and localization_error_um != "auto":
         raise InputError(
             f"{localization_error_um!r}",
-            field="localization_error_um",
+            key="localization_error_um",
             expected="'auto', a number in um, or None",
         )
     n_fit = int(n_fit_lags)
     if auto and n_fit < 2:
-        raise InputError(f"{n_fit_lags!r}", field="n_fit_lags", expected=">= 2")
+        raise InputError(f"{n_fit_lags!r}", key="n_fit_lags", expected=">= 2")
     fit_lags = np.arange(1, n_fit + 1) if auto else np.zeros(0, dtype=np.int64)
     all_lags = np.unique(np.concatenate([lags, fit_lags])).astype(np.int64)
 
@@ -629,7 +629,7 @@ def compute_msd(
         if ok.sum() < 2:
             raise InputError(
                 "too few lags to estimate the static error from the intercept",
-                field="localization_error_um",
+                key="localization_error_um",
                 expected="a given value or longer tracks",
             )
 
@@ -643,7 +643,7 @@ def compute_msd(
         sig = float(localization_error_um)
         if not (math.isfinite(sig) and sig >= 0):
             raise InputError(
-                f"{localization_error_um!r}", field="localization_error_um", expected=">= 0 um"
+                f"{localization_error_um!r}", key="localization_error_um", expected=">= 0 um"
             )
         b = 2 * dims * sig**2
 
@@ -656,7 +656,7 @@ def compute_msd(
         if int(n_bootstrap) < 2:
             raise InputError(
                 f"{n_bootstrap!r} resamples",
-                field="n_bootstrap",
+                key="n_bootstrap",
                 expected=">= 2 bootstrap resamples (200 by default), or error='qian' with a "
                 "given localization error",
             )
@@ -757,7 +757,7 @@ def compute_msd(
             f"{b:.3g} um^2) exceeds the MSD at every lag (largest uncorrected MSD "
             f"{float(np.nanmax(table['msd_uncorrected_um2'])):.3g} um^2)",
             file=source,
-            field="localization_error_um",
+            key="localization_error_um",
             expected="sigma in um (15 nm = 0.015 um), 'auto' or none",
         )
     if nonpos.any():
@@ -827,7 +827,7 @@ def fit_power_law(
     if max_lag_s is not None:
         ok &= lag <= max_lag_s * (1 + 1e-9)
     if ok.sum() < 2:
-        raise InputError("fewer than 2 positive MSD values in the range", field=C.MSD_UM2)
+        raise InputError("fewer than 2 positive MSD values in the range", key=C.MSD_UM2)
     x, y = np.log10(lag[ok]), np.log10(m[ok])
     A = np.vstack([x, np.ones_like(x)]).T
     coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)

@@ -11,14 +11,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-from microrheo import columns as C
-from microrheo.common import (
-    InputError,
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    staged_output,
-)
+from labframe import columns as C
+from labframe.errors import InputError
+from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
 __all__ = [
     "MSD_OPTION_DEFAULTS",
@@ -69,29 +64,29 @@ def _check_msd_options(msd_kw: dict, band_level: float) -> None:
     import math
 
     if int(msd_kw["n_lags"]) < 1:
-        raise InputError(f"{msd_kw['n_lags']!r}", field="n_lags", expected=">= 1")
+        raise InputError(f"{msd_kw['n_lags']!r}", key="n_lags", expected=">= 1")
     mx = msd_kw["max_lag_s"]
     if mx is not None and not (math.isfinite(float(mx)) and float(mx) > 0):
-        raise InputError(f"{mx!r}", field="max_lag_s", expected="> 0 s")
+        raise InputError(f"{mx!r}", key="max_lag_s", expected="> 0 s")
     if msd_kw["error"] not in ("bootstrap", "qian"):
-        raise InputError(f"{msd_kw['error']!r}", field="error", expected="'bootstrap' or 'qian'")
+        raise InputError(f"{msd_kw['error']!r}", key="error", expected="'bootstrap' or 'qian'")
     boot = msd_kw["error"] == "bootstrap" or isinstance(msd_kw["localization_error_um"], str)
     if boot and int(msd_kw["n_bootstrap"]) < 2:
-        raise InputError(f"{msd_kw['n_bootstrap']!r}", field="n_bootstrap", expected=">= 2")
+        raise InputError(f"{msd_kw['n_bootstrap']!r}", key="n_bootstrap", expected=">= 2")
     loc = msd_kw["localization_error_um"]
     if isinstance(loc, str):
         if loc != "auto":
             raise InputError(
                 f"{loc!r}",
-                field="localization_error_um",
+                key="localization_error_um",
                 expected="'auto', a number in um, or None",
             )
         if int(msd_kw["n_fit_lags"]) < 2:
-            raise InputError(f"{msd_kw['n_fit_lags']!r}", field="n_fit_lags", expected=">= 2")
+            raise InputError(f"{msd_kw['n_fit_lags']!r}", key="n_fit_lags", expected=">= 2")
     elif loc is not None and not (math.isfinite(float(loc)) and float(loc) >= 0):
-        raise InputError(f"{loc!r}", field="localization_error_um", expected=">= 0 um")
+        raise InputError(f"{loc!r}", key="localization_error_um", expected=">= 0 um")
     if not (0.0 < float(band_level) < 1.0):
-        raise InputError(f"{band_level!r}", field="band_level", expected="0 < level < 1")
+        raise InputError(f"{band_level!r}", key="band_level", expected="0 < level < 1")
 
 
 def _summary_results(summary: dict) -> dict:
@@ -179,25 +174,25 @@ def run_microrheology(
 
     unknown = set(options) - set(TRACK_OPTION_DEFAULTS) - set(MSD_OPTION_DEFAULTS)
     if unknown:
-        raise InputError(f"unknown option(s) {sorted(unknown)}", field=sorted(unknown)[0])
+        raise InputError(f"unknown option(s) {sorted(unknown)}", key=sorted(unknown)[0])
     track_kw = {k: options.get(k, v) for k, v in TRACK_OPTION_DEFAULTS.items()}
     msd_kw = {k: options.get(k, v) for k, v in MSD_OPTION_DEFAULTS.items()}
     if method not in METHODS:
-        raise InputError(f"{method!r}", field="method", expected=" or ".join(METHODS))
+        raise InputError(f"{method!r}", key="method", expected=" or ".join(METHODS))
     # cheap parameter checks before the (slow) tracking
-    from microrheo.common import check_range
+    from labframe.errors import check_range
 
     check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
     check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
     if dims not in (1, 2, 3):
-        raise InputError(f"{dims!r}", field="dims", expected="1, 2 or 3")
+        raise InputError(f"{dims!r}", key="dims", expected="1, 2 or 3")
     _check_msd_options(msd_kw, band_level)
     src = Path(input)
     if not src.exists():
         raise InputError(
             "does not exist",
             file=src,
-            field="input",
+            key="input",
             expected="frames (TIFF, folder of PNG/TIFF) or a features CSV",
         )
 
@@ -217,7 +212,7 @@ def run_microrheology(
             raise InputError(
                 f"{len(frames)} frame(s): an MSD needs a time series",
                 file=src,
-                field="INPUT",
+                key="INPUT",
                 expected="at least 2 frames (a video or a TZYX stack)",
             )
         first_frame = frames[0]
@@ -229,7 +224,7 @@ def run_microrheology(
             raise InputError(
                 "a search range is required",
                 file=src,
-                field="search_range_um",
+                key="search_range_um",
                 expected="the largest displacement between frames, um",
             )
         lateral = d_px if isinstance(d_px, (int, float)) else d_px[-1]
@@ -247,7 +242,7 @@ def run_microrheology(
     tr = track(source, progress=progress, **tkw)
     if dims == 3 and C.Z_UM not in tr.tracks.columns:
         raise InputError(
-            "dims = 3 needs 3D tracks (z_um)", file=src, field="dims", expected="2 for 2D frames"
+            "dims = 3 needs 3D tracks (z_um)", file=src, key="dims", expected="2 for 2D frames"
         )
     ms = compute_msd(tr.tracks, dims=dims, source=src, **msd_kw)
     gs = gser_analysis(

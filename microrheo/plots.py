@@ -13,7 +13,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from microrheo import columns as C
+from labframe import columns as C
 
 __all__ = ["plot_moduli", "plot_msd", "plot_trajectories"]
 

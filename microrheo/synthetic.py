@@ -33,8 +33,9 @@ import pandas as pd
 from scipy.special import erf
 from scipy.special import gamma as gamma_fn
 
-from microrheo import columns as C
-from microrheo.common import K_B_J_PER_K, InputError, check_range
+from labframe import columns as C
+from labframe.constants import K_B_J_PER_K
+from labframe.errors import InputError, check_range
 
 __all__ = [
     "SyntheticVideo",
@@ -68,7 +69,7 @@ def _check_common(bead_radius_um, temperature_K, dims):
     a = check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
     kT = _kT(temperature_K)
     if dims not in (1, 2, 3):
-        raise InputError(f"{dims!r}", field="dims", expected="1, 2 or 3")
+        raise InputError(f"{dims!r}", key="dims", expected="1, 2 or 3")
     return a, kT
 
 
@@ -175,18 +176,18 @@ def _initial_positions(n, box_um, dims, min_separation_um, rng):
                     return pts
     raise InputError(
         f"cannot place {n} beads {min_separation_um} um apart in a {box.tolist()} um box",
-        field="n_particles",
+        key="n_particles",
         expected="fewer particles or a bigger box",
     )
 
 
 def _check_traj_args(n_particles, n_frames, frame_interval_s):
     if int(n_particles) < 1:
-        raise InputError(f"{n_particles!r}", field="n_particles", expected=">= 1")
+        raise InputError(f"{n_particles!r}", key="n_particles", expected=">= 1")
     if int(n_frames) < 2:
-        raise InputError(f"{n_frames!r}", field="n_frames", expected=">= 2")
+        raise InputError(f"{n_frames!r}", key="n_frames", expected=">= 2")
     if not (frame_interval_s > 0):
-        raise InputError(f"{frame_interval_s!r}", field="frame_interval_s", expected="> 0 s")
+        raise InputError(f"{frame_interval_s!r}", key="frame_interval_s", expected="> 0 s")
 
 
 def _to_frame(pos, frame_interval_s):
@@ -280,7 +281,7 @@ def kelvin_voigt_trajectories(
     _check_traj_args(n_particles, n_frames, frame_interval_s)
     a, kT = _check_common(bead_radius_um, temperature_K, dims)
     if not (G_Pa > 0 and viscosity_Pa_s > 0):
-        raise InputError("G_Pa and viscosity_Pa_s must be > 0", field="G_Pa")
+        raise InputError("G_Pa and viscosity_Pa_s must be > 0", key="G_Pa")
     rng = np.random.default_rng(seed)
     sep = 2.5 * a if min_separation_um is None else min_separation_um
     x0 = _initial_positions(int(n_particles), box_um, dims, sep, rng)
@@ -314,7 +315,7 @@ def maxwell_trajectories(
     a, kT = _check_common(bead_radius_um, temperature_K, dims)
     if not (G_Pa > 0 and viscosity_Pa_s > 0 and solvent_viscosity_Pa_s >= 0):
         raise InputError(
-            "need G_Pa > 0, viscosity_Pa_s > 0, solvent_viscosity_Pa_s >= 0", field="G_Pa"
+            "need G_Pa > 0, viscosity_Pa_s > 0, solvent_viscosity_Pa_s >= 0", key="G_Pa"
         )
     rng = np.random.default_rng(seed)
     sep = 2.5 * a if min_separation_um is None else min_separation_um
@@ -375,7 +376,7 @@ def render_frames(
     px = check_range("pixel_size_um", pixel_size_um, 1e-3, 100.0, "um")
     if static_error_um < 0 or psf_sigma_um <= 0 or photons_per_bead < 0 or background_photons < 0:
         raise InputError(
-            "static_error_um, photons and background must be >= 0, psf > 0", field="static_error_um"
+            "static_error_um, photons and background must be >= 0, psf > 0", key="static_error_um"
         )
     rng = np.random.default_rng(seed)
     r = tracks.sort_values([C.FRAME, C.PARTICLE]).reset_index(drop=True).copy()
@@ -420,7 +421,7 @@ def write_tiff(path, frames, *, pixel_size_um, frame_interval_s):
 
     px = check_range("pixel_size_um", pixel_size_um, 1e-3, 100.0, "um")
     if not (frame_interval_s > 0):
-        raise InputError(f"{frame_interval_s!r}", field="frame_interval_s", expected="> 0 s")
+        raise InputError(f"{frame_interval_s!r}", key="frame_interval_s", expected="> 0 s")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tifffile.imwrite(
@@ -491,7 +492,7 @@ def make_synthetic_video(
     ny, nx = shape_px
     box = np.array([nx * pixel_size_um - 2 * margin_um, ny * pixel_size_um - 2 * margin_um])
     if np.any(box <= 0):
-        raise InputError("image too small for the margin", field="shape_px")
+        raise InputError("image too small for the margin", key="shape_px")
     common = {
         "n_particles": n_particles,
         "n_frames": n_frames,
@@ -507,17 +508,17 @@ def make_synthetic_video(
         tr = newtonian_trajectories(**common)
     elif model == "kelvin_voigt":
         if G_Pa is None:
-            raise InputError("kelvin_voigt needs G_Pa", field="G_Pa")
+            raise InputError("kelvin_voigt needs G_Pa", key="G_Pa")
         tr = kelvin_voigt_trajectories(G_Pa=G_Pa, **common)
     elif model == "maxwell":
         if G_Pa is None:
-            raise InputError("maxwell needs G_Pa", field="G_Pa")
+            raise InputError("maxwell needs G_Pa", key="G_Pa")
         tr = maxwell_trajectories(
             G_Pa=G_Pa, solvent_viscosity_Pa_s=solvent_viscosity_Pa_s, **common
         )
     else:
         raise InputError(
-            f"{model!r}", field="model", expected="'newtonian', 'kelvin_voigt' or 'maxwell'"
+            f"{model!r}", key="model", expected="'newtonian', 'kelvin_voigt' or 'maxwell'"
         )
     tr[C.X_UM] += margin_um
     tr[C.Y_UM] += margin_um

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from microrheo import columns as C
-from microrheo.common import InputError, PlausibilityWarning, check_range
+from labframe import columns as C
+from labframe.errors import InputError, PlausibilityWarning, check_range
 from microrheo.io import (
     FRAME_INTERVAL_RANGE_S,
     PIXEL_SIZE_RANGE_UM,
@@ -133,7 +133,7 @@ def _odd_diameter(value, name: str, ndim: int) -> tuple[int, ...]:
     if len(vals) != ndim:
         raise InputError(
             f"{len(vals)} values for {ndim}D frames",
-            field=name,
+            key=name,
             expected=f"one integer or {ndim} integers (z, y, x)",
         )
     out = []
@@ -141,11 +141,11 @@ def _odd_diameter(value, name: str, ndim: int) -> tuple[int, ...]:
         try:
             iv = int(v)
         except (TypeError, ValueError):
-            raise InputError(f"not an integer: {v!r}", field=name) from None
+            raise InputError(f"not an integer: {v!r}", key=name) from None
         if iv != v or iv < 3 or iv % 2 == 0:
             raise InputError(
                 f"feature diameter {v!r} px is not an odd integer >= 3",
-                field=name,
+                key=name,
                 expected="an odd integer number of pixels, a little larger than the bead image",
             )
         out.append(iv)
@@ -291,7 +291,7 @@ class _Checkpoint:
                 shutil.rmtree(self.folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         if not key_file.exists():
-            from microrheo.common import atomic_write_json
+            from labframe.records import atomic_write_json
 
             atomic_write_json(key_file, {"key": self.key, "what": key})
 
@@ -312,7 +312,7 @@ class _Checkpoint:
     def put(self, bounds, parts: list[pd.DataFrame]) -> None:
         import pickle
 
-        from microrheo.common import atomic_write_bytes
+        from labframe.records import atomic_write_bytes
 
         atomic_write_bytes(self._path(bounds), pickle.dumps(parts, protocol=4))
 
@@ -500,7 +500,7 @@ class _StreamLinker:
         except SubnetOversizeException as exc:
             raise InputError(
                 f"linking failed: too many candidate links in a dense region ({exc})",
-                field="search_range_um",
+                key="search_range_um",
                 expected="a smaller search range, or --adaptive-stop-um for adaptive search",
             ) from None
         out = _concat(kept)
@@ -549,7 +549,7 @@ def link_features(
     pos = _pos_columns(features)
     ndim = len(pos)
     if ndim == 3 and z_step_um is None:
-        raise InputError("3D features need the z step", field="z_step_um")
+        raise InputError("3D features need the z step", key="z_step_um")
     f = features.sort_values(C.FRAME, kind="stable").reset_index(drop=True)
     linker = _make_linker(
         search_range_um, pixel_size_um, z_step_um, memory, adaptive_stop_um, adaptive_step, pos
@@ -635,17 +635,17 @@ def filter_appearance(
     keep = np.ones(len(tracks), dtype=bool)
     if min_mass is not None:
         if C.MASS not in tracks.columns:
-            raise InputError("the features have no 'mass' column", field="min_mass")
+            raise InputError("the features have no 'mass' column", key="min_mass")
         keep &= tracks[C.MASS].to_numpy() > min_mass
     if max_size_px is not None:
         size = _size_values(tracks)
         if size is None:
-            raise InputError("the features have no 'size' column", field="max_size_px")
+            raise InputError("the features have no 'size' column", key="max_size_px")
         keep &= size.to_numpy() < max_size_px
     if max_ecc is not None:
         if C.ECC not in tracks.columns or (len(tracks) and tracks[C.ECC].isna().all()):
             raise InputError(
-                "the features have no 'ecc' column (trackpy gives none in 3D)", field="max_ecc"
+                "the features have no 'ecc' column (trackpy gives none in 3D)", key="max_ecc"
             )
         keep &= tracks[C.ECC].to_numpy() < max_ecc
     return tracks.loc[keep].reset_index(drop=True)
@@ -878,7 +878,7 @@ def track(
     z_step_um : float, optional
         z step, um (3D frames or features with ``z``), when not in the metadata.
     min_trajectories : int
-        Fewer trajectories after filtering raise :class:`~microrheo.common.InputError`.
+        Fewer trajectories after filtering raise :class:`~labframe.errors.InputError`.
     checkpoint_dir : str or Path, optional
         Save located features there chunk by chunk; a rerun with the same frames and locate
         parameters resumes from them (the caller removes the folder when done).
@@ -925,7 +925,7 @@ def track(
     else:
         raise InputError(
             f"cannot track a {type(source).__name__}",
-            field="source",
+            key="source",
             expected="a FrameSequence, a path or a DataFrame of features",
         )
 
@@ -949,14 +949,14 @@ def track(
         ndim = frames.ndim_spatial
     else:
         if C.X_PX not in features.columns or C.Y_PX not in features.columns:
-            raise InputError("features need columns x, y, frame", file=file, field="x")
+            raise InputError("features need columns x, y, frame", file=file, key="x")
         ndim = 3 if C.Z_PX in features.columns else 2
         for name, val in (("pixel_size_um", pixel_size_um), ("frame_interval_s", frame_interval_s)):
             if val is None:
                 raise InputError(
                     "missing calibration: a features table carries none",
                     file=file,
-                    field=name,
+                    key=name,
                     expected=f"--{name.replace('_', '-')}",
                 )
             origin[name] = "argument"
@@ -965,7 +965,7 @@ def track(
                 raise InputError(
                     "missing calibration: 3D features need the z step",
                     file=file,
-                    field="z_step_um",
+                    key="z_step_um",
                     expected="--z-step-um",
                 )
             origin["z_step_um"] = "argument"
@@ -1023,7 +1023,7 @@ def track(
             raise InputError(
                 "the feature diameter is needed to locate beads in images",
                 file=file,
-                field="diameter_px",
+                key="diameter_px",
                 expected="--diameter-px, an odd integer a little larger than the bead image",
             )
         if ndim == 3 and np.isscalar(diameter_px):
@@ -1037,7 +1037,7 @@ def track(
         n_frames = len(frames)
         frame_shape = frames.frame_shape
         if n_frames == 0:
-            raise InputError("no frames", file=file, field="input")
+            raise InputError("no frames", file=file, key="input")
         params.update(
             channel=getattr(frames, "channel", channel),
             diameter_px=diameter[0] if len(set(diameter)) == 1 else list(diameter),
@@ -1072,7 +1072,7 @@ def track(
         raise InputError(
             "no particles found in any frame",
             file=file,
-            field="minmass" if frames is not None else "x",
+            key="minmass" if frames is not None else "x",
             expected="a lower --minmass, the right --diameter-px / --invert, or another channel",
         )
     n_raw = int(linked[C.PARTICLE].nunique())
@@ -1091,7 +1091,7 @@ def track(
             f"too few trajectories after filtering: {n_app} "
             f"(features {n_features}, raw trajectories {n_raw}, after stub filter {n_stub})",
             file=file,
-            field="trajectories",
+            key="trajectories",
             expected=f"at least {max(1, int(min_trajectories))}; relax --min-length or the "
             "appearance filter, or check the locate parameters",
         )

@@ -16,8 +16,8 @@ import pytest
 
 from calib.cli import main as calib_main
 from calib.synthetic import magnetophoresis_tracks, percolation_table, vsm_curve
-from microrheo.common import InputError, PlausibilityWarning
-from microrheo.tables import read_csv_table
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.tables import read_csv_table
 
 
 def _euro(df: pd.DataFrame) -> str:
@@ -46,7 +46,7 @@ def test_reader_takes_semicolon_decimal_comma_bom_and_tab(tmp_path):
 
 def test_reader_errors_name_the_problem(tmp_path):
     with pytest.raises(InputError, match="is a directory"):
-        read_csv_table(tmp_path, field="TRACKS")
+        read_csv_table(tmp_path, key="TRACKS")
     hdr = tmp_path / "hdr.csv"
     hdr.write_text("frame,particle,t_s,x_um,y_um\n")
     with pytest.raises(InputError, match="header only"):
@@ -329,7 +329,7 @@ def test_contour_fit_recovers_a_noise_free_model_chain_missed_by_the_best_grid_p
 def test_model_solve_with_a_parameter_set_lacking_the_diameter_uses_the_given_one(tmp_path):
     """magnetization + magnetophoresis merged (no `calib diameter` yet) + --bead-diameter-um."""
     from chainshape.cli import main as cs_main
-    from microrheo.common import MU0_T_M_PER_A
+    from labframe.constants import MU0_T_M_PER_A
 
     prov = {
         "step": "test",
@@ -474,7 +474,7 @@ def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
 def test_magnetophoresis_restores_the_drift_of_microrheo_run_tracks(tmp_path):
     """tracks.csv of `microrheo run` are drift-corrected like those of `microrheo track`."""
     from calib.stokes import read_tracks
-    from microrheo.common import atomic_write_json, build_record
+    from labframe.records import atomic_write_json, build_record
 
     tr = _mp_tracks()
     drift = pd.DataFrame({"frame": np.arange(40), "t_s": np.arange(40.0)})
@@ -523,7 +523,7 @@ def test_msd_of_pixel_tracks_says_pixels(tmp_path, capsys):
 
 def test_model_fit_ignores_psi_of_a_contour_run_without_field_direction(tmp_path, capsys):
     from chainshape.cli import main as cs_main
-    from microrheo.common import atomic_write_json, build_record
+    from labframe.records import atomic_write_json, build_record
 
     _fit_tables(tmp_path, cdw_psi=0.02, cdw_contour=0.02)
     tab = pd.read_csv(tmp_path / "chains.csv")

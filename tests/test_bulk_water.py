@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from _bulk_water import PIXEL_SIZE_UM, bulk_water_tracking
 
-from microrheo import columns as C
+from labframe import columns as C
 
 pytestmark = pytest.mark.shared_data
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from _bulk_water import bulk_water_tracking
 
-from microrheo.common import K_B_J_PER_K
+from labframe.constants import K_B_J_PER_K
 from microrheo.gser import gser_analysis
 from microrheo.msd import compute_msd, fit_power_law
 

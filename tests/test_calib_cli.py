@@ -20,8 +20,9 @@ from calib.synthetic import (
     separation_curve,
     vsm_curve,
 )
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, PlausibilityWarning
-from microrheo.htmlreport import external_references, render_png
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import PlausibilityWarning
+from labframe.htmlreport import external_references, render_png
 
 UNITS = {
     "saturation_magnetization": "A m^2/kg",

@@ -9,7 +9,7 @@ import pytest
 from calib.diameter import bead_diameter_from_chains
 from calib.field import analyze_field_scan, separation_calibration
 from calib.synthetic import chain_table, field_grid_scan, field_line_scan, separation_curve
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 
 def test_line_scan_centre_and_homogeneity_noise_free():

@@ -8,6 +8,8 @@ squares is reproduced to 10 significant digits confirms every data digit.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -84,9 +86,15 @@ def test_misra1a_certified_analytic_jacobian(start):
     r = fit_least_squares(_exp_model, MISRA1A_X, MISRA1A_Y, start, jac=_exp_jac)
     # certified: b1 = 2.3894212918E+02 (sd 2.7070075241E+00), b2 = 5.5015643181E-04
     # (sd 7.2668688436E-06), RSS 1.2455138894E-01, residual sd 1.0187876330E-01.
-    # With the analytic Jacobian all 11 certified digits of b are reproduced (rel 1e-10),
-    # the standard errors to 1e-8 (they come from the Jacobian at the optimum).
-    assert _rel(r.params, [2.3894212918e02, 5.5015643181e-04]) < 1e-10
+    # How close b can get is set by the stopping rule, not by one machine: the fit stops when the
+    # relative RSS change is below ftol = 1e-15, and RSS(b) - RSS* = d^T (Js^T Js) d for a relative
+    # step d (Js = dr/dln b), so |d| <= sqrt(ftol RSS* / lambda_min(Js^T Js)) (~1.9e-9 here),
+    # plus the certified values' own rounding to 11 digits (<= 5e-11 relative).
+    b_cert = np.array([2.3894212918e02, 5.5015643181e-04])
+    js = _exp_jac(np.asarray(MISRA1A_X, float), b_cert) * b_cert
+    bound = math.sqrt(1e-15 * 1.2455138894e-01 / np.linalg.eigvalsh(js.T @ js).min()) + 5e-11
+    assert _rel(r.params, b_cert) < bound
+    # the standard errors come from the Jacobian at the optimum: to 1e-8
     assert _rel(r.stderr, [2.7070075241e00, 7.2668688436e-06]) < 1e-8
     assert r.rss == pytest.approx(1.2455138894e-01, rel=1e-10)
     assert r.residual_sd == pytest.approx(1.0187876330e-01, rel=1e-10)

@@ -15,7 +15,8 @@ from calib.magnetization import (
     split_branches,
 )
 from calib.synthetic import vsm_curve
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, InputError
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError
 
 MS, MU = 20.0, 2.0e-19  # A m^2/kg; A m^2 (an ~8 nm magnetite core: 2e-19 A m^2)
 

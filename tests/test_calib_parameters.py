@@ -21,7 +21,8 @@ from calib.parameters import (
     write_parameters,
 )
 from calib.synthetic import vsm_curve
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 
 def _q(v, s, u, step="calib test"):
@@ -105,7 +106,7 @@ def test_moment_at_field_matches_formula(fit):
         # 3 % density + 3 x 2 % diameter (+ tiny M error) in quadrature
         assert s / m == pytest.approx(math.hypot(0.03, 0.06), rel=0.05)
     # and close to the generator's truth (Ms = 20, mu = 2e-19 A m^2 at 295 K)
-    from microrheo.common import K_B_J_PER_K
+    from labframe.constants import K_B_J_PER_K
 
     H = 32.7e-3 / MU0_T_M_PER_A
     M_true = 20 * langevin(np.array([2e-19 * MU0_T_M_PER_A * H / (K_B_J_PER_K * 295)]))[0]

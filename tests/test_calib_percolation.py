@@ -7,7 +7,7 @@ import pytest
 
 from calib.percolation import fit_percolation
 from calib.synthetic import percolation_table
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 G0, CS, T = 600.0, 2.74, 1.9  # SI-like: c* = 2.74 wt%, G' ~ 0.8 Pa at 2.77 wt%
 C = np.array([2.76, 2.78, 2.80, 2.85, 2.90, 3.00, 3.10, 3.25, 3.40, 3.60])

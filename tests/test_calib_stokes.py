@@ -11,7 +11,8 @@ import pytest
 from calib.magnetization import LangevinFit, fit_langevin
 from calib.stokes import analyze_magnetophoresis, faxen_parallel_factor, particle_velocities
 from calib.synthetic import magnetophoresis_tracks, vsm_curve
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 # SI values: eta = 0.61 Pa s, B = 32.7 mT, rho = 1700 kg/m^3, d = 1.48 um; the gradient is the
 # SI's number with the unit corrected by 1e3 (36.3 T/m), see physics.md section 3.
@@ -29,7 +30,7 @@ def curve() -> LangevinFit:
 def _true_moment(curve, rho=RHO):
     # the truth uses the exact Langevin parameters of the generator
     from calib.magnetization import langevin
-    from microrheo.common import K_B_J_PER_K
+    from labframe.constants import K_B_J_PER_K
 
     H = B_MT * 1e-3 / MU0_T_M_PER_A
     M = 20.0 * langevin(np.array([2e-19 * MU0_T_M_PER_A * H / (K_B_J_PER_K * 295.0)]))[0]

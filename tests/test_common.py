@@ -9,22 +9,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from microrheo.common import (
-    EXIT_BAD_INPUT,
-    InputError,
-    build_record,
-    check_finite_columns,
-    check_range,
-    file_sha256,
-    json_dumps,
-    run_cli,
-    staged_output,
-)
+from labframe.cli import run_cli
+from labframe.errors import EXIT_BAD_INPUT, InputError, check_finite_columns, check_range
+from labframe.records import build_record, file_sha256, json_dumps, staged_output
 
 
 def test_input_error_names_file_field_and_expectation():
-    err = InputError("is negative", file="a/b.csv", field="radius_um", expected="> 0 um")
-    assert str(err) == "a/b.csv: field 'radius_um': is negative (expected > 0 um)"
+    err = InputError("is negative", file="a/b.csv", key="radius_um", expected="> 0 um")
+    assert str(err) == "a/b.csv: 'radius_um': is negative (expected > 0 um)"
 
 
 def test_staged_output_publishes_only_on_success(tmp_path):
@@ -66,7 +58,7 @@ def test_check_range_and_finite_columns():
         check_range("temperature_K", "warm", 200, 400, "K")
     df = pd.DataFrame({"x": [1.0, 2.0], "y": ["3", "oops"]})
     check_finite_columns(df, ["x"], file="f.csv")
-    with pytest.raises(InputError, match=r"f.csv: field 'y': .*'oops'.*row 2"):
+    with pytest.raises(InputError, match=r"f.csv: 'y': .*'oops'.*row 2"):
         check_finite_columns(df, ["x", "y"], file="f.csv")
     with pytest.raises(InputError, match="column missing"):
         check_finite_columns(df, ["z"], file="f.csv")
@@ -95,7 +87,7 @@ def test_run_cli_turns_input_error_into_exit_2(tmp_path, capsys, monkeypatch):
 
     def register(subparsers):
         p = subparsers.add_parser("fail")
-        p.set_defaults(func=lambda args: (_ for _ in ()).throw(InputError("bad", field="x")))
+        p.set_defaults(func=lambda args: (_ for _ in ()).throw(InputError("bad", key="x")))
         q = subparsers.add_parser("ok")
         q.set_defaults(func=lambda args: 0)
 
@@ -104,13 +96,13 @@ def test_run_cli_turns_input_error_into_exit_2(tmp_path, capsys, monkeypatch):
     assert run_cli("tool", "d", ["_fake_cmds"], ["ok"]) == 0
     assert run_cli("tool", "d", ["_fake_cmds"], ["fail"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["tool fail: error: field 'x': bad"]
+    assert err == ["tool fail: error: 'x': bad"]
 
 
 def test_atomic_writes_honour_umask(tmp_path):
     import os
 
-    from microrheo.common import atomic_write_text
+    from labframe.records import atomic_write_text
 
     old = os.umask(0o022)
     try:
@@ -125,13 +117,13 @@ def test_nested_command_is_named_in_errors(capsys, monkeypatch):
     import types
     import warnings
 
-    from microrheo.common import subcommand_group
+    from labframe.cli import subcommand_group
 
     mod = types.ModuleType("_fake_nested")
 
     def fail(args):
         warnings.warn("suspicious value", UserWarning, stacklevel=1)
-        raise InputError("bad", field="y")
+        raise InputError("bad", key="y")
 
     def register(subparsers):
         group = subcommand_group(subparsers, "model", help="models")
@@ -141,6 +133,6 @@ def test_nested_command_is_named_in_errors(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "_fake_nested", mod)
     with pytest.warns(UserWarning, match="suspicious value"):  # still visible to recorders
         assert run_cli("tool", "d", ["_fake_nested"], ["model", "fit"]) == EXIT_BAD_INPUT
-    assert capsys.readouterr().err.strip().splitlines() == ["tool model fit: error: field 'y': bad"]
+    assert capsys.readouterr().err.strip().splitlines() == ["tool model fit: error: 'y': bad"]
     fmt = warnings.formatwarning  # restored after the command
     assert "tool model fit" not in fmt("x", UserWarning, "f.py", 1)

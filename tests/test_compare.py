@@ -17,7 +17,8 @@ from chainshape.compare import (
     curve_rms_um,
     shape_metrics,
 )
-from microrheo.common import InputError, PlausibilityWarning, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError, PlausibilityWarning
 
 
 def _rot(deg):
@@ -60,7 +61,9 @@ def test_shape_metrics_of_analytic_curves():
 
 def test_alignment_recovers_a_rigid_motion_and_mirror_only_when_allowed():
     x = np.linspace(0, 20, 400)
-    s_curve = np.column_stack([x, 0.02 * (x - 10) ** 3 / 10])
+    # an asymmetric curve (cubic plus a quadratic bow): no rotation other than the true one maps
+    # it onto itself (a pure odd cubic is symmetric under 180 degrees, so -145 would fit too)
+    s_curve = np.column_stack([x, 0.02 * (x - 10) ** 3 / 10 + 0.03 * (x - 10) ** 2])
     moved = s_curve[::-1] @ _rot(-35.0).T + np.array([4.0, -2.0])
     al = align_curves(s_curve, moved)
     assert al["rms_um"] < 1e-9  # exact copy: only round-off

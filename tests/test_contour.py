@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from chainshape import microscopy as m
 from chainshape.contour import extract_chains
-from microrheo.common import PlausibilityWarning
+from labframe.errors import PlausibilityWarning
 
 VOX = (0.5, 0.2, 0.2)
 SHAPE = (20, 128, 128)

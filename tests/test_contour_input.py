@@ -11,7 +11,8 @@ import tifffile
 
 from chainshape import microscopy as m
 from chainshape.contour import extract_chains
-from microrheo.common import InputError, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError
 
 VOX = (0.5, 0.2, 0.2)
 SHAPE = (20, 128, 128)

@@ -18,7 +18,7 @@ from chainshape.centerline import (
     locate_beads,
     resolve_engine,
 )
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 pytest.importorskip("numba", reason="the kernels need numba")
 

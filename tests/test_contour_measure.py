@@ -8,7 +8,7 @@ import pytest
 from chainshape.centerline import link_beads
 from chainshape.contour import calibrate_z_scale, parse_direction
 from chainshape.measure import chain_frame, measure_chain, orient_centerline, undulation
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 
 def _curve(x, y, z=None):
@@ -145,7 +145,7 @@ def test_parse_direction():
     np.testing.assert_allclose(parse_direction("y", name="f"), [0, 1, 0])
     np.testing.assert_allclose(parse_direction("1,1", name="f"), [2**-0.5, 2**-0.5, 0])
     assert parse_direction(None, name="f") is None
-    with pytest.raises(InputError, match="field 'f'"):
+    with pytest.raises(InputError, match="'f'"):
         parse_direction("north", name="f")
     with pytest.raises(InputError):
         parse_direction([0, 0, 0], name="f")

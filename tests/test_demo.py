@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from chainshape.demo import DEMO_TRUTH, STAGES, _moment_true_Am2
-from microrheo.common import run_cli
+from labframe.cli import run_cli
 
 
 @pytest.mark.slow

@@ -10,7 +10,8 @@ import pandas as pd
 import pytest
 
 from chainshape.feed import feed, feed_command
-from microrheo.common import InputError, PlausibilityWarning, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError, PlausibilityWarning
 
 
 @pytest.fixture

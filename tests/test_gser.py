@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 from microrheo.gser import gser, gser_analysis, moduli_crocker
 from microrheo.msd import compute_msd
 from microrheo.synthetic import (
@@ -277,7 +277,7 @@ def test_bad_parameters_raise_input_error(kwargs, field):
     args.update(kwargs)
     with pytest.raises(InputError) as exc:
         gser(table(msd_power_law(LAG, A_um2_per_s_alpha=0.01, alpha=0.5)), **args)
-    assert exc.value.field == field
+    assert exc.value.key == field
 
 
 def test_bad_msd_tables_raise_input_error():

@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 
-from microrheo.htmlreport import (
+from labframe.htmlreport import (
     QuantityRow,
     Section,
     build_html,

@@ -11,8 +11,8 @@ import pytest
 import tifffile
 from PIL import Image
 
-from microrheo import columns as C
-from microrheo.common import InputError
+from labframe import columns as C
+from labframe.errors import InputError
 from microrheo.io import open_frames, read_features_csv, read_stack
 
 
@@ -421,7 +421,7 @@ def test_ome_zyx_stack_is_not_a_time_series(tmp_path):
 
 
 def test_pixel_size_given_in_nm_gets_a_hint_and_large_pixels_warn(tmp_path):
-    from microrheo.common import PlausibilityWarning
+    from labframe.errors import PlausibilityWarning
 
     path = tmp_path / "a.tif"
     tifffile.imwrite(path, _frames(3), photometric="minisblack")

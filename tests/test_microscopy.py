@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from chainshape import microscopy as m
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 VOX = (0.5, 0.2, 0.2)
 

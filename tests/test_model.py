@@ -10,7 +10,8 @@ import pytest
 from scipy.optimize import approx_fprime
 
 from chainshape import model as M
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 # ----------------------------------------------------------------- analytic curve and bump
 
@@ -303,7 +304,7 @@ def test_unphysical_parameters_raise(kwargs):
     base.update(kwargs)
     with pytest.raises(InputError) as exc:
         M.ChainModel(**base)
-    assert exc.value.field == next(iter(kwargs))
+    assert exc.value.key == next(iter(kwargs))
 
 
 def test_solve_rejects_bad_options():

@@ -11,7 +11,8 @@ import pytest
 
 from chainshape import modelfit as F
 from chainshape.model import W_from_moment
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 CDW = 0.02  # C_d / W, 1/um^2: L_c = sqrt(12 / CDW) = 24.5 um
 LENGTHS = np.linspace(4.0, 30.0, 25)

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 from microrheo.msd import (
     compute_msd,
     fit_power_law,
@@ -277,7 +277,7 @@ def test_bad_tracks_raise_input_error(mutate, field):
     df = ragged_tracks(seed=4)
     with pytest.raises(InputError) as exc:
         compute_msd(mutate(df), dims=2, source="tracks.csv")
-    assert exc.value.field == field
+    assert exc.value.key == field
     assert exc.value.file == "tracks.csv"
 
 

@@ -9,7 +9,8 @@ import pytest
 
 from chainshape import model as M
 from chainshape import onset as O
-from microrheo.common import MU0_T_M_PER_A, InputError
+from labframe.constants import MU0_T_M_PER_A
+from labframe.errors import InputError
 
 B_STIFF = 2.53  # C_b / (W d^2): critical wavelength ~15 beads, lattice effects ~1 %
 

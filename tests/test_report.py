@@ -15,7 +15,8 @@ from chainshape.compare import compare_command
 from chainshape.feed import feed_command
 from chainshape.report import build_report, collect_inputs
 from chainshape.sweep import run_sweep
-from microrheo.common import InputError, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError
 
 
 @pytest.fixture
@@ -58,7 +59,7 @@ def pipeline_dirs(lab, tmp_path):  # noqa: F811 - pytest fixture by name
 def test_report_content(pipeline_dirs, tmp_path):
     path = build_report(tmp_path / "report", pipeline_dirs, title="Test report")
     page = path.read_text()
-    from microrheo.htmlreport import external_references
+    from labframe.htmlreport import external_references
 
     assert external_references(page) == []  # self-contained: nothing to fetch
     for title in (
@@ -95,7 +96,7 @@ def test_report_content(pipeline_dirs, tmp_path):
 
 @pytest.mark.chromium
 def test_report_opens_in_headless_chromium(pipeline_dirs, tmp_path, chromium_binary):
-    from microrheo.htmlreport import render_png
+    from labframe.htmlreport import render_png
 
     path = build_report(tmp_path / "report", pipeline_dirs)
     shot = render_png(path, tmp_path / "report.png", chromium=chromium_binary)

@@ -154,7 +154,7 @@ def test_restart_is_bit_identical(tmp_path):
 
 
 def test_resume_with_other_config_is_refused(tmp_path):
-    from microrheo.common import InputError
+    from labframe.errors import InputError
 
     cfg = _small_run_config(n_steps=100)
     with pytest.raises(KeyboardInterrupt):

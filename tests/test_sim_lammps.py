@@ -18,7 +18,8 @@ import pytest
 from chainshape.sim import build_system, compute_energy_forces, config_from_dict
 from chainshape.sim import lammps as L
 from chainshape.sim.system import VIRTUAL, update_virtual_sites
-from microrheo.common import InputError, PlausibilityWarning, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError, PlausibilityWarning
 
 
 def s22(x, K, x0, xmin, xmax):
@@ -356,7 +357,7 @@ def test_both_engines_refuse_the_same_unstable_time_step(lammps_module, tmp_path
         out = tmp_path / engine
         with pytest.raises(InputError) as info:
             run_simulation(cfg, out, engine=engine, progress=False, make_plots=False)
-        errors.append((info.value.message, info.value.field, info.value.expected))
+        errors.append((info.value.message, info.value.key, info.value.expected))
         assert not out.exists()
     assert errors[0] == errors[1]
     assert errors[0][1] == "dt"

@@ -19,7 +19,9 @@ from chainshape.sim.units import (
     dipole_coupling_from_moment,
     measure_shear_modulus,
 )
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, InputError, PlausibilityWarning, run_cli
+from labframe.cli import run_cli
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError, PlausibilityWarning
 
 
 def _cli(argv):
@@ -185,7 +187,7 @@ def test_lammps_only_options_refused_by_native_engine(tmp_path, capsys):
         assert not out.exists()  # refused before anything is written
     with pytest.raises(InputError) as info:
         run_simulation(config_from_dict({"nx": 25, "ny": 17}), tmp_path / "p", mpi_ranks=3)
-    assert info.value.field == "--mpi-ranks"
+    assert info.value.key == "--mpi-ranks"
 
 
 def test_prepare_run_checks_and_creates_out_dir(tmp_path):
@@ -203,7 +205,7 @@ def test_prepare_run_checks_and_creates_out_dir(tmp_path):
     bad = tmp_path / "bad"
     with pytest.raises(InputError) as info:
         prepare_run(dataclasses.replace(cfg, dt=0.05), out_dir=bad)
-    assert info.value.field == "dt"
+    assert info.value.key == "dt"
     assert info.value.expected.startswith("dt < ")
     assert "unstable" in info.value.message
     assert not bad.exists()

@@ -20,7 +20,9 @@ from chainshape.sweep import (
     run_member,
     run_sweep,
 )
-from microrheo.common import InputError, PlausibilityWarning, atomic_write_text, run_cli
+from labframe.cli import run_cli
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import atomic_write_text
 
 # --------------------------------------------------------------------------- toy runners
 # Importable by the dask workers (pytest puts tests/ on sys.path and spawned workers inherit it).

@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 import tifffile
 
-from microrheo.common import K_B_J_PER_K, InputError
+from labframe.constants import K_B_J_PER_K
+from labframe.errors import InputError
 from microrheo.gser import gser_analysis
 from microrheo.msd import compute_msd
 from microrheo.synthetic import (

@@ -13,8 +13,8 @@ import tifffile
 import trackpy as tp
 from scipy.spatial import cKDTree
 
-from microrheo import columns as C
-from microrheo.common import InputError, PlausibilityWarning
+from labframe import columns as C
+from labframe.errors import InputError, PlausibilityWarning
 from microrheo.io import open_frames
 from microrheo.track import (
     compute_drift,
@@ -71,7 +71,7 @@ def random_walk_video(rng, *, n_frames, n_side=5, spacing=24, step_px=0.4, drift
 
 def cli(argv):
     """Run ``microrheo`` in-process; returns the exit code."""
-    from microrheo.common import run_cli
+    from labframe.cli import run_cli
 
     if importlib.util.find_spec("microrheo._cli_analysis") is not None:
         from microrheo.cli import main

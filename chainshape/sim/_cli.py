@@ -8,7 +8,8 @@ import sys
 from importlib import resources
 from pathlib import Path
 
-from microrheo.common import atomic_write_json, build_record, staged_output, subcommand_group
+from labframe.cli import subcommand_group
+from labframe.records import atomic_write_json, build_record, staged_output
 
 EXIT_SIM_FAILED = 3
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from microrheo.common import InputError, subcommand_group
+from labframe.cli import subcommand_group
+from labframe.errors import InputError
 
 SIM_HELP = "MD simulation of magnetic chains in a gel mesh (SI 4)"
 
@@ -87,11 +88,11 @@ def _export(args) -> int:
     from .lammps import export_lammps
 
     if args.steps is not None and args.steps < 0:
-        raise InputError(f"--steps {args.steps}", field="--steps", expected="an integer >= 0")
+        raise InputError(f"--steps {args.steps}", key="--steps", expected="an integer >= 0")
     if args.field_update_every < 1:
         raise InputError(
             f"--field-update-every {args.field_update_every}",
-            field="--field-update-every",
+            key="--field-update-every",
             expected="an integer >= 1",
         )
     exp = export_lammps(

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from microrheo.common import InputError, atomic_write_bytes, json_dumps
+from labframe.errors import InputError
+from labframe.records import atomic_write_bytes, json_dumps
 
 __all__ = ["STATE_FIELDS", "config_fingerprint", "load_checkpoint", "save_checkpoint"]
 
@@ -81,7 +82,7 @@ def load_checkpoint(path, system, *, config_dict: dict) -> dict:
         raise InputError(
             "checkpoint was written by a run with a different config",
             file=path,
-            field="config",
+            key="config",
             expected="the same config as the interrupted run",
         )
     for name, arr in arrays.items():

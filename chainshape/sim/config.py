@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = ["ChainSpec", "SimConfig", "config_from_dict", "load_config"]
 
@@ -131,7 +131,7 @@ class SimConfig:
         def need(ok: bool, name: str, expected: str):
             if not ok:
                 raise InputError(
-                    f"bad value {getattr(self, name)!r}", file=f, field=name, expected=expected
+                    f"bad value {getattr(self, name)!r}", file=f, key=name, expected=expected
                 )
 
         need(isinstance(self.nx, int) and self.nx >= 5, "nx", "an integer >= 5")
@@ -193,7 +193,7 @@ class SimConfig:
                 raise InputError(
                     f"entry {i} is {p!r}",
                     file=f,
-                    field="field_schedule",
+                    key="field_schedule",
                     expected='{"step": int, "angle_deg": float, "strength": float}',
                 )
             bad = set(p) - {"step", "angle_deg", "strength"}
@@ -201,7 +201,7 @@ class SimConfig:
                 raise InputError(
                     f"entry {i} has unknown keys {sorted(bad)}",
                     file=f,
-                    field="field_schedule",
+                    key="field_schedule",
                     expected="keys step, angle_deg, strength",
                 )
         steps = [int(p["step"]) for p in self.field_schedule]
@@ -223,18 +223,18 @@ _LAB_KEYS = {
 
 def _chains_from(raw, *, lab: bool, scale: float, file) -> list[ChainSpec]:
     if not isinstance(raw, list):
-        raise InputError("must be a list of chains", file=file, field="chains")
+        raise InputError("must be a list of chains", file=file, key="chains")
     keys = _CHAIN_KEYS_LAB if lab else _CHAIN_KEYS_SIM
     out = []
     for i, c in enumerate(raw):
         if not isinstance(c, dict) or "n_beads" not in c or set(c) - keys:
             raise InputError(
-                f"chain {i} is {c!r}", file=file, field="chains", expected=f"keys {sorted(keys)}"
+                f"chain {i} is {c!r}", file=file, key="chains", expected=f"keys {sorted(keys)}"
             )
         n = c["n_beads"]
         if not isinstance(n, int) or n < 1:
             raise InputError(
-                f"chain {i}: n_beads = {n!r}", file=file, field="chains", expected="an integer >= 1"
+                f"chain {i}: n_beads = {n!r}", file=file, key="chains", expected="an integer >= 1"
             )
         x = float(c.get("x_um" if lab else "x", 0.0)) * scale
         y = float(c.get("y_um" if lab else "y", 0.0)) * scale
@@ -250,7 +250,7 @@ def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -
     raw = dict(raw)
     units = raw.pop("units", "sim")
     if units not in ("sim", "lab"):
-        raise InputError(f"units = {units!r}", file=file, field="units", expected="'sim' or 'lab'")
+        raise InputError(f"units = {units!r}", file=file, key="units", expected="'sim' or 'lab'")
     names = {f.name for f in dataclasses.fields(SimConfig)} - {"conversion", "source"}
     # free-text annotations (where a value came from, e.g. SI defaults) travel with the file
     for key in ("provenance", "notes"):
@@ -260,14 +260,14 @@ def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -
         raise InputError(
             f'lab-unit keys {sorted(lab_raw)} need "units": "lab"',
             file=file,
-            field=sorted(lab_raw)[0],
+            key=sorted(lab_raw)[0],
         )
     unknown = set(raw) - names
     if unknown:
         raise InputError(
             f"unknown keys {sorted(unknown)}",
             file=file,
-            field=sorted(unknown)[0],
+            key=sorted(unknown)[0],
             expected=f"keys of SimConfig or lab keys {sorted(_LAB_KEYS)}",
         )
     chains_raw = raw.pop("chains", [])

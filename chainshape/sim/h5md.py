@@ -27,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from microrheo.common import json_dumps, toolkit_version
+from labframe.records import json_dumps, toolkit_version
 
 __all__ = ["H5MDWriter", "read_h5md_positions"]
 

@@ -81,7 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 from .potentials import Table
 from .system import FIXED, VIRTUAL, EnergyForces, SimulationError, System
@@ -255,7 +255,7 @@ def bond_table_rows(table: Table, *, r_floor: float = 0.0) -> tuple[np.ndarray, 
     r = table.nodes()
     keep = r >= r_floor
     if keep.sum() < 2:
-        raise InputError("bond table has fewer than 2 nodes at r >= 0", field="bond_params")
+        raise InputError("bond table has fewer than 2 nodes at r >= 0", key="bond_params")
     return r[keep], table.energy[keep], table.force[keep]
 
 
@@ -279,7 +279,7 @@ def angle_table_rows(table: Table) -> tuple[np.ndarray, ...]:
     if abs(lo) > 1e-9 or abs(hi - math.pi) > 1e-9:
         raise InputError(
             f"angle table spans {lo:.6g}..{hi:.6g} rad; LAMMPS needs 0..pi",
-            field="angle_min/angle_max",
+            key="angle_min/angle_max",
             expected="angle_min = 0 and angle_max = pi for a LAMMPS export",
         )
     e = np.empty(2 * n + 1)
@@ -815,7 +815,7 @@ def export_lammps(
     field_update_every : int
         Steps between re-settings of the dipoles when the config has a field schedule.
     """
-    from microrheo.common import atomic_write_json, build_record, staged_output
+    from labframe.records import atomic_write_json, build_record, staged_output
 
     from .config import load_config
     from .system import build_system
@@ -1181,20 +1181,20 @@ def run_lammps(
     except LammpsUnavailableError as exc:
         raise InputError(
             f"--engine lammps: {exc}",
-            field="engine",
+            key="engine",
             expected="an installed lammps module, or --engine native",
         ) from None
     mpi_ranks, omp_threads = int(mpi_ranks), int(omp_threads)
     if mpi_ranks < 1 or omp_threads < 1:
         raise InputError(
             f"mpi_ranks={mpi_ranks}, omp_threads={omp_threads}",
-            field="mpi_ranks",
+            key="mpi_ranks",
             expected="integers >= 1",
         )
     if resume and mpi_ranks > 1:
         raise InputError(
             "resume is supported for serial LAMMPS runs only",
-            field="mpi_ranks",
+            key="mpi_ranks",
             expected="--mpi-ranks 1 with --resume",
         )
     config, system, ts, warn_list = prepare_run(config, n_steps=n_steps, out_dir=out_dir)

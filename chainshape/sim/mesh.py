@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = [
     "OFFSETS_EVEN",
@@ -113,11 +113,11 @@ def chain_centres_from_contours(path: str | Path, *, bead_diameter_um: float) ->
     """
     import pandas as pd
 
-    from microrheo.common import check_finite_columns
+    from labframe.errors import check_finite_columns
 
     path = Path(path)
     if not path.is_file():
-        raise InputError("contours file not found", file=path, field="chains_file")
+        raise InputError("contours file not found", file=path, key="chains_file")
     try:
         df = pd.read_csv(path)
     except Exception as exc:  # noqa: BLE001 - any parse error is bad input
@@ -136,11 +136,11 @@ def chain_centres_from_contours(path: str | Path, *, bead_diameter_um: float) ->
         if len(xy) == 1:
             pts = np.repeat(xy, n, axis=0)
             if n > 1:
-                raise InputError(f"chain {cid} has one point", file=path, field="chain")
+                raise InputError(f"chain {cid} has one point", file=path, key="chain")
         else:
             pts = np.column_stack([np.interp(si, s, xy[:, 0]), np.interp(si, s, xy[:, 1])])
         chains.append(pts)
     if not chains:
-        raise InputError("no chains in file", file=path, field="chain")
+        raise InputError("no chains in file", file=path, key="chain")
     mean = np.concatenate(chains).mean(axis=0)
     return [c - mean for c in chains]

@@ -31,14 +31,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from microrheo.common import (
-    InputError,
-    PlausibilityWarning,
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    staged_output,
-)
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import SimConfig
@@ -254,7 +248,7 @@ def prepare_run(
             f"time step {config.dt} tau is unstable: the stiffest oscillation ({ts['where']}) "
             f"has period {ts['period_min']:.3g} tau (omega dt = {ts['omega_dt']:.2f} >= 2)",
             file=config.source,
-            field="dt",
+            key="dt",
             expected=f"dt < {0.5 * ts['period_min'] / math.pi:.3g}",
         )
     if ts["omega_dt"] > 0.5:
@@ -447,12 +441,12 @@ def run_simulation(
             _interrupt_after_steps=_interrupt_after_steps,
         )
     if engine != "native":
-        raise InputError(f"engine {engine!r}", field="engine", expected="'native' or 'lammps'")
+        raise InputError(f"engine {engine!r}", key="engine", expected="'native' or 'lammps'")
     for option, value in (("--mpi-ranks", mpi_ranks), ("--omp-threads", omp_threads)):
         if int(value) != 1:
             raise InputError(
                 f"{option} {value} is for --engine lammps only",
-                field=option,
+                key=option,
                 expected=f"{option} 1 with --engine native (its numba threads follow "
                 "NUMBA_NUM_THREADS), or --engine lammps",
             )

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 from .config import SimConfig
 from .mesh import (
@@ -321,7 +321,7 @@ def build_system(config: SimConfig) -> System:
                 raise InputError(
                     f"chain {ci} bead {bi} at ({p[0]:.3f}, {p[1]:.3f}) L is outside the mesh",
                     file=src,
-                    field="chains",
+                    key="chains",
                     expected=f"beads at least 2 a inside the {nx} x {ny} mesh",
                 )
             # candidates: the nearest site and two rings around it, nearest first; the first
@@ -353,7 +353,7 @@ def build_system(config: SimConfig) -> System:
                 raise InputError(
                     f"chain {ci} bead {bi} at ({p[0]:.3f}, {p[1]:.3f}) L {reason}",
                     file=src,
-                    field="chains",
+                    key="chains",
                     expected=f"beads at least d = 3 a apart and 2 a inside the {nx} x {ny} mesh",
                 )
             site_body[chosen] = len(bodies)
@@ -375,7 +375,7 @@ def build_system(config: SimConfig) -> System:
                 f"beads {i} and {j} overlap: centre distance {dist[i, j]:.4f} L < sigma = "
                 f"{sigma:.4f} L",
                 file=src,
-                field="chains",
+                key="chains",
                 expected="beads at least sigma apart (d = 3 a in a chain)",
             )
 

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from microrheo.common import K_B_J_PER_K, MU0_T_M_PER_A, InputError, PlausibilityWarning
+from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import InputError, PlausibilityWarning
 
 __all__ = [
     "ShearModulusResult",
@@ -145,9 +146,9 @@ def measure_shear_modulus(
     from .system import build_system, compute_energy_forces
 
     if nx < 9 or ny < 9:
-        raise InputError(f"mesh {nx} x {ny} too small", field="nx", expected="nx, ny >= 9")
+        raise InputError(f"mesh {nx} x {ny} too small", key="nx", expected="nx, ny >= 9")
     if not 1e-5 <= abs(strain) <= 0.05:
-        raise InputError(f"strain {strain}", field="strain", expected="1e-5 <= strain <= 0.05")
+        raise InputError(f"strain {strain}", key="strain", expected="1e-5 <= strain <= 0.05")
     cfg = dataclasses.replace(
         config,
         nx=nx,
@@ -242,13 +243,13 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
         raise InputError(
             "a lab-unit config needs the bead diameter",
             file=file,
-            field="bead_diameter_um",
+            key="bead_diameter_um",
             expected="a diameter in um, e.g. 1.48",
         )
     d_um = float(lab["bead_diameter_um"])
     if not 0.05 <= d_um <= 100:
         raise InputError(
-            f"{d_um} um", file=file, field="bead_diameter_um", expected="0.05 .. 100 um"
+            f"{d_um} um", file=file, key="bead_diameter_um", expected="0.05 .. 100 um"
         )
     cfg.length_unit_um = 1.0
     cfg.lattice_constant = d_um / 3.0
@@ -256,7 +257,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
     T = cfg.temperature_K
     if "moment_Am2" in lab and "parameters_json" in lab:
         raise InputError(
-            "give moment_Am2 or parameters_json + field_mT, not both", file=file, field="moment_Am2"
+            "give moment_Am2 or parameters_json + field_mT, not both", file=file, key="moment_Am2"
         )
     moment = None
     params = None
@@ -268,7 +269,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
             raise InputError(
                 "parameters_json needs the field",
                 file=file,
-                field="field_mT",
+                key="field_mT",
                 expected="the applied field in mT",
             )
         from calib.parameters import read_parameters
@@ -284,7 +285,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
             raise InputError(
                 f"{moment} A m^2",
                 file=file,
-                field="moment_Am2",
+                key="moment_Am2",
                 expected="0 < m < 1e-9 A m^2 for micro-beads",
             )
         cfg.dipole_coupling = dipole_coupling_from_moment(
@@ -301,7 +302,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
             raise InputError(
                 "field_mT in the field schedule needs the magnetization curve",
                 file=file,
-                field="field_schedule",
+                key="field_schedule",
                 expected="parameters_json (calib) and the reference field_mT",
             )
         new_sched = []
@@ -322,7 +323,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
         target = float(lab["gel_shear_modulus_Pa"])
         if not target > 0:
             raise InputError(
-                f"{target} Pa", file=file, field="gel_shear_modulus_Pa", expected="> 0 Pa"
+                f"{target} Pa", file=file, key="gel_shear_modulus_Pa", expected="> 0 Pa"
             )
         if not 0.01 <= target <= 1e4:
             warnings.warn(

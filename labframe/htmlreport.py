@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from microrheo.common import atomic_write_text, toolkit_version
+from labframe.records import atomic_write_text, toolkit_version
 
 __all__ = [
     "QuantityRow",

@@ -4,7 +4,7 @@ One reader for every command that takes a table (tracks, MSDs, VSM curves, rheom
 field scans, chain tables, contours): comma, semicolon, tab or whitespace delimited; the decimal
 comma of European spreadsheet exports (with ``;`` or tab as delimiter); a UTF-8 byte-order mark
 (Excel "CSV UTF-8") or a Windows-1252 file; ``#`` comment lines. Anything else becomes an
-:class:`~microrheo.common.InputError` that names the file.
+:class:`~labframe.errors.InputError` that names the file.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from microrheo.common import InputError
+from labframe.errors import InputError
 
 __all__ = ["read_csv_table"]
 
@@ -49,7 +49,7 @@ def read_csv_table(
     path: str | os.PathLike,
     *,
     what: str = "table",
-    field: str | None = None,
+    key: str | None = None,
 ) -> pd.DataFrame:
     """Read a delimited text table into a DataFrame (column names stripped).
 
@@ -59,7 +59,7 @@ def read_csv_table(
         The file.
     what : str
         What the file should be, for messages (e.g. ``"tracks table"``).
-    field : str, optional
+    key : str, optional
         The argument the file came from (e.g. ``"TRACKS"``), named in messages.
 
     Raises
@@ -70,22 +70,22 @@ def read_csv_table(
     p = Path(path)
     expected = f"a {what} (CSV: comma, semicolon or tab delimited)"
     if p.is_dir():
-        raise InputError("is a directory, not a file", file=p, field=field, expected=expected)
+        raise InputError("is a directory, not a file", file=p, key=key, expected=expected)
     if not p.is_file():
-        raise InputError("file not found", file=p, field=field, expected=expected)
+        raise InputError("file not found", file=p, key=key, expected=expected)
     try:
         raw = p.read_bytes()
     except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", file=p, field=field) from None
+        raise InputError(f"cannot read: {exc.strerror}", file=p, key=key) from None
     if b"\x00" in raw[:4096]:
-        raise InputError("binary file, not a text table", file=p, field=field, expected=expected)
+        raise InputError("binary file, not a text table", file=p, key=key, expected=expected)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         text = raw.decode("cp1252", errors="replace")
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
-        raise InputError("empty file (no header row)", file=p, field=field, expected=expected)
+        raise InputError("empty file (no header row)", file=p, key=key, expected=expected)
     sep = _delimiter(lines[0])
     decimal = _decimal(lines, sep)
     try:
@@ -97,13 +97,13 @@ def read_csv_table(
         )
     except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"cannot parse: {msg}", file=p, field=field, expected=expected) from None
+        raise InputError(f"cannot parse: {msg}", file=p, key=key, expected=expected) from None
     df.columns = [str(c).strip() for c in df.columns]
     if len(df) == 0:
         raise InputError(
             f"header only, no data rows (columns {list(df.columns)})",
             file=p,
-            field=field,
+            key=key,
             expected=f"a {what} with data rows",
         )
     return df

@@ -1,0 +1,21 @@
+"""labframe: the ground floor the three science packages stand on.
+
+Nothing here knows about microrheology, calibration or chains, and nothing here imports
+``microrheo``, ``calib`` or ``chainshape``:
+
+* :mod:`labframe.errors` - :class:`InputError` (file, key, expected), :class:`PlausibilityWarning`,
+  range and column checks, exit codes;
+* :mod:`labframe.constants` - physical constants;
+* :mod:`labframe.records` - atomic writers, staged outputs, ``record.json``;
+* :mod:`labframe.cli` - the command-line frame (error policy, one-line warnings, sub-command groups);
+* :mod:`labframe.tables` - the one reader of lab CSV tables;
+* :mod:`labframe.columns` - the column-name contract of the tables that flow between commands;
+* :mod:`labframe.htmlreport` - self-contained HTML report pages.
+"""
+
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import toolkit_version
+
+__version__ = toolkit_version()
+
+__all__ = ["InputError", "PlausibilityWarning", "__version__"]

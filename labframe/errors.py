@@ -1,0 +1,123 @@
+"""Errors and checks shared by every command of the toolkit.
+
+Bad input raises :class:`InputError`, which names the file, the key (column, record key or
+parameter) and what was expected; the command frame (:mod:`labframe.cli`) prints it as one line
+on stderr and exits with code 2. :class:`PlausibilityWarning` marks a number that was computed but
+lies outside what these systems can plausibly give.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_INTERRUPTED",
+    "InputError",
+    "PlausibilityWarning",
+    "check_finite_columns",
+    "check_range",
+]
+
+
+class InputError(ValueError):
+    """Bad user input: names the file, the key and what was expected.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in plain words.
+    file : str or Path, optional
+        The file (or directory) the bad value came from.
+    key : str, optional
+        The column, record key or parameter that is wrong (named for the quantity, not for a
+        command-line flag: the command layer adds the flag where it knows it).
+    expected : str, optional
+        What would have been accepted.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | os.PathLike | None = None,
+        key: str | None = None,
+        expected: str | None = None,
+    ):
+        self.message = message
+        self.file = None if file is None else str(file)
+        self.key = key
+        self.expected = expected
+        super().__init__(self._compose())
+
+    def _compose(self) -> str:
+        parts = []
+        if self.file:
+            parts.append(f"{self.file}:")
+        if self.key:
+            parts.append(f"'{self.key}':")
+        parts.append(self.message)
+        text = " ".join(parts)
+        if self.expected:
+            text += f" (expected {self.expected})"
+        return text
+
+
+class PlausibilityWarning(UserWarning):
+    """A number was computed but is outside the physically plausible range for these systems."""
+
+
+def check_range(
+    name: str,
+    value: float,
+    low: float,
+    high: float,
+    unit: str,
+    *,
+    file: str | os.PathLike | None = None,
+) -> float:
+    """Raise :class:`InputError` unless ``low <= value <= high`` and finite; return float(value)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"not a number: {value!r}", file=file, key=name, expected=f"a number in {unit}"
+        ) from None
+    if not math.isfinite(v) or v < low or v > high:
+        raise InputError(
+            f"value {value!r} {unit} is outside the physical range",
+            file=file,
+            key=name,
+            expected=f"{low:g} <= {name} <= {high:g} {unit}",
+        )
+    return v
+
+
+def check_finite_columns(df, columns: Iterable[str], *, file: str | os.PathLike | None = None):
+    """Raise :class:`InputError` if a column is missing, non-numeric or holds NaN/inf."""
+    import pandas as pd  # pandas costs ~0.3 s to import; only table readers need it
+
+    for col in columns:
+        if col not in df.columns:
+            raise InputError(
+                "column missing", file=file, key=col, expected=f"columns {list(columns)}"
+            )
+        values = pd.to_numeric(df[col], errors="coerce")
+        bad = ~np.isfinite(values.to_numpy(dtype=float))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            value = df[col].iloc[row]
+            value = value.item() if isinstance(value, np.generic) else value
+            raise InputError(
+                f"non-numeric or NaN value {value!r} in data row {row + 1}",
+                file=file,
+                key=col,
+                expected="finite numbers",
+            )

@@ -1,0 +1,245 @@
+"""Outputs that are never partial, and the record every command writes.
+
+* :func:`staged_output` stages a command's outputs in a hidden folder inside the output
+  directory and moves them into place only when the whole command succeeded;
+* the ``atomic_write_*`` functions write one file through a temporary file and a rename;
+* :func:`build_record` builds ``record.json`` (inputs with SHA-256, parameters, software versions,
+  date, results, warnings).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import importlib.metadata
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labframe.errors import InputError
+
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_csv",
+    "atomic_write_json",
+    "atomic_write_text",
+    "build_record",
+    "file_sha256",
+    "json_dumps",
+    "software_versions",
+    "staged_output",
+    "toolkit_version",
+]
+
+
+def _json_default(obj: Any):
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return _clean_float(float(obj))
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, (_dt.datetime, _dt.date)):
+        return obj.isoformat()
+    if hasattr(obj, "to_dict"):
+        return _clean(obj.to_dict())
+    raise TypeError(f"cannot serialise {type(obj).__name__} to JSON")
+
+
+def _clean_float(x: float):
+    return x if math.isfinite(x) else None
+
+
+def _clean(obj: Any):
+    """Replace NaN/inf by None recursively (JSON has no NaN)."""
+    if isinstance(obj, float):
+        return _clean_float(obj)
+    if isinstance(obj, np.floating):
+        return _clean_float(float(obj))
+    if isinstance(obj, Mapping):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def json_dumps(obj: Any) -> str:
+    """Serialise to strict JSON (NaN and inf become null; numpy types become Python types)."""
+    return json.dumps(_clean(obj), default=_json_default, indent=2, allow_nan=False) + "\n"
+
+
+def file_sha256(path: str | os.PathLike, *, chunk_bytes: int = 1 << 20) -> str:
+    """SHA-256 hex digest of a file, read in chunks; of a directory, of its sorted files."""
+    p = Path(path)
+    h = hashlib.sha256()
+    files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+    for f in files:
+        if p.is_dir():
+            h.update(str(f.relative_to(p)).encode())
+        with open(f, "rb") as fh:
+            while block := fh.read(chunk_bytes):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_current_umask())  # mkstemp makes 0600; outputs are for sharing
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write text (UTF-8) atomically."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write strict JSON atomically (see :func:`json_dumps`)."""
+    return atomic_write_text(path, json_dumps(obj))
+
+
+def atomic_write_csv(path: str | os.PathLike, df, **to_csv_kwargs) -> Path:
+    """Write a DataFrame as CSV atomically (no index unless asked)."""
+    to_csv_kwargs.setdefault("index", False)
+    return atomic_write_text(path, df.to_csv(**to_csv_kwargs))
+
+
+@contextlib.contextmanager
+def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
+    """Stage a command's outputs and publish them only if the block succeeds.
+
+    Yields a hidden staging folder inside ``out_dir``. Write every output there. On normal exit
+    each staged file is moved into ``out_dir`` with an atomic rename; on any exception the staging
+    folder is removed and ``out_dir`` keeps exactly what it held before (it is removed again if
+    this call created it and it is empty).
+
+    Examples
+    --------
+    >>> with staged_output(tmp_path / "out") as stage:           # doctest: +SKIP
+    ...     (stage / "tracks.csv").write_text("frame,particle\\n")
+    """
+    out = Path(out_dir)
+    created = not out.exists()
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a directory", file=out, expected="an output folder")
+    out.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    for src in sorted(stage.rglob("*")):
+        rel = src.relative_to(stage)
+        dst = out / rel
+        if src.is_dir():
+            dst.mkdir(parents=True, exist_ok=True)
+        else:
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+    shutil.rmtree(stage, ignore_errors=True)
+
+
+def toolkit_version() -> str:
+    """Version of the installed toolkit distribution (``0+unknown`` when not installed)."""
+    try:
+        return importlib.metadata.version("softgel-toolkit")
+    except importlib.metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of Python, the toolkit and the scientific libraries it computes with."""
+    out = {"python": sys.version.split()[0], "softgel-toolkit": toolkit_version()}
+    for dist in (
+        "numpy",
+        "scipy",
+        "pandas",
+        "trackpy",
+        "scikit-image",
+        "tifffile",
+        "numba",
+        "matplotlib",
+        "h5py",
+    ):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def build_record(
+    command: str,
+    *,
+    inputs: Mapping[str, str | os.PathLike] | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    results: Mapping[str, Any] | None = None,
+    warnings_list: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """The machine-readable record a command writes as ``record.json``.
+
+    Parameters
+    ----------
+    command : str
+        The command, e.g. ``"microrheo track"``.
+    inputs : mapping of name -> path
+        Input files or folders; each is recorded with its absolute path and SHA-256.
+    parameters : mapping
+        Every parameter the step used, with units in the names.
+    results : mapping, optional
+        Headline results (small; big tables go to CSV).
+    warnings_list : sequence of str, optional
+        Plain-language warnings raised while computing.
+    """
+    rec_inputs = {}
+    for name, p in (inputs or {}).items():
+        path = Path(p)
+        entry: dict[str, Any] = {"path": str(path.resolve())}
+        if path.exists():
+            entry["sha256"] = file_sha256(path)
+        rec_inputs[name] = entry
+    return {
+        "command": command,
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "software": software_versions(),
+        "inputs": rec_inputs,
+        "parameters": dict(parameters or {}),
+        "results": dict(results or {}),
+        "warnings": list(warnings_list or []),
+    }
