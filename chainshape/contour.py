@@ -550,9 +550,7 @@ def _frame_record(
         )
     except InputError as exc:
         if n_frames == 1:
-            raise InputError(
-                exc.message, file=path, key=exc.key, expected=exc.expected
-            ) from None
+            raise InputError(exc.message, file=path, key=exc.key, expected=exc.expected) from None
         return dict(error=f"frame {t}: {exc.message}")
     rows = []
     for cl, obj in found:

@@ -248,9 +248,7 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
         )
     d_um = float(lab["bead_diameter_um"])
     if not 0.05 <= d_um <= 100:
-        raise InputError(
-            f"{d_um} um", file=file, key="bead_diameter_um", expected="0.05 .. 100 um"
-        )
+        raise InputError(f"{d_um} um", file=file, key="bead_diameter_um", expected="0.05 .. 100 um")
     cfg.length_unit_um = 1.0
     cfg.lattice_constant = d_um / 3.0
     conv["lattice_constant"] = f"a = d / 3 = {cfg.lattice_constant:.6g} um = L"
