@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 
 from labframe import columns as C
-from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
 from labframe.errors import InputError, check_finite_columns
 from labframe.records import atomic_write_json, build_record, staged_output
+from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
 
 MSD_DESCRIPTION = """\
 Mean-square displacement of tracked beads (sum over --dims axes: x_um[, y_um[, z_um]]), per
