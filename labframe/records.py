@@ -38,6 +38,7 @@ __all__ = [
     "software_versions",
     "staged_output",
     "toolkit_version",
+    "write_record",
 ]
 
 
@@ -243,3 +244,23 @@ def build_record(
         "results": dict(results or {}),
         "warnings": list(warnings_list or []),
     }
+
+
+def write_record(
+    folder: str | os.PathLike,
+    command: str,
+    *,
+    inputs: Mapping[str, str | os.PathLike] | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    results: Mapping[str, Any] | None = None,
+    warnings_list: Sequence[str] | None = None,
+) -> Path:
+    """Write ``record.json`` (see :func:`build_record`) into ``folder``, atomically.
+
+    The epilogue of every command: call it inside :func:`staged_output` with the staging folder,
+    after the outputs are written, so the record is published together with them or not at all.
+    """
+    rec = build_record(
+        command, inputs=inputs, parameters=parameters, results=results, warnings_list=warnings_list
+    )
+    return atomic_write_json(Path(folder) / "record.json", rec)
