@@ -6,13 +6,13 @@ import argparse
 import json
 
 from calib import steps
+from calib.parameters import read_parameters
+from calib.report import step_quantities
 
 __all__ = ["register"]
 
 
 def _print_result(res: dict) -> int:
-    from calib.report import step_quantities
-
     for k, q in step_quantities(res).items():
         se = "" if q["stderr"] is None else f" +- {q['stderr']:.3g}"
         print(f"{k} = {q['value']:.6g}{se} {q['unit']}")
@@ -131,8 +131,6 @@ def _cmd_merge(a) -> int:
 
 
 def _cmd_show(a) -> int:
-    from calib.parameters import read_parameters
-
     ps = read_parameters(a.file)
     print(ps.report())
     if a.moment_at_field_mT is not None:

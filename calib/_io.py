@@ -9,8 +9,12 @@ import numpy as np
 import pandas as pd
 
 from labframe.errors import check_finite_columns
+from labframe.tables import read_csv_table
 
-__all__ = ["quantity", "read_table", "require_columns"]
+__all__ = ["RESERVED_RESULT_KEYS", "quantity", "read_table", "require_columns"]
+
+#: the keys of a step's ``result.json`` that are not quantities
+RESERVED_RESULT_KEYS = ("step", "warnings", "figures", "details")
 
 
 def read_table(path, *, what: str = "table") -> pd.DataFrame:
@@ -18,8 +22,6 @@ def read_table(path, *, what: str = "table") -> pd.DataFrame:
 
     See :func:`labframe.tables.read_csv_table`.
     """
-    from labframe.tables import read_csv_table
-
     return read_csv_table(path, what=what)
 
 

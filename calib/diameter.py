@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -163,14 +162,24 @@ def bead_diameter_from_chains(
     return DiameterResult(mean, sd / math.sqrt(n), sd, n, per, convention, tuple(warns))
 
 
-def plot_diameter(res: DiameterResult, path: Path) -> Path:
-    """Histogram of the per-chain diameters."""
-    import matplotlib
+def plot_diameter(res: DiameterResult, *, ax=None):
+    """Histogram of the per-chain diameters.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    res : DiameterResult
+    ax : matplotlib Axes, optional
+        Axes to draw into. None: a new figure.
 
-    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    Returns
+    -------
+    Figure
+        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
+        with :func:`labframe.figures.save_figure`.
+    """
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+
+    fig, ax = new_axes(ax, figsize=(6.0, 3.6))
     ax.hist(
         res.per_chain_um,
         bins=max(5, int(math.sqrt(res.n_chains)) + 2),
@@ -183,7 +192,4 @@ def plot_diameter(res: DiameterResult, path: Path) -> Path:
     ax.set_title(
         f"d = {res.diameter_um:.3f} +- {res.stderr_um:.3f} um ({res.n_chains} chains)", fontsize=9
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -19,6 +19,7 @@ of area ``region_mm2`` (side ``sqrt(region_mm2)``).
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -328,8 +329,6 @@ class FieldCalibration:
     @classmethod
     def load(cls, path) -> FieldCalibration:
         """From a ``calib field`` output folder (or its result.json) of a separation table."""
-        import json
-
         p = Path(path)
         p = p / "result.json" if p.is_dir() else p
         try:
@@ -386,14 +385,25 @@ def separation_calibration(table, *, file=None) -> FieldCalibration:
     return FieldCalibration(s, B, tuple(warns))
 
 
-def plot_field(res: FieldMapResult | FieldCalibration, path: Path) -> Path:
-    """Plot a line scan (region shaded), a grid scan (colour map) or a separation curve."""
-    import matplotlib
+def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
+    """Plot a line scan (region shaded), a grid scan (colour map) or a separation curve.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    res : FieldMapResult or FieldCalibration
+        A field scan analysis or a separation calibration.
+    ax : matplotlib Axes, optional
+        Axes to draw into. None: a new figure.
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    Returns
+    -------
+    Figure
+        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
+        with :func:`labframe.figures.save_figure`.
+    """
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+
+    fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     if isinstance(res, FieldCalibration):
         ss = np.linspace(res.separation_mm[0], res.separation_mm[-1], 200)
         ax.plot(res.separation_mm, res.B_mT, "s", ms=4, label="measured")
@@ -430,7 +440,4 @@ def plot_field(res: FieldMapResult | FieldCalibration, path: Path) -> Path:
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,7 +34,7 @@ from calib.units import (
     magnetization_to_Am2_per_kg,
 )
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
-from labframe.errors import InputError
+from labframe.errors import InputError, check_range
 
 __all__ = [
     "HysteresisCheck",
@@ -631,8 +630,6 @@ def analyze_magnetization(
         )
     )
     file = data.source
-    from labframe.errors import check_range
-
     check_range("temperature_K", temperature_K, 1.0, 1000.0, "K", file=file)
     hyst = compare_branches(data)
     fit = fit_langevin(
@@ -686,16 +683,26 @@ def analyze_magnetization(
     return MagnetizationAnalysis(data, hyst, fit, tuple(warns))
 
 
-def plot_magnetization(analysis: MagnetizationAnalysis, path: Path) -> Path:
-    """Write the curve, fit and residuals as a PNG."""
-    import matplotlib
+def plot_magnetization(analysis: MagnetizationAnalysis, *, ax=None):
+    """The magnetization curve with its fit (top) and the residuals (bottom).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    analysis : MagnetizationAnalysis
+    ax : sequence of two matplotlib Axes, optional
+        Two Axes of one figure (curve, residuals). None: a new figure.
+
+    Returns
+    -------
+    Figure
+        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
+        with :func:`labframe.figures.save_figure`.
+    """
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 
     d, fit = analysis.data, analysis.fit
-    fig, (ax, axr) = plt.subplots(
-        2, 1, figsize=(6.4, 5.6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    fig, (ax, axr) = new_axes(
+        ax, figsize=(6.4, 5.6), nrows=2, sharex=True, gridspec_kw={"height_ratios": [3, 1]}
     )
     for b, direc in enumerate(d.direction):
         sel = d.branch == b
@@ -715,7 +722,4 @@ def plot_magnetization(analysis: MagnetizationAnalysis, path: Path) -> Path:
     axr.axhline(0, color="k", lw=0.5)
     axr.set_xlabel("H (kA/m)")
     axr.set_ylabel("residual")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

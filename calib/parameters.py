@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from calib.magnetization import LangevinFit
 from labframe.constants import MU0_T_M_PER_A
-from labframe.errors import InputError
+from labframe.errors import InputError, check_range
 from labframe.records import atomic_write_json, toolkit_version
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "SCHEMA",
     "ParameterSet",
     "Quantity",
+    "consistency_warnings",
     "make_provenance",
     "merge_parameters",
     "read_parameters",
@@ -145,8 +147,6 @@ class ParameterSet:
 
     def magnetization(self):
         """The :class:`~calib.magnetization.LangevinFit` of the stored curve."""
-        from calib.magnetization import LangevinFit
-
         if self.magnetization_curve is None:
             raise InputError(
                 "no magnetization curve in the parameter set",
@@ -184,8 +184,6 @@ class ParameterSet:
         if bead_diameter_um is None:
             d = self.get("bead_diameter")
         else:
-            from labframe.errors import check_range
-
             dv = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
             d = Quantity(value=dv, stderr=None, unit="um", provenance={})
         rho = self.get("density")
@@ -299,8 +297,6 @@ def validate_parameters(d: Any, *, file=None) -> None:
                 bad(f"{f}.provenance.{pk}", "not a string", "a string")
     mc = d.get("magnetization_curve")
     if mc is not None:
-        from calib.magnetization import LangevinFit
-
         if not isinstance(mc, Mapping):
             bad("magnetization_curve", "not an object", "a magnetization fit")
         LangevinFit.from_dict(mc, file=file)
@@ -411,3 +407,22 @@ def merge_parameters(
     if n == 0:
         raise InputError("nothing to merge", key="sources", expected="at least one source")
     return ParameterSet(qs, curve, sid, notes)
+
+
+def consistency_warnings(ps: ParameterSet) -> list[str]:
+    """Warnings (list of str) when the density was calibrated with a bead diameter that differs significantly
+    (by more than the merged diameter's stderr, or 0.5 %) from the merged ``bead_diameter``:
+    ``moment_at_field`` then carries a relative error of about ``3 |delta d| / d``."""
+    out = []
+    if "density" in ps and "bead_diameter" in ps:
+        d_used = ps.get("density").provenance.get("bead_diameter_um")
+        d = ps.get("bead_diameter")
+        tol = max(d.stderr or 0.0, 0.005 * d.value)
+        if d_used is not None and abs(float(d_used) - d.value) > tol:
+            out.append(
+                f"the density was calibrated with d = {d_used:g} um but the merged "
+                f"bead_diameter is {d.value:.4g} +- {d.stderr or 0:.2g} um: moment_at_field is "
+                f"inconsistent by ~{300 * abs(float(d_used) - d.value) / d.value:.1f} %; rerun "
+                "magnetophoresis with the calibrated diameter"
+            )
+    return out

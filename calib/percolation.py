@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import optimize, stats
@@ -402,15 +401,25 @@ def fit_percolation(
     )
 
 
-def plot_percolation(fit: PercolationFit, path: Path) -> Path:
-    """G' vs c (with the fit) and log G' vs log(c - c*)."""
-    import matplotlib
+def plot_percolation(fit: PercolationFit, *, ax=None):
+    """G' vs c (with the fit) and log G' vs log(c - c*), side by side.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    fit : PercolationFit
+    ax : sequence of two matplotlib Axes, optional
+        Two Axes of one figure (linear panel, log-log panel). None: a new figure.
+
+    Returns
+    -------
+    Figure
+        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
+        with :func:`labframe.figures.save_figure`.
+    """
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 
     c, G, e = fit.c_wt_percent, fit.G_storage_Pa, fit.G_storage_err_Pa
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
+    fig, (a1, a2) = new_axes(ax, figsize=(9, 3.8), ncols=2)
     cc = np.linspace(fit.c_star_wt_percent, c.max() * 1.02, 300)
     a1.errorbar(c, G, yerr=e, fmt="o", ms=4, capsize=2)
     a1.plot(cc, fit.G_storage_at(cc), "k-", lw=1)
@@ -427,7 +436,4 @@ def plot_percolation(fit: PercolationFit, path: Path) -> Path:
     a2.set_xlabel("c - c* (wt%)")
     a2.set_ylabel("G' (Pa)")
     a2.set_title(f"t = {fit.t:.2f}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -6,12 +6,12 @@ import math
 from pathlib import Path
 from typing import Any
 
+from calib._io import RESERVED_RESULT_KEYS
+from calib.parameters import consistency_warnings, merge_parameters
 from labframe.errors import InputError
 from labframe.htmlreport import QuantityRow, Section, build_html
 
 __all__ = ["build_report", "step_quantities"]
-
-_RESERVED = ("step", "warnings", "figures", "details")
 
 
 def step_quantities(result: dict) -> dict[str, dict]:
@@ -19,7 +19,7 @@ def step_quantities(result: dict) -> dict[str, dict]:
     return {
         k: v
         for k, v in result.items()
-        if k not in _RESERVED and isinstance(v, dict) and "value" in v and "unit" in v
+        if k not in RESERVED_RESULT_KEYS and isinstance(v, dict) and "value" in v and "unit" in v
     }
 
 
@@ -140,8 +140,6 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
             )
     # moment at other fields, when the folders together allow it
     try:
-        from calib.parameters import merge_parameters
-
         pfiles = [
             Path(f) / "parameters.json"
             for f, _, _ in steps
@@ -149,9 +147,7 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
         ]
         if pfiles:
             ps = merge_parameters(pfiles, overwrite=True)
-            from calib.steps import _consistency_warnings
-
-            page_warnings += _consistency_warnings(ps)
+            page_warnings += consistency_warnings(ps)
             fields = sorted(
                 {10.0, 32.7, 50.0, 100.0, 216.4}
                 | ({float(ps.value("moment_field"))} if "moment_field" in ps else set())

@@ -21,16 +21,29 @@ from typing import Any
 
 import pandas as pd
 
-from calib._io import quantity
+from calib._io import RESERVED_RESULT_KEYS, quantity
+from calib.diameter import bead_diameter_from_chains, plot_diameter
+from calib.field import analyze_field_scan, plot_field, read_field_table, separation_calibration
+from calib.magnetization import analyze_magnetization, plot_magnetization
+from calib.magnetophoresis import (
+    analyze_magnetophoresis,
+    load_magnetization_curve,
+    plot_magnetophoresis,
+)
 from calib.parameters import (
     ParameterSet,
     Quantity,
+    consistency_warnings,
     make_provenance,
     merge_parameters,
     read_parameters,
     write_parameters,
 )
+from calib.percolation import fit_percolation, plot_percolation, read_percolation
+from calib.report import build_report
 from labframe.errors import InputError, PlausibilityWarning
+from labframe.figures import save_figure
+from labframe.htmlreport import write_html
 from labframe.records import (
     atomic_write_csv,
     atomic_write_json,
@@ -49,8 +62,6 @@ __all__ = [
     "run_percolation",
     "run_report",
 ]
-
-RESERVED_RESULT_KEYS = ("step", "warnings", "figures", "details")
 
 
 def _emit(warns):
@@ -128,8 +139,6 @@ def run_magnetization(
 ) -> dict:
     """``calib magnetization FILE -o DIR``: branches, hysteresis, Langevin fit (see
     :func:`calib.magnetization.analyze_magnetization`). Returns the result dict."""
-    from calib.magnetization import analyze_magnetization, plot_magnetization
-
     an = analyze_magnetization(
         input_file,
         temperature_K=temperature_K,
@@ -165,7 +174,7 @@ def run_magnetization(
     warns = list(an.warnings)
     _emit(warns)
     with staged_output(out_dir) as st:
-        plot_magnetization(an, st / "magnetization.png")
+        save_figure(plot_magnetization(an), st / "magnetization.png")
         H = an.data.H_A_per_m
         atomic_write_csv(
             st / "curve.csv",
@@ -217,9 +226,7 @@ def run_magnetophoresis(
     **options,
 ) -> dict:
     """``calib magnetophoresis INPUT -o DIR ...`` (see
-    :func:`calib.stokes.analyze_magnetophoresis` for the options)."""
-    from calib.stokes import analyze_magnetophoresis, load_magnetization_curve, plot_magnetophoresis
-
+    :func:`calib.magnetophoresis.analyze_magnetophoresis` for the options)."""
     curve = load_magnetization_curve(magnetization) if magnetization is not None else None
     r = analyze_magnetophoresis(
         input_path,
@@ -285,7 +292,7 @@ def run_magnetophoresis(
         extra["reference_tracks"] = options["reference_tracks"]
     in_file = None if isinstance(input_path, pd.DataFrame) else input_path
     with staged_output(out_dir) as st:
-        plot_magnetophoresis(r, st / "velocity_histogram.png")
+        save_figure(plot_magnetophoresis(r), st / "velocity_histogram.png")
         atomic_write_csv(st / "particles.csv", r.per_particle)
         res = _write_step(
             st,
@@ -323,8 +330,6 @@ def run_percolation(
 
     ``invert_G_storage_Pa``: moduli (Pa) to convert back to concentrations with uncertainty.
     """
-    from calib.percolation import fit_percolation, plot_percolation, read_percolation
-
     c, G, e = read_percolation(input_file)
     f = fit_percolation(c, G, e, file=str(input_file))
     q = {
@@ -378,7 +383,7 @@ def run_percolation(
     }
     _emit(warns)
     with staged_output(out_dir) as st:
-        plot_percolation(f, st / "percolation.png")
+        save_figure(plot_percolation(f), st / "percolation.png")
         res = _write_step(
             st,
             step="calib percolation",
@@ -409,8 +414,6 @@ def run_field(
 ) -> dict:
     """``calib field FILE -o DIR --region-mm F``: centre field and homogeneity of a scan, or a
     separation calibration curve (``separation_mm, B_mT``)."""
-    from calib.field import analyze_field_scan, plot_field, read_field_table, separation_calibration
-
     tab = read_field_table(input_file)
     if tab.attrs["kind"] == "separation":
         cal = separation_calibration(tab, file=str(input_file))
@@ -455,7 +458,7 @@ def run_field(
         fig = "field_map.png"
     _emit(warns)
     with staged_output(out_dir) as st:
-        plot_field(obj, st / fig)
+        save_figure(plot_field(obj), st / fig)
         res = _write_step(
             st,
             step="calib field",
@@ -482,8 +485,6 @@ def run_field(
 
 def run_diameter(input_file, out_dir, *, convention: str = "tip-to-tip") -> dict:
     """``calib diameter FILE -o DIR``: bead diameter = mean of length / n_beads."""
-    from calib.diameter import bead_diameter_from_chains, plot_diameter
-
     r = bead_diameter_from_chains(input_file, convention=convention)
     q = {"bead_diameter": quantity(r.diameter_um, r.stderr_um, "um")}
     details = {
@@ -495,7 +496,7 @@ def run_diameter(input_file, out_dir, *, convention: str = "tip-to-tip") -> dict
     warns = list(r.warnings)
     _emit(warns)
     with staged_output(out_dir) as st:
-        plot_diameter(r, st / "diameter.png")
+        save_figure(plot_diameter(r), st / "diameter.png")
         res = _write_step(
             st,
             step="calib diameter",
@@ -513,25 +514,6 @@ def run_diameter(input_file, out_dir, *, convention: str = "tip-to-tip") -> dict
 # --------------------------------------------------------------------------- merge, report
 
 
-def _consistency_warnings(ps: ParameterSet) -> list[str]:
-    """Warn when the density was calibrated with a bead diameter that differs significantly
-    (by more than the merged diameter's stderr, or 0.5 %) from the merged ``bead_diameter``:
-    ``moment_at_field`` then carries a relative error of about ``3 |delta d| / d``."""
-    out = []
-    if "density" in ps and "bead_diameter" in ps:
-        d_used = ps.get("density").provenance.get("bead_diameter_um")
-        d = ps.get("bead_diameter")
-        tol = max(d.stderr or 0.0, 0.005 * d.value)
-        if d_used is not None and abs(float(d_used) - d.value) > tol:
-            out.append(
-                f"the density was calibrated with d = {d_used:g} um but the merged "
-                f"bead_diameter is {d.value:.4g} +- {d.stderr or 0:.2g} um: moment_at_field is "
-                f"inconsistent by ~{300 * abs(float(d_used) - d.value) / d.value:.1f} %; rerun "
-                "magnetophoresis with the calibrated diameter"
-            )
-    return out
-
-
 def run_merge(
     input_dirs,
     out_dir,
@@ -544,7 +526,7 @@ def run_merge(
     ps = merge_parameters(
         input_dirs, overwrite=overwrite, sample_id=sample_id, sample_notes=sample_notes
     )
-    warns = _consistency_warnings(ps)
+    warns = consistency_warnings(ps)
     _emit(warns)
     with staged_output(out_dir) as st:
         write_parameters(st / "parameters.json", ps)
@@ -580,16 +562,12 @@ def _read_step_dir(d: Path) -> tuple[dict, dict]:
 
 def run_report(input_dirs, out_dir, *, title: str = "Calibration report") -> dict:
     """``calib report -o DIR INPUT_DIRS...``: one self-contained HTML page (``report.html``)."""
-    from calib.report import build_report
-
     dirs = [Path(p) for p in input_dirs]
     if not dirs:
         raise InputError("no input folders", key="INPUT_DIRS", expected="calib step folders")
     steps = [(d, *_read_step_dir(d)) for d in dirs]
     page, summary = build_report(steps, title=title)
     with staged_output(out_dir) as st:
-        from labframe.htmlreport import write_html
-
         write_html(st / "report.html", page)
         rec = build_record(
             "calib report",

@@ -14,7 +14,12 @@ import pandas as pd
 from labframe import columns as C
 from labframe.errors import InputError, check_finite_columns
 from labframe.records import atomic_write_json, build_record, staged_output
+from labframe.tables import read_csv_table
 from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
+from microrheo.gser import gser_analysis
+from microrheo.msd import compute_msd
+from microrheo.pipeline import run_microrheology, write_gser_outputs, write_msd_outputs
+from microrheo.track import stderr_progress
 
 MSD_DESCRIPTION = """\
 Mean-square displacement of tracked beads (sum over --dims axes: x_um[, y_um[, z_um]]), per
@@ -241,8 +246,6 @@ def register(subparsers) -> None:
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
-    from labframe.tables import read_csv_table
-
     return read_csv_table(path, what=f"{what} CSV", key=what)
 
 
@@ -273,9 +276,6 @@ def _check_dims_against_record(msd_path: Path, dims: int) -> None:
 
 
 def run_msd(args) -> int:
-    from microrheo.msd import compute_msd
-    from microrheo.pipeline import write_msd_outputs
-
     path = Path(args.tracks)
     tracks = _read_csv(path, "TRACKS")
     pos = [C.X_UM, C.Y_UM, C.Z_UM][: args.dims]
@@ -334,9 +334,6 @@ def run_msd(args) -> int:
 
 
 def run_gser(args) -> int:
-    from microrheo.gser import gser_analysis
-    from microrheo.pipeline import write_gser_outputs
-
     path = Path(args.msd)
     tab = _read_csv(path, "MSD")
     check_finite_columns(tab, [C.LAG_S, C.MSD_UM2], file=path)
@@ -419,9 +416,6 @@ def run_gser(args) -> int:
 
 
 def run_run(args) -> int:
-    from microrheo.pipeline import run_microrheology
-    from microrheo.track import stderr_progress
-
     track_kw = track_kwargs(args)
     src = Path(args.input)
     if src.exists():

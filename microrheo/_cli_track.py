@@ -10,6 +10,8 @@ from pathlib import Path
 
 from labframe.errors import InputError
 from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from microrheo.io import is_features_csv, open_frames
+from microrheo.track import stderr_progress, track
 
 DESCRIPTION = """\
 Track probe beads with trackpy (locate in parallel, link, filter, remove the ensemble drift).
@@ -233,8 +235,6 @@ def track_kwargs(args) -> dict:
 
 def require_diameter(src: Path, diameter) -> None:
     """InputError unless a feature diameter is given for image input (not for a features CSV)."""
-    from microrheo.io import is_features_csv
-
     if diameter is None and not is_features_csv(src):
         raise InputError(
             "the feature diameter is needed to locate beads in images",
@@ -245,9 +245,6 @@ def require_diameter(src: Path, diameter) -> None:
 
 
 def run(args) -> int:
-    from microrheo.io import is_features_csv
-    from microrheo.track import stderr_progress, track
-
     src = Path(args.input)
     if not src.exists():
         raise InputError("file or folder not found", file=src, key="INPUT")
@@ -268,8 +265,6 @@ def run(args) -> int:
     kwargs["progress"] = stderr_progress("microrheo track: locating")
     source = src
     if not features:
-        from microrheo.io import open_frames
-
         source = open_frames(
             src,
             channel=channel,

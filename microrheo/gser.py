@@ -47,6 +47,7 @@ from scipy.special import gamma as gamma_fn
 from labframe import columns as C
 from labframe.constants import K_B_J_PER_K
 from labframe.errors import InputError, PlausibilityWarning, check_range
+from microrheo.msd import MSDResult
 
 __all__ = [
     "GSERResult",
@@ -284,8 +285,6 @@ class GSERResult:
 
 
 def _as_msd_table(msd_table):
-    from microrheo.msd import MSDResult
-
     if isinstance(msd_table, MSDResult):
         return msd_table.table, msd_table.per_particle, msd_table.noise_floor_um2
     if not isinstance(msd_table, pd.DataFrame):

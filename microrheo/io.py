@@ -53,10 +53,12 @@ accepted with a :class:`~labframe.errors.PlausibilityWarning`.
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
 import math
 import os
 import re
+import struct
 import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
@@ -65,9 +67,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import tifffile
+from PIL import Image
 
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning, check_finite_columns, check_range
+from labframe.logs import logger_level
 
 __all__ = [
     "FrameSequence",
@@ -489,8 +494,8 @@ def _colour_error(path: Path, n: int) -> InputError:
 # --------------------------------------------------------------------------- readers
 
 
-def _quiet_tifffile():
-    logging.getLogger("tifffile").setLevel(logging.ERROR)
+#: tifffile logs (and reads on) where a file is odd; inside our reads only its errors count
+_quiet_tifffile = logger_level("tifffile", logging.ERROR)
 
 
 class _LogList(logging.Handler):
@@ -517,11 +522,9 @@ def _tifffile_log():
         logger.propagate = old
 
 
+@_quiet_tifffile
 def _open_tiff(path: Path, **flags):
     """Open a TIFF; its pages and series are parsed here, tifffile's messages kept in ``log``."""
-    import tifffile
-
-    _quiet_tifffile()
     try:
         with _tifffile_log() as log:
             tif = tifffile.TiffFile(path, **flags)
@@ -560,8 +563,6 @@ def _is_split_series(tif) -> bool:
 
 def _next_ifd_offset(tif, page) -> int | None:
     """Offset of the IFD that follows ``page`` in the file (0 at the end of the chain)."""
-    import struct
-
     t = tif.tiff
     fh = tif.filehandle
     try:
@@ -672,6 +673,7 @@ class _TiffReader:
         state.update(_pid=None, _tif=None, _mm=None)
         return state
 
+    @_quiet_tifffile
     def _ensure_open(self):
         if self._pid == os.getpid() and (self._mm is not None or self._tif is not None):
             return
@@ -680,9 +682,6 @@ class _TiffReader:
         self._mm = None
         self._tif = None
         if self.contiguous:
-            import tifffile
-
-            _quiet_tifffile()
             try:
                 self._mm = tifffile.memmap(self.path, series=0, mode="r")
                 return
@@ -690,6 +689,7 @@ class _TiffReader:
                 self._mm = None
         self._tif = _open_tiff(self.path)
 
+    @_quiet_tifffile
     def read(self, t: int) -> np.ndarray:
         self._ensure_open()
         sel = self.plan.selector(t)
@@ -752,8 +752,6 @@ def _image_header(path: Path) -> tuple[tuple[int, ...], str, np.dtype | None]:
             return tuple(s.shape), s.axes, np.dtype(s.dtype)
         finally:
             tif.close()
-    from PIL import Image
-
     try:
         with Image.open(path) as im:
             w, h = im.size
@@ -794,8 +792,6 @@ def _read_image_file(path: Path) -> tuple[np.ndarray, str]:
     if path.suffix.lower() in TIFF_SUFFIXES:
         data, axes, _ = _read_tiff(path, calibration=False)
         return data, axes
-    from PIL import Image
-
     try:
         with Image.open(path) as im:
             arr = np.asarray(im)
@@ -919,8 +915,6 @@ class FrameSequence:
     def __getitem__(self, i):
         """Frame ``i`` as float64; a slice gives a lazy sub-sequence (renumbered from 0)."""
         if isinstance(i, slice):
-            import copy
-
             sub = copy.copy(self)
             sub._frames = self._frames[i]
             return sub
@@ -971,6 +965,7 @@ def _decide_channel(plan: _AxisPlan, read_first, path: Path) -> _AxisPlan:
     return _with_channel(plan, 0)
 
 
+@_quiet_tifffile
 def open_frames(
     path,
     *,
@@ -1247,6 +1242,7 @@ class Stack:
     source: Path
 
 
+@_quiet_tifffile
 def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
     """Read one image or stack (TIFF, OME-TIFF, PNG) with its voxel size.
 

@@ -7,13 +7,18 @@ Outputs in ``out_dir`` (published together, only when everything succeeded):
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
 
 from labframe import columns as C
-from labframe.errors import InputError
+from labframe.errors import InputError, check_range
 from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from microrheo.gser import METHODS, gser_analysis
+from microrheo.io import open_frames
+from microrheo.msd import compute_msd
+from microrheo.track import track
 
 __all__ = [
     "MSD_OPTION_DEFAULTS",
@@ -61,8 +66,6 @@ MSD_OPTION_DEFAULTS: dict[str, Any] = {
 
 def _check_msd_options(msd_kw: dict, band_level: float) -> None:
     """The MSD / GSER option checks of compute_msd and gser, done before the slow tracking."""
-    import math
-
     if int(msd_kw["n_lags"]) < 1:
         raise InputError(f"{msd_kw['n_lags']!r}", key="n_lags", expected=">= 1")
     mx = msd_kw["max_lag_s"]
@@ -102,7 +105,7 @@ def _summary_results(summary: dict) -> dict:
 
 def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str]:
     """Write ``msd.csv``, ``msd_per_particle.csv`` and ``msd.png`` of an MSDResult."""
-    from microrheo.plots import plot_msd
+    from microrheo.plots import plot_msd  # matplotlib (~0.5 s to import) only when plotting
 
     atomic_write_csv(stage / "msd.csv", res.table)
     atomic_write_csv(stage / "msd_per_particle.csv", res.per_particle)
@@ -112,7 +115,7 @@ def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str
 
 def write_gser_outputs(stage: Path, result) -> list[str]:
     """Write ``moduli.csv``, ``summary.json`` and ``moduli.png`` of a GSERResult."""
-    from microrheo.plots import plot_moduli
+    from microrheo.plots import plot_moduli  # matplotlib (~0.5 s to import) only when plotting
 
     atomic_write_csv(stage / "moduli.csv", result.moduli)
     atomic_write_json(stage / "summary.json", result.summary)
@@ -167,10 +170,7 @@ def run_microrheology(
         The GSER summary plus ``counts`` (tracking), ``localization_error_um``,
         ``noise_floor_um2``, ``outputs`` (file names) and ``warnings``.
     """
-    from microrheo.gser import METHODS, gser_analysis
-    from microrheo.msd import compute_msd
-    from microrheo.plots import plot_trajectories
-    from microrheo.track import track
+    from microrheo.plots import plot_trajectories  # matplotlib (~0.5 s) only when plotting
 
     unknown = set(options) - set(TRACK_OPTION_DEFAULTS) - set(MSD_OPTION_DEFAULTS)
     if unknown:
@@ -180,8 +180,6 @@ def run_microrheology(
     if method not in METHODS:
         raise InputError(f"{method!r}", key="method", expected=" or ".join(METHODS))
     # cheap parameter checks before the (slow) tracking
-    from labframe.errors import check_range
-
     check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
     check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
     if dims not in (1, 2, 3):
@@ -199,8 +197,6 @@ def run_microrheology(
     first_frame = None
     source: Any = src
     if src.suffix.lower() != ".csv":
-        from microrheo.io import open_frames
-
         frames = open_frames(
             src,
             channel=track_kw["channel"],

@@ -10,26 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from labframe import columns as C
+from labframe.figures import new_axes, save_figure
 
 __all__ = ["plot_moduli", "plot_msd", "plot_trajectories"]
-
-
-def _new_figure(size=(6.0, 4.5)):
-    fig = Figure(figsize=size, dpi=110)
-    FigureCanvasAgg(fig)
-    return fig, fig.add_subplot(1, 1, 1)
-
-
-def _save(fig, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, format="png")
-    return path
 
 
 def plot_trajectories(
@@ -57,7 +42,7 @@ def plot_trajectories(
     max_tracks : int
         Longest trajectories drawn at most (for legibility and speed).
     """
-    fig, ax = _new_figure((6.0, 6.0 * 0.75))
+    fig, ax = new_axes(figsize=(6.0, 6.0 * 0.75))
     if image is not None:
         img = np.asarray(image, dtype=float)
         if img.ndim == 3:  # (z, y, x): maximum projection
@@ -87,7 +72,7 @@ def plot_trajectories(
         or f"{len(sizes)} trajectories"
         + (f" ({max_tracks} longest drawn)" if len(sizes) > max_tracks else "")
     )
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_msd(
@@ -110,7 +95,7 @@ def plot_msd(
     fit : :class:`microrheo.msd.PowerLawFit`, optional
         Drawn as a line.
     """
-    fig, ax = _new_figure()
+    fig, ax = new_axes()
     lag = msd_table[C.LAG_S].to_numpy(float)
     m = msd_table[C.MSD_UM2].to_numpy(float)
     pos = m > 0
@@ -155,7 +140,7 @@ def plot_msd(
     ax.legend(fontsize=7)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_moduli(
@@ -171,7 +156,7 @@ def plot_moduli(
     summary : dict, optional
         The GSER summary; its plateau is drawn as a line.
     """
-    fig, ax = _new_figure()
+    fig, ax = new_axes()
     w = moduli[C.OMEGA_RAD_S].to_numpy(float)
     for col, lo, hi, lab, colr in (
         (C.G_STORAGE_PA, C.G_STORAGE_LOW_PA, C.G_STORAGE_HIGH_PA, "G'", "tab:blue"),
@@ -203,4 +188,4 @@ def plot_moduli(
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import tifffile
 from scipy.special import erf
 from scipy.special import gamma as gamma_fn
 
@@ -417,8 +418,6 @@ def write_tiff(path, frames, *, pixel_size_um, frame_interval_s):
     The pixel size goes into the TIFF resolution tags (pixels per um, ``unit = um``) and the
     ImageJ ``spacing``-free hyperstack metadata; the frame interval into ``finterval`` (s).
     """
-    import tifffile
-
     px = check_range("pixel_size_um", pixel_size_um, 1e-3, 100.0, "um")
     if not (frame_interval_s > 0):
         raise InputError(f"{frame_interval_s!r}", key="frame_interval_s", expected="> 0 s")

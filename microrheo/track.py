@@ -18,10 +18,17 @@ The steps follow the trackpy walkthrough (Crocker & Grier 1996, doi:10.1006/jcis
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import math
 import multiprocessing
 import os
+import pickle
+import shutil
 import sys
+import threading
+import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +40,8 @@ import pandas as pd
 
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning, check_range
+from labframe.logs import logger_level
+from labframe.records import atomic_write_bytes, atomic_write_json
 from microrheo.io import (
     FRAME_INTERVAL_RANGE_S,
     PIXEL_SIZE_RANGE_UM,
@@ -178,10 +187,8 @@ _WORKER_FRAMES = None
 _WORKER_KW: dict = {}
 
 
-def _quiet_trackpy():
-    import trackpy
-
-    trackpy.quiet()
+#: trackpy logs every linked frame at INFO; inside our calls only its warnings are shown
+_quiet_trackpy = logger_level("trackpy", logging.WARNING)
 
 
 def _read_frame(frames, i: int) -> np.ndarray:
@@ -191,7 +198,7 @@ def _read_frame(frames, i: int) -> np.ndarray:
 
 
 def _locate_one(frames, i: int, kw: dict) -> pd.DataFrame:
-    import trackpy
+    import trackpy  # ~1 s to import (numba, pims): only when locating or linking
     from trackpy.preprocessing import invert_image
 
     image = _read_frame(frames, i)
@@ -244,7 +251,8 @@ def _worker_init(frames, kw):
     global _WORKER_FRAMES, _WORKER_KW
     _WORKER_FRAMES = frames
     _WORKER_KW = kw
-    _quiet_trackpy()
+    # a worker is a process of our pool: its logger state ends with it
+    logging.getLogger("trackpy").setLevel(logging.WARNING)
 
 
 def _worker_chunk(bounds: tuple[int, int]) -> list[pd.DataFrame]:
@@ -258,8 +266,6 @@ def _mp_context():
     Forking a multi-threaded process can deadlock, so with other threads alive (or where fork
     does not exist) the workers are spawned; they then compile trackpy's kernels once each.
     """
-    import threading
-
     methods = multiprocessing.get_all_start_methods()
     if "fork" in methods and threading.active_count() == 1:
         return multiprocessing.get_context("fork")
@@ -274,10 +280,6 @@ class _Checkpoint:
     """
 
     def __init__(self, folder, key: dict):
-        import hashlib
-        import json
-        import shutil
-
         self.folder = Path(folder)
         self.key = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
         key_file = self.folder / "key.json"
@@ -291,8 +293,6 @@ class _Checkpoint:
                 shutil.rmtree(self.folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         if not key_file.exists():
-            from labframe.records import atomic_write_json
-
             atomic_write_json(key_file, {"key": self.key, "what": key})
 
     def _path(self, bounds) -> Path:
@@ -310,15 +310,11 @@ class _Checkpoint:
         return parts
 
     def put(self, bounds, parts: list[pd.DataFrame]) -> None:
-        import pickle
-
-        from labframe.records import atomic_write_bytes
-
         atomic_write_bytes(self._path(bounds), pickle.dumps(parts, protocol=4))
 
 
 def _checkpoint_key(frames, kw: dict) -> dict:
-    import trackpy
+    import trackpy  # ~1 s to import (numba, pims): only when locating or linking
 
     key: dict[str, Any] = {"locate": kw, "trackpy": trackpy.__version__, "n": len(frames)}
     if isinstance(frames, FrameSequence):
@@ -345,7 +341,6 @@ def _iter_located(
     checkpoint: _Checkpoint | None = None,
 ) -> Iterator[pd.DataFrame]:
     """Yield the located features of every frame, in frame order (frame 0 first)."""
-    _quiet_trackpy()
     n = len(frames)
     done = 0
 
@@ -398,6 +393,7 @@ def _iter_located(
             pool.join()
 
 
+@_quiet_trackpy
 def locate_features(
     frames,
     *,
@@ -476,7 +472,7 @@ class _StreamLinker:
         self.pos_columns = pos_columns
 
     def run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
-        import trackpy
+        import trackpy  # ~1 s to import (numba, pims): only when locating or linking
         from trackpy.linking import SubnetOversizeException
 
         kept: list[pd.DataFrame] = []
@@ -511,6 +507,7 @@ class _StreamLinker:
         return out
 
 
+@_quiet_trackpy
 def link_features(
     features: pd.DataFrame,
     *,
@@ -805,6 +802,7 @@ def _plausibility(tracks, drift, search_px, pos, frame_shape, n_traj, pixel_size
     return msgs
 
 
+@_quiet_trackpy
 def track(
     source,
     *,
@@ -1120,8 +1118,6 @@ def track(
 
 def stderr_progress(label: str = "locating", *, min_interval_s: float = 2.0):
     """A ``progress(done, total)`` callback printing ``label: done/total frames`` on stderr."""
-    import time
-
     state = {"last": 0.0}
 
     def cb(done: int, total: int) -> None:

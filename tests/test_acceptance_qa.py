@@ -151,7 +151,7 @@ def _mp_tracks():
 
 
 def test_magnetophoresis_viscosity_in_mPa_s_gives_an_impossible_moment_warning():
-    from calib.stokes import analyze_magnetophoresis
+    from calib.magnetophoresis import analyze_magnetophoresis
 
     kw = dict(gradient_T_per_m=36.3, field_mT=32.7, bead_diameter_um=1.48, gradient_axis="x")
     tr = _mp_tracks()
@@ -163,7 +163,7 @@ def test_magnetophoresis_viscosity_in_mPa_s_gives_an_impossible_moment_warning()
 
 
 def test_magnetophoresis_temperature_in_celsius_is_refused():
-    from calib.stokes import analyze_magnetophoresis
+    from calib.magnetophoresis import analyze_magnetophoresis
 
     with pytest.raises(InputError, match="temperature_K"):
         analyze_magnetophoresis(
@@ -473,7 +473,7 @@ def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
 
 def test_magnetophoresis_restores_the_drift_of_microrheo_run_tracks(tmp_path):
     """tracks.csv of `microrheo run` are drift-corrected like those of `microrheo track`."""
-    from calib.stokes import read_tracks
+    from calib.magnetophoresis import read_tracks
     from labframe.records import atomic_write_json, build_record
 
     tr = _mp_tracks()
@@ -496,7 +496,7 @@ def test_magnetophoresis_restores_the_drift_of_microrheo_run_tracks(tmp_path):
 
 
 def test_magnetophoresis_with_the_wrong_gradient_axis_warns():
-    from calib.stokes import analyze_magnetophoresis
+    from calib.magnetophoresis import analyze_magnetophoresis
 
     kw = dict(viscosity_Pa_s=0.61, gradient_T_per_m=36.3, field_mT=32.7, bead_diameter_um=1.48)
     tr = _mp_tracks()  # drift along +x

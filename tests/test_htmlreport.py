@@ -7,6 +7,7 @@ import io
 import numpy as np
 import pytest
 
+from labframe.figures import new_axes
 from labframe.htmlreport import (
     QuantityRow,
     Section,
@@ -20,13 +21,10 @@ from labframe.htmlreport import (
 
 
 def _png() -> bytes:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(3, 2))
+    fig, ax = new_axes(figsize=(3, 2))
     ax.plot([0, 1], [0, 1])
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    plt.close(fig)
     return buf.getvalue()
 
 

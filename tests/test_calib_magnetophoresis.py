@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from calib.magnetization import LangevinFit, fit_langevin
-from calib.stokes import analyze_magnetophoresis, faxen_parallel_factor, particle_velocities
+from calib.magnetophoresis import analyze_magnetophoresis, faxen_parallel_factor, particle_velocities
 from calib.synthetic import magnetophoresis_tracks, vsm_curve
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError

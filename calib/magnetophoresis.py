@@ -43,8 +43,11 @@ import numpy as np
 import pandas as pd
 
 from calib._io import read_table, require_columns
+from calib.magnetization import LangevinFit, MagnetizationAnalysis
+from calib.parameters import ParameterSet, read_parameters
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 from labframe.errors import InputError, check_range
+from microrheo.track import track
 
 __all__ = [
     "MagnetophoresisResult",
@@ -193,9 +196,6 @@ def particle_velocities(tracks: pd.DataFrame, *, min_frames: int = 10, file=None
 def load_magnetization_curve(source):
     """A :class:`~calib.magnetization.LangevinFit` from a step folder, a parameters.json, a
     JSON holding a ``magnetization_curve``, or a fit/analysis/ParameterSet object."""
-    from calib.magnetization import LangevinFit, MagnetizationAnalysis
-    from calib.parameters import ParameterSet, read_parameters
-
     if isinstance(source, LangevinFit):
         return source
     if isinstance(source, MagnetizationAnalysis):
@@ -299,12 +299,6 @@ class MagnetophoresisResult:
 
 
 def _track_video(path, video_options: dict[str, Any]) -> pd.DataFrame:
-    try:
-        from microrheo.track import track
-    except ImportError as exc:
-        raise InputError(
-            f"video input needs microrheo.track ({exc})", file=path, expected="a tracks CSV"
-        ) from None
     need = ("pixel_size_um", "frame_interval_s", "search_range_um")
     missing = [k for k in need if video_options.get(k) is None]
     if missing:
@@ -679,15 +673,25 @@ def analyze_magnetophoresis(
     )
 
 
-def plot_magnetophoresis(res: MagnetophoresisResult, path: Path) -> Path:
-    """Histogram of the along-gradient velocities (as SI Fig. S2) with the moment scale."""
-    import matplotlib
+def plot_magnetophoresis(res: MagnetophoresisResult, *, ax=None):
+    """Histogram of the along-gradient velocities (as SI Fig. S2) with the moment scale.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    res : MagnetophoresisResult
+    ax : matplotlib Axes, optional
+        Axes to draw into. None: a new figure.
+
+    Returns
+    -------
+    Figure
+        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
+        with :func:`labframe.figures.save_figure`.
+    """
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 
     v = res.per_particle["v_par_um_per_s"].to_numpy()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     ax.hist(v, bins=max(5, int(math.sqrt(v.size)) + 2), color="#4477aa", edgecolor="white")
     ax.axvline(res.velocity_mean_um_per_s, color="k", lw=1, label="mean")
     ax.set_xlabel("velocity along the gradient (um/s)")
@@ -698,7 +702,4 @@ def plot_magnetophoresis(res: MagnetophoresisResult, path: Path) -> Path:
         fontsize=9,
     )
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
