@@ -32,7 +32,10 @@ __all__ = [
     "atomic_write_csv",
     "atomic_write_json",
     "atomic_write_text",
+    "DIMENSIONLESS_KEYS",
+    "UNIT_TOKENS",
     "build_record",
+    "check_record_units",
     "file_sha256",
     "json_dumps",
     "software_versions",
@@ -264,3 +267,154 @@ def write_record(
         command, inputs=inputs, parameters=parameters, results=results, warnings_list=warnings_list
     )
     return atomic_write_json(Path(folder) / "record.json", rec)
+
+
+# --------------------------------------------------------------------------- units in record keys
+
+#: unit tokens a key may end with; a token may carry a power (``um2``, ``m3``), and tokens are
+#: joined by ``_`` (a product: ``Pa_s``, ``J_m``; ``rad_s`` is rad/s by the house convention) or
+#: ``_per_`` (a quotient: ``Am2_per_kg``, ``um_per_s``); ``frames`` counts frames
+UNIT_TOKENS = frozenset(
+    "nm um mm cm m px frames "
+    "s ms us min h Hz rad deg "
+    "Pa kPa mPa J N pN kg g mg "
+    "T mT A kA Am2 emu Oe K "
+    "ppm percent wt".split()
+)
+
+#: keys whose numbers have no unit, each with the reason (the third way of the rule)
+DIMENSIONLESS_KEYS: dict[str, str] = {
+    "dims": "number of spatial dimensions",
+    "seed": "random seed",
+    "processes": "number of worker processes",
+    "percentile": "trackpy's brightness percentile threshold, 0-100",
+    "minmass": "integrated brightness in the image's own intensity scale (camera counts)",
+    "band_level": "probability level of the bootstrap bands, 0-1",
+    "chi2": "chi-square statistic of a fit",
+    "dof": "degrees of freedom of a fit",
+    "wall_factor": "Faxen drag factor, >= 1",
+    "gradient_direction_xy": "unit vector",
+    "frames_resumed_from_checkpoint": "number of frames",
+    "ln_G0": "natural logarithm of G0 in Pa",
+}
+
+#: dimensionless by their name: counts (``n_...``) and relative values (``..._rel``)
+DIMENSIONLESS_PREFIXES = ("n_",)
+DIMENSIONLESS_SUFFIXES = ("_rel",)
+
+
+def _has_unit_suffix(key: str) -> bool:
+    parts = key.split("_")
+    i, seen = len(parts), 0
+    while i > 1:
+        tok = parts[i - 1]
+        if tok in UNIT_TOKENS or tok.rstrip("0123456789") in UNIT_TOKENS:
+            seen += 1
+            i -= 1
+            if i > 1 and parts[i - 1] == "per":
+                i -= 1
+            continue
+        break
+    return seen > 0
+
+
+def _is_quantity(obj) -> bool:
+    return isinstance(obj, Mapping) and isinstance(obj.get("unit"), str) and "value" in obj
+
+
+def _quantity_names(obj: Any, out: set[str]) -> set[str]:
+    if isinstance(obj, Mapping):
+        for k, v in obj.items():
+            if _is_quantity(v):
+                out.add(str(k))
+            _quantity_names(v, out)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            _quantity_names(v, out)
+    return out
+
+
+def check_record_units(obj: Any) -> list[str]:
+    """Paths of the numbers in a record that break the unit rule (empty: the record obeys it).
+
+    The rule, for every JSON record a command writes (``record.json``, ``result.json``,
+    ``parameters.json``, ``summary.json``): every number (int or float; booleans and null are
+    not numbers) has its unit stated in one of these ways:
+
+    1. its key ends with a unit: tokens of :data:`UNIT_TOKENS` joined by ``_`` or ``_per_``
+       (``radius_um``, ``lag_s``, ``G_storage_Pa``, ``moment_Am2``, ``velocity_um_per_s``,
+       ``viscosity_Pa_s``); a list or an object of components under such a key
+       (``"drift_last_frame_px": {"x": .., "y": ..}``) shares it;
+    2. it sits in an object with a ``"unit"`` string: a quantity object
+       ``{"value", "stderr", "unit"}`` (``"1"`` for a dimensionless one);
+    3. its key is the name of a quantity object of the same record (``"ci95": {"G0": [lo, hi]}``
+       beside ``"G0": {"value", "stderr", "unit": "Pa"}``);
+    4. its key is dimensionless by definition: a count ``n_...``, a relative value ``..._rel``,
+       or one of :data:`DIMENSIONLESS_KEYS` (each listed with its reason);
+    5. it is an entry of a covariance or correlation matrix whose parameters are named, every
+       name obeying 1, 3 or 4: ``{"parameters": [names], "matrix": [[...]]}``, or a
+       ``"covariance"`` list beside a ``"parameter_order"`` list.
+
+    A number in a list takes the key of the list.
+
+    Parameters
+    ----------
+    obj : dict, list or scalar
+        A record as read with :func:`json.load`.
+
+    Returns
+    -------
+    list of str
+        Dotted paths (``results.ci95.t[0]``) of the offending numbers.
+
+    Examples
+    --------
+    >>> check_record_units({"radius_um": 0.5, "G0": {"value": 1.0, "stderr": None, "unit": "Pa"}})
+    []
+    >>> check_record_units({"results": {"plateau": 0.8, "n_tracks": 12}})
+    ['results.plateau']
+    """
+    names = _quantity_names(obj, set())
+
+    def key_ok(key) -> bool:
+        return key is not None and (
+            _has_unit_suffix(key)
+            or key in names
+            or key in DIMENSIONLESS_KEYS
+            or key.startswith(DIMENSIONLESS_PREFIXES)
+            or key.endswith(DIMENSIONLESS_SUFFIXES)
+        )
+
+    def named_matrix(parameters) -> bool:
+        return (
+            isinstance(parameters, (list, tuple))
+            and len(parameters) > 0
+            and all(isinstance(n, str) and key_ok(n) for n in parameters)
+        )
+
+    def walk(o: Any, key: str | None, path: str, covered: bool):
+        if isinstance(o, bool) or o is None or isinstance(o, str):
+            return
+        if isinstance(o, (int, float, np.integer, np.floating)):
+            if not (covered or key_ok(key)):
+                yield path or "<top>"
+            return
+        if isinstance(o, Mapping):
+            covered = covered or isinstance(o.get("unit"), str)
+            matrix_ok = "matrix" in o and named_matrix(o.get("parameters"))
+            cov_ok = "covariance" in o and named_matrix(o.get("parameter_order"))
+            for k, v in o.items():
+                k = str(k)
+                inner = (
+                    covered
+                    or _has_unit_suffix(k)
+                    or (k == "matrix" and matrix_ok)
+                    or (k == "covariance" and cov_ok)
+                )
+                yield from walk(v, k, f"{path}.{k}" if path else k, inner)
+            return
+        if isinstance(o, (list, tuple)):
+            for i, v in enumerate(o):
+                yield from walk(v, key, f"{path}[{i}]", covered)
+
+    return list(walk(obj, None, "", False))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -643,3 +644,41 @@ def test_cli_bad_inputs_exit_2_and_leave_nothing(tmp_path, capsys):
     assert rc == 2
     assert not (tmp_path / "fresh").exists()
     capsys.readouterr()
+
+
+# --------------------------------------------------------------------------- no process-wide state
+
+
+class _Records(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+
+def test_tracking_silences_trackpy_inside_and_restores_the_users_level():
+    log = logging.getLogger("trackpy")
+    old, handler = log.level, _Records()
+    log.addHandler(handler)
+    try:
+        rng = np.random.default_rng(4)
+        frames, _ = random_walk_video(rng, n_frames=4, n_side=2, step_px=0.5)
+        log.setLevel(logging.INFO)  # a notebook user who wants trackpy's progress lines
+        # the oracle that the check below can fail: trackpy's linker logs each frame at INFO
+        tp.link(locate_features(frames, diameter_px=11, minmass=2000, processes=1), 3)
+        assert any(r.levelno == logging.INFO for r in handler.records)
+        handler.records.clear()
+        with pytest.warns(PlausibilityWarning, match="only 4 trajectories"):  # 2 x 2 beads
+            res = track(
+                frames_to_seq(frames), diameter_px=11, minmass=2000, search_range_um=0.3,
+                processes=1,
+            )  # fmt: skip
+        assert res.counts["n_raw_trajectories"] == 4
+        assert not [r for r in handler.records if r.levelno < logging.WARNING]
+        assert log.level == logging.INFO  # was left at WARNING by trackpy.quiet()
+        assert handler in log.handlers
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(old)

@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from calib.cli import main
+from calib.cli import main as calib_main
 from calib.magnetization import langevin
 from calib.synthetic import (
     chain_table,
@@ -283,3 +284,52 @@ def test_report_of_a_non_step_folder_is_an_error(tmp_path, capsys):
     assert main(["report", "-o", str(tmp_path / "rep"), str(tmp_path / "empty")]) == 2
     assert not (tmp_path / "rep").exists()
     _ = pd  # pandas is used by the fixture's generators
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
+    from calib.synthetic import chain_table
+
+    chain_table(bead_diameter_um=1.48, bead_sd_um=0.1, n_chains=5, seed=1).to_csv(
+        tmp_path / "chains.csv", index=False
+    )
+    with pytest.warns(PlausibilityWarning, match="only 5 chains"):  # recorders still see it
+        rc = calib_main(["diameter", str(tmp_path / "chains.csv"), "-o", str(tmp_path / "o")])
+    assert rc == 0
+    import subprocess
+    import sys
+
+    # on a terminal (a subprocess: pytest itself records every warning)
+    cp = subprocess.run(
+        [sys.executable, "-m", "calib", "diameter", str(tmp_path / "chains.csv"), "-o",
+         str(tmp_path / "o2")],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert cp.returncode == 0
+    text = cp.stdout + cp.stderr
+    assert text.count("only 5 chains") == 1  # was printed twice: Python format + WARNING line
+    line = next(ln for ln in text.splitlines() if "only 5 chains" in ln)
+    assert line.startswith("calib diameter: warning:")
+    assert ".py:" not in cp.stderr  # no source path / code line
+
+
+def test_rerun_into_a_results_folder_is_said(tmp_path, capsys):
+    from calib.synthetic import chain_table
+
+    chain_table(bead_diameter_um=1.48, bead_sd_um=0.1, n_chains=25, seed=1).to_csv(
+        tmp_path / "chains.csv", index=False
+    )
+    df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1)
+    df.to_csv(tmp_path / "vsm.csv", index=False)
+    out = str(tmp_path / "o")
+    assert calib_main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
+    assert "already held" not in capsys.readouterr().err  # a fresh folder: nothing to say
+    assert calib_main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
+    assert "already held results" in capsys.readouterr().err
+    # another command into the same folder: its stale files are named
+    assert calib_main(["diameter", str(tmp_path / "chains.csv"), "-o", out]) == 0
+    err = capsys.readouterr().err
+    assert "of 'calib magnetization'" in err
+    assert "curve.csv" in err

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
 
+from calib.cli import main as calib_main
 from calib.magnetization import (
     LangevinFit,
     analyze_magnetization,
@@ -184,3 +187,48 @@ def test_full_loop_in_oersted_and_emu(tmp_path):
     assert an.hysteresis.noise_sd_Am2_per_kg == pytest.approx(0.05, rel=0.2)
     assert an.fit.Ms_Am2_per_kg == pytest.approx(MS, rel=0.02)
     assert an.fit.core_moment_Am2 == pytest.approx(MU, rel=0.02)
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def _euro(df: pd.DataFrame) -> str:
+    """The same table as a German/French Excel 'CSV (semicolon)' export: ; and decimal comma."""
+    return df.to_csv(index=False, sep=";", decimal=",")
+
+
+def test_calib_magnetization_on_a_european_export_equals_the_plain_csv(tmp_path, capsys):
+    df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1)
+    df = df.rename(columns={"M_Am2_per_kg": "M_emu_per_g"})
+    (tmp_path / "plain.csv").write_text(df.to_csv(index=False))
+    (tmp_path / "euro.csv").write_text(_euro(df))
+    assert (
+        calib_main(["magnetization", str(tmp_path / "plain.csv"), "-o", str(tmp_path / "a")]) == 0
+    )
+    assert calib_main(["magnetization", str(tmp_path / "euro.csv"), "-o", str(tmp_path / "b")]) == 0
+    a = json.loads((tmp_path / "a" / "result.json").read_text())
+    b = json.loads((tmp_path / "b" / "result.json").read_text())
+    # same numbers parsed -> the same deterministic fit, to rounding of the CSV text
+    assert b["saturation_magnetization"]["value"] == pytest.approx(
+        a["saturation_magnetization"]["value"], rel=1e-9
+    )
+    assert 19.9 < a["saturation_magnetization"]["value"] < 20.1  # 1 emu/g = 1 A m^2/kg
+
+
+def test_magnetization_at_25_K_warns_about_celsius(tmp_path):
+    from calib.magnetization import analyze_magnetization
+
+    df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1)
+    p = tmp_path / "vsm.csv"
+    df.to_csv(p, index=False)
+    res = analyze_magnetization(p, temperature_K=25.0)
+    assert any("Celsius" in w for w in res.warnings)
+
+
+def test_vsm_total_moment_column_gets_a_mass_hint(tmp_path, capsys):
+    df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, seed=1)
+    df.rename(columns={"M_Am2_per_kg": "M_emu"}).to_csv(tmp_path / "v.csv", index=False)
+    assert calib_main(["magnetization", str(tmp_path / "v.csv"), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "total moment" in err
+    assert "mass" in err

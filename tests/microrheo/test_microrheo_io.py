@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import pickle
 import tracemalloc
 
@@ -468,3 +469,37 @@ def test_tiff_cut_in_its_trailing_ome_metadata_is_refused(tmp_path):
     assert _complete_pages(cut) == 10
     with pytest.raises(InputError, match=r"m_cut\.ome\.tif.*truncated.*10 readable page"):
         open_frames(cut, pixel_size_um=0.2, frame_interval_s=0.1)
+
+
+# --------------------------------------------------------------------------- no process-wide state
+
+
+def test_reading_tiffs_quiets_tifffile_only_while_reading(tmp_path, monkeypatch):
+    import microrheo.io as mio
+
+    path = tmp_path / "s.tif"
+    data = _frames()
+    tifffile.imwrite(path, data, photometric="minisblack")
+    log = logging.getLogger("tifffile")
+    old, handlers, propagate = log.level, list(log.handlers), log.propagate
+    inside = []
+    real = mio._is_split_series
+
+    def spy(tif):  # runs while the file is parsed
+        inside.append(log.level)
+        return real(tif)
+
+    monkeypatch.setattr(mio, "_is_split_series", spy)
+    log.setLevel(logging.DEBUG)  # a user debugging their TIFFs
+    try:
+        seq = open_frames(path, pixel_size_um=0.1, frame_interval_s=0.1)
+        np.testing.assert_array_equal(seq.raw(2), data[2])
+        stack = read_stack(path, voxel_um=(1.0, 0.1, 0.1))
+        assert stack.data.shape[-2:] == data.shape[-2:]
+        assert inside
+        assert set(inside) == {logging.ERROR}
+        assert log.level == logging.DEBUG
+        assert log.handlers == handlers
+        assert log.propagate == propagate
+    finally:
+        log.setLevel(old)

@@ -449,3 +449,172 @@ def test_run_refuses_a_single_z_stack(tmp_path, capsys):
     assert main(["track", str(path), *common]) == 2
     assert "z-stack (axes ZYX)" in capsys.readouterr().err
     assert not out.exists()
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def _euro(df: pd.DataFrame) -> str:
+    """The same table as a German/French Excel 'CSV (semicolon)' export: ; and decimal comma."""
+    return df.to_csv(index=False, sep=";", decimal=",")
+
+
+def test_microrheo_msd_takes_a_semicolon_export(tmp_path, capsys):
+    from microrheo.cli import main as micro_main
+    from microrheo.synthetic import newtonian_trajectories
+
+    tr = newtonian_trajectories(
+        n_particles=12,
+        n_frames=60,
+        frame_interval_s=0.05,
+        bead_radius_um=0.5,
+        viscosity_Pa_s=1e-3,
+        temperature_K=295.0,
+        dims=2,
+        seed=3,
+    )
+    (tmp_path / "t.csv").write_text(tr.to_csv(index=False))
+    (tmp_path / "e.csv").write_text(_euro(tr))
+    args = ["--dims", "2", "--localization-error-um", "none", "--error", "qian"]
+    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "a"), *args]) == 0
+    assert micro_main(["msd", str(tmp_path / "e.csv"), "-o", str(tmp_path / "b"), *args]) == 0
+    a = pd.read_csv(tmp_path / "a" / "msd.csv")
+    b = pd.read_csv(tmp_path / "b" / "msd.csv")
+    np.testing.assert_allclose(b["msd_um2"], a["msd_um2"], rtol=1e-9)
+
+
+def test_a_directory_for_a_tracks_file_says_so(tmp_path, capsys):
+    from microrheo.cli import main as micro_main
+
+    rc = micro_main(["msd", str(tmp_path), "-o", str(tmp_path / "out"), "--dims", "2"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "is a directory" in err
+    assert err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_microrheo_run_on_a_single_image_says_it_needs_a_time_series(tmp_path, capsys):
+    import tifffile
+
+    from microrheo.cli import main as micro_main
+
+    p = tmp_path / "one.tif"
+    tifffile.imwrite(p, np.zeros((32, 32), np.uint16))
+    rc = micro_main(
+        [
+            "run",
+            str(p),
+            "-o",
+            str(tmp_path / "o"),
+            "--pixel-size-um",
+            "0.2",
+            "--frame-interval-s",
+            "0.1",
+            "--diameter-px",
+            "7",
+            "--dims",
+            "2",
+            "--bead-radius-um",
+            "0.5",
+            "--temperature-K",
+            "295",
+            "--method",
+            "mason",
+        ]
+    )
+    assert rc == 2
+    assert "needs a time series" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_gser_on_an_over_subtracted_msd_says_why(tmp_path, capsys):
+    """Noise features tracked (no --minmass): the static-error floor eats the whole MSD."""
+    from microrheo.cli import main as micro_main
+
+    lag = 0.002 * np.arange(1, 11)
+    raw = 1e-3 + 1e-5 * np.arange(10)  # flat: localisation noise only
+    floor = 2e-3  # 2 d sigma^2 estimated larger than every value
+    pd.DataFrame(
+        {"lag_s": lag, "msd_um2": raw - floor, "msd_sem_um2": 1e-5, "msd_uncorrected_um2": raw}
+    ).to_csv(tmp_path / "msd.csv", index=False)
+    rc = micro_main(
+        ["gser", str(tmp_path / "msd.csv"), "-o", str(tmp_path / "g"), "--dims", "2",
+         "--bead-radius-um", "0.75", "--temperature-K", "295", "--method", "mason"]
+    )  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "static-error floor" in err
+    assert "--localization-error-um" in err
+
+
+def test_msd_of_pixel_tracks_says_pixels(tmp_path, capsys):
+    from microrheo.cli import main as micro_main
+
+    # a trackpy export: x, y in pixels, no x_um / y_um
+    pd.DataFrame(
+        {"frame": [0, 1, 2, 0, 1, 2], "particle": [0, 0, 0, 1, 1, 1],
+         "x": [1.0, 1.2, 1.1, 5.0, 5.1, 5.3], "y": [2.0, 2.1, 2.2, 7.0, 7.2, 7.1]}
+    ).to_csv(tmp_path / "tp.csv", index=False)  # fmt: skip
+    rc = micro_main(["msd", str(tmp_path / "tp.csv"), "-o", str(tmp_path / "o"), "--dims", "2"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "x_um" in err
+    assert "pixels" in err
+
+
+def test_zero_bootstrap_resamples_are_refused_not_silently_replaced(tmp_path, capsys):
+    """--n-bootstrap 0 ran with 2 resamples (msd) or gave empty bands and no stderr (gser)."""
+    from microrheo.cli import main as micro_main
+    from microrheo.synthetic import newtonian_trajectories
+
+    tr = newtonian_trajectories(
+        n_particles=12, n_frames=60, frame_interval_s=0.05, bead_radius_um=0.5,
+        viscosity_Pa_s=1e-3, temperature_K=295.0, dims=2, seed=3,
+    )  # fmt: skip
+    tr.to_csv(tmp_path / "t.csv", index=False)
+    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+                       "--n-bootstrap", "0"]) == 2  # fmt: skip
+    assert "n_bootstrap" in capsys.readouterr().err
+    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+                       "--n-bootstrap", "20"]) == 0  # fmt: skip
+    rc = micro_main(["gser", str(tmp_path / "m" / "msd.csv"), "-o", str(tmp_path / "g"),
+                     "--dims", "2", "--bead-radius-um", "0.5", "--temperature-K", "295",
+                     "--method", "mason", "--n-bootstrap", "0"])  # fmt: skip
+    assert rc == 2
+    assert "n_bootstrap" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
+def test_static_error_given_in_nm_as_um_is_refused(tmp_path, capsys):
+    from microrheo.cli import main as micro_main
+    from microrheo.synthetic import newtonian_trajectories
+
+    tr = newtonian_trajectories(
+        n_particles=12, n_frames=60, frame_interval_s=0.05, bead_radius_um=0.5,
+        viscosity_Pa_s=1e-3, temperature_K=295.0, dims=2, seed=3,
+    )  # fmt: skip
+    tr.to_csv(tmp_path / "t.csv", index=False)
+    # 15 meant as nm: 2 d sigma^2 = 900 um^2, far above every MSD; was written as msd.csv < 0
+    rc = micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+                     "--localization-error-um", "15"])  # fmt: skip
+    assert rc == 2
+    assert "localization_error_um" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
+
+
+def test_track_refuses_a_channel_that_does_not_exist(tmp_path, capsys):
+    import tifffile
+
+    from microrheo.cli import main as mr_main
+
+    stack = np.random.default_rng(0).poisson(5, (6, 32, 32)).astype(np.uint16)
+    out = tmp_path / "out"
+    video = tmp_path / "video.tif"
+    tifffile.imwrite(video, stack, photometric="minisblack")
+    argv = ["track", str(video), "-o", str(out), "--frame-interval-s", "0.1", "--diameter-px", "5"]
+    assert mr_main([*argv, "--pixel-size-um", "0.2", "--channel", "5"]) == 2
+    assert "channel 5 does not exist" in capsys.readouterr().err
+    assert mr_main([*argv, "--pixel-size-um", "351"]) == 2
+    assert "did you give nm? 351 nm = 0.351 um" in capsys.readouterr().err
+    assert not out.exists()

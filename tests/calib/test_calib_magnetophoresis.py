@@ -6,10 +6,15 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from calib.magnetization import LangevinFit, fit_langevin
-from calib.magnetophoresis import analyze_magnetophoresis, faxen_parallel_factor, particle_velocities
+from calib.magnetophoresis import (
+    analyze_magnetophoresis,
+    faxen_parallel_factor,
+    particle_velocities,
+)
 from calib.synthetic import magnetophoresis_tracks, vsm_curve
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError
@@ -250,3 +255,84 @@ def test_drift_corrected_tracks_are_restored_or_refused(tmp_path, curve):
     (d / "drift.csv").unlink()
     with pytest.raises(InputError, match="drift-corrected"):
         _analyze(d / "tracks.csv", curve)
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def _mp_tracks():
+    # SI-like magnetophoresis: 1.48 um beads, 0.61 Pa s, 36.3 T/m, m ~ 2.7e-14 A m^2
+    return magnetophoresis_tracks(
+        n_particles=20,
+        moment_mean_Am2=2.7e-14,
+        moment_spread_rel=0.2,
+        viscosity_Pa_s=0.61,
+        gradient_T_per_m=36.3,
+        bead_diameter_um=1.48,
+        frame_interval_s=1.0,
+        n_frames=40,
+        localization_sd_um=0.03,
+        seed=2,
+    )
+
+
+def test_magnetophoresis_viscosity_in_mPa_s_gives_an_impossible_moment_warning():
+    from calib.magnetophoresis import analyze_magnetophoresis
+
+    kw = dict(gradient_T_per_m=36.3, field_mT=32.7, bead_diameter_um=1.48, gradient_axis="x")
+    tr = _mp_tracks()
+    bad = analyze_magnetophoresis(tr, viscosity_Pa_s=610.0, **kw)  # 610 mPa s typed as Pa s
+    # m / V = 1.6e7 A/m, 30x pure magnetite's 4.8e5 A/m: impossible for any bead
+    assert any("magnetite" in w for w in bad.warnings)
+    good = analyze_magnetophoresis(tr, viscosity_Pa_s=0.61, **kw)
+    assert not any("magnetite" in w for w in good.warnings)
+
+
+def test_magnetophoresis_temperature_in_celsius_is_refused():
+    from calib.magnetophoresis import analyze_magnetophoresis
+
+    with pytest.raises(InputError, match="temperature_K"):
+        analyze_magnetophoresis(
+            _mp_tracks(),
+            viscosity_Pa_s=0.61,
+            gradient_T_per_m=36.3,
+            field_mT=32.7,
+            bead_diameter_um=1.48,
+            gradient_axis="x",
+            temperature_K=25.0,
+        )
+
+
+def test_magnetophoresis_restores_the_drift_of_microrheo_run_tracks(tmp_path):
+    """tracks.csv of `microrheo run` are drift-corrected like those of `microrheo track`."""
+    from calib.magnetophoresis import read_tracks
+    from labframe.records import atomic_write_json, build_record
+
+    tr = _mp_tracks()
+    drift = pd.DataFrame({"frame": np.arange(40), "t_s": np.arange(40.0)})
+    drift["drift_x_um"] = 0.05 * drift["t_s"]  # the common magnetic drift, um
+    drift["drift_y_um"] = 0.0
+    corrected = tr.merge(drift[["frame", "drift_x_um"]], on="frame")
+    corrected["x_um"] -= corrected.pop("drift_x_um")
+    corrected.to_csv(tmp_path / "tracks.csv", index=False)
+    drift.to_csv(tmp_path / "drift.csv", index=False)
+    rec = build_record("microrheo run", parameters={"track": {"drift_correction": True}})
+    atomic_write_json(tmp_path / "record.json", rec)
+    notes: list[str] = []
+    back = read_tracks(tmp_path / "tracks.csv", notes=notes)
+    np.testing.assert_allclose(back["x_um"], tr["x_um"], atol=1e-9)
+    assert notes
+    (tmp_path / "drift.csv").unlink()
+    with pytest.raises(InputError, match="drift.csv is missing"):
+        read_tracks(tmp_path / "tracks.csv")
+
+
+def test_magnetophoresis_with_the_wrong_gradient_axis_warns():
+    from calib.magnetophoresis import analyze_magnetophoresis
+
+    kw = dict(viscosity_Pa_s=0.61, gradient_T_per_m=36.3, field_mT=32.7, bead_diameter_um=1.48)
+    tr = _mp_tracks()  # drift along +x
+    bad = analyze_magnetophoresis(tr, gradient_axis="y", **kw)
+    assert any("wrong --gradient-axis" in w for w in bad.warnings)
+    good = analyze_magnetophoresis(tr, gradient_axis="x", **kw)
+    assert not any("wrong --gradient-axis" in w for w in good.warnings)

@@ -8,8 +8,13 @@ import pytest
 
 from calib.diameter import bead_diameter_from_chains
 from calib.field import analyze_field_scan, separation_calibration
-from calib.synthetic import chain_table, field_grid_scan, field_line_scan, separation_curve
-from labframe.errors import InputError
+from calib.synthetic import (
+    chain_table,
+    field_grid_scan,
+    field_line_scan,
+    separation_curve,
+)
+from labframe.errors import InputError, PlausibilityWarning
 
 
 def test_line_scan_centre_and_homogeneity_noise_free():
@@ -114,3 +119,18 @@ def test_diameter_uses_counted_chains_only():
     df["n_beads_counted"] = False
     with pytest.raises(InputError, match="counted"):
         bead_diameter_from_chains(df)
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def test_field_region_given_for_a_separation_curve_is_said_to_be_ignored(tmp_path):
+    from calib.steps import run_field
+    from calib.synthetic import separation_curve
+
+    separation_curve(separation_mm=np.linspace(0, 30, 16), seed=6).to_csv(
+        tmp_path / "sep.csv", index=False
+    )
+    with pytest.warns(PlausibilityWarning, match="ignored"):
+        res = run_field(tmp_path / "sep.csv", tmp_path / "o", region_mm=2.0)
+    assert any("ignored" in w for w in res["warnings"])

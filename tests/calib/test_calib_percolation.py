@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from calib.cli import main as calib_main
 from calib.percolation import fit_percolation
 from calib.synthetic import percolation_table
 from labframe.errors import InputError
@@ -147,3 +150,32 @@ def test_profile_interval_matches_a_naive_refit_profile():
     assert prof(lo + 2e-3) < thr < prof(lo - 2e-3)
     assert prof(hi - 2e-3) < thr < prof(hi + 2e-3)
     assert prof(f.t) == pytest.approx(f.chi2, abs=1e-6)
+
+
+# ------------------------------------------------ from the acceptance (QA) round
+
+
+def test_percolation_concentrations_as_fractions_warn(tmp_path):
+    from calib.percolation import fit_percolation
+
+    c = np.array([2.76, 2.78, 2.80, 2.85, 2.90, 3.00, 3.10, 3.25, 3.40, 3.60])
+    d = percolation_table(G0_Pa=600, c_star_wt_percent=2.74, t=1.9, c_wt_percent=c, seed=3)
+    fit = fit_percolation(d.c_wt_percent / 100, d.G_storage_Pa, d.G_storage_err_Pa)
+    assert any("wt%" in w and "fraction" in w for w in fit.warnings)
+    ok = fit_percolation(d.c_wt_percent, d.G_storage_Pa, d.G_storage_err_Pa)
+    assert not any("fraction" in w for w in ok.warnings)
+
+
+def test_percolation_cli_prints_the_inverted_concentrations(tmp_path, capsys):
+    c = np.array([2.76, 2.78, 2.80, 2.85, 2.90, 3.00, 3.10, 3.25, 3.40, 3.60])
+    d = percolation_table(G0_Pa=600, c_star_wt_percent=2.74, t=1.9, c_wt_percent=c, seed=3)
+    d.to_csv(tmp_path / "p.csv", index=False)
+    rc = calib_main(["percolation", str(tmp_path / "p.csv"), "-o", str(tmp_path / "o"),
+                     "--invert-G-storage-Pa", "1.0"])  # fmt: skip
+    assert rc == 0
+    res = json.loads((tmp_path / "o" / "result.json").read_text())
+    inv = res["details"]["inverse"][0]
+    # c = c* + (G / G0)^(1/t), the fit's own inverse
+    c_exp = res["c_star"]["value"] + (1.0 / res["G0"]["value"]) ** (1 / res["t"]["value"])
+    assert inv["c_wt_percent"] == pytest.approx(c_exp, rel=1e-9)
+    assert f"c = {inv['c_wt_percent']:.5g}" in capsys.readouterr().out
