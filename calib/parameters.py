@@ -173,8 +173,17 @@ class ParameterSet:
 
         Examples
         --------
-        >>> ps = read_parameters("calib_out/parameters.json")  # doctest: +SKIP
-        >>> m, s = ps.moment_at_field(216.4)                     # doctest: +SKIP
+        >>> from calib.magnetization import fit_langevin
+        >>> from calib.synthetic import vsm_curve
+        >>> vsm = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05)
+        >>> curve = fit_langevin(vsm.H_kA_per_m.to_numpy() * 1e3, vsm.M_Am2_per_kg.to_numpy(),
+        ...                      temperature_K=295.0)
+        >>> ps = ParameterSet({"density": Quantity(1700.0, 30.0, "kg/m^3"),
+        ...                    "bead_diameter": Quantity(1.48, 0.01, "um")},
+        ...                   magnetization_curve=curve.to_dict())
+        >>> m, s = ps.moment_at_field(32.7)
+        >>> print(f"{m:.2e} +- {s:.0e} A m^2")
+        2.66e-14 +- 7e-16 A m^2
         """
         f = float(field_mT)
         if not math.isfinite(f) or f < 0:

@@ -151,8 +151,15 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
 
     Examples
     --------
-    >>> with staged_output(tmp_path / "out") as stage:           # doctest: +SKIP
-    ...     (stage / "tracks.csv").write_text("frame,particle\\n")
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     out = Path(tmp) / "out"
+    ...     with staged_output(out) as stage:
+    ...         _ = (stage / "tracks.csv").write_text("frame,particle\\n")
+    ...         sorted(p.name for p in out.iterdir())  # only the hidden staging folder yet
+    ...     sorted(p.name for p in out.iterdir())
+    ['.staging-...']
+    ['tracks.csv']
     """
     out = Path(out_dir)
     created = not out.exists()

@@ -494,8 +494,9 @@ def _colour_error(path: Path, n: int) -> InputError:
 # --------------------------------------------------------------------------- readers
 
 
-#: tifffile logs (and reads on) where a file is odd; inside our reads only its errors count
-_quiet_tifffile = logger_level("tifffile", logging.ERROR)
+def _quiet_tifffile():
+    """tifffile logs (and reads on) where a file is odd: inside our reads only its errors count."""
+    return logger_level("tifffile", logging.ERROR)
 
 
 class _LogList(logging.Handler):
@@ -516,13 +517,13 @@ def _tifffile_log():
     logger.addHandler(handler)
     logger.propagate = False
     try:
-        yield handler.messages
+        with _quiet_tifffile():
+            yield handler.messages
     finally:
         logger.removeHandler(handler)
         logger.propagate = old
 
 
-@_quiet_tifffile
 def _open_tiff(path: Path, **flags):
     """Open a TIFF; its pages and series are parsed here, tifffile's messages kept in ``log``."""
     try:
@@ -673,7 +674,6 @@ class _TiffReader:
         state.update(_pid=None, _tif=None, _mm=None)
         return state
 
-    @_quiet_tifffile
     def _ensure_open(self):
         if self._pid == os.getpid() and (self._mm is not None or self._tif is not None):
             return
@@ -683,13 +683,13 @@ class _TiffReader:
         self._tif = None
         if self.contiguous:
             try:
-                self._mm = tifffile.memmap(self.path, series=0, mode="r")
+                with _quiet_tifffile():
+                    self._mm = tifffile.memmap(self.path, series=0, mode="r")
                 return
             except Exception:
                 self._mm = None
         self._tif = _open_tiff(self.path)
 
-    @_quiet_tifffile
     def read(self, t: int) -> np.ndarray:
         self._ensure_open()
         sel = self.plan.selector(t)
@@ -697,7 +697,8 @@ class _TiffReader:
             if self._mm is not None:
                 arr = np.array(self._mm[sel])
             else:
-                arr = self._read_pages(sel)
+                with _quiet_tifffile():
+                    arr = self._read_pages(sel)
         except InputError:
             raise
         except Exception as exc:
@@ -775,7 +776,9 @@ def _read_tiff(path: Path, *, calibration: bool = True):
         series = tif.series[0]
         _check_tiff_complete(tif, series, path)
         cal = _tiff_calibration(tif, path) if calibration else None
-        return series.asarray(), series.axes, cal
+        with _quiet_tifffile():
+            data = series.asarray()
+        return data, series.axes, cal
     except InputError:
         raise
     except Exception as exc:
@@ -965,7 +968,6 @@ def _decide_channel(plan: _AxisPlan, read_first, path: Path) -> _AxisPlan:
     return _with_channel(plan, 0)
 
 
-@_quiet_tifffile
 def open_frames(
     path,
     *,
@@ -1003,10 +1005,17 @@ def open_frames(
 
     Examples
     --------
-    >>> seq = open_frames("bulk_water", channel=1, pixel_size_um=0.3509,
-    ...                   frame_interval_s=1 / 24)                      # doctest: +SKIP
-    >>> seq[0].shape                                                    # doctest: +SKIP
-    (424, 640)
+    A synthetic movie written as an ImageJ TIFF with its calibration, opened lazily:
+
+    >>> import tempfile
+    >>> from microrheo.synthetic import make_synthetic_video
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     video = make_synthetic_video(Path(tmp) / "beads.tif", model="newtonian",
+    ...                                  viscosity_Pa_s=0.05, n_particles=6, n_frames=30,
+    ...                                  frame_interval_s=0.01, shape_px=(64, 64), seed=1)
+    ...     with open_frames(video.path) as seq:
+    ...         print(len(seq), seq.frame_shape, seq[0].dtype, seq.frame_interval_s)
+    30 (64, 64) float64 0.01
     """
     path = Path(path)
     if not path.exists():
@@ -1242,7 +1251,6 @@ class Stack:
     source: Path
 
 
-@_quiet_tifffile
 def read_stack(path, *, channel: int | None = None, voxel_um=None) -> Stack:
     """Read one image or stack (TIFF, OME-TIFF, PNG) with its voxel size.
 

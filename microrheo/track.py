@@ -187,8 +187,12 @@ _WORKER_FRAMES = None
 _WORKER_KW: dict = {}
 
 
-#: trackpy logs every linked frame at INFO; inside our calls only its warnings are shown
-_quiet_trackpy = logger_level("trackpy", logging.WARNING)
+def _quiet_trackpy():
+    """trackpy logs every linked frame at INFO: inside our calls only its warnings show.
+
+    Enter it after ``import trackpy`` (its first import sets its logger's level itself).
+    """
+    return logger_level("trackpy", logging.WARNING)
 
 
 def _read_frame(frames, i: int) -> np.ndarray:
@@ -209,7 +213,11 @@ def _locate_one(frames, i: int, kw: dict) -> pd.DataFrame:
         image = invert_image(image)
     # trackpy's uncertainty estimate divides by the mass of empty features: harmless 1/0;
     # its pandas deprecation notices are not ours to fix and would flood stderr per frame
-    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+    with (
+        np.errstate(divide="ignore", invalid="ignore"),
+        warnings.catch_warnings(),
+        _quiet_trackpy(),
+    ):
         warnings.simplefilter("ignore", RuntimeWarning)
         for cat in (DeprecationWarning, PendingDeprecationWarning, FutureWarning):
             warnings.filterwarnings("ignore", category=cat, module=r"trackpy(\.|$)")
@@ -393,7 +401,6 @@ def _iter_located(
             pool.join()
 
 
-@_quiet_trackpy
 def locate_features(
     frames,
     *,
@@ -491,8 +498,9 @@ class _StreamLinker:
                 yield t, f[self.pos_columns].to_numpy(dtype=np.float64)
 
         try:
-            for _t, frame_ids in trackpy.link_iter(coords(), self.search_range, **self.kw):
-                ids.extend(frame_ids)
+            with _quiet_trackpy():
+                for _t, frame_ids in trackpy.link_iter(coords(), self.search_range, **self.kw):
+                    ids.extend(frame_ids)
         except SubnetOversizeException as exc:
             raise InputError(
                 f"linking failed: too many candidate links in a dense region ({exc})",
@@ -507,7 +515,6 @@ class _StreamLinker:
         return out
 
 
-@_quiet_trackpy
 def link_features(
     features: pd.DataFrame,
     *,
@@ -802,7 +809,6 @@ def _plausibility(tracks, drift, search_px, pos, frame_shape, n_traj, pixel_size
     return msgs
 
 
-@_quiet_trackpy
 def track(
     source,
     *,
@@ -892,12 +898,25 @@ def track(
 
     Examples
     --------
-    >>> res = track("bulk_water", channel=1, pixel_size_um=0.3509, frame_interval_s=1 / 24,
-    ...             diameter_px=11, minmass=20, invert=True, search_range_um=5 * 0.3509,
-    ...             memory=3, min_length=25, min_mass=50, max_size_px=2.6,
-    ...             max_ecc=0.3)                                        # doctest: +SKIP
-    >>> res.counts["n_after_appearance_filter"]                         # doctest: +SKIP
-    1059
+    Six beads in water rendered into a TIFF (calibration in its metadata), tracked:
+
+    >>> import tempfile, warnings
+    >>> from microrheo.synthetic import make_synthetic_video
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     video = make_synthetic_video(Path(tmp) / "beads.tif", model="newtonian",
+    ...                                  viscosity_Pa_s=0.05, n_particles=6, n_frames=30,
+    ...                                  frame_interval_s=0.01, shape_px=(64, 64), seed=1)
+    ...     with warnings.catch_warnings():
+    ...         warnings.simplefilter("ignore")  # "only 6 trajectories": noisy ensemble averages
+    ...         res = track(video.path, diameter_px=9, minmass=1000, search_range_um=0.5,
+    ...                     min_length=20, processes=1)
+    >>> res.counts["n_after_appearance_filter"]
+    6
+
+    On the bulk_water sample movie (``../shared/data``), ``track("bulk_water", channel=1,
+    pixel_size_um=0.3509, frame_interval_s=1 / 24, diameter_px=11, minmass=20, invert=True,
+    search_range_um=5 * 0.3509, memory=3, min_length=25, min_mass=50, max_size_px=2.6,
+    max_ecc=0.3)`` keeps 1059 trajectories (tests/microrheo/test_bulk_water.py checks it).
     """
     origin: dict[str, str] = {}
     file = None

@@ -24,6 +24,7 @@ from calib.synthetic import (
     vsm_curve,
 )
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from labframe.errors import PlausibilityWarning
 from labframe.records import check_record_units
 from microrheo.cli import main as micro_main
 from microrheo.synthetic import make_synthetic_video
@@ -109,7 +110,12 @@ def _calib_outputs(d):
     cmds.append(["params", "merge", "-o", str(d / "merged"), *(str(d / s) for s in steps[:5])])
     cmds.append(["report", "-o", str(d / "report"), *(str(d / s) for s in steps)])
     for c in cmds:
-        assert calib_main(c) == 0, c
+        if c[:2] == ["params", "merge"]:
+            # the synthetic chains give d = 1.47 +- 0.007 um, the magnetophoresis used 1.48 um
+            with pytest.warns(PlausibilityWarning, match="density was calibrated with d = 1.48"):
+                assert calib_main(c) == 0, c
+        else:
+            assert calib_main(c) == 0, c
     return [*steps, "merged", "report"]
 
 
