@@ -44,16 +44,18 @@ _FIELD_UNITS = {
 _M_UNITS = {"A m^2/kg": 1.0, "Am2/kg": 1.0, "A m2/kg": 1.0, "emu/g": 1.0}
 
 
+def _unit_entry(table: dict, unit: str, what: str, file, key):
+    """``table[unit]``, or the InputError that lists the known units of ``what``."""
+    if unit not in table:
+        raise InputError(
+            f"unknown {what} unit {unit!r}", file=file, key=key, expected=f"one of {sorted(table)}"
+        )
+    return table[unit]
+
+
 def field_to_A_per_m(values, unit: str, *, file=None, key=None):
     """Convert field values in ``unit`` (kA/m, A/m, Oe, mT, T) to H in A/m."""
-    if unit not in _FIELD_UNITS:
-        raise InputError(
-            f"unknown field unit {unit!r}",
-            file=file,
-            key=key,
-            expected=f"one of {sorted(_FIELD_UNITS)}",
-        )
-    factor, kind = _FIELD_UNITS[unit]
+    factor, kind = _unit_entry(_FIELD_UNITS, unit, "field", file, key)
     if kind == "H":
         return values * factor
     return values * factor / MU0_T_M_PER_A
@@ -61,14 +63,7 @@ def field_to_A_per_m(values, unit: str, *, file=None, key=None):
 
 def magnetization_to_Am2_per_kg(values, unit: str, *, file=None, key=None):
     """Convert mass magnetization in ``unit`` (A m^2/kg or emu/g) to A m^2/kg."""
-    if unit not in _M_UNITS:
-        raise InputError(
-            f"unknown magnetization unit {unit!r}",
-            file=file,
-            key=key,
-            expected=f"one of {sorted(_M_UNITS)}",
-        )
-    return values * _M_UNITS[unit]
+    return values * _unit_entry(_M_UNITS, unit, "magnetization", file, key)
 
 
 def find_field_column(columns, *, unit: str | None = None, file=None) -> tuple[str, str]:

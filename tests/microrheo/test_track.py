@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 from pathlib import Path
@@ -16,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
+from microrheo.cli import main as microrheo_main
 from microrheo.io import open_frames
 from microrheo.track import (
     compute_drift,
@@ -72,14 +72,7 @@ def random_walk_video(rng, *, n_frames, n_side=5, spacing=24, step_px=0.4, drift
 
 def cli(argv):
     """Run ``microrheo`` in-process; returns the exit code."""
-    from labframe.cli import run_cli
-
-    if importlib.util.find_spec("microrheo._cli_analysis") is not None:
-        from microrheo.cli import main
-
-        return main(argv)
-    # only while the analysis commands are not in the tree yet: the track command alone
-    return run_cli("microrheo", "test", ["microrheo._cli_track"], argv)
+    return microrheo_main(argv)
 
 
 # --------------------------------------------------------------------------- locating
