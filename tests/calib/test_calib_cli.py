@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import re
 
 import numpy as np
@@ -11,19 +10,13 @@ import pandas as pd
 import pytest
 
 from calib.cli import main
-from calib.cli import main as calib_main
-from calib.magnetization import langevin
 from calib.synthetic import (
     chain_table,
-    field_line_scan,
-    magnetophoresis_tracks,
-    percolation_table,
-    separation_curve,
     vsm_curve,
 )
-from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 from labframe.errors import PlausibilityWarning
 from labframe.htmlreport import external_references, render_png
+from labframe.records import check_record_units
 
 UNITS = {
     "saturation_magnetization": "A m^2/kg",
@@ -40,45 +33,10 @@ UNITS = {
 }
 
 
-def _moment():
-    H = 32.7e-3 / MU0_T_M_PER_A
-    M = 20 * langevin(np.array([2e-19 * MU0_T_M_PER_A * H / (K_B_J_PER_K * 295)]))[0]
-    return 4 / 3 * math.pi * (0.74e-6) ** 3 * 1700 * M
-
-
 @pytest.fixture(scope="module")
-def steps_dir(tmp_path_factory):
-    """Run every calib step once on synthetic inputs; returns the base folder."""
-    d = tmp_path_factory.mktemp("calib")
-    vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1).to_csv(
-        d / "vsm.csv", index=False
-    )
-    magnetophoresis_tracks(
-        n_particles=40,
-        moment_mean_Am2=_moment(),
-        moment_spread_rel=0.2,
-        viscosity_Pa_s=0.61,
-        gradient_T_per_m=36.3,
-        bead_diameter_um=1.48,
-        frame_interval_s=1.0,
-        n_frames=60,
-        seed=2,
-    ).to_csv(d / "tracks.csv", index=False)
-    percolation_table(
-        G0_Pa=600,
-        c_star_wt_percent=2.74,
-        t=1.9,
-        c_wt_percent=[2.76, 2.78, 2.8, 2.85, 2.9, 3.0, 3.1, 3.25, 3.4, 3.6],
-        rel_noise=0.1,
-        seed=1,
-    ).to_csv(d / "perc.csv", index=False)
-    field_line_scan(
-        B0_mT=216.4, curvature_per_mm2=-1e-3, x_mm=np.linspace(-5, 5, 41), noise_mT=0.02, seed=1
-    ).to_csv(d / "line.csv", index=False)
-    separation_curve(separation_mm=np.linspace(0, 30, 11)).to_csv(d / "sep.csv", index=False)
-    chain_table(bead_diameter_um=1.48, bead_sd_um=0.13, n_chains=20, seed=1).to_csv(
-        d / "chains.csv", index=False
-    )
+def steps_dir(calib_inputs):
+    """Run every calib step once on the synthetic inputs; returns the (input) folder."""
+    d = calib_inputs
     cmds = [
         ["magnetization", str(d / "vsm.csv"), "-o", str(d / "mag")],
         ["diameter", str(d / "chains.csv"), "-o", str(d / "dia")],
@@ -109,6 +67,7 @@ def steps_dir(tmp_path_factory):
             "0.78",
         ],
         ["field", str(d / "line.csv"), "-o", str(d / "fld"), "--region-mm", "1.414"],
+        ["field", str(d / "grid.csv"), "-o", str(d / "grid"), "--region-mm2", "4"],
         ["field", str(d / "sep.csv"), "-o", str(d / "sep")],
     ]
     for c in cmds:
@@ -149,7 +108,7 @@ def test_each_step_writes_result_record_parameters(steps_dir):
 
 
 @pytest.mark.chromium
-def test_merge_and_report(steps_dir, chromium_binary):
+def test_merge_and_report(steps_dir, chromium_binary, mp_moment_Am2):
     dirs = [str(steps_dir / s) for s in ("mag", "dia", "mp", "perc", "fld", "sep")]
     with pytest.warns(PlausibilityWarning, match="inconsistent"):
         assert (
@@ -161,7 +120,7 @@ def test_merge_and_report(steps_dir, chromium_binary):
     ps = read_parameters(steps_dir / "all")
     assert set(UNITS) <= set(ps.quantities)
     m, s = ps.moment_at_field(32.7)
-    assert m == pytest.approx(_moment(), rel=0.06)
+    assert m == pytest.approx(mp_moment_Am2, rel=0.06)
     assert s > 0
 
     assert main(["report", "-o", str(steps_dir / "rep"), *dirs]) == 0
@@ -290,13 +249,12 @@ def test_report_of_a_non_step_folder_is_an_error(tmp_path, capsys):
 
 
 def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
-    from calib.synthetic import chain_table
 
     chain_table(bead_diameter_um=1.48, bead_sd_um=0.1, n_chains=5, seed=1).to_csv(
         tmp_path / "chains.csv", index=False
     )
     with pytest.warns(PlausibilityWarning, match="only 5 chains"):  # recorders still see it
-        rc = calib_main(["diameter", str(tmp_path / "chains.csv"), "-o", str(tmp_path / "o")])
+        rc = main(["diameter", str(tmp_path / "chains.csv"), "-o", str(tmp_path / "o")])
     assert rc == 0
     import subprocess
     import sys
@@ -316,7 +274,6 @@ def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
 
 
 def test_rerun_into_a_results_folder_is_said(tmp_path, capsys):
-    from calib.synthetic import chain_table
 
     chain_table(bead_diameter_um=1.48, bead_sd_um=0.1, n_chains=25, seed=1).to_csv(
         tmp_path / "chains.csv", index=False
@@ -324,12 +281,50 @@ def test_rerun_into_a_results_folder_is_said(tmp_path, capsys):
     df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1)
     df.to_csv(tmp_path / "vsm.csv", index=False)
     out = str(tmp_path / "o")
-    assert calib_main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
+    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
     assert "already held" not in capsys.readouterr().err  # a fresh folder: nothing to say
-    assert calib_main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
+    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
     assert "already held results" in capsys.readouterr().err
     # another command into the same folder: its stale files are named
-    assert calib_main(["diameter", str(tmp_path / "chains.csv"), "-o", out]) == 0
+    assert main(["diameter", str(tmp_path / "chains.csv"), "-o", out]) == 0
     err = capsys.readouterr().err
     assert "of 'calib magnetization'" in err
     assert "curve.csv" in err
+
+
+# --------------------------------------------------------------------------- units in record keys
+
+
+def _records(folder):
+    """The JSON records of an output folder (hidden staging files excluded)."""
+    return sorted(p for p in folder.rglob("*.json") if not any(s.startswith(".") for s in p.parts))
+
+
+def test_every_record_of_every_calib_command_obeys_the_unit_rule(steps_dir, tmp_path):
+    steps = ["mag", "dia", "mp", "perc", "fld", "grid", "sep"]
+    # the synthetic chains give d = 1.47 +- 0.007 um, the magnetophoresis used 1.48 um
+    with pytest.warns(PlausibilityWarning, match="density was calibrated with d = 1.48"):
+        assert main(["params", "merge", "-o", str(tmp_path / "merged"),
+                     *(str(steps_dir / s) for s in steps[:5])]) == 0  # fmt: skip
+    assert (
+        main(["report", "-o", str(tmp_path / "report"), *(str(steps_dir / s) for s in steps)]) == 0
+    )
+    folders = {s: steps_dir / s for s in steps} | {n: tmp_path / n for n in ("merged", "report")}
+    checked = {
+        f"{name}/{f.name}": check_record_units(json.loads(f.read_text()))
+        for name, folder in folders.items()
+        for f in _records(folder)
+    }
+    # every kind of record was seen, or the test proves nothing
+    assert {f"{n}/record.json" for n in folders} <= set(checked)
+    assert {f"{n}/result.json" for n in steps} <= set(checked)
+    assert {f"{n}/parameters.json" for n in [*steps, "merged"]} <= set(checked)
+    assert {k: v for k, v in checked.items() if v} == {}
+    # parameters.json keys carry no unit (chainshape reads them by name): rule 2 covers them
+    merged = json.loads((tmp_path / "merged" / "parameters.json").read_text())["quantities"]
+    assert {"saturation_magnetization", "moment_mean", "density", "G0", "bead_diameter"} <= set(
+        merged
+    )
+    for key, entry in merged.items():
+        assert isinstance(entry["unit"], str), key
+        assert isinstance(entry["value"], float), key

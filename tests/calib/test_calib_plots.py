@@ -6,7 +6,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import numpy as np
+import pandas as pd
 import pytest
 from matplotlib.figure import Figure
 
@@ -15,37 +15,17 @@ from calib.field import analyze_field_scan, plot_field, read_field_table, separa
 from calib.magnetization import analyze_magnetization, plot_magnetization
 from calib.magnetophoresis import analyze_magnetophoresis, plot_magnetophoresis
 from calib.percolation import fit_percolation, plot_percolation
-from calib.synthetic import (
-    chain_table,
-    field_line_scan,
-    magnetophoresis_tracks,
-    percolation_table,
-    separation_curve,
-    vsm_curve,
-)
 from labframe.figures import new_axes, save_figure
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    """One analysis result of each calib step, from synthetic data, with its plot function."""
-    d = tmp_path_factory.mktemp("plots")
-    vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1).to_csv(
-        d / "vsm.csv", index=False
-    )
-    field_line_scan(
-        B0_mT=216.4, curvature_per_mm2=-1e-3, x_mm=np.linspace(-5, 5, 41), noise_mT=0.02, seed=1
-    ).to_csv(d / "line.csv", index=False)
-    separation_curve(separation_mm=np.linspace(0, 30, 11)).to_csv(d / "sep.csv", index=False)
-    perc = percolation_table(
-        G0_Pa=600, c_star_wt_percent=2.74, t=1.9, c_wt_percent=np.linspace(2.76, 3.6, 10), seed=1
-    )
-    tracks = magnetophoresis_tracks(
-        n_particles=20, moment_mean_Am2=2.7e-14, moment_spread_rel=0.2, viscosity_Pa_s=0.61,
-        gradient_T_per_m=36.3, bead_diameter_um=1.48, frame_interval_s=1.0, n_frames=40, seed=2,
-    )  # fmt: skip
+def results(calib_inputs):
+    """One analysis result of each calib step, from the synthetic inputs, with its plot function."""
+    d = calib_inputs
+    perc = pd.read_csv(d / "perc.csv")
+    tracks = pd.read_csv(d / "tracks.csv")
     return {
         "magnetization": (plot_magnetization, analyze_magnetization(d / "vsm.csv"), 2),
         "magnetophoresis": (
@@ -70,29 +50,34 @@ def results(tmp_path_factory):
             analyze_field_scan(read_field_table(d / "line.csv"), region_mm=1.4),
             1,
         ),
+        "grid": (
+            plot_field,
+            analyze_field_scan(read_field_table(d / "grid.csv"), region_mm2=4.0),
+            1,  # and its colour bar
+        ),
         "separation": (plot_field, separation_calibration(read_field_table(d / "sep.csv")), 1),
         "diameter": (
             plot_diameter,
-            bead_diameter_from_chains(
-                chain_table(bead_diameter_um=1.48, bead_sd_um=0.13, n_chains=20, seed=1)
-            ),
+            bead_diameter_from_chains(d / "chains.csv"),
             1,
         ),
     }
 
 
 @pytest.mark.parametrize(
-    "name", ["magnetization", "magnetophoresis", "percolation", "field", "separation", "diameter"]
+    "name",
+    ["magnetization", "magnetophoresis", "percolation", "field", "grid", "separation", "diameter"],
 )
 def test_plot_returns_a_figure_and_draws_into_given_axes(results, name, tmp_path):
-    plot, res, n_axes = results[name]
+    plot, res, n_panels = results[name]
+    colour_bar = int(name == "grid")
     fig = plot(res)
     assert isinstance(fig, Figure)
-    assert sum(ax.has_data() for ax in fig.axes) == n_axes
-    own, ax = new_axes(figsize=(8, 4), ncols=n_axes)
+    assert sum(ax.has_data() for ax in fig.axes) == n_panels + colour_bar
+    own, ax = new_axes(figsize=(8, 4), ncols=n_panels)
     assert not any(a.has_data() for a in own.axes)
     assert plot(res, ax=ax) is own
-    assert sum(a.has_data() for a in own.axes) == n_axes
+    assert sum(a.has_data() for a in own.axes) == n_panels + colour_bar
     png = save_figure(fig, tmp_path / f"{name}.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
 

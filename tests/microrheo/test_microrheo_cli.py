@@ -8,9 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from labframe.records import check_record_units
 from microrheo.cli import main
 from microrheo.msd import compute_msd
-from microrheo.synthetic import kelvin_voigt_trajectories, make_synthetic_video
+from microrheo.synthetic import (
+    kelvin_voigt_trajectories,
+    make_synthetic_video,
+    newtonian_trajectories,
+)
 
 A_UM, T_K = 0.75, 295.0
 MSD_COLS = ["lag_s", "msd_um2", "msd_sem_um2", "n_independent"]
@@ -459,34 +464,28 @@ def _euro(df: pd.DataFrame) -> str:
     return df.to_csv(index=False, sep=";", decimal=",")
 
 
-def test_microrheo_msd_takes_a_semicolon_export(tmp_path, capsys):
-    from microrheo.cli import main as micro_main
-    from microrheo.synthetic import newtonian_trajectories
+def _water_tracks():
+    """12 beads of 0.5 um radius in water, 60 frames at 20 fps (2D)."""
+    return newtonian_trajectories(
+        n_particles=12, n_frames=60, frame_interval_s=0.05, bead_radius_um=0.5,
+        viscosity_Pa_s=1e-3, temperature_K=295.0, dims=2, seed=3,
+    )  # fmt: skip
 
-    tr = newtonian_trajectories(
-        n_particles=12,
-        n_frames=60,
-        frame_interval_s=0.05,
-        bead_radius_um=0.5,
-        viscosity_Pa_s=1e-3,
-        temperature_K=295.0,
-        dims=2,
-        seed=3,
-    )
+
+def test_microrheo_msd_takes_a_semicolon_export(tmp_path, capsys):
+    tr = _water_tracks()
     (tmp_path / "t.csv").write_text(tr.to_csv(index=False))
     (tmp_path / "e.csv").write_text(_euro(tr))
     args = ["--dims", "2", "--localization-error-um", "none", "--error", "qian"]
-    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "a"), *args]) == 0
-    assert micro_main(["msd", str(tmp_path / "e.csv"), "-o", str(tmp_path / "b"), *args]) == 0
+    assert main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "a"), *args]) == 0
+    assert main(["msd", str(tmp_path / "e.csv"), "-o", str(tmp_path / "b"), *args]) == 0
     a = pd.read_csv(tmp_path / "a" / "msd.csv")
     b = pd.read_csv(tmp_path / "b" / "msd.csv")
     np.testing.assert_allclose(b["msd_um2"], a["msd_um2"], rtol=1e-9)
 
 
 def test_a_directory_for_a_tracks_file_says_so(tmp_path, capsys):
-    from microrheo.cli import main as micro_main
-
-    rc = micro_main(["msd", str(tmp_path), "-o", str(tmp_path / "out"), "--dims", "2"])
+    rc = main(["msd", str(tmp_path), "-o", str(tmp_path / "out"), "--dims", "2"])
     assert rc == 2
     err = capsys.readouterr().err
     assert "is a directory" in err
@@ -497,11 +496,9 @@ def test_a_directory_for_a_tracks_file_says_so(tmp_path, capsys):
 def test_microrheo_run_on_a_single_image_says_it_needs_a_time_series(tmp_path, capsys):
     import tifffile
 
-    from microrheo.cli import main as micro_main
-
     p = tmp_path / "one.tif"
     tifffile.imwrite(p, np.zeros((32, 32), np.uint16))
-    rc = micro_main(
+    rc = main(
         [
             "run",
             str(p),
@@ -530,15 +527,13 @@ def test_microrheo_run_on_a_single_image_says_it_needs_a_time_series(tmp_path, c
 
 def test_gser_on_an_over_subtracted_msd_says_why(tmp_path, capsys):
     """Noise features tracked (no --minmass): the static-error floor eats the whole MSD."""
-    from microrheo.cli import main as micro_main
-
     lag = 0.002 * np.arange(1, 11)
     raw = 1e-3 + 1e-5 * np.arange(10)  # flat: localisation noise only
     floor = 2e-3  # 2 d sigma^2 estimated larger than every value
     pd.DataFrame(
         {"lag_s": lag, "msd_um2": raw - floor, "msd_sem_um2": 1e-5, "msd_uncorrected_um2": raw}
     ).to_csv(tmp_path / "msd.csv", index=False)
-    rc = micro_main(
+    rc = main(
         ["gser", str(tmp_path / "msd.csv"), "-o", str(tmp_path / "g"), "--dims", "2",
          "--bead-radius-um", "0.75", "--temperature-K", "295", "--method", "mason"]
     )  # fmt: skip
@@ -549,14 +544,12 @@ def test_gser_on_an_over_subtracted_msd_says_why(tmp_path, capsys):
 
 
 def test_msd_of_pixel_tracks_says_pixels(tmp_path, capsys):
-    from microrheo.cli import main as micro_main
-
     # a trackpy export: x, y in pixels, no x_um / y_um
     pd.DataFrame(
         {"frame": [0, 1, 2, 0, 1, 2], "particle": [0, 0, 0, 1, 1, 1],
          "x": [1.0, 1.2, 1.1, 5.0, 5.1, 5.3], "y": [2.0, 2.1, 2.2, 7.0, 7.2, 7.1]}
     ).to_csv(tmp_path / "tp.csv", index=False)  # fmt: skip
-    rc = micro_main(["msd", str(tmp_path / "tp.csv"), "-o", str(tmp_path / "o"), "--dims", "2"])
+    rc = main(["msd", str(tmp_path / "tp.csv"), "-o", str(tmp_path / "o"), "--dims", "2"])
     assert rc == 2
     err = capsys.readouterr().err
     assert "x_um" in err
@@ -565,20 +558,14 @@ def test_msd_of_pixel_tracks_says_pixels(tmp_path, capsys):
 
 def test_zero_bootstrap_resamples_are_refused_not_silently_replaced(tmp_path, capsys):
     """--n-bootstrap 0 ran with 2 resamples (msd) or gave empty bands and no stderr (gser)."""
-    from microrheo.cli import main as micro_main
-    from microrheo.synthetic import newtonian_trajectories
-
-    tr = newtonian_trajectories(
-        n_particles=12, n_frames=60, frame_interval_s=0.05, bead_radius_um=0.5,
-        viscosity_Pa_s=1e-3, temperature_K=295.0, dims=2, seed=3,
-    )  # fmt: skip
+    tr = _water_tracks()
     tr.to_csv(tmp_path / "t.csv", index=False)
-    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+    assert main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
                        "--n-bootstrap", "0"]) == 2  # fmt: skip
     assert "n_bootstrap" in capsys.readouterr().err
-    assert micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+    assert main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
                        "--n-bootstrap", "20"]) == 0  # fmt: skip
-    rc = micro_main(["gser", str(tmp_path / "m" / "msd.csv"), "-o", str(tmp_path / "g"),
+    rc = main(["gser", str(tmp_path / "m" / "msd.csv"), "-o", str(tmp_path / "g"),
                      "--dims", "2", "--bead-radius-um", "0.5", "--temperature-K", "295",
                      "--method", "mason", "--n-bootstrap", "0"])  # fmt: skip
     assert rc == 2
@@ -587,16 +574,10 @@ def test_zero_bootstrap_resamples_are_refused_not_silently_replaced(tmp_path, ca
 
 
 def test_static_error_given_in_nm_as_um_is_refused(tmp_path, capsys):
-    from microrheo.cli import main as micro_main
-    from microrheo.synthetic import newtonian_trajectories
-
-    tr = newtonian_trajectories(
-        n_particles=12, n_frames=60, frame_interval_s=0.05, bead_radius_um=0.5,
-        viscosity_Pa_s=1e-3, temperature_K=295.0, dims=2, seed=3,
-    )  # fmt: skip
+    tr = _water_tracks()
     tr.to_csv(tmp_path / "t.csv", index=False)
     # 15 meant as nm: 2 d sigma^2 = 900 um^2, far above every MSD; was written as msd.csv < 0
-    rc = micro_main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
+    rc = main(["msd", str(tmp_path / "t.csv"), "-o", str(tmp_path / "m"), "--dims", "2",
                      "--localization-error-um", "15"])  # fmt: skip
     assert rc == 2
     assert "localization_error_um" in capsys.readouterr().err
@@ -606,15 +587,46 @@ def test_static_error_given_in_nm_as_um_is_refused(tmp_path, capsys):
 def test_track_refuses_a_channel_that_does_not_exist(tmp_path, capsys):
     import tifffile
 
-    from microrheo.cli import main as mr_main
-
     stack = np.random.default_rng(0).poisson(5, (6, 32, 32)).astype(np.uint16)
     out = tmp_path / "out"
     video = tmp_path / "video.tif"
     tifffile.imwrite(video, stack, photometric="minisblack")
     argv = ["track", str(video), "-o", str(out), "--frame-interval-s", "0.1", "--diameter-px", "5"]
-    assert mr_main([*argv, "--pixel-size-um", "0.2", "--channel", "5"]) == 2
+    assert main([*argv, "--pixel-size-um", "0.2", "--channel", "5"]) == 2
     assert "channel 5 does not exist" in capsys.readouterr().err
-    assert mr_main([*argv, "--pixel-size-um", "351"]) == 2
+    assert main([*argv, "--pixel-size-um", "351"]) == 2
     assert "did you give nm? 351 nm = 0.351 um" in capsys.readouterr().err
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- units in record keys
+
+
+def test_every_record_of_every_microrheo_command_obeys_the_unit_rule(tmp_path):
+    v = make_synthetic_video(
+        tmp_path / "kv.tif", model="kelvin_voigt", G_Pa=1.0, viscosity_Pa_s=0.02, n_particles=12,
+        n_frames=80, frame_interval_s=0.002, shape_px=(96, 96), static_error_um=0.01, seed=2,
+    )  # fmt: skip
+    track = ["--diameter-px", "9", "--minmass", "1000", "--search-range-um", "0.5",
+             "--min-length", "30", "--processes", "1"]  # fmt: skip
+    gser = ["--dims", "2", "--bead-radius-um", str(A_UM), "--temperature-K", str(T_K),
+            "--method", "mason"]  # fmt: skip
+    d = tmp_path
+    for argv in (
+        ["track", str(v.path), "-o", str(d / "track"), *track],
+        ["msd", str(d / "track" / "tracks.csv"), "-o", str(d / "msd"), "--dims", "2"],
+        ["gser", str(d / "msd" / "msd.csv"), "-o", str(d / "gser"), *gser],
+        ["run", str(v.path), "-o", str(d / "run"), *track, *gser],
+    ):
+        assert main(argv) == 0, argv
+    checked = {
+        f"{name}/{f.name}": check_record_units(json.loads(f.read_text()))
+        for name in ("track", "msd", "gser", "run")
+        for f in sorted((d / name).glob("*.json"))
+    }
+    # every kind of record was seen, or the test proves nothing
+    assert {"track/record.json", "msd/record.json", "gser/record.json", "run/record.json"} <= set(
+        checked
+    )
+    assert {"gser/summary.json", "run/summary.json"} <= set(checked)
+    assert {k: v for k, v in checked.items() if v} == {}
