@@ -169,13 +169,13 @@ def plot_diameter(res: DiameterResult, *, ax=None):
     ----------
     res : DiameterResult
     ax : matplotlib Axes, optional
-        Axes to draw into. None: a new figure.
+        Axes for the histogram (default: a new figure).
 
     Returns
     -------
     Figure
-        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
-        with :func:`labframe.figures.save_figure`.
+        The histogram, in ``ax.figure`` when ``ax`` is given; the caller saves it
+        (:func:`labframe.figures.save_figure`).
     """
     from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 

@@ -393,13 +393,13 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
     res : FieldMapResult or FieldCalibration
         A field scan analysis or a separation calibration.
     ax : matplotlib Axes, optional
-        Axes to draw into. None: a new figure.
+        Axes for the scan or the calibration curve (default: a new figure).
 
     Returns
     -------
     Figure
-        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
-        with :func:`labframe.figures.save_figure`.
+        The field plot, in ``ax.figure`` when ``ax`` is given; the caller saves it
+        (:func:`labframe.figures.save_figure`).
     """
     from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 

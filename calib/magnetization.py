@@ -695,8 +695,8 @@ def plot_magnetization(analysis: MagnetizationAnalysis, *, ax=None):
     Returns
     -------
     Figure
-        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
-        with :func:`labframe.figures.save_figure`.
+        Curve and residuals, in ``ax.figure`` when ``ax`` is given; the caller saves it
+        (:func:`labframe.figures.save_figure`).
     """
     from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 

@@ -413,8 +413,8 @@ def plot_percolation(fit: PercolationFit, *, ax=None):
     Returns
     -------
     Figure
-        The figure drawn into (``ax.figure`` when ``ax`` is given); the caller saves it, e.g.
-        with :func:`labframe.figures.save_figure`.
+        Both panels, in ``ax.figure`` when ``ax`` is given; the caller saves it
+        (:func:`labframe.figures.save_figure`).
     """
     from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 

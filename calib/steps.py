@@ -3,7 +3,7 @@
 * ``result.json``: every quantity as ``{"value", "stderr", "unit"}`` at the top level, plus
   ``"step"``, ``"warnings"`` (list of str), ``"figures"`` (PNG files in the folder) and
   ``"details"`` (everything else: intervals, correlations, per-step tables);
-* ``record.json``: inputs with SHA-256, parameters, software versions (``build_record``);
+* ``record.json``: inputs with SHA-256, parameters, software versions (``write_record``);
 * ``parameters.json``: the step's quantities with provenance (schema in
   :mod:`calib.parameters`), so that step folders can be merged;
 * a figure (PNG) and step tables (CSV) where useful.
@@ -47,9 +47,9 @@ from labframe.htmlreport import write_html
 from labframe.records import (
     atomic_write_csv,
     atomic_write_json,
-    build_record,
     file_sha256,
     staged_output,
+    write_record,
 )
 
 __all__ = [
@@ -114,14 +114,14 @@ def _write_step(
     atomic_write_json(stage / "result.json", result)
     inputs = {} if input_file is None else {"input": input_file}
     inputs.update(extra_inputs or {})
-    rec = build_record(
+    write_record(
+        stage,
         step,
         inputs=inputs,
         parameters=parameters,
         results={k: v for k, v in quantities.items()},
         warnings_list=warns,
     )
-    atomic_write_json(stage / "record.json", rec)
     return result
 
 
@@ -530,14 +530,14 @@ def run_merge(
     _emit(warns)
     with staged_output(out_dir) as st:
         write_parameters(st / "parameters.json", ps)
-        rec = build_record(
+        write_record(
+            st,
             "calib params merge",
             inputs={f"input{i}": Path(p) for i, p in enumerate(input_dirs)},
             parameters={"overwrite": overwrite, "sample_id": sample_id},
             results={k: q.to_dict() for k, q in ps.quantities.items()},
             warnings_list=warns,
         )
-        atomic_write_json(st / "record.json", rec)
     return read_parameters(Path(out_dir) / "parameters.json")
 
 
@@ -569,12 +569,12 @@ def run_report(input_dirs, out_dir, *, title: str = "Calibration report") -> dic
     page, summary = build_report(steps, title=title)
     with staged_output(out_dir) as st:
         write_html(st / "report.html", page)
-        rec = build_record(
+        write_record(
+            st,
             "calib report",
             inputs={f"input{i}": d for i, d in enumerate(dirs)},
             parameters={"title": title},
             results=summary,
             warnings_list=summary["warnings"],
         )
-        atomic_write_json(st / "record.json", rec)
     return summary

@@ -13,7 +13,7 @@ import pandas as pd
 
 from labframe import columns as C
 from labframe.errors import InputError, check_finite_columns
-from labframe.records import atomic_write_json, build_record, staged_output
+from labframe.records import staged_output, write_record
 from labframe.tables import read_csv_table
 from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
 from microrheo.gser import gser_analysis
@@ -320,14 +320,14 @@ def run_msd(args) -> int:
             "noise_floor_um2": res.noise_floor_um2,
             "outputs": outputs,
         }
-        rec = build_record(
+        write_record(
+            stage,
             "microrheo msd",
             inputs={"tracks": path},
             parameters=res.parameters,
             results=results,
             warnings_list=res.warnings,
         )
-        atomic_write_json(stage / "record.json", rec)
     print(res.report())
     print(f"wrote {Path(args.out_dir) / 'msd.csv'}, msd_per_particle.csv, msd.png, record.json")
     return 0
@@ -402,14 +402,14 @@ def run_gser(args) -> int:
             )
         }
         results["outputs"] = outputs
-        rec = build_record(
+        write_record(
+            stage,
             "microrheo gser",
             inputs=inputs,
             parameters=params,
             results=results,
             warnings_list=res.warnings,
         )
-        atomic_write_json(stage / "record.json", rec)
     print(res.report())
     print(f"wrote {Path(args.out_dir) / 'moduli.csv'}, summary.json, moduli.png, record.json")
     return 0

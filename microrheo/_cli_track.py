@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from labframe.errors import InputError
-from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from labframe.records import atomic_write_csv, staged_output, write_record
 from microrheo.io import is_features_csv, open_frames
 from microrheo.track import stderr_progress, track
 
@@ -314,14 +314,14 @@ def run(args) -> int:
         results["outputs"] = ["tracks.csv", "drift.csv"]
         params = dict(result.parameters)
         params["input_kind"] = "features table" if features else "frames"
-        record = build_record(
+        write_record(
+            stage,
             "microrheo track",
             inputs={"input": src},
             parameters=params,
             results=results,
             warnings_list=notes + list(result.warnings),
         )
-        atomic_write_json(stage / "record.json", record)
     _remove_checkpoint(ckpt, out_dir, False)
     print(result.report())
     print(f"wrote {out_dir / 'tracks.csv'}, drift.csv, record.json")

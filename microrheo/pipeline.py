@@ -14,7 +14,7 @@ from typing import Any
 
 from labframe import columns as C
 from labframe.errors import InputError, check_range
-from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from microrheo.gser import METHODS, gser_analysis
 from microrheo.io import open_frames
 from microrheo.msd import compute_msd
@@ -299,14 +299,14 @@ def run_microrheology(
             "n_particles": ms.n_particles,
             "outputs": outputs,
         }
-        rec = build_record(
+        write_record(
+            stage,
             "microrheo run",
             inputs={"input": src},
             parameters=params,
             results=results,
             warnings_list=warn,
         )
-        atomic_write_json(stage / "record.json", rec)
     out = dict(summary)
     out.update({"counts": tr.counts, "outputs": outputs, "out_dir": str(Path(os.fspath(out_dir)))})
     return out
