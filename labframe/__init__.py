@@ -6,11 +6,14 @@ Nothing here knows about microrheology, calibration or chains, and nothing here 
 * :mod:`labframe.errors` - :class:`InputError` (file, key, expected), :class:`PlausibilityWarning`,
   range and column checks, exit codes;
 * :mod:`labframe.constants` - physical constants;
-* :mod:`labframe.records` - atomic writers, staged outputs, ``record.json``;
+* :mod:`labframe.records` - atomic writers, staged outputs, ``record.json``, the unit rule of
+  record keys (:func:`~labframe.records.check_record_units`);
 * :mod:`labframe.cli` - the command-line frame (error policy, one-line warnings, sub-command groups);
 * :mod:`labframe.tables` - the one reader of lab CSV tables;
 * :mod:`labframe.columns` - the column-name contract of the tables that flow between commands;
-* :mod:`labframe.htmlreport` - self-contained HTML report pages.
+* :mod:`labframe.htmlreport` - self-contained HTML report pages;
+* :mod:`labframe.figures` - figures outside pyplot (plot functions return them, commands save them);
+* :mod:`labframe.logs` - a logger's level changed for one block only.
 """
 
 from labframe.errors import InputError, PlausibilityWarning

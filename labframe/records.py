@@ -5,6 +5,10 @@
 * the ``atomic_write_*`` functions write one file through a temporary file and a rename;
 * :func:`build_record` builds ``record.json`` (inputs with SHA-256, parameters, software versions,
   date, results, warnings).
+* :func:`check_record_units` states and checks the rule for units in record keys: every number
+  in a record has a unit suffix in its key (``_um``, ``_Pa``, ``_mT``...), sits in a quantity
+  object ``{"value", "stderr", "unit"}``, names a quantity of the record, or is dimensionless
+  by definition (``n_...``, ``..._rel``, :data:`DIMENSIONLESS_KEYS`).
 """
 
 from __future__ import annotations
