@@ -60,6 +60,8 @@ def _cmd_magnetophoresis(a) -> int:
             field_mT=a.field_mT,
             bead_diameter_um=a.bead_diameter_um,
             magnetization=a.magnetization,
+            magnets=a.magnets,
+            position_mm=a.position_mm,
             gradient_axis=None if a.gradient_axis == "auto" else a.gradient_axis,
             viscosity_stderr_Pa_s=a.viscosity_stderr_Pa_s,
             gradient_stderr_T_per_m=a.gradient_stderr_T_per_m,
@@ -188,7 +190,21 @@ def register(subparsers) -> None:
     _out(p)
     p.add_argument("--viscosity-Pa-s", type=float, required=True, help="liquid viscosity, Pa s")
     p.add_argument(
-        "--gradient-T-per-m", type=float, required=True, help="|grad B|, T/m (1 T/m = 1e-3 mT/um)"
+        "--gradient-T-per-m",
+        type=float,
+        help="|grad B|, T/m (1 T/m = 1e-3 mT/um); or --magnets with --position-mm",
+    )
+    p.add_argument(
+        "--magnets",
+        metavar="ARRANGEMENT",
+        help="magnet arrangement JSON: |grad |B|| computed at --position-mm (see calib magnets)",
+    )
+    p.add_argument(
+        "--position-mm",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="the beads' position in the arrangement's coordinates, mm (with --magnets)",
     )
     p.add_argument("--field-mT", type=float, required=True, help="field at the beads, mT")
     p.add_argument("--bead-diameter-um", type=float, required=True, help="bead diameter, um")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from labframe.cli import run_cli
 
-COMMAND_MODULES = ["calib._cli"]
+COMMAND_MODULES = ["calib._cli", "calib._cli_magnets"]
 
 
 def main(argv=None) -> int:

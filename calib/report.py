@@ -73,6 +73,34 @@ def _extra_tables(result: dict) -> list[tuple[str, list[str], list[list]]]:
         tabs.append(
             ("concentration from G' (inverse law)", ["G' (Pa)", "c (wt%)", "stderr (wt%)"], rows)
         )
+    if det.get("comparison"):
+        c = det["comparison"]
+        rows = [
+            ["alignment offset (mm)", c["offset_mm"], c["offset_stderr_mm"]],
+            ["remanence scale", c["remanence_scale"], c["remanence_scale_stderr"]],
+            ["residual rms (mT)", c["residual_rms_mT"], None],
+            ["residual max (mT)", c["residual_max_mT"], None],
+        ]
+        tabs.append(
+            (
+                f"computed vs measured {c['kind']} scan ({c['n_points']} points; fitted: "
+                f"{', '.join(c['fitted']) or 'nothing'})",
+                ["", "value", "stderr"],
+                rows,
+            )
+        )
+    if det.get("separation_curve"):
+        sc = det["separation_curve"]
+        rows = [[s, b] for s, b in zip(sc["separation_mm"], sc["B_center_mT"], strict=True)]
+        rows += [[r["separation_mm"], r["field_mT"]] for r in det.get("separation_for_field", [])]
+        tabs.append(
+            (
+                "four-magnet array: computed centre field vs separation (last rows: the "
+                "separations for the wanted fields)",
+                ["separation (mm)", "B centre (mT)"],
+                rows,
+            )
+        )
     return tabs
 
 
@@ -103,7 +131,8 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
         det = {
             k: v
             for k, v in (res.get("details") or {}).items()
-            if k not in ("ci95", "correlation", "covariance", "inverse", "model")
+            if k
+            not in ("ci95", "correlation", "covariance", "inverse", "model", "comparison")
         }
         rows = [[k, v] for k, v in _flat(det)]
         if rows:

@@ -45,6 +45,7 @@ __all__ = [
     "run_field",
     "run_magnetization",
     "run_magnetophoresis",
+    "run_magnets",
     "run_merge",
     "run_percolation",
     "run_report",
@@ -210,17 +211,36 @@ def run_magnetophoresis(
     out_dir,
     *,
     viscosity_Pa_s: float,
-    gradient_T_per_m: float,
+    gradient_T_per_m: float | None,
     field_mT: float,
     bead_diameter_um: float,
     magnetization=None,
+    magnets=None,
+    position_mm=None,
     **options,
 ) -> dict:
     """``calib magnetophoresis INPUT -o DIR ...`` (see
-    :func:`calib.stokes.analyze_magnetophoresis` for the options)."""
+    :func:`calib.stokes.analyze_magnetophoresis` for the options). Instead of
+    ``gradient_T_per_m``, ``magnets`` (an arrangement file) and ``position_mm`` (the beads'
+    position, mm) give |grad |B|| computed there (:func:`calib.magnets.field_gradient`)."""
     from calib.stokes import analyze_magnetophoresis, load_magnetization_curve, plot_magnetophoresis
 
     curve = load_magnetization_curve(magnetization) if magnetization is not None else None
+    mag_info, mag_warns = None, []
+    if (magnets is None) == (gradient_T_per_m is None) or (magnets is None) != (
+        position_mm is None
+    ):
+        raise InputError(
+            "give either the gradient or a magnets file with the bead position",
+            key="gradient_T_per_m",
+            expected="--gradient-T-per-m G, or --magnets FILE --position-mm X Y Z",
+        )
+    if magnets is not None:
+        from calib.magnets import gradient_for_magnetophoresis
+
+        gradient_T_per_m, mag_info, mag_warns = gradient_for_magnetophoresis(
+            magnets, position_mm, field_mT=field_mT
+        )
     r = analyze_magnetophoresis(
         input_path,
         viscosity_Pa_s=viscosity_Pa_s,
@@ -230,7 +250,7 @@ def run_magnetophoresis(
         magnetization=curve,
         **options,
     )
-    warns = list(r.warnings)
+    warns = list(r.warnings) + mag_warns
     if curve is None:
         warns.append(
             "no magnetization curve given: the density (and the moment at other "
@@ -263,8 +283,11 @@ def run_magnetophoresis(
         "brownian_separation": "per-particle drift v = sum(dx)/sum(dt); moment spread corrected "
         "by subtracting the mean squared velocity stderr",
     }
+    if mag_info is not None:
+        details["gradient_from_magnets"] = mag_info
     _emit(warns)
     params = dict(r.parameters)
+    params.update(magnets=None if magnets is None else str(magnets), position_mm=position_mm)
     params["magnetization"] = (
         None
         if magnetization is None
@@ -283,6 +306,8 @@ def run_magnetophoresis(
         options["reference_tracks"], pd.DataFrame
     ):
         extra["reference_tracks"] = options["reference_tracks"]
+    if magnets is not None:
+        extra["magnets"] = magnets
     in_file = None if isinstance(input_path, pd.DataFrame) else input_path
     with staged_output(out_dir) as st:
         plot_magnetophoresis(r, st / "velocity_histogram.png")
@@ -473,6 +498,57 @@ def run_field(
                 "center_mm": list(center_mm),
             },
             figures=[fig],
+        )
+    return res
+
+
+# --------------------------------------------------------------------------- magnets
+
+
+def run_magnets(
+    arrangement_file,
+    out_dir,
+    *,
+    region_mm: float | None = None,
+    line_mm=None,
+    plane_mm=None,
+    compare=None,
+    fit=(),
+    separation_range_mm=None,
+    field_for_mT=(),
+) -> dict:
+    """``calib magnets ARRANGEMENT.json -o DIR``: the computed field of a magnet arrangement
+    (see :func:`calib.magnets.analyze_magnets` and :func:`calib.magnets.magnets_step_outputs`)."""
+    from calib.magnets import magnets_step_outputs
+
+    out = magnets_step_outputs(
+        arrangement_file,
+        region_mm=region_mm,
+        line_mm=line_mm,
+        plane_mm=plane_mm,
+        compare=compare,
+        fit=fit,
+        separation_range_mm=separation_range_mm,
+        field_for_mT=field_for_mT,
+    )
+    _emit(out["warnings"])
+    extra = {} if compare is None else {"measured_scan": compare}
+    with staged_output(out_dir) as st:
+        for name, fig in out["figures"].items():
+            fig.savefig(st / name, dpi=110)
+        for name, table in out["tables"].items():
+            atomic_write_csv(st / name, table)
+        res = _write_step(
+            st,
+            step="calib magnets",
+            quantities=out["quantities"],
+            method=out["method"],
+            input_file=arrangement_file,
+            details=out["details"],
+            warns=out["warnings"],
+            parameters=out["parameters"],
+            figures=list(out["figures"]),
+            extra_inputs=extra,
         )
     return res
 
