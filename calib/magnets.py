@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -156,6 +156,11 @@ class Magnet:
         a = np.asarray(self.axis, float)
         rot, _ = Rotation.align_vectors([a], [[0.0, 0.0, 1.0]])
         return rot
+
+    @cached_property
+    def matrix(self) -> np.ndarray:
+        """Body -> array rotation matrix (3, 3); columns are the body axes."""
+        return self.rotation().as_matrix()
 
     @property
     def volume_mm3(self) -> float:
@@ -408,20 +413,14 @@ def _overlap(a: Magnet, b: Magnet, tol: float) -> bool:
     if np.linalg.norm(d) >= a.bounding_radius_mm + b.bounding_radius_mm - tol:
         return False
     if a.shape == b.shape == "cuboid":
-        Ra, Rb = a.rotation().as_matrix(), b.rotation().as_matrix()
-        ha, hb = np.asarray(a.dimensions_mm) / 2, np.asarray(b.dimensions_mm) / 2
-        axes = [Ra[:, i] for i in range(3)] + [Rb[:, i] for i in range(3)]
-        axes += [np.cross(Ra[:, i], Rb[:, j]) for i in range(3) for j in range(3)]
-        for ax in axes:
-            n = np.linalg.norm(ax)
-            if n < 1e-9:
-                continue
-            ax = ax / n
-            ra = float(np.sum(ha * np.abs(Ra.T @ ax)))
-            rb = float(np.sum(hb * np.abs(Rb.T @ ax)))
-            if abs(float(d @ ax)) >= ra + rb - tol:
-                return False
-        return True
+        Ra, Rb = a.matrix, b.matrix  # columns: body axes in array coordinates
+        cross = np.cross(Ra.T[:, None, :], Rb.T[None, :, :]).reshape(9, 3)
+        axes = np.concatenate([Ra.T, Rb.T, cross])
+        n = np.linalg.norm(axes, axis=1)
+        axes = axes[n > 1e-9] / n[n > 1e-9, None]
+        ra = np.abs(axes @ Ra) @ (np.asarray(a.dimensions_mm) / 2)
+        rb = np.abs(axes @ Rb) @ (np.asarray(b.dimensions_mm) / 2)
+        return not bool(np.any(np.abs(axes @ d) >= ra + rb - tol))
     return bool(
         b.contains(a.sample_points_mm(), shrink_mm=tol).any()
         or a.contains(b.sample_points_mm(), shrink_mm=tol).any()

@@ -197,6 +197,7 @@ def software_versions() -> dict[str, str]:
         "numba",
         "matplotlib",
         "h5py",
+        "magpylib",
     ):
         try:
             out[dist] = importlib.metadata.version(dist)
