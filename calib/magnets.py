@@ -171,9 +171,9 @@ class Magnet:
     @property
     def moment_Am2(self) -> np.ndarray:
         """Magnetic moment Br V / mu0 along the magnetisation, (3,) A m^2."""
-        return (
-            self.remanence_T * self.volume_mm3 * 1e-9 / MU0_T_M_PER_A
-        ) * np.asarray(self.magnetization_direction)
+        return (self.remanence_T * self.volume_mm3 * 1e-9 / MU0_T_M_PER_A) * np.asarray(
+            self.magnetization_direction
+        )
 
     @property
     def size_mm(self) -> float:
@@ -305,13 +305,6 @@ class MagnetArrangement:
             float(np.linalg.norm(m.position_mm)) + m.bounding_radius_mm for m in self.magnets
         )
 
-    @property
-    def free_radius_mm(self) -> float:
-        """Radius of the largest sphere about the origin that no magnet's volume reaches, mm
-        (from points sampled on the magnets: accurate to ~1/8 of the magnet size)."""
-        pts = np.concatenate([m.sample_points_mm(9) for m in self.magnets])
-        return float(np.linalg.norm(pts, axis=1).min())
-
 
 def _json_path(parts) -> str:
     s = ""
@@ -354,7 +347,9 @@ def _schema_error(err, file) -> InputError:
         )
     if v == "exclusiveMinimum":
         return InputError(f"value {err.instance!r}", file=file, key=key, expected="> 0 (mm)")
-    return InputError(err.message, file=file, key=key, expected=_expected_for(str(path[-1:])))
+    return InputError(
+        err.message, file=file, key=key, expected=_expected_for(str(path[-1]) if path else "")
+    )
 
 
 def _expected_for(key: str) -> str:
@@ -438,7 +433,8 @@ def check_arrangement(magnets, *, file=None) -> list[str]:
             f"the largest magnet is {max(sizes):.3g} mm: the lengths look like metres given as "
             "mm (a 1000x too small array)",
             file=file,
-            key=f"magnets[{i}]." + ("dimensions_mm" if magnets[i].shape == "cuboid" else "height_mm"),
+            key=f"magnets[{i}]."
+            + ("dimensions_mm" if magnets[i].shape == "cuboid" else "height_mm"),
             expected=f"lengths in mm, magnets {lo:g}-{hi:g} mm (e.g. 14 for a 14 mm cube)",
         )
     for i, m in enumerate(magnets):
@@ -1027,8 +1023,9 @@ def plot_separation_curve(curve: pd.DataFrame, *, wanted=None, ax=None):
     ax.plot(curve["separation_mm"], curve["B_center_mT"], "ro-", ms=3, lw=1, label="computed")
     for s, b in wanted or []:
         ax.plot([s], [b], "kx", ms=8)
-        ax.annotate(f"{b:g} mT at {s:.2f} mm", (s, b), fontsize=7, xytext=(5, 5),
-                    textcoords="offset points")
+        ax.annotate(
+            f"{b:g} mT at {s:.2f} mm", (s, b), fontsize=7, xytext=(5, 5), textcoords="offset points"
+        )
     ax.set_xlabel("separation of opposite magnets (mm)")
     ax.set_ylabel("centre field B (mT)")
     ax.legend(fontsize=8)
@@ -1125,9 +1122,7 @@ def magnets_step_outputs(
             "separation_mm": curve["separation_mm"].tolist(),
             "B_center_mT": curve["B_center_mT"].tolist(),
         }
-        details["separation_for_field"] = [
-            {"field_mT": b, "separation_mm": s} for s, b in wanted
-        ]
+        details["separation_for_field"] = [{"field_mT": b, "separation_mm": s} for s, b in wanted]
         tables["separation_curve.csv"] = curve
         figures["separation_curve.png"] = plot_separation_curve(curve, wanted=wanted)
     elif field_for_mT or separation_range_mm:
@@ -1150,8 +1145,9 @@ def magnets_step_outputs(
             q["remanence_scale"] = quantity(cmp.scale, cmp.scale_stderr, "1")
             method["remanence_scale"] = "least squares B_meas(x) = s B_model(x + offset)"
     elif fit:
-        raise InputError("nothing to fit without a measured scan", key="fit",
-                         expected="--compare SCAN.csv")
+        raise InputError(
+            "nothing to fit without a measured scan", key="fit", expected="--compare SCAN.csv"
+        )
     params = {
         "region_mm": region,
         "line_mm": list(line_mm) if line_mm else None,

@@ -131,8 +131,7 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
         det = {
             k: v
             for k, v in (res.get("details") or {}).items()
-            if k
-            not in ("ci95", "correlation", "covariance", "inverse", "model", "comparison")
+            if k not in ("ci95", "correlation", "covariance", "inverse", "model", "comparison")
         }
         rows = [[k, v] for k, v in _flat(det)]
         if rows:

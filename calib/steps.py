@@ -505,32 +505,16 @@ def run_field(
 # --------------------------------------------------------------------------- magnets
 
 
-def run_magnets(
-    arrangement_file,
-    out_dir,
-    *,
-    region_mm: float | None = None,
-    line_mm=None,
-    plane_mm=None,
-    compare=None,
-    fit=(),
-    separation_range_mm=None,
-    field_for_mT=(),
-) -> dict:
-    """``calib magnets ARRANGEMENT.json -o DIR``: the computed field of a magnet arrangement
-    (see :func:`calib.magnets.analyze_magnets` and :func:`calib.magnets.magnets_step_outputs`)."""
+def run_magnets(arrangement_file, out_dir, **options) -> dict:
+    """``calib magnets ARRANGEMENT.json -o DIR``: the computed field of a magnet arrangement.
+
+    ``options``: ``region_mm``, ``line_mm``, ``plane_mm``, ``compare``, ``fit``,
+    ``separation_range_mm``, ``field_for_mT`` (see :func:`calib.magnets.magnets_step_outputs`).
+    """
     from calib.magnets import magnets_step_outputs
 
-    out = magnets_step_outputs(
-        arrangement_file,
-        region_mm=region_mm,
-        line_mm=line_mm,
-        plane_mm=plane_mm,
-        compare=compare,
-        fit=fit,
-        separation_range_mm=separation_range_mm,
-        field_for_mT=field_for_mT,
-    )
+    out = magnets_step_outputs(arrangement_file, **options)
+    compare = options.get("compare")
     _emit(out["warnings"])
     extra = {} if compare is None else {"measured_scan": compare}
     with staged_output(out_dir) as st:

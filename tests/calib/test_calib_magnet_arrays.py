@@ -84,7 +84,9 @@ def test_cuboid_ring_approaches_the_ideal_halbach_cylinder(k, t_mm):
 def test_ring_field_points_along_x_and_overlap_is_refused():
     arr = halbach_ring(40.0, 8, (14, 14, 15))
     B = _center_T(arr)
-    assert B[0] > 0 and abs(B[1]) < 1e-12 and abs(B[2]) < 1e-12
+    assert B[0] > 0
+    assert abs(B[1]) < 1e-12
+    assert abs(B[2]) < 1e-12
     with pytest.raises(InputError, match="overlap"):
         halbach_ring(15.0, 16, (14, 14, 15))
 
@@ -98,7 +100,8 @@ def test_four_magnet_array_curve_is_monotone_and_spans_0_to_100_mT():
     assert np.all(np.diff(B) < 0)
     # SI: 0 to 101 mT by changing the separation; with 14 x 14 x 15 mm^3, 1.32 T magnets the
     # curve passes 101 mT at a gap of a few cm and falls below 1 mT at 30 cm
-    assert B[0] > 101 > B[-1] and B[-1] < 1.0
+    assert B[0] > 101 > B[-1]
+    assert B[-1] < 1.0
     s101 = separation_for_field(101.0)
     assert 20 < s101 < 60
     # the inverse is the exact root of the forward curve
@@ -129,7 +132,8 @@ def test_four_magnet_bad_input():
 
 def test_shipped_32_magnet_reconstruction():
     arr = read_arrangement(example_path("halbach32_reconstruction"))
-    assert arr.reconstruction and "RECONSTRUCTION" in arr.description
+    assert arr.reconstruction
+    assert "RECONSTRUCTION" in arr.description
     assert len(arr.magnets) == 32
     sizes = sorted({m.dimensions_mm for m in arr.magnets})
     assert sizes == [(8.0, 8.0, 15.0), (14.0, 14.0, 15.0)]  # SI 2.4's two magnet sizes

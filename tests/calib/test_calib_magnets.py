@@ -177,7 +177,9 @@ def test_gradient_matches_derivative_of_the_closed_form():
 
 def test_homogeneity_goes_through_calib_field():
     # four-magnet-like pair + the same grid analysed by calib.field directly
-    arr = _arr(_cuboid((14, 14, 15), (26, 0, 0), (1, 0, 0)), _cuboid((14, 14, 15), (-26, 0, 0), (1, 0, 0)))
+    arr = _arr(
+        _cuboid((14, 14, 15), (26, 0, 0), (1, 0, 0)), _cuboid((14, 14, 15), (-26, 0, 0), (1, 0, 0))
+    )
     fm = homogeneity(arr)
     h = DEFAULT_REGION_MM / 2
     tab = field_on_plane(arr, -h, h, -h, h, 21)[["x_mm", "y_mm", "B_mT"]]
@@ -203,47 +205,78 @@ def _err(d) -> InputError:
 
 
 def test_overlapping_magnets():
-    e = _err({"magnets": [_cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)),
-                          _cuboid((10, 10, 10), (25, 3, 0), (1, 0, 0))]})
-    assert "overlap" in e.message and e.key == "magnets[1].position_mm"
+    e = _err(
+        {
+            "magnets": [
+                _cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)),
+                _cuboid((10, 10, 10), (25, 3, 0), (1, 0, 0)),
+            ]
+        }
+    )
+    assert "overlap" in e.message
+    assert e.key == "magnets[1].position_mm"
 
 
 def test_touching_magnets_are_fine():
-    arr = _arr(_cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)), _cuboid((10, 10, 10), (30, 0, 0), (1, 0, 0)))
+    arr = _arr(
+        _cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)), _cuboid((10, 10, 10), (30, 0, 0), (1, 0, 0))
+    )
     assert len(arr.magnets) == 2
 
 
 def test_overlap_with_a_cylinder():
-    e = _err({"magnets": [_cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)),
-                          _cylinder(8, 8, (0, 0, 1), (27, 0, 0), (0, 0, 1))]})
+    e = _err(
+        {
+            "magnets": [
+                _cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0)),
+                _cylinder(8, 8, (0, 0, 1), (27, 0, 0), (0, 0, 1)),
+            ]
+        }
+    )
     assert "overlap" in e.message
 
 
-@pytest.mark.parametrize(("Br", "words"), [(0.0, "without remanence"), (1320.0, "looks like mT"), (-1.2, "remanence")])
+@pytest.mark.parametrize(
+    ("Br", "words"), [(0.0, "without remanence"), (1320.0, "looks like mT"), (-1.2, "remanence")]
+)
 def test_bad_remanence(Br, words):
     e = _err({"magnets": [_cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0), Br=Br)]})
-    assert e.key == "magnets[0].remanence_T" and words in e.message and "T" in e.expected
+    assert e.key == "magnets[0].remanence_T"
+    assert words in e.message
+    assert "T" in e.expected
 
 
 def test_metres_given_as_mm():
     # the SI's four-magnet array typed in metres: a 1000x too small array
     mags = [_cuboid((0.014, 0.014, 0.015), (s * 0.026, 0, 0), (1, 0, 0)) for s in (-1, 1)]
     e = _err({"magnets": mags})
-    assert "metres" in e.message and e.key.startswith("magnets[") and "mm" in e.expected
+    assert "metres" in e.message
+    assert e.key.startswith("magnets[")
+    assert "mm" in e.expected
 
 
 def test_unknown_shape_and_missing_keys():
     e = _err({"magnets": [dict(_cuboid((1, 1, 1), (5, 0, 0), (1, 0, 0)), shape="sphere")]})
-    assert e.key == "magnets[0].shape" and "cuboid" in e.expected
+    assert e.key == "magnets[0].shape"
+    assert "cuboid" in e.expected
     d = _cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0))
     del d["remanence_T"]
     e = _err({"magnets": [d]})
-    assert e.key == "magnets[0].remanence_T" and e.message == "missing" and "tesla" in e.expected
+    assert e.key == "magnets[0].remanence_T"
+    assert e.message == "missing"
+    assert "tesla" in e.expected
     d = _cuboid((10, 10, 10), (20, 0, 0), (1, 0, 0))
     del d["dimensions_mm"]
     assert _err({"magnets": [d]}).key == "magnets[0].dimensions_mm"
-    e = _err({"magnets": [dict(_cylinder(5, 5, (0, 0, 1), (20, 0, 0), (0, 0, 1)), dimensions_mm=[1, 1, 1])]})
-    assert e.key == "magnets[0]" and "cylinder" in e.expected
+    e = _err(
+        {
+            "magnets": [
+                dict(_cylinder(5, 5, (0, 0, 1), (20, 0, 0), (0, 0, 1)), dimensions_mm=[1, 1, 1])
+            ]
+        }
+    )
+    assert e.key == "magnets[0]"
+    assert "cylinder" in e.expected
     assert _err({"magnets": []}).key == "magnets"
     assert _err({"magnet": []}).key == "magnets"
 
@@ -252,7 +285,8 @@ def test_zero_direction_and_origin_inside():
     e = _err({"magnets": [_cuboid((10, 10, 10), (20, 0, 0), (0, 0, 0))]})
     assert e.key == "magnets[0].magnetization_direction"
     e = _err({"magnets": [_cuboid((10, 10, 10), (2, 0, 0), (1, 0, 0))]})
-    assert "inside" in e.message and e.key == "magnets[0].position_mm"
+    assert "inside" in e.message
+    assert e.key == "magnets[0].position_mm"
 
 
 def test_region_cutting_a_magnet_and_bead_inside_a_magnet():
