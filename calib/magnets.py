@@ -865,7 +865,6 @@ def compare_with_scan(arr, scan, *, fit: tuple[str, ...] = (), file=None) -> Com
                 expected="more points than fitted parameters",
             )
         p0 = [0.0 if k == "offset" else 1.0 for k in names]
-        # offset step of 1 um: the model is smooth on that scale
         sol = optimize.least_squares(resid, p0, x_scale=[1.0] * len(names))
         J = sol.jac
         dof = len(Bm) - len(names)
