@@ -13,7 +13,14 @@ X_PX, Y_PX, Z_PX = (
     "x",
     "y",
     "z",
-)  #: positions in pixels as trackpy writes them (not drift-corrected)
+)  #: positions in pixels (z in slices), trackpy's names. In a features table (input of
+#: linking): as located. In tracks.csv: the drift-corrected positions, x = x_um / pixel size
+#: (tracks.csv before this convention, with no x_px column, held the located positions here)
+X_LOCATED_PX, Y_LOCATED_PX, Z_LOCATED_PX = (
+    "x_px",
+    "y_px",
+    "z_px",
+)  #: tracks.csv: positions in pixels as located, not drift-corrected (z in slices)
 MASS, SIZE, ECC, SIGNAL = "mass", "size", "ecc", "signal"  #: trackpy feature properties
 
 # msd.csv (microrheo msd)

@@ -24,11 +24,16 @@ _COMMA_DECIMAL = re.compile(r"^\s*[-+]?\d+,\d+([eE][-+]?\d+)?\s*$")
 _POINT_DECIMAL = re.compile(r"^\s*[-+]?\d*\.\d+([eE][-+]?\d+)?\s*$")
 
 
+_QUOTED = re.compile(r'"[^"]*"')
+
+
 def _delimiter(header: str) -> str:
+    """The delimiter of a header row; separators inside double quotes do not count."""
+    bare = _QUOTED.sub("", header)
     for sep in ("\t", ",", ";"):
-        if sep in header:
+        if sep in bare:
             return sep
-    return r"\s+" if header.strip() and len(header.split()) > 1 else ","
+    return r"\s+" if bare.strip() and len(header.split()) > 1 else ","
 
 
 def _decimal(lines: list[str], sep: str) -> str:

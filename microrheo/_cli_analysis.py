@@ -455,6 +455,8 @@ def run_run(args) -> int:
             else f"{v:.4g} {unit}"
         )
 
+    for c in out.get("choices", []):
+        print(f"microrheo run: {c}", file=sys.stderr)
     print(
         f"{out['n_particles']} particles; static error {out['localization_error_um'] * 1e3:.3g}"
         " nm per axis"

@@ -17,8 +17,9 @@ INPUT is a TIFF / OME-TIFF / ImageJ stack (t, y, x) or (t, z, y, x), a folder of
 frames (natural sort order), or a CSV of already-located features (columns x, y[, z], frame in
 pixels, as trackpy writes them; --diameter-px is then not needed).
 
-Writes DIR/tracks.csv (frame, particle, t_s, x_um, y_um[, z_um] drift-corrected, then the pixel
-positions x, y[, z] as located and the feature properties), DIR/drift.csv (frame, t_s,
+Writes DIR/tracks.csv (frame, particle, t_s, x_um, y_um[, z_um] drift-corrected, the same in
+pixels x, y[, z] (what trackpy.emsd reads), the positions as located x_px, y_px[, z_px] and the
+feature properties), DIR/drift.csv (frame, t_s,
 drift_x_um, drift_y_um[, drift_z_um]) and DIR/record.json (parameters, counts, drift at the last
 frame). Calibration options may be omitted when the file's metadata holds them (OME
 PhysicalSize*/TimeIncrement, ImageJ spacing/finterval/unit, TIFF resolution); options win over
@@ -105,10 +106,14 @@ def add_track_arguments(parser) -> None:
     loc.add_argument("--invert", action="store_true", help="dark beads on a bright background")
     loc.add_argument(
         "--minmass",
-        type=float,
-        default=0.0,
-        metavar="F",
-        help="minimum integrated brightness while locating (trackpy units; default 0)",
+        type=_minmass,
+        default="auto",
+        metavar="auto|F",
+        help="minimum integrated brightness while locating (trackpy units). Default 'auto': "
+        "from the masses of features located without a threshold in 20 frames, the middle "
+        "of the gap between noise maxima and beads in log mass (Otsu split, accepted when "
+        "the histogram has a valley <= 0.2 of the smaller mode; otherwise no threshold); "
+        "the choice is printed on stderr and kept in record.json",
     )
     loc.add_argument(
         "--separation-px",
@@ -158,9 +163,12 @@ def add_track_arguments(parser) -> None:
     flt.add_argument(
         "--min-length",
         type=int,
-        default=1,
+        default=None,
         metavar="N",
-        help="drop trajectories with fewer located frames (default 1)",
+        help="drop trajectories with fewer located frames (stub filter). Default: 25 frames "
+        "(the trackpy walkthrough's value: a 25-frame track gives its lag-1 MSD to ~30 %% and "
+        "lags up to ~6 frames, and chance chains of noise maxima do not last that long), at "
+        "most a quarter of the frames; a note says when most trajectories are stubs",
     )
     flt.add_argument(
         "--min-mass-filter", type=float, metavar="F", help="keep features with mass > F"
@@ -182,10 +190,39 @@ def add_track_arguments(parser) -> None:
         help="fail (exit 2) when fewer trajectories survive (default 1)",
     )
     flt.add_argument(
-        "--no-drift-correction",
-        action="store_true",
-        help="report the ensemble drift but do not subtract it",
+        "--drift-correction",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="subtract the ensemble drift: 'auto' (default) only when it is significant "
+        "against the random walk of the mean of the particles' own motion (F test, 1 %% "
+        "false alarms; with few particles subtracting it removes real motion), 'on' always, "
+        "'off' never (it is reported either way)",
     )
+    flt.add_argument(
+        "--no-drift-correction",
+        dest="drift_correction",
+        action="store_const",
+        const="off",
+        help="the same as --drift-correction off",
+    )
+    parser.add_argument(
+        "--verbose",
+        action="store_true",
+        help="show trackpy's per-frame linking log (quiet by default)",
+    )
+
+
+def _minmass(text: str):
+    """``--minmass``: 'auto' or a number >= 0."""
+    if str(text).strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto' or a number") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 0")
+    return v
 
 
 def track_kwargs(args) -> dict:
@@ -225,9 +262,10 @@ def track_kwargs(args) -> dict:
         max_size_px=args.max_size_px,
         max_ecc=args.max_ecc,
         min_mass=args.min_mass_filter,
-        drift_correction=not args.no_drift_correction,
+        drift_correction={"on": True, "off": False}.get(args.drift_correction, "auto"),
         processes=args.processes,
         min_trajectories=args.min_trajectories,
+        verbose=args.verbose,
     )
 
 
@@ -301,6 +339,8 @@ def run(args) -> int:
     except BaseException:
         _remove_checkpoint(ckpt, out_dir, created)
         raise
+    for c in result.choices:
+        print(f"microrheo track: {c}", file=sys.stderr)
     resumed = result.parameters.get("frames_resumed_from_checkpoint")
     if resumed:
         notes.append(f"resumed: {resumed} frames' features were read from the checkpoint")
@@ -316,6 +356,7 @@ def run(args) -> int:
             k: v / (px if k != "z" else result.parameters["z_step_um"]) for k, v in last.items()
         }
         results["n_frames_tracked"] = int(result.drift["frame"].max() + 1)
+        results["choices"] = list(result.choices)
         results["outputs"] = ["tracks.csv", "drift.csv"]
         params = dict(result.parameters)
         params["input_kind"] = "features table" if features else "frames"

@@ -1374,7 +1374,8 @@ def read_features_csv(path) -> pd.DataFrame:
     ----------
     path : str or Path
         CSV with columns ``x, y[, z], frame`` (pixels; frame numbers 0-based integers), as
-        trackpy writes them; further numeric columns (``mass, size, ecc, signal``...) are kept.
+        trackpy writes them, read by :func:`labframe.tables.read_csv_table` (comma, ``;`` or
+        tab delimited, decimal commas); further numeric columns (``mass, size, ecc, signal``...) are kept.
         An unnamed index column and a ``particle`` column (it is re-linked) are dropped.
 
     Returns
@@ -1387,15 +1388,11 @@ def read_features_csv(path) -> pd.DataFrame:
     InputError
         Missing file or column, non-numeric or NaN value, non-integer or negative frame.
     """
+    from labframe.tables import read_csv_table
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", file=path, key="input")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:
-        raise InputError(
-            f"not a readable CSV ({type(exc).__name__}: {exc})", file=path, key="input"
-        ) from None
+    # the lab-table reader: ``;``/tab delimiters, decimal commas, BOM, ``#`` comments
+    df = read_csv_table(path, what="features table", key="input")
     return clean_features(df, file=path)
 
 

@@ -459,6 +459,66 @@ def _intercept(lag_s, msd):
     return float(coef[0]), float(coef[1])
 
 
+def _from_trackpy(tracks, dims, position_columns, pixel_size_um, source) -> pd.DataFrame:
+    """A plain table from a trackpy DataFrame: ``frame`` out of the index, pixels to um."""
+    idx_names = [n for n in tracks.index.names if n is not None]
+    if idx_names:
+        clash = [n for n in idx_names if n in tracks.columns]
+        tracks = tracks.reset_index(level=clash, drop=True) if clash else tracks
+        rest = [n for n in tracks.index.names if n is not None]
+        tracks = tracks.reset_index(level=rest) if rest else tracks
+        tracks = tracks.reset_index(drop=True)
+    if position_columns is not None:
+        return tracks
+    um = list(POSITION_COLUMNS[:dims])
+    px = [C.X_PX, C.Y_PX, C.Z_PX][:dims]
+    if pixel_size_um is None:
+        missing = [c for c in um if c not in tracks.columns]
+        if missing and all(c in tracks.columns for c in px):
+            raise InputError(
+                f"positions in pixels only ({', '.join(px)}): the pixel size is needed",
+                file=source,
+                key="pixel_size_um",
+                expected="pixel_size_um (um per pixel) and frame_interval_s for a trackpy "
+                "DataFrame, or x_um, y_um columns",
+            )
+        return tracks
+    px_um = float(pixel_size_um)
+    if not (math.isfinite(px_um) and px_um > 0):
+        raise InputError(f"{pixel_size_um!r}", key="pixel_size_um", expected="> 0 um per pixel")
+    missing = [c for c in px if c not in tracks.columns]
+    if missing:
+        raise InputError(
+            f"column(s) {missing} missing", file=source, key=missing[0], expected=f"{px} in px"
+        )
+    out = tracks.copy()
+    for a, b in zip(px, um, strict=True):
+        out[b] = pd.to_numeric(out[a], errors="coerce") * px_um
+    return out
+
+
+#: elementary operations per second assumed for the cost estimate (one core, numpy)
+_OPS_PER_S = 2e8
+
+
+def _check_cost(n_particles, spans, n_lags, method, n_bootstrap, warn_list) -> None:
+    """Warn (PlausibilityWarning and a note) when the MSD will take more than a minute."""
+    if method == "direct":
+        ops = float(n_lags) * float(np.sum(spans))
+    else:
+        ops = float(np.sum(2 * spans * np.log2(np.maximum(2 * spans, 2)))) * 8
+    ops += float(n_particles) * n_lags * (int(n_bootstrap) + 3)
+    seconds = ops / _OPS_PER_S
+    if seconds > 60:
+        msg = (
+            f"the MSD of {n_particles} particles at {n_lags} lags ({method}, {n_bootstrap} "
+            f"bootstrap resamples) is estimated to take ~{seconds:.0f} s; fewer --n-lags or "
+            "--n-bootstrap would be faster"
+        )
+        warnings.warn(msg, PlausibilityWarning, stacklevel=3)
+        warn_list.append(msg)
+
+
 def compute_msd(
     tracks: pd.DataFrame,
     *,
@@ -477,6 +537,7 @@ def compute_msd(
     position_columns=None,
     method: str = "fft",
     source=None,
+    pixel_size_um: float | None = None,
 ) -> MSDResult:
     """Per-particle and ensemble MSD with standard errors and static-error subtraction.
 
@@ -516,6 +577,11 @@ def compute_msd(
         Per-particle algorithm (same result; "direct" loops over the lags).
     source : str or Path, optional
         File the tracks came from (for error messages).
+    pixel_size_um : float, optional
+        um per pixel, for trackpy's own DataFrames with positions in pixels only (``x, y[, z]``,
+        e.g. the output of ``trackpy.link`` or ``trackpy.subtract_drift``, whose ``frame`` is
+        both the index and a column): ``x_um = x * pixel_size_um``; give ``frame_interval_s``
+        too. When given, the pixel columns are used even if ``x_um`` columns exist.
 
     Returns
     -------
@@ -533,6 +599,7 @@ def compute_msd(
     warn_list: list[str] = []
     if not isinstance(tracks, pd.DataFrame):
         raise InputError("tracks must be a DataFrame", file=source, key="tracks")
+    tracks = _from_trackpy(tracks, dims, position_columns, pixel_size_um, source)
     cols = _resolve_position_columns(tracks, dims, position_columns, source)
     if len(tracks) == 0:
         raise InputError("no rows", file=source, key=C.PARTICLE, expected="tracked positions")
@@ -559,6 +626,13 @@ def compute_msd(
     if error not in ("bootstrap", "qian"):
         raise InputError(f"{error!r}", key="error", expected="'bootstrap' or 'qian'")
     dt = _frame_interval_from_tracks(tracks, frame_interval_s, source, warn_list)
+    if dt >= 1.0:
+        msg = (
+            f"frame interval {dt:g} s (< 1 frame per second) is unusual for video "
+            f"microrheology: did you give ms? {dt:g} ms = {dt * 1e-3:g} s"
+        )
+        warnings.warn(msg, PlausibilityWarning, stacklevel=2)
+        warn_list.append(msg)
 
     t = tracks[[C.PARTICLE, C.FRAME, *cols]].copy()
     t[C.FRAME] = t[C.FRAME].astype(np.int64)
@@ -586,6 +660,13 @@ def compute_msd(
         if lags.size == 0 or lags[0] < 1:
             raise InputError("lags must be >= 1 frame", key="lag_frames")
     else:
+        if int(n_lags) > int(spans.max()):
+            raise InputError(
+                f"{n_lags} lags requested but the longest track spans {int(spans.max())} frames",
+                file=source,
+                key="n_lags",
+                expected=f"at most {int(spans.max()) - 1} lags (one per frame lag)",
+            )
         if max_lag_s is None:
             max_lag = max(1, int(spans.max()) // 4)
         else:
@@ -614,6 +695,7 @@ def compute_msd(
     fit_lags = np.arange(1, n_fit + 1) if auto else np.zeros(0, dtype=np.int64)
     all_lags = np.unique(np.concatenate([lags, fit_lags])).astype(np.int64)
 
+    _check_cost(len(particles), spans, len(all_lags), method, n_bootstrap, warn_list)
     ssd, cnt = _all_particle_sums(particles, all_lags, method)
     with np.errstate(invalid="ignore", divide="ignore"):
         msd_p = np.where(cnt > 0, ssd / np.maximum(cnt, 1), np.nan)

@@ -30,7 +30,7 @@ TRACK_OPTION_DEFAULTS: dict[str, Any] = {
     "channel": None,
     "z_step_um": None,
     "diameter_px": None,
-    "minmass": 0.0,
+    "minmass": "auto",
     "invert": False,
     "separation_px": None,
     "percentile": 64.0,
@@ -38,13 +38,14 @@ TRACK_OPTION_DEFAULTS: dict[str, Any] = {
     "memory": 0,
     "adaptive_stop_um": None,
     "adaptive_step": 0.95,
-    "min_length": 1,
+    "min_length": None,
     "max_size_px": None,
     "max_ecc": None,
     "min_mass": None,
-    "drift_correction": True,
+    "drift_correction": "auto",
     "processes": 2,
     "min_trajectories": 1,
+    "verbose": False,
 }
 #: options of :func:`microrheo.msd.compute_msd` that ``run`` passes through
 MSD_OPTION_DEFAULTS: dict[str, Any] = {
@@ -215,6 +216,13 @@ def run_microrheology(
                 key="INPUT",
                 expected="at least 2 frames (a video or a TZYX stack)",
             )
+        if int(msd_kw["n_lags"]) > len(frames):
+            raise InputError(
+                f"{msd_kw['n_lags']} lags requested but the video has {len(frames)} frames",
+                file=src,
+                key="n_lags",
+                expected=f"at most {len(frames) - 1} lags (one per frame lag)",
+            )
         first_frame = frames[0]
         source = frames
     notes: list[str] = []
@@ -302,6 +310,7 @@ def run_microrheology(
             "noise_floor_um2": ms.noise_floor_um2,
             "n_particles": ms.n_particles,
             "outputs": outputs,
+            "choices": list(tr.choices),
         }
         rec = build_record(
             "microrheo run",
@@ -313,4 +322,5 @@ def run_microrheology(
         atomic_write_json(stage / "record.json", rec)
     out = dict(summary)
     out.update({"counts": tr.counts, "outputs": outputs, "out_dir": str(Path(os.fspath(out_dir)))})
+    out["choices"] = list(tr.choices)
     return out

@@ -63,7 +63,10 @@ def plot_trajectories(
         if img.ndim == 3:  # (z, y, x): maximum projection
             img = img.max(axis=0)
         ax.imshow(img, cmap="gray", origin="upper", interpolation="nearest")
-    if C.X_PX in tracks.columns and C.Y_PX in tracks.columns:
+    if C.X_LOCATED_PX in tracks.columns and C.Y_LOCATED_PX in tracks.columns:
+        # as located, so the trajectories lie on the image (x, y are drift-corrected)
+        xs, ys = tracks[C.X_LOCATED_PX].to_numpy(float), tracks[C.Y_LOCATED_PX].to_numpy(float)
+    elif C.X_PX in tracks.columns and C.Y_PX in tracks.columns:
         xs, ys = tracks[C.X_PX].to_numpy(float), tracks[C.Y_PX].to_numpy(float)
     elif pixel_size_um:
         xs = tracks[C.X_UM].to_numpy(float) / pixel_size_um

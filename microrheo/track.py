@@ -18,6 +18,7 @@ The steps follow the trackpy walkthrough (Crocker & Grier 1996, doi:10.1006/jcis
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import os
@@ -33,6 +34,13 @@ import pandas as pd
 
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning, check_range
+from microrheo.defaults import (
+    DEFAULT_MIN_LENGTH_FRAMES,
+    choose_minmass,
+    default_min_length,
+    drift_test,
+    sample_frame_indices,
+)
 from microrheo.io import (
     FRAME_INTERVAL_RANGE_S,
     PIXEL_SIZE_RANGE_UM,
@@ -71,8 +79,9 @@ class TrackingResult:
     ----------
     tracks : DataFrame
         One row per feature kept: ``frame, particle, t_s, x_um, y_um[, z_um]`` (drift-corrected,
-        um), the located pixel positions ``x, y[, z]`` (not drift-corrected, px; z in slices) and
-        the trackpy feature properties (``mass, size, ecc, signal, raw_mass, ep``...). Sorted by
+        um), the same positions in pixels ``x, y[, z]`` (drift-corrected, px; z in slices: what
+        trackpy's ``emsd``/``imsd`` read), the positions as located ``x_px, y_px[, z_px]`` (not
+        drift-corrected) and the trackpy feature properties (``mass, size, ecc, signal, raw_mass, ep``...). Sorted by
         particle, then frame; RangeIndex.
     drift : DataFrame
         ``frame, t_s, drift_x_um, drift_y_um[, drift_z_um]``: the ensemble drift of every frame
@@ -84,6 +93,8 @@ class TrackingResult:
         Every parameter used, with units in the names (calibration included).
     warnings : list of str
         Plausibility warnings, in plain words.
+    choices : list of str
+        Defaults chosen from the data (mass threshold, stub filter, drift correction) and how.
     """
 
     tracks: pd.DataFrame
@@ -91,6 +102,7 @@ class TrackingResult:
     counts: dict
     parameters: dict
     warnings: list = field(default_factory=list)
+    choices: list = field(default_factory=list)
 
     @property
     def dims(self) -> int:
@@ -465,17 +477,42 @@ def _search_px(search_range_um, pixel_size_um, z_step_um, ndim):
     return lateral
 
 
+@contextlib.contextmanager
+def _linking_log(verbose: bool):
+    """trackpy's per-frame linking log ("Frame N: M trajectories present.") on or off.
+
+    Sets the level of the ``trackpy.linking`` logger only (INFO when ``verbose``, else WARNING)
+    and restores it afterwards: trackpy's own logging configuration is left as it was.
+    """
+    import logging
+
+    logger = logging.getLogger("trackpy.linking")
+    before = logger.level
+    logger.setLevel(logging.INFO if verbose else logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(before)
+
+
 class _StreamLinker:
     """Feed trackpy's linker one frame at a time (so linking overlaps locating)."""
 
-    def __init__(self, *, search_range, memory, adaptive_stop, adaptive_step, pos_columns):
+    def __init__(
+        self, *, search_range, memory, adaptive_stop, adaptive_step, pos_columns, verbose=False
+    ):
         self.kw = {"memory": int(memory)}
         if adaptive_stop is not None:
             self.kw.update(adaptive_stop=adaptive_stop, adaptive_step=adaptive_step)
         self.search_range = search_range
         self.pos_columns = pos_columns
+        self.verbose = bool(verbose)
 
     def run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
+        with _linking_log(self.verbose):
+            return self._run(frame_dfs)
+
+    def _run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
         import trackpy
         from trackpy.linking import SubnetOversizeException
 
@@ -520,6 +557,7 @@ def link_features(
     memory: int = 0,
     adaptive_stop_um: float | None = None,
     adaptive_step: float = 0.95,
+    verbose: bool = False,
 ) -> pd.DataFrame:
     """Link located features into trajectories (trackpy's Crocker-Grier linker).
 
@@ -540,6 +578,8 @@ def link_features(
         range reduced by ``adaptive_step`` down to this value, um.
     adaptive_step : float
         Factor by which the search range shrinks at each adaptive retry.
+    verbose : bool
+        Let trackpy log every linked frame (off by default; the logging level is restored).
 
     Returns
     -------
@@ -552,7 +592,14 @@ def link_features(
         raise InputError("3D features need the z step", key="z_step_um")
     f = features.sort_values(C.FRAME, kind="stable").reset_index(drop=True)
     linker = _make_linker(
-        search_range_um, pixel_size_um, z_step_um, memory, adaptive_stop_um, adaptive_step, pos
+        search_range_um,
+        pixel_size_um,
+        z_step_um,
+        memory,
+        adaptive_stop_um,
+        adaptive_step,
+        pos,
+        verbose=verbose,
     )
     if len(f) == 0:
         out = f.copy()
@@ -566,7 +613,14 @@ def link_features(
 
 
 def _make_linker(
-    search_range_um, pixel_size_um, z_step_um, memory, adaptive_stop_um, adaptive_step, pos
+    search_range_um,
+    pixel_size_um,
+    z_step_um,
+    memory,
+    adaptive_stop_um,
+    adaptive_step,
+    pos,
+    verbose=False,
 ):
     ndim = len(pos)
     search = _search_px(search_range_um, pixel_size_um, z_step_um, ndim)
@@ -584,6 +638,7 @@ def _make_linker(
         adaptive_stop=stop,
         adaptive_step=adaptive_step,
         pos_columns=pos,
+        verbose=verbose,
     )
 
 
@@ -760,9 +815,15 @@ def _physical_tracks(tracks, drift, *, pixel_size_um, z_step_um, frame_interval_
         if subtract:
             um = um - drift[f"drift_{axis}_um"].to_numpy()[frame]
         out[names[axis]] = um
+    # trackpy-facing x, y[, z]: the drift-corrected positions in px (x_um / pixel size), so
+    # trackpy.emsd(tracks, mpp, fps) gives our MSD; the positions as located in x_px, y_px[, z_px]
+    raw = {C.X_PX: C.X_LOCATED_PX, C.Y_PX: C.Y_LOCATED_PX, C.Z_PX: C.Z_LOCATED_PX}
     for axis in (C.X_PX, C.Y_PX, C.Z_PX):
         if axis in pos:
-            out[axis] = tracks[axis].to_numpy(dtype=np.float64)
+            out[axis] = out[names[axis]].to_numpy() / scale[axis]
+    for axis in (C.X_PX, C.Y_PX, C.Z_PX):
+        if axis in pos:
+            out[raw[axis]] = tracks[axis].to_numpy(dtype=np.float64)
     for col in tracks.columns:
         if col not in out.columns:
             out[col] = tracks[col].to_numpy()
@@ -811,7 +872,7 @@ def track(
     pixel_size_um: float | None = None,
     frame_interval_s: float | None = None,
     diameter_px=None,
-    minmass: float = 0.0,
+    minmass: float | str = "auto",
     invert: bool = False,
     separation_px=None,
     percentile: float = 64.0,
@@ -819,17 +880,18 @@ def track(
     memory: int = 0,
     adaptive_stop_um: float | None = None,
     adaptive_step: float = 0.95,
-    min_length: int = 1,
+    min_length: int | None = None,
     max_size_px: float | None = None,
     max_ecc: float | None = None,
     min_mass: float | None = None,
-    drift_correction: bool = True,
+    drift_correction: bool | str = "auto",
     processes: int = 2,
     progress: Callable[[int, int], None] | None = None,
     channel: int | None = None,
     z_step_um: float | None = None,
     min_trajectories: int = 1,
     checkpoint_dir=None,
+    verbose: bool = False,
 ) -> TrackingResult:
     """Locate, link, filter and drift-correct probe beads.
 
@@ -846,8 +908,12 @@ def track(
     diameter_px : int or (3,) tuple of int
         Odd feature diameter, px (frames only). For 3D frames a single value is extended to z
         with the voxel aspect ratio (rounded up to an odd number of slices).
-    minmass : float
-        trackpy's ``minmass`` (applied while locating).
+    minmass : float or "auto"
+        trackpy's ``minmass`` (applied while locating). ``"auto"`` (default): chosen from the
+        mass distribution of features located without a threshold in up to 20 frames
+        (:func:`microrheo.defaults.choose_minmass`: the middle of the gap of a bimodal
+        log-mass distribution; 0 when it is not bimodal); the choice and how it was made are in
+        ``parameters["minmass_auto"]`` and ``choices``.
     invert : bool
         Dark beads on a bright background.
     separation_px : float or tuple, optional
@@ -862,13 +928,18 @@ def track(
         Smallest search range of trackpy's adaptive search, um (None: not adaptive).
     adaptive_step : float
         Shrink factor of the adaptive search.
-    min_length : int
-        Trajectories with fewer located points are dropped (stub filter).
+    min_length : int, optional
+        Trajectories with fewer located points are dropped (stub filter). Default
+        (:func:`microrheo.defaults.default_min_length`): 25 frames, at most a quarter of the
+        frames, at least 2. A note is added when most trajectories are stubs.
     max_size_px, max_ecc, min_mass : float, optional
         Appearance filter: keep features with size < max_size_px (radius of gyration, px),
         ecc < max_ecc, mass > min_mass.
-    drift_correction : bool
-        Subtract the ensemble drift (it is computed and reported either way).
+    drift_correction : {"auto", "on", "off"} or bool
+        Subtract the ensemble drift (it is computed and reported either way). ``"auto"``
+        (default): only when it is significant against the random walk of the ensemble mean
+        (:func:`microrheo.defaults.drift_test`, 1 % false-alarm level); True is "on", False
+        "off". ``parameters["drift_correction"]`` says whether it was subtracted.
     processes : int
         Processes for locating (2 uses both cores; linking overlaps with it).
     progress : callable(done, total), optional
@@ -882,6 +953,8 @@ def track(
     checkpoint_dir : str or Path, optional
         Save located features there chunk by chunk; a rerun with the same frames and locate
         parameters resumes from them (the caller removes the folder when done).
+    verbose : bool
+        Let trackpy log every linked frame (quiet by default).
 
     Returns
     -------
@@ -987,7 +1060,16 @@ def track(
         )
         adaptive_step = check_range("adaptive_step", adaptive_step, 0.01, 0.999, "(factor)")
     memory = int(check_range("memory", memory, 0, 10_000, "frames"))
-    min_length = int(check_range("min_length", min_length, 1, 1e9, "frames"))
+    min_length_given = min_length is not None
+    if min_length_given:
+        min_length = int(check_range("min_length", min_length, 1, 1e9, "frames"))
+    drift_mode = _drift_mode(drift_correction)
+    minmass_auto = isinstance(minmass, str)
+    if minmass_auto and minmass != "auto":
+        raise InputError(f"{minmass!r}", key="minmass", expected="'auto' or a number")
+    if not minmass_auto:
+        minmass = check_range("minmass", minmass, 0.0, 1e300, "(trackpy mass units)")
+    choices: list[str] = []
     processes = int(check_range("processes", processes, 1, 512, "processes"))
     percentile = check_range("percentile", percentile, 0, 100, "%")
 
@@ -996,7 +1078,14 @@ def track(
     else:
         pos = [C.Y_PX, C.X_PX]
     linker = _make_linker(
-        search_range_um, pixel_size_um, z_step_um, memory, adaptive_stop_um, adaptive_step, pos
+        search_range_um,
+        pixel_size_um,
+        z_step_um,
+        memory,
+        adaptive_stop_um,
+        adaptive_step,
+        pos,
+        verbose=verbose,
     )
     params: dict[str, Any] = {
         "pixel_size_um": pixel_size_um,
@@ -1012,7 +1101,8 @@ def track(
         "min_mass": min_mass,
         "max_size_px": max_size_px,
         "max_ecc": max_ecc,
-        "drift_correction": bool(drift_correction),
+        "drift_correction": drift_mode == "on",
+        "drift_correction_mode": drift_mode,
         "drift_convention": "trackpy compute_drift: ensemble mean displacement per frame, "
         "cumulated; computed on the filtered tracks",
     }
@@ -1033,11 +1123,17 @@ def track(
             diameter = _odd_diameter(diameter_px, "diameter_px", ndim)
         if separation_px is not None and not np.isscalar(separation_px):
             separation_px = tuple(float(s) for s in separation_px)
-        kw = _locate_kwargs(diameter, minmass, invert, separation_px, percentile)
         n_frames = len(frames)
         frame_shape = frames.frame_shape
         if n_frames == 0:
             raise InputError("no frames", file=file, key="input")
+        notes += _unit_slips(diameter[-1], pixel_size_um, frame_interval_s)
+        if minmass_auto:
+            auto = _auto_minmass(frames, diameter, invert, separation_px, percentile)
+            minmass = auto.minmass
+            params["minmass_auto"] = auto.to_dict()
+            choices.append(f"minmass {minmass:.4g} (auto): {auto.method}")
+        kw = _locate_kwargs(diameter, minmass, invert, separation_px, percentile)
         params.update(
             channel=getattr(frames, "channel", channel),
             diameter_px=diameter[0] if len(set(diameter)) == 1 else list(diameter),
@@ -1066,7 +1162,18 @@ def track(
             memory=memory,
             adaptive_stop_um=adaptive_stop_um,
             adaptive_step=adaptive_step,
+            verbose=verbose,
         )
+    if not min_length_given:
+        f_all = linked[C.FRAME].to_numpy() if len(linked) else np.zeros(1)
+        span = n_frames if n_frames is not None else int(f_all.max() - f_all.min() + 1)
+        min_length = default_min_length(span)
+        params["min_length_frames"] = min_length
+        choices.append(
+            f"stub filter {min_length} frames (default: {DEFAULT_MIN_LENGTH_FRAMES}, at most a "
+            "quarter of the frames)"
+        )
+    params["min_length_origin"] = "argument" if min_length_given else "default"
     n_features = len(linked)
     if n_features == 0:
         raise InputError(
@@ -1102,20 +1209,91 @@ def track(
         z_step_um=z_step_um,
         n_frames=n_frames,
     )
+    subtract = drift_mode == "on"
+    if drift_mode == "auto":
+        scales = [z_step_um if c == C.Z_PX else pixel_size_um for c in pos]
+        test = drift_test(kept, pos, scales)
+        subtract = bool(test.significant)
+        params["drift_test"] = test.to_dict()
+        params["drift_correction"] = subtract
+        verdict = "subtracted" if subtract else "not subtracted"
+        choices.append(f"drift correction auto: {verdict}: {test.reason}")
+    if n_raw >= 10 and n_stub < 0.5 * n_raw:
+        notes.append(
+            f"{n_raw - n_stub} of {n_raw} trajectories ({100 * (n_raw - n_stub) / n_raw:.0f} %) "
+            f"are stubs shorter than {min_length} frames: noise maxima are being linked (raise "
+            "--minmass) or the search range cuts tracks"
+        )
     out = _physical_tracks(
         kept,
         drift,
         pixel_size_um=pixel_size_um,
         z_step_um=z_step_um,
         frame_interval_s=frame_interval_s,
-        subtract=drift_correction,
+        subtract=subtract,
     )
     msgs = notes + _plausibility(
         kept, drift, linker.search_range, pos, frame_shape, n_app, pixel_size_um
     )
     for m in msgs[len(notes) :]:
         warnings.warn(m, PlausibilityWarning, stacklevel=2)
-    return TrackingResult(tracks=out, drift=drift, counts=counts, parameters=params, warnings=msgs)
+    return TrackingResult(
+        tracks=out, drift=drift, counts=counts, parameters=params, warnings=msgs, choices=choices
+    )
+
+
+def _drift_mode(value) -> str:
+    """``"auto"``, ``"on"`` or ``"off"`` from a ``drift_correction`` argument (bool or str)."""
+    if value is True or value == "on":
+        return "on"
+    if value is False or value == "off":
+        return "off"
+    if value == "auto":
+        return "auto"
+    raise InputError(f"{value!r}", key="drift_correction", expected="'auto', 'on' or 'off'")
+
+
+def _auto_minmass(frames, diameter, invert, separation_px, percentile):
+    """:func:`~microrheo.defaults.choose_minmass` on up to 20 frames located without threshold."""
+    kw0 = _locate_kwargs(diameter, 0.0, invert, separation_px, percentile)
+    idx = sample_frame_indices(len(frames))
+    masses = [_locate_one(frames, int(i), kw0)[C.MASS].to_numpy() for i in idx]
+    return choose_minmass(np.concatenate(masses) if masses else [], n_frames_sampled=len(idx))
+
+
+#: a feature diameter (diameter_px x pixel size) outside this range, um, is not a micro-bead
+#: image (0.1-20 um beads blurred by a diffraction-limited PSF): the pixel size unit slipped
+BEAD_IMAGE_RANGE_UM = (0.1, 50.0)
+#: video microrheology records at >= 1 frame per second; a longer interval is usually ms as s
+SLOW_FRAME_INTERVAL_S = 1.0
+
+
+def _unit_slips(diameter_px, pixel_size_um, frame_interval_s) -> list[str]:
+    """PlausibilityWarnings naming the likely unit slip of the pixel size or frame interval."""
+    msgs = []
+    size = float(diameter_px) * pixel_size_um
+    lo, hi = BEAD_IMAGE_RANGE_UM
+    if size > hi:
+        msgs.append(
+            f"feature diameter {diameter_px} px x {pixel_size_um:g} um/px = {size:.4g} um is not "
+            f"a micro-bead image ({lo:g}-{hi:g} um): pixel size {pixel_size_um:g} um: did you "
+            f"give nm? {pixel_size_um:g} nm = {pixel_size_um * 1e-3:g} um"
+        )
+    elif size < lo:
+        msgs.append(
+            f"feature diameter {diameter_px} px x {pixel_size_um:g} um/px = {size:.3g} um is "
+            f"smaller than any bead image ({lo:g}-{hi:g} um): pixel size {pixel_size_um:g} um: "
+            f"did you give mm? {pixel_size_um:g} mm = {pixel_size_um * 1e3:g} um"
+        )
+    if frame_interval_s >= SLOW_FRAME_INTERVAL_S:
+        msgs.append(
+            f"frame interval {frame_interval_s:g} s (< 1 frame per second) is unusual for video "
+            f"microrheology: did you give ms? {frame_interval_s:g} ms = "
+            f"{frame_interval_s * 1e-3:g} s"
+        )
+    for m in msgs:
+        warnings.warn(m, PlausibilityWarning, stacklevel=3)
+    return msgs
 
 
 def stderr_progress(label: str = "locating", *, min_interval_s: float = 2.0):
