@@ -626,9 +626,9 @@ def compute_msd(
     if error not in ("bootstrap", "qian"):
         raise InputError(f"{error!r}", key="error", expected="'bootstrap' or 'qian'")
     dt = _frame_interval_from_tracks(tracks, frame_interval_s, source, warn_list)
-    if dt >= 1.0:
+    if dt > 2.0:
         msg = (
-            f"frame interval {dt:g} s (< 1 frame per second) is unusual for video "
+            f"frame interval {dt:g} s (< 0.5 frames per second) is unusual for video "
             f"microrheology: did you give ms? {dt:g} ms = {dt * 1e-3:g} s"
         )
         warnings.warn(msg, PlausibilityWarning, stacklevel=2)

@@ -1218,7 +1218,7 @@ def track(
         params["drift_correction"] = subtract
         verdict = "subtracted" if subtract else "not subtracted"
         choices.append(f"drift correction auto: {verdict}: {test.reason}")
-    if n_raw >= 10 and n_stub < 0.5 * n_raw:
+    if not min_length_given and n_raw >= 10 and n_stub < 0.5 * n_raw:
         notes.append(
             f"{n_raw - n_stub} of {n_raw} trajectories ({100 * (n_raw - n_stub) / n_raw:.0f} %) "
             f"are stubs shorter than {min_length} frames: noise maxima are being linked (raise "
@@ -1264,8 +1264,9 @@ def _auto_minmass(frames, diameter, invert, separation_px, percentile):
 #: a feature diameter (diameter_px x pixel size) outside this range, um, is not a micro-bead
 #: image (0.1-20 um beads blurred by a diffraction-limited PSF): the pixel size unit slipped
 BEAD_IMAGE_RANGE_UM = (0.1, 50.0)
-#: video microrheology records at >= 1 frame per second; a longer interval is usually ms as s
-SLOW_FRAME_INTERVAL_S = 1.0
+#: video microrheology records at >= 0.5 frames per second; a longer interval is usually a
+#: frame interval in ms given as s (41.7 ms at 24 fps -> 41.7 s)
+SLOW_FRAME_INTERVAL_S = 2.0
 
 
 def _unit_slips(diameter_px, pixel_size_um, frame_interval_s) -> list[str]:
@@ -1285,9 +1286,9 @@ def _unit_slips(diameter_px, pixel_size_um, frame_interval_s) -> list[str]:
             f"smaller than any bead image ({lo:g}-{hi:g} um): pixel size {pixel_size_um:g} um: "
             f"did you give mm? {pixel_size_um:g} mm = {pixel_size_um * 1e3:g} um"
         )
-    if frame_interval_s >= SLOW_FRAME_INTERVAL_S:
+    if frame_interval_s > SLOW_FRAME_INTERVAL_S:
         msgs.append(
-            f"frame interval {frame_interval_s:g} s (< 1 frame per second) is unusual for video "
+            f"frame interval {frame_interval_s:g} s (< 0.5 frames per second) is unusual for video "
             f"microrheology: did you give ms? {frame_interval_s:g} ms = "
             f"{frame_interval_s * 1e-3:g} s"
         )

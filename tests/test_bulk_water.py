@@ -45,7 +45,7 @@ def test_drift_at_last_frame(result):
 def test_tracks_are_drift_corrected_in_um(result):
     t = result.tracks
     drift_x = result.drift.set_index(C.FRAME)["drift_x_um"].reindex(t[C.FRAME]).to_numpy()
-    np.testing.assert_allclose(t[C.X_UM], t[C.X_PX] * PIXEL_SIZE_UM - drift_x, atol=1e-9)
+    np.testing.assert_allclose(t[C.X_UM], t[C.X_LOCATED_PX] * PIXEL_SIZE_UM - drift_x, atol=1e-9)
     assert t[C.PARTICLE].nunique() == result.counts["n_after_appearance_filter"]
     assert {C.MASS, C.SIZE, C.ECC, C.SIGNAL} <= set(t.columns)
     # the appearance filter is applied row by row

@@ -318,8 +318,8 @@ def test_track_removes_imposed_drift_from_video():
     net = (lastf - first).dropna()
     assert abs(net.mean()) < 1e-9 + 0.3 * 0.25 / np.sqrt(len(net)) * 4
     raw_net = (
-        t[t[C.FRAME] == n_frames - 1].set_index(C.PARTICLE)[C.X_PX]
-        - t[t[C.FRAME] == 0].set_index(C.PARTICLE)[C.X_PX]
+        t[t[C.FRAME] == n_frames - 1].set_index(C.PARTICLE)[C.X_LOCATED_PX]
+        - t[t[C.FRAME] == 0].set_index(C.PARTICLE)[C.X_LOCATED_PX]
     ).dropna()
     assert raw_net.mean() == pytest.approx(0.8 * (n_frames - 1), abs=0.3)
 
