@@ -171,6 +171,31 @@ def split_branches(H, *, file=None) -> tuple[np.ndarray, tuple[str, ...]]:
     return branch, tuple(direction)
 
 
+#: no laboratory magnet reaches this (the DC record is 45 T): a larger field is a unit slip
+MAX_FIELD_T = 50.0
+#: VSM / SQUID magnets reach 1-2 T (electromagnets) up to ~16 T (superconducting)
+VSM_FIELD_T = 16.0
+#: moment of one superparamagnetic iron-oxide core, A m^2: magnetite (4.8e5 A/m) cores of
+#: ~2 nm (2e-21) to ~50 nm (3e-17, already blocked at room temperature)
+CORE_MOMENT_RANGE_AM2 = (1e-21, 1e-16)
+
+
+def _check_field_range(H, column: str, unit: str, path) -> None:
+    """InputError naming the likely unit slip when the largest field is beyond any magnet."""
+    B = MU0_T_M_PER_A * float(np.nanmax(np.abs(H))) if len(H) else 0.0
+    if B > MAX_FIELD_T:
+        factor = 1e3 ** math.ceil(math.log10(B / VSM_FIELD_T) / 3)
+        hint = " (A/m written under a kA/m header?)" if unit == "kA/m" else ""
+        raise InputError(
+            f"largest field {B:.4g} T (|H| = {B / MU0_T_M_PER_A:.4g} A/m) is beyond any "
+            f"laboratory magnet (VSMs reach 1-16 T): the values look {factor:g}x too large for "
+            f"the declared unit {unit}{hint}; {B:.4g} T / {factor:g} = {B / factor:.4g} T",
+            file=path,
+            key=column,
+            expected=f"fields up to ~{VSM_FIELD_T:g} T in the unit the header names",
+        )
+
+
 def read_magnetization(
     path, *, field_unit: str | None = None, magnetization_unit: str | None = None
 ) -> MagnetizationData:
@@ -192,6 +217,7 @@ def read_magnetization(
     mcol, munit = find_magnetization_column(df.columns, unit=magnetization_unit, file=path)
     cols = require_columns(df, [fcol, mcol], file=path)
     H = field_to_A_per_m(cols[fcol], funit, file=path, key=fcol)
+    _check_field_range(H, fcol, funit, path)
     M = magnetization_to_Am2_per_kg(cols[mcol], munit, file=path, key=mcol)
     branch, direction = split_branches(H, file=path)
     return MagnetizationData(H, M, branch, direction, str(path), fcol, funit, mcol, munit)
@@ -677,6 +703,25 @@ def analyze_magnetization(
             f"rms) well above the noise ({hyst.noise_sd_Am2_per_kg:.2g}): it is a smooth "
             "interpolant here, not a description of the cores (polydisperse cores?)"
             + ("" if linear_term else "; try the linear high-field term")
+        )
+    mu = fit.core_moment_Am2
+    lo, hi = CORE_MOMENT_RANGE_AM2
+    if np.isfinite(mu) and not (lo <= mu <= hi):
+        side = "below" if mu < lo else "above"
+        slip = (
+            "the field column is probably 1000x too large (A/m under a kA/m header?)"
+            if mu < lo
+            else "the field column is probably 1000x too small (kA/m under an A/m header?)"
+        )
+        warns.append(
+            f"core moment {mu:.3g} A m^2 is {side} the range of superparamagnetic iron-oxide "
+            f"cores ({lo:g}-{hi:g} A m^2, 2-50 nm magnetite): {slip}; the moment scales as "
+            "1/field unit"
+        )
+    if fit.H_max_A_per_m * MU0_T_M_PER_A > VSM_FIELD_T:
+        warns.append(
+            f"largest field {fit.H_max_A_per_m * MU0_T_M_PER_A:.3g} T is above what VSMs reach "
+            f"(~{VSM_FIELD_T:g} T): check the field unit"
         )
     if not (0.1 <= fit.Ms_Am2_per_kg <= 250):
         warns.append(

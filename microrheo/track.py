@@ -1222,7 +1222,8 @@ def track(
         notes.append(
             f"{n_raw - n_stub} of {n_raw} trajectories ({100 * (n_raw - n_stub) / n_raw:.0f} %) "
             f"are stubs shorter than {min_length} frames: noise maxima are being linked (raise "
-            "--minmass) or the search range cuts tracks"
+            "--minmass), or beads are lost between frames (leaving the focus, or a search range "
+            "too small: --memory, --search-range-um)"
         )
     out = _physical_tracks(
         kept,
