@@ -43,8 +43,10 @@ def test_choose_minmass_puts_the_threshold_in_the_gap_of_a_bimodal_distribution(
     assert ch.bimodal
     # above every noise maximum but the top 1 %, below all but the dimmest 1 % of the beads
     assert np.percentile(noise, 99) < ch.minmass < np.percentile(beads, 1)
-    assert np.mean(beads > ch.minmass) > 0.99 and np.mean(noise > ch.minmass) < 0.01
-    assert "bimodal" in ch.method and f"{ch.minmass:.4g}" in ch.method
+    assert np.mean(beads > ch.minmass) > 0.99
+    assert np.mean(noise > ch.minmass) < 0.01
+    assert "bimodal" in ch.method
+    assert f"{ch.minmass:.4g}" in ch.method
 
 
 def test_choose_minmass_applies_no_threshold_to_a_unimodal_distribution():
@@ -53,7 +55,8 @@ def test_choose_minmass_applies_no_threshold_to_a_unimodal_distribution():
     ch = choose_minmass(beads_only, n_frames_sampled=20)
     assert not ch.bimodal
     assert ch.minmass == 0.0
-    assert "not bimodal" in ch.method and "--minmass" in ch.method
+    assert "not bimodal" in ch.method
+    assert "--minmass" in ch.method
 
 
 def test_default_stub_filter():
@@ -89,7 +92,9 @@ def test_run_with_only_the_diameter_finds_the_beads_and_the_plateau(kv_video, tm
     argv += ["--method", "mason", "--n-bootstrap", "50"]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert "minmass" in err and "(auto)" in err and "bimodal" in err
+    assert "minmass" in err
+    assert "(auto)" in err
+    assert "bimodal" in err
     rec = json.loads((out / "record.json").read_text())
     auto = rec["parameters"]["track"]["minmass_auto"]
     assert auto["bimodal"] is True
@@ -150,9 +155,7 @@ def test_drift_test_detects_a_linear_drift():
 
 def _track_features(tr, **kw):
     px = 0.1
-    feats = pd.DataFrame(
-        {C.FRAME: tr[C.FRAME], C.X_PX: tr[C.X_UM] / px, C.Y_PX: tr[C.Y_UM] / px}
-    )
+    feats = pd.DataFrame({C.FRAME: tr[C.FRAME], C.X_PX: tr[C.X_UM] / px, C.Y_PX: tr[C.Y_UM] / px})
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="only 8 trajectories")  # few beads: the point
         return track(feats, pixel_size_um=px, frame_interval_s=0.01, search_range_um=1.0, **kw)

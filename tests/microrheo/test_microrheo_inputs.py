@@ -56,11 +56,14 @@ def test_absurd_n_lags_is_refused_at_once_naming_the_maximum(tmp_path, capsys):
     path = tmp_path / "tracks.csv"
     tracks.to_csv(path, index=False)
     t0 = time.monotonic()
-    rc = main(["msd", str(path), "-o", str(tmp_path / "m"), "--dims", "2", "--n-lags", "1000000000"])
+    rc = main(
+        ["msd", str(path), "-o", str(tmp_path / "m"), "--dims", "2", "--n-lags", "1000000000"]
+    )
     assert rc == 2
     assert time.monotonic() - t0 < 10  # refused up front (it ran 207 s before)
     err = capsys.readouterr().err
-    assert "'n_lags'" in err and "at most 99 lags" in err
+    assert "'n_lags'" in err
+    assert "at most 99 lags" in err
     assert not (tmp_path / "m").exists()
 
 
@@ -149,7 +152,8 @@ def test_compute_msd_takes_trackpy_dataframes():
         linked = tp.link(feats, 6, memory=0)
         drift = tp.compute_drift(linked)
         corrected = tp.subtract_drift(linked.copy(), drift)
-    assert C.FRAME in corrected.index.names and C.FRAME in corrected.columns  # both
+    assert C.FRAME in corrected.index.names
+    assert C.FRAME in corrected.columns
     with pytest.raises(InputError, match="pixel size is needed"):
         compute_msd(corrected, dims=2, frame_interval_s=DT_S)
     res = compute_msd(corrected, dims=2, frame_interval_s=DT_S, pixel_size_um=PX_UM,

@@ -45,9 +45,7 @@ def test_clean_calibration_gives_no_unit_warning(small_video):
 def test_pixel_size_in_nm_given_as_um(small_video):
     # 100 nm pixels typed as --pixel-size-um 100: a 9 px feature would be 900 um wide
     with pytest.warns(PlausibilityWarning) as rec:
-        track(
-            small_video.path, pixel_size_um=100, diameter_px=9, search_range_um=450, processes=1
-        )
+        track(small_video.path, pixel_size_um=100, diameter_px=9, search_range_um=450, processes=1)
     text = " ".join(str(w.message) for w in rec)
     assert "900 um is not a micro-bead image" in text
     assert "did you give nm? 100 nm = 0.1 um" in text
