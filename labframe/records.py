@@ -308,6 +308,9 @@ DIMENSIONLESS_KEYS: dict[str, str] = {
     "gradient_direction_xy": "unit vector",
     "frames_resumed_from_checkpoint": "number of frames",
     "ln_G0": "natural logarithm of G0 in Pa",
+    "p_value": "probability of a statistical test",
+    "false_alarm": "false-alarm probability level of a statistical test",
+    "ratio": "ratio of two quantities of the same unit",
 }
 
 #: dimensionless by their name: counts (``n_...``) and relative values (``..._rel``)
