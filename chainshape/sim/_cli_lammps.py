@@ -7,6 +7,9 @@ from pathlib import Path
 
 from labframe.cli import subcommand_group
 from labframe.errors import InputError
+from labframe.records import staged_output, write_record
+
+from ._cli import add_run_options, execute_run
 
 SIM_HELP = "MD simulation of magnetic chains in a gel mesh (SI 4)"
 
@@ -60,31 +63,21 @@ def register(subparsers):
         help="run CONFIG in LAMMPS (serial, MPI ranks or OpenMP threads); outputs as sim run",
         description=(
             "Run CONFIG with LAMMPS instead of the built-in engine (the same as 'sim run "
-            "--engine lammps', which takes --mpi-ranks and --omp-threads too). Needs the optional lammps module: "
-            "pip install 'softgel-toolkit[lammps]'. Outputs as 'chainshape sim run' (energies "
-            "in kT, lengths in um in contours.csv) plus lammps/ (deck, log)."
+            "--engine lammps'). Needs the optional lammps module (pip install "
+            "'softgel-toolkit[lammps]') or a LAMMPS executable (--lammps-cmd, "
+            "$SOFTGEL_LAMMPS_CMD) with the MOLECULE, DIPOLE and RIGID packages. Outputs as "
+            "'chainshape sim run' (energies in kT, lengths in um in contours.csv) plus lammps/ "
+            "(deck, log)."
         ),
     )
-    r.add_argument("config", type=Path, help="simulation config (JSON)")
-    r.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    r.add_argument("--steps", type=int, default=None, help="steps (default: config n_steps)")
-    r.add_argument(
-        "--mpi-ranks",
-        type=int,
-        default=1,
-        help="MPI ranks (> 1 runs mpiexec -n N lmp; no checkpoints) (default 1)",
-    )
-    r.add_argument(
-        "--omp-threads", type=int, default=1, help="OpenMP threads per rank (-sf omp) (default 1)"
-    )
-    r.add_argument(
-        "--resume", action="store_true", help="continue from OUT/checkpoint.npz (serial runs)"
-    )
+    add_run_options(r)
     r.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     r.set_defaults(func=_run)
 
 
 def _export(args) -> int:
+    # the simulator is imported when a command runs: it loads numba (slow), --help must not
+    from .config import load_config
     from .lammps import export_lammps
 
     if args.steps is not None and args.steps < 0:
@@ -95,11 +88,26 @@ def _export(args) -> int:
             key="--field-update-every",
             expected="an integer >= 1",
         )
-    exp = export_lammps(
-        args.config, args.out, n_steps=args.steps, field_update_every=args.field_update_every
-    )
+    cfg = load_config(args.config)
+    with staged_output(args.out) as stage:
+        exp = export_lammps(
+            cfg, stage, n_steps=args.steps, field_update_every=args.field_update_every
+        )
+        files = sorted(p.name for p in stage.iterdir())
+        write_record(
+            stage,
+            "chainshape sim export-lammps",
+            inputs={"config": args.config},
+            parameters={"config": cfg.to_dict(), **exp.parameters},
+            results={
+                "files": [*files, "record.json"],
+                "run_command": f"lmp -in {exp.input_file.name}",
+                "lammps_packages": list(exp.packages),
+            },
+            warnings_list=list(exp.notes),
+        )
     print(
-        f"wrote LAMMPS input to {exp.directory} ({exp.parameters['n_sites']} atoms, "
+        f"wrote LAMMPS input to {args.out} ({exp.parameters['n_sites']} atoms, "
         f"{exp.parameters['n_bodies']} rigid bodies); run: lmp -in {exp.input_file.name}"
     )
     for note in exp.notes:
@@ -108,18 +116,6 @@ def _export(args) -> int:
 
 
 def _run(args) -> int:
-    from .config import load_config
-    from .lammps import run_lammps
-
-    cfg = load_config(args.config)
-    res = run_lammps(
-        cfg,
-        args.out,
-        resume=args.resume,
-        n_steps=args.steps,
-        mpi_ranks=args.mpi_ranks,
-        omp_threads=args.omp_threads,
-        progress=not args.no_progress,
+    return execute_run(
+        args, engine="lammps", progress=not args.no_progress, make_plots=not args.no_plots
     )
-    print(res.report())
-    return 0

@@ -12,8 +12,10 @@ converted (the conversion is stored in ``SimConfig.conversion`` and written into
     Scales bond and angle stiffness so that the measured 2D shear modulus of the mesh, per
     ``thickness_um`` of thickness, equals it (the measurement is a simulated shear,
     :func:`chainshape.sim.units.measure_shear_modulus`).
-``moment_Am2`` or ``parameters_json`` + ``field_mT``
-    Bead moment at the field; the dipole coupling is mu0 m^2 / (4 pi d^3 kT).
+``moment_Am2``
+    Bead moment at the field (a number: ``chainshape feed`` turns a calibration and a field into
+    it); the dipole coupling is mu0 m^2 / (4 pi d^3 kT). A field-schedule point may give its own
+    ``moment_Am2`` instead of ``strength`` (strength = (m / moment_Am2)^2).
 ``chains``
     As in simulation units but with ``x_um``, ``y_um`` (position of the chain centre relative to
     the mesh centre).
@@ -31,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from labframe.errors import InputError
+
+from .units import apply_lab_units
 
 __all__ = ["ChainSpec", "SimConfig", "config_from_dict", "load_config"]
 
@@ -202,7 +206,8 @@ class SimConfig:
                     f"entry {i} has unknown keys {sorted(bad)}",
                     file=f,
                     key="field_schedule",
-                    expected="keys step, angle_deg, strength",
+                    expected="keys step, angle_deg, strength (in a lab-unit config "
+                    "moment_Am2 instead of strength; 'chainshape feed' turns fields into moments)",
                 )
         steps = [int(p["step"]) for p in self.field_schedule]
         need(steps == sorted(steps), "field_schedule", "entries in increasing step order")
@@ -216,9 +221,9 @@ _LAB_KEYS = {
     "gel_shear_modulus_Pa",
     "thickness_um",
     "moment_Am2",
-    "parameters_json",
-    "field_mT",
 }
+#: keys of older lab-unit configs: the simulator no longer reads calibrations itself
+_RETIRED_KEYS = {"parameters_json", "field_mT"}
 
 
 def _chains_from(raw, *, lab: bool, scale: float, file) -> list[ChainSpec]:
@@ -255,6 +260,15 @@ def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -
     # free-text annotations (where a value came from, e.g. SI defaults) travel with the file
     for key in ("provenance", "notes"):
         raw.pop(key, None)
+    retired = sorted(_RETIRED_KEYS & set(raw))
+    if retired:
+        raise InputError(
+            "the simulator takes the bead moment as a number, not a calibration and a field",
+            file=file,
+            key=retired[0],
+            expected="moment_Am2 (A m^2); 'chainshape feed' turns parameters.json and a field "
+            "in mT into it",
+        )
     lab_raw = {k: raw.pop(k) for k in list(raw) if k in _LAB_KEYS}
     if lab_raw and units != "lab":
         raise InputError(
@@ -282,11 +296,9 @@ def config_from_dict(raw: dict[str, Any], *, source: str | Path | None = None) -
     except TypeError as exc:
         raise InputError(str(exc), file=file) from None
     if units == "lab":
-        from .units import apply_lab_units
-
-        cfg = apply_lab_units(cfg, lab_raw, chains_raw, file=file)
-    else:
-        cfg.chains = _chains_from(chains_raw, lab=False, scale=1.0, file=file)
+        cfg = apply_lab_units(cfg, lab_raw, file=file)
+    # lab chains are in um, and a lab config's length unit is 1 um
+    cfg.chains = _chains_from(chains_raw, lab=units == "lab", scale=1.0, file=file)
     return cfg.validate()
 
 

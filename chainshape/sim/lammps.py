@@ -72,10 +72,12 @@ import importlib.metadata
 import math
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,8 +85,29 @@ import numpy as np
 
 from labframe.errors import InputError
 
+from .checkpoint import save_checkpoint
+from .config import load_config
+from .frame import (
+    CHECKPOINT,
+    PARTIAL_TRAJ,
+    _Interrupt,
+    finish_run,
+    prepare_run,
+    print_progress,
+    record_failure,
+    start_trajectory,
+    stop_for_interrupt,
+)
 from .potentials import Table
-from .system import FIXED, VIRTUAL, EnergyForces, SimulationError, System
+from .system import (
+    FIXED,
+    VIRTUAL,
+    EnergyForces,
+    SimulationError,
+    System,
+    build_system,
+    field_at_step,
+)
 
 __all__ = [
     "ATOM_TYPE_CENTRE",
@@ -106,6 +129,13 @@ __all__ = [
 ]
 
 INSTALL_HINT = 'pip install "softgel-toolkit[lammps]" (or: pip install "lammps[mpi]")'
+
+#: LAMMPS packages the deck needs, and what for (``-sf omp`` also needs OPENMP)
+LAMMPS_PACKAGES = {
+    "MOLECULE": "atom_style molecular; bond_style and angle_style table",
+    "DIPOLE": "atom_style dipole; pair_style lj/cut/dipole/cut",
+    "RIGID": "fix rigid; compute ke/rigid",
+}
 
 ATOM_TYPE_FREE = 1  #: free mesh site
 ATOM_TYPE_FIXED = 2  #: fixed boundary site
@@ -165,7 +195,7 @@ def load_lammps():
             ctypes.CDLL(str(lib / "libmpi.so.12"), mode=ctypes.RTLD_GLOBAL)
     try:
         lmp = lammps.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-        ok = lmp.has_package("RIGID") and lmp.has_package("DIPOLE")
+        missing = [p for p in LAMMPS_PACKAGES if not lmp.has_package(p)]
         version = lmp.version()
         lmp.close()
     except Exception as exc:  # noqa: BLE001 - any loader failure means "unavailable"
@@ -174,8 +204,8 @@ def load_lammps():
             f"set LD_LIBRARY_PATH to the folder holding libmpi.so.12 or {INSTALL_HINT}"
         )
         raise LammpsUnavailableError(_LOADED["error"]) from None
-    if not ok:
-        _LOADED["error"] = "this LAMMPS build lacks the RIGID or DIPOLE package"
+    if missing:
+        _LOADED["error"] = f"this LAMMPS build lacks the package(s) {', '.join(missing)}"
         raise LammpsUnavailableError(_LOADED["error"])
     _LOADED["module"] = lammps
     _LOADED["version"] = int(version)
@@ -191,43 +221,105 @@ def lammps_available() -> bool:
     return True
 
 
+def _log_version(work: Path) -> str | None:
+    """The version line of ``log.lammps`` (e.g. "LAMMPS (22 Jul 2025 - Update 4)"), if any."""
+    log = work / "log.lammps"
+    if log.is_file():
+        for line in log.read_text(errors="replace").splitlines()[:5]:
+            if line.startswith("LAMMPS ("):
+                return line.strip()
+    return None
+
+
 def lammps_version() -> int:
     """LAMMPS version as YYYYMMDD (e.g. 20250722)."""
     load_lammps()
     return _LOADED["version"]
 
 
-def lammps_command(*, mpi_ranks: int = 1) -> tuple[list[str], dict]:
-    """Command prefix and environment to run the ``lmp`` executable of the installed wheel.
+LAMMPS_CMD_ENV = "SOFTGEL_LAMMPS_CMD"  #: environment variable: the site's LAMMPS executable
+MPI_CMD_ENV = "SOFTGEL_MPI_CMD"  #: environment variable: the site's MPI launcher
 
-    Returns ``(argv, env)``; ``argv`` starts with ``mpiexec -n RANKS`` when ``mpi_ranks > 1``.
+
+def lammps_command(
+    *, mpi_ranks: int = 1, lammps_cmd: str | None = None, mpi_cmd: str | None = None
+) -> tuple[list[str], dict]:
+    """Command prefix and environment to run a LAMMPS executable on the exported deck.
+
+    Parameters
+    ----------
+    mpi_ranks : int
+        > 1 (or an ``mpi_cmd``) puts the MPI launcher in front.
+    lammps_cmd : str, optional
+        The LAMMPS executable with any fixed arguments, e.g. ``/opt/lammps/bin/lmp_mpi`` (split
+        like a shell command line). Default ``$SOFTGEL_LAMMPS_CMD``, else the ``lmp`` of the
+        installed ``lammps`` wheel, else ``lmp`` on ``PATH``.
+    mpi_cmd : str, optional
+        The MPI launcher, e.g. ``srun`` or ``mpirun --bind-to core``; ``-n RANKS`` is appended,
+        unless the string contains ``{ranks}`` (``"srun --ntasks={ranks}"``), which is filled in.
+        Default ``$SOFTGEL_MPI_CMD``, else the wheel's ``mpiexec``, else ``mpiexec`` on ``PATH``.
+
+    Returns
+    -------
+    argv : list of str
+    env : dict
+        ``os.environ``, plus the mpich wheel's library folder on ``LD_LIBRARY_PATH`` when the
+        wheel's own executable is used.
     """
-    lammps = load_lammps()
-    exe = Path(lammps.__file__).parent / "lmp"
-    if not exe.exists():
-        found = shutil.which("lmp")
-        if found is None:
-            raise LammpsUnavailableError("no lmp executable next to the lammps module or on PATH")
-        exe = Path(found)
+    lammps_cmd = lammps_cmd or os.environ.get(LAMMPS_CMD_ENV) or None
+    mpi_cmd = mpi_cmd or os.environ.get(MPI_CMD_ENV) or None
     env = dict(os.environ)
-    lib = _mpich_lib_dir()
-    if lib is not None:
-        env["LD_LIBRARY_PATH"] = os.pathsep.join(
-            p for p in (str(lib), env.get("LD_LIBRARY_PATH", "")) if p
-        )
-    argv = [str(exe)]
-    if mpi_ranks > 1:
-        mpiexec = None
-        for cand in (Path(sys.prefix) / "bin" / "mpiexec", Path(sys.executable).parent / "mpiexec"):
-            if cand.exists():
-                mpiexec = str(cand)
-                break
-        mpiexec = mpiexec or shutil.which("mpiexec")
-        if mpiexec is None:
-            raise LammpsUnavailableError(
-                "no mpiexec found (the mpich wheel installs one); " + INSTALL_HINT
+    if lammps_cmd:
+        argv = shlex.split(lammps_cmd)
+        if not argv or shutil.which(argv[0]) is None:
+            raise InputError(
+                f"LAMMPS executable {lammps_cmd!r} not found",
+                key="lammps_cmd",
+                expected=f"an executable path or name on PATH (or ${LAMMPS_CMD_ENV})",
             )
-        argv = [mpiexec, "-n", str(int(mpi_ranks)), *argv]
+    else:
+        lammps = load_lammps()
+        exe = Path(lammps.__file__).parent / "lmp"
+        if not exe.exists():
+            found = shutil.which("lmp")
+            if found is None:
+                raise LammpsUnavailableError(
+                    "no lmp executable next to the lammps module or on PATH"
+                )
+            exe = Path(found)
+        lib = _mpich_lib_dir()
+        if lib is not None:
+            env["LD_LIBRARY_PATH"] = os.pathsep.join(
+                p for p in (str(lib), env.get("LD_LIBRARY_PATH", "")) if p
+            )
+        argv = [str(exe)]
+    if mpi_ranks > 1 or mpi_cmd:
+        if mpi_cmd:
+            launcher = shlex.split(mpi_cmd.replace("{ranks}", str(int(mpi_ranks))))
+            if not launcher or shutil.which(launcher[0]) is None:
+                raise InputError(
+                    f"MPI launcher {mpi_cmd!r} not found",
+                    key="mpi_cmd",
+                    expected=f"an executable path or name on PATH (or ${MPI_CMD_ENV})",
+                )
+            if "{ranks}" not in mpi_cmd:
+                launcher += ["-n", str(int(mpi_ranks))]
+        else:
+            mpiexec = None
+            for cand in (
+                Path(sys.prefix) / "bin" / "mpiexec",
+                Path(sys.executable).parent / "mpiexec",
+            ):
+                if cand.exists():
+                    mpiexec = str(cand)
+                    break
+            mpiexec = mpiexec or shutil.which("mpiexec")
+            if mpiexec is None:
+                raise LammpsUnavailableError(
+                    "no mpiexec found (the mpich wheel installs one); " + INSTALL_HINT
+                )
+            launcher = [mpiexec, "-n", str(int(mpi_ranks))]
+        argv = [*launcher, *argv]
     return argv, env
 
 
@@ -510,8 +602,6 @@ def _dipole_cutoff(system: System) -> float:
 
 def _field_segments(config, n_steps: int, every: int, start_step: int = 0):
     """(first_step, n, angle_rad, strength) segments approximating the field schedule."""
-    from .system import field_at_step
-
     if not config.field_schedule:
         a, s = field_at_step(config, start_step)
         return [(start_step, n_steps, a, s)]
@@ -589,6 +679,8 @@ def deck_parts(
     w = L.append
     w("# chainshape.sim model (SI 4) exported for LAMMPS; units: L, E = kT, M (see header of")
     w("# chainshape/sim/lammps.py for every modelling choice and LAMMPS quirk)")
+    w("# needs the LAMMPS packages " + "; ".join(f"{k} ({v})" for k, v in LAMMPS_PACKAGES.items()))
+    w("# and OPENMP for -sf omp")
     w("units lj")
     w("dimension 2")
     w("boundary s s p")
@@ -596,6 +688,13 @@ def deck_parts(
     w("atom_modify map array")
     w(f"read_data {data}")
     w(f"group centres type {ATOM_TYPE_CENTRE}")
+    # LAMMPS warns "N of M force values in table are inconsistent with -dE/dr": its check wants
+    # each node's force between the secant slopes of E to its neighbours. Our model interpolates
+    # E and F linearly and independently (as LAMMPS does), and the refined nodes that make the
+    # table exact lie on E's secant with F interpolated, so they are flagged; expected, harmless
+    w("# expected warnings: 'force values in table are inconsistent with -dE/dr' (the table's")
+    w("# refined nodes interpolate E and F independently and linearly, as the model does) and")
+    w("# 'per-type and per-atom masses' (only the per-atom masses of the data file are used)")
     w(f"bond_style table linear {nbond}")
     for k, name in enumerate(BOND_TABLE_NAMES):
         w(f"bond_coeff {k + 1} {btab} {name}")
@@ -686,12 +785,78 @@ def deck_parts(
     return setup, runs, final
 
 
-def input_deck(system: System, **kwargs) -> str:
-    """The LAMMPS input script for ``system`` (arguments as :func:`deck_parts`)."""
-    setup, runs, final = deck_parts(system, **kwargs)
+def _piecewise(x: str, steps, values, *, linear: bool) -> str:
+    """A LAMMPS equal-style expression of ``x`` equal to ``np.interp(x, steps, values)``
+    (``linear``) or to the last value whose step is <= x (a step schedule)."""
+    pts = [(float(t), float(v)) for t, v in zip(steps, values, strict=True)]
+    expr = f"{pts[-1][1]!r}"
+    for (t0, v0), (t1, v1) in reversed(list(zip(pts[:-1], pts[1:], strict=True))):
+        if t1 <= t0:
+            continue  # two points at one step: the later one holds from there on
+        piece = f"{v0!r}+({v1 - v0!r})*({x}-{t0!r})/{t1 - t0!r}" if linear else f"{v0!r}"
+        expr = f"ternary({x}<{t1!r},{piece},{expr})"
+    return f"ternary({x}<={pts[0][0]!r},{pts[0][1]!r},{expr})"
+
+
+def field_loop_lines(system: System, config, *, start_step: int, n_steps: int, every: int):
+    """Deck lines that run ``n_steps`` in segments of ``every`` steps in a LAMMPS loop, setting
+    the dipoles at each segment's first step from the field schedule (written as equal-style
+    variables of the step, :func:`_piecewise`), as :func:`_field_segments` unrolled would."""
+    sched = config.field_schedule
+    steps = [p["step"] for p in sched]
+    linear = config.field_interpolation == "linear"
+    ang = [p.get("angle_deg", config.field_angle_deg) for p in sched]
+    stren = [p.get("strength", 1.0) for p in sched]
+    end = start_step + n_steps
+    n_seg = -(-n_steps // every)
+    u0d3 = system.dipole_coupling * system.bead_diameter**3
+    return [
+        f"# field schedule: {n_seg} segments of {every} steps; the dipoles (sqrt(U0 d^3) along",
+        "# the field) are set from the schedule at each segment's first step",
+        f"variable fseg loop {n_seg}",
+        "label field_segment",
+        f"variable fstep equal {start_step}+(${{fseg}}-1)*{every}",
+        f"variable fn equal ternary({end}-v_fstep<{every},{end}-v_fstep,{every})",
+        f"variable fang equal {_piecewise('v_fstep', steps, ang, linear=linear)}",
+        f"variable fstr equal {_piecewise('v_fstep', steps, stren, linear=linear)}",
+        f"variable mux equal sqrt({u0d3!r}*v_fstr)*cos(v_fang*PI/180.0)",
+        f"variable muy equal sqrt({u0d3!r}*v_fstr)*sin(v_fang*PI/180.0)",
+        f"set type {ATOM_TYPE_CENTRE} dipole ${{mux}} ${{muy}} 0.0",
+        'print "field segment from step ${fstep}: angle ${fang} deg, strength ${fstr}"',
+        "run ${fn}",
+        "next fseg",
+        "jump SELF field_segment",
+    ]
+
+
+def input_deck(
+    system: System, *, config=None, field_update_every: int = 100, n_steps: int = 0, **kwargs
+) -> str:
+    """The LAMMPS input script for ``system`` (arguments as :func:`deck_parts`).
+
+    With a ``config`` that has a field schedule (and particles), the run is a LAMMPS loop over
+    segments of ``field_update_every`` steps (:func:`field_loop_lines`), not one ``run`` line per
+    segment.
+    """
+    kwargs.pop("segments", None)
+    loop = bool(config is not None and config.field_schedule and system.n_bodies and n_steps > 0)
+    segments = None
+    if config is not None and not loop:
+        segments = _field_segments(config, n_steps, max(1, int(field_update_every)), system.step)
+    setup, runs, final = deck_parts(system, n_steps=n_steps, segments=segments, **kwargs)
     lines = list(setup)
-    for seg, n in runs:
-        lines += seg + [f"run {n}"]
+    if loop:
+        outputs = [ln for ln in runs[0][0] if not ln.startswith("set type")]
+        lines += outputs + field_loop_lines(
+            system,
+            config,
+            start_step=int(system.step),
+            n_steps=int(n_steps),
+            every=max(1, int(field_update_every)),
+        )
+    else:
+        for seg, n in runs:
+            lines += seg + [f"run {n}"]
     lines += final
     return "\n".join(lines) + "\n"
 
@@ -711,6 +876,7 @@ class LammpsExport:
     angle_table: Path
     notes: tuple = ()
     parameters: dict = field(default_factory=dict)
+    packages: tuple = tuple(LAMMPS_PACKAGES)  #: LAMMPS packages the deck needs
 
 
 def _export_notes(system: System) -> list[str]:
@@ -748,6 +914,7 @@ def write_lammps_files(
     dump_every: int = 0,
     input_name: str = "in.chainshape",
     thermostat: bool = True,
+    seed: int | None = None,
 ) -> LammpsExport:
     """Write data file, body file, tables and input deck of ``system`` into ``directory``."""
     directory = Path(directory)
@@ -762,13 +929,12 @@ def write_lammps_files(
     write_body_file(directory / files["bodies"], system)
     lengths = write_bond_table(directory / files["bond_table"], system)
     n_angle = write_angle_table(directory / files["angle_table"], system)
-    segments = None
-    if config is not None:
-        segments = _field_segments(config, n_steps, max(1, int(field_update_every)), system.step)
     deck = input_deck(
         system,
+        config=config,
+        field_update_every=field_update_every,
         n_steps=n_steps,
-        segments=segments,
+        seed=seed,
         energy_every=energy_every,
         dump_every=dump_every,
         files=files,
@@ -802,63 +968,36 @@ def write_lammps_files(
 def export_lammps(
     config, out_dir, *, n_steps: int | None = None, field_update_every: int = 100
 ) -> LammpsExport:
-    """``chainshape sim export-lammps``: the LAMMPS data file, tables and deck of a config.
+    """The LAMMPS data file, tables, deck and README of a config, written into ``out_dir``.
+
+    ``chainshape sim export-lammps`` calls it inside its staging folder and adds record.json.
 
     Parameters
     ----------
     config : SimConfig or path
     out_dir : path
         Receives ``in.chainshape``, ``system.data``, ``bodies.txt``, ``bonds.table``,
-        ``angles.table``, ``README.txt`` and ``record.json`` (written atomically).
+        ``angles.table`` and ``README.txt``.
     n_steps : int, optional
         Steps the deck runs (default ``config.n_steps``).
     field_update_every : int
         Steps between re-settings of the dipoles when the config has a field schedule.
     """
-    from labframe.records import atomic_write_json, build_record, staged_output
-
-    from .config import load_config
-    from .system import build_system
-
-    inputs = {}
     if not hasattr(config, "nx"):
-        inputs["config"] = config
         config = load_config(config)
     system = build_system(config)
     n = int(config.n_steps if n_steps is None else n_steps)
-    with staged_output(out_dir) as stage:
-        exp = write_lammps_files(
-            system,
-            stage,
-            config=config,
-            n_steps=n,
-            energy_every=config.energy_every,
-            field_update_every=field_update_every,
-            dump_every=config.trajectory_every,
-        )
-        (stage / "README.txt").write_text(_readme(exp))
-        rec = build_record(
-            "chainshape sim export-lammps",
-            inputs=inputs,
-            parameters={"config": config.to_dict(), **exp.parameters},
-            results={
-                "files": sorted(p.name for p in stage.iterdir()) + ["record.json"],
-                "run_command": f"lmp -in {exp.input_file.name}",
-            },
-            warnings_list=list(exp.notes),
-        )
-        atomic_write_json(stage / "record.json", rec)
-    out = Path(out_dir)
-    return LammpsExport(
-        directory=out,
-        input_file=out / exp.input_file.name,
-        data_file=out / exp.data_file.name,
-        body_file=out / exp.body_file.name,
-        bond_table=out / exp.bond_table.name,
-        angle_table=out / exp.angle_table.name,
-        notes=exp.notes,
-        parameters=exp.parameters,
+    exp = write_lammps_files(
+        system,
+        Path(out_dir),
+        config=config,
+        n_steps=n,
+        energy_every=config.energy_every,
+        field_update_every=field_update_every,
+        dump_every=config.trajectory_every,
     )
+    (Path(out_dir) / "README.txt").write_text(_readme(exp))
+    return exp
 
 
 def _readme(exp: LammpsExport) -> str:
@@ -873,6 +1012,13 @@ def _readme(exp: LammpsExport) -> str:
         "",
         "Outputs: energies.lammps.txt (step bond_E angle_E dipole_E wca_E kinetic_E, in kT),",
         "final.lammpstrj (id type x y vx vy; type 4 = particle centres), log.lammps.",
+        "",
+        "LAMMPS packages needed: "
+        + "; ".join(f"{k} ({v})" for k, v in LAMMPS_PACKAGES.items())
+        + "; OPENMP for -sf omp.",
+        "Expected LAMMPS warnings: 'N of M force values in table are inconsistent with -dE/dr'",
+        "(the refined table nodes interpolate E and F independently and linearly, exactly as the",
+        "model does; LAMMPS's secant test flags them) and 'per-type and per-atom masses'.",
     ]
     if exp.notes:
         lines += ["", "Notes:"] + [f"- {n}" for n in exp.notes]
@@ -1080,9 +1226,7 @@ def read_lammps_dump(path):
 
 
 def read_lammps_energies(path, system: System, config) -> list[dict]:
-    """Rows of ``energies.lammps.txt`` in :data:`chainshape.sim.run.ENERGY_COLUMNS` form."""
-    from .system import field_at_step
-
+    """Rows of ``energies.lammps.txt`` in :data:`chainshape.sim.frame.ENERGY_COLUMNS` form."""
     rows = []
     if not Path(path).exists():
         return rows
@@ -1124,6 +1268,9 @@ def run_lammps(
     progress: bool = True,
     make_plots: bool = True,
     field_update_every: int = 100,
+    lammps_cmd: str | None = None,
+    mpi_cmd: str | None = None,
+    author: str | None = None,
     _interrupt_after_steps: int | None = None,
 ):
     """``chainshape sim run --engine lammps``: run ``config`` in LAMMPS, write our outputs.
@@ -1152,6 +1299,12 @@ def run_lammps(
     field_update_every : int
         Steps between re-settings of the dipoles under a field schedule (LAMMPS keeps the field
         constant within a segment; ours changes it every step).
+    lammps_cmd, mpi_cmd : str, optional
+        The site's LAMMPS executable and MPI launcher (default ``$SOFTGEL_LAMMPS_CMD`` and
+        ``$SOFTGEL_MPI_CMD``; see :func:`lammps_command`). Either one runs the deck in a
+        subprocess, as ``mpi_ranks > 1`` does (no checkpoints, no resume).
+    author : str, optional
+        The H5MD files' author (default the login name).
 
     Raises
     ------
@@ -1162,64 +1315,43 @@ def run_lammps(
         LAMMPS stopped (its message, e.g. "Bond length > table outer cutoff"); its log stays
         in ``out_dir/lammps.partial``.
     """
-    import time
-
-    from .checkpoint import load_checkpoint, save_checkpoint
-    from .h5md import H5MDWriter
-    from .run import (
-        _Interrupt,
-        finish_run,
-        prepare_run,
-        print_progress,
-        stop_for_interrupt,
-    )
-    from .system import field_at_step
-    from .units import unit_system
-
-    try:
-        lammps = load_lammps()
-    except LammpsUnavailableError as exc:
-        raise InputError(
-            f"--engine lammps: {exc}",
-            key="engine",
-            expected="an installed lammps module, or --engine native",
-        ) from None
+    lammps_cmd = lammps_cmd or os.environ.get(LAMMPS_CMD_ENV) or None
+    mpi_cmd = mpi_cmd or os.environ.get(MPI_CMD_ENV) or None
     mpi_ranks, omp_threads = int(mpi_ranks), int(omp_threads)
+    # a site binary or launcher, or several ranks: the deck runs in a subprocess
+    external = mpi_ranks > 1 or bool(lammps_cmd) or bool(mpi_cmd)
+    lammps = None
+    if not lammps_cmd:
+        try:
+            lammps = load_lammps()
+        except LammpsUnavailableError as exc:
+            raise InputError(
+                f"the LAMMPS engine: {exc}",
+                key="engine",
+                expected="an installed lammps module, a LAMMPS executable (lammps_cmd or "
+                f"${LAMMPS_CMD_ENV}), or the native engine",
+            ) from None
     if mpi_ranks < 1 or omp_threads < 1:
         raise InputError(
             f"mpi_ranks={mpi_ranks}, omp_threads={omp_threads}",
             key="mpi_ranks",
             expected="integers >= 1",
         )
-    if resume and mpi_ranks > 1:
+    if resume and external:
         raise InputError(
-            "resume is supported for serial LAMMPS runs only",
-            key="mpi_ranks",
-            expected="--mpi-ranks 1 with --resume",
+            "resume is supported for LAMMPS runs in this process only (one rank, the lammps "
+            "module)",
+            key="resume",
+            expected="mpi_ranks 1 and no lammps_cmd / mpi_cmd with resume",
         )
     config, system, ts, warn_list = prepare_run(config, n_steps=n_steps, out_dir=out_dir)
     out = Path(out_dir)
     cfg_dict = config.to_dict()
-    ckpt_path = out / "checkpoint.npz"
-    traj_path = out / "trajectory.partial.h5"
-    energy_rows: list[dict] = []
-    if resume:
-        extra = load_checkpoint(ckpt_path, system, config_dict=cfg_dict)
-        energy_rows = [r for r in extra.get("energy_rows", []) if r["step"] < system.step]
-        if not traj_path.exists():
-            raise InputError(
-                "the partial trajectory of the interrupted run is missing",
-                file=traj_path,
-                expected="the file written by the first run",
-            )
-        writer = H5MDWriter(
-            traj_path, system, cfg_dict, unit_system(config), truncate_after_step=system.step
-        )
-    else:
-        if ckpt_path.exists():
-            ckpt_path.unlink()
-        writer = H5MDWriter(traj_path, system, cfg_dict, unit_system(config))
-        writer.append(system)
+    ckpt_path = out / CHECKPOINT
+    traj_path = out / PARTIAL_TRAJ
+    writer, energy_rows = start_trajectory(
+        out, system, config, cfg_dict, resume=resume, author=author
+    )
     a0, s0 = field_at_step(config, system.step)
     system.field_angle_rad, system.extra["field_strength"] = a0, s0
     total = config.n_steps
@@ -1229,7 +1361,7 @@ def run_lammps(
     if work.exists():
         shutil.rmtree(work)
     seed = 1 + (int(config.seed) * 2654435761 + 97 * start_step) % _MAX_SEED
-    dump_every = config.trajectory_every if mpi_ranks > 1 else 0
+    dump_every = config.trajectory_every if external else 0
     exp = write_lammps_files(
         system,
         work,
@@ -1238,6 +1370,7 @@ def run_lammps(
         energy_every=config.energy_every or 100,
         field_update_every=field_update_every,
         dump_every=dump_every,
+        seed=seed,
     )
     warn_list += list(exp.notes)
     if config.field_schedule:
@@ -1255,20 +1388,20 @@ def run_lammps(
     )
     omp_args = ["-sf", "omp", "-pk", "omp", str(omp_threads)] if omp_threads > 1 else []
     t_start = time.perf_counter()
+    launch: list[str] = []
 
     def checkpoint():
         rows = energy_rows + read_lammps_energies(work / "energies.lammps.txt", system, config)
         save_checkpoint(ckpt_path, system, config_dict=cfg_dict, extra={"energy_rows": rows})
 
-    if mpi_ranks > 1:
+    if external:
         if config.checkpoint_every:
-            warn_list.append("no checkpoints in an MPI LAMMPS run (run serially to checkpoint)")
-        lines = list(setup)
-        for seg, n in runs:
-            lines += seg + [f"run {n}"]
-        lines += final
-        exp.input_file.write_text("\n".join(lines) + "\n")
-        argv, env = lammps_command(mpi_ranks=mpi_ranks)
+            warn_list.append(
+                "no checkpoints in a LAMMPS subprocess run (MPI ranks or a site executable); "
+                "run in this process (one rank, the lammps module) to checkpoint"
+            )
+        argv, env = lammps_command(mpi_ranks=mpi_ranks, lammps_cmd=lammps_cmd, mpi_cmd=mpi_cmd)
+        launch = list(argv)
         argv += ["-in", exp.input_file.name, "-log", "log.lammps", "-nocite", *omp_args]
         env["OMP_NUM_THREADS"] = str(omp_threads)
         tail: list[str] = []
@@ -1290,13 +1423,14 @@ def run_lammps(
                 writer.close()
                 raise
         if rc != 0:
-            writer.close()
             err = next((t for t in reversed(tail) if "ERROR" in t), tail[-1] if tail else "")
-            raise SimulationError(
-                f"LAMMPS (mpiexec -n {mpi_ranks}) failed: {err} (log: {work / 'log.lammps'})",
+            exc = SimulationError(
+                f"LAMMPS ({' '.join(launch)}) failed: {err} (log: {work / 'log.lammps'})",
                 step=start_step,
                 quantity="lammps",
             )
+            record_failure(out, exc, writer)
+            raise exc
         frames = list(read_lammps_dump(work / "trajectory.lammpstrj")) if dump_every else []
         for step, arr in frames:
             if step >= total or step <= start_step:
@@ -1322,10 +1456,6 @@ def run_lammps(
                     *omp_args,
                 ]
             )
-            lines = list(setup)
-            for seg, n in runs:
-                lines += seg + [f"run {n}"]
-            exp.input_file.write_text("\n".join(lines + final) + "\n")
             lmp.commands_list(setup)
 
             def sync():
@@ -1357,13 +1487,14 @@ def run_lammps(
                         try:
                             lmp.command(f"run {k} pre {pre} post no")
                         except Exception as exc:  # LAMMPS errors arrive as plain Exception
-                            writer.close()
-                            raise SimulationError(
+                            err = SimulationError(
                                 f"LAMMPS stopped between steps {step} and {step + k}: {exc} "
                                 f"(log: {work / 'log.lammps'})",
                                 step=step,
                                 quantity="lammps",
-                            ) from None
+                            )
+                            record_failure(out, err, writer)
+                            raise err from None
                         wall = time.perf_counter() - t0
                         pre = "no"
                         chunk_cap = int(min(max(1, k * 2.0 / max(wall, 1e-9)), 100_000))
@@ -1393,7 +1524,9 @@ def run_lammps(
                             and system.step - start_step >= _interrupt_after_steps
                         )
                         if hit:
-                            stop_for_interrupt(checkpoint, writer, system.step, ckpt_path)
+                            stop_for_interrupt(
+                                checkpoint, writer, system.step, ckpt_path, intr.signum
+                            )
             if not runs or remaining == 0:
                 sync()
         finally:
@@ -1434,12 +1567,17 @@ def run_lammps(
             "engine": "lammps",
             "resume": resume,
             "mpi_ranks": mpi_ranks,
+            "lammps_command": launch if external else "lammps Python module, in process",
             "omp_threads": omp_threads,
             "field_update_every": field_update_every,
             **exp.parameters,
         },
-        results={"lammps_version": lammps_version()},
+        results={
+            "lammps_version": lammps_version() if lammps is not None else _log_version(work),
+            "lammps_packages": list(LAMMPS_PACKAGES),
+        },
         stage_extra=copy_lammps_files,
+        author=author,
     )
     shutil.rmtree(work, ignore_errors=True)
     return result

@@ -1,8 +1,15 @@
-"""Pictures of the mesh and the chains (as the paper's Figs. 9-10) and of the energies."""
+"""Pictures of the mesh and the chains (as the paper's Figs. 9-10) and of the energies.
+
+The plot functions draw into a given matplotlib ``Axes`` (or a new ``Figure``) and return the
+Figure; the caller saves it. They never change matplotlib's global state (backend, pyplot).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.collections import PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
 from .mesh import build_mesh
 from .system import System
@@ -41,19 +48,26 @@ def triangle_strain(system: System, tri: np.ndarray | None = None) -> np.ndarray
     return dev
 
 
-def plot_mesh(system: System, path, *, window_beads: float = 6.0, vmax: float | None = None):
+def plot_mesh(system: System, *, ax=None, window_beads: float = 6.0, vmax: float | None = None):
     """Mesh coloured by local shear strain, particles as circles of diameter sigma.
 
     The view is the bounding box of the particles plus ``window_beads`` bead diameters (the whole
-    mesh when there are no particles). Written to ``path`` (PNG).
+    mesh when there are no particles).
+
+    Parameters
+    ----------
+    system : System
+    ax : matplotlib Axes, optional
+        Draw there (default: a new Figure of a size fitted to the view).
+    window_beads : float
+        Margin around the particles, bead diameters.
+    vmax : float, optional
+        Top of the colour scale (default: the 99.5th percentile of the strain in view).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle
-
     L = system.length_unit_um
     tri = mesh_triangles(system)
     strain = triangle_strain(system, tri)
@@ -66,7 +80,10 @@ def plot_mesh(system: System, path, *, window_beads: float = 6.0, vmax: float | 
         lo, hi = p.min(axis=0), p.max(axis=0)
     cen = p[tri].mean(axis=1)
     sel = ((cen >= lo) & (cen <= hi)).all(axis=1)
-    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.8))
+    if ax is None:
+        fig = Figure(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.8))
+        ax = fig.add_subplot()
+    fig = ax.figure
     vm = vmax if vmax is not None else max(float(np.percentile(strain[sel], 99.5)), 1e-6)
     tpc = ax.tripcolor(
         p[:, 0],
@@ -101,26 +118,40 @@ def plot_mesh(system: System, path, *, window_beads: float = 6.0, vmax: float | 
     ax.set_ylabel("y (um)")
     ax.set_title(f"step {system.step}, {system.boundary_layer} boundary layer")
     fig.colorbar(tpc, ax=ax, label="local shear strain", shrink=0.8)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return fig
 
 
-def plot_energies(df, path):
-    """Energy terms (E = kT) and temperature against time."""
-    import matplotlib
+def plot_energies(df, *, ax=None):
+    """Energy terms (E = kT) and the kinetic temperature against time.
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    df : DataFrame
+        ``energies.csv`` columns (:data:`chainshape.sim.frame.ENERGY_COLUMNS`).
+    ax : matplotlib Axes or pair of Axes, optional
+        One Axes: the energies only; a pair: energies and temperature. Default a new Figure
+        with both panels sharing the time axis.
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    if ax is None:
+        fig = Figure(figsize=(7, 6))
+        a1 = fig.add_subplot(2, 1, 1)
+        a2 = fig.add_subplot(2, 1, 2, sharex=a1)
+    elif isinstance(ax, (tuple, list)):
+        a1, a2 = ax
+    else:
+        a1, a2 = ax, None
     for col in ("E_bond", "E_angle", "E_dipole", "E_wca", "E_kinetic"):
         a1.plot(df["time_tau"], df[col], label=col)
     a1.set_ylabel("energy (kT)")
     a1.legend(fontsize=8)
-    a2.plot(df["time_tau"], df["temperature_kT"])
-    a2.set_ylabel("kinetic temperature (kT)")
-    a2.set_xlabel("time (tau)")
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    if a2 is None:
+        a1.set_xlabel("time (tau)")
+    else:
+        a2.plot(df["time_tau"], df["temperature_kT"])
+        a2.set_ylabel("kinetic temperature (kT)")
+        a2.set_xlabel("time (tau)")
+    return a1.figure

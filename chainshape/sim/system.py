@@ -7,14 +7,15 @@ time tau = L sqrt(M / E); see :mod:`chainshape.sim.units`).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from labframe.errors import InputError
 
-from .config import SimConfig
 from .mesh import (
     body_site_indices,
     build_mesh,
@@ -32,6 +33,9 @@ from .potentials import (
     table_eval,
     wca_energy_force,
 )
+
+if TYPE_CHECKING:  # annotations only: config -> units -> system must not loop back
+    from .config import SimConfig
 
 __all__ = [
     "FREE",
@@ -239,9 +243,7 @@ class System:
 
     def copy(self) -> System:
         """Deep copy of the arrays (tables shared: they are never modified)."""
-        import copy as _copy
-
-        new = _copy.copy(self)
+        new = copy.copy(self)
         for name, val in vars(self).items():
             if isinstance(val, np.ndarray):
                 setattr(new, name, val.copy())

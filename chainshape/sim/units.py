@@ -15,7 +15,10 @@ Mapping to lab units (computed, not assumed):
   (a small simple shear of a mesh with fixed, affinely displaced boundary, relaxed to mechanical
   equilibrium); per ``thickness`` L of sheet this is G = G_2D / thickness in E / L^3, i.e.
   ``G_Pa = G_2D * k_B T / (thickness_um * L_um^2 * 1e-18 m^3)``;
-* the dipole coupling U0 = mu0 m^2 / (4 pi d^3 k_B T) from the bead moment at the field.
+* the dipole coupling U0 = mu0 m^2 / (4 pi d^3 k_B T) from the bead moment at the field
+  (:func:`chainshape.magnetics.dipole_coupling_kT`). The simulator takes the moment as a number
+  (``moment_Am2``); turning a calibration and a field into a moment is the feed's job
+  (``chainshape feed``), not the simulator's.
 """
 
 from __future__ import annotations
@@ -27,14 +30,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from chainshape.magnetics import dipole_coupling_kT
+from labframe.constants import K_B_J_PER_K
 from labframe.errors import InputError, PlausibilityWarning
+
+from .potentials import fene_energy
+from .system import build_system, compute_energy_forces
 
 __all__ = [
     "ShearModulusResult",
     "affine_shear_modulus",
     "apply_lab_units",
-    "dipole_coupling_from_moment",
     "measure_shear_modulus",
     "unit_system",
 ]
@@ -55,14 +61,6 @@ def unit_system(config) -> dict:
         "lattice_constant_um": config.lattice_constant * config.length_unit_um,
         "bead_diameter_um": config.bead_diameter * config.length_unit_um,
     }
-
-
-def dipole_coupling_from_moment(
-    moment_Am2: float, *, bead_diameter_um: float, temperature_K: float
-) -> float:
-    """U0 = mu0 m^2 / (4 pi d^3 k_B T), dimensionless (energy unit kT)."""
-    d = bead_diameter_um * 1e-6
-    return MU0_T_M_PER_A * moment_Am2**2 / (4.0 * math.pi * d**3) / (K_B_J_PER_K * temperature_K)
 
 
 def affine_shear_modulus(bond_K: float, angle_K: float, a: float) -> float:
@@ -141,9 +139,8 @@ def measure_shear_modulus(
     thickness_um : float, optional
         Sheet thickness for the conversion to Pa; default one length unit.
     """
+    # scipy.optimize takes ~0.5 s to import and only this measurement needs it
     from scipy.optimize import minimize
-
-    from .system import build_system, compute_energy_forces
 
     if nx < 9 or ny < 9:
         raise InputError(f"mesh {nx} x {ny} too small", key="nx", expected="nx, ny >= 9")
@@ -168,8 +165,6 @@ def measure_shear_modulus(
     area_per_site = math.sqrt(3.0) / 2.0 * a * a
 
     def site_energy(pos):
-        from .potentials import fene_energy
-
         e = np.zeros(s.n_sites)
         b = s.bonds
         r = np.hypot(*(pos[b[:, 0]] - pos[b[:, 1]]).T)
@@ -230,14 +225,17 @@ def measure_shear_modulus(
     )
 
 
-def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
+def apply_lab_units(cfg, lab: dict, *, file=None):
     """Convert a lab-unit config (see :mod:`chainshape.sim.config`) into simulation units.
 
-    The conversion (every input, the derived simulation value, and how it was derived) is
-    stored in ``cfg.conversion``.
+    ``lab`` holds the lab keys (``bead_diameter_um``, ``moment_Am2``, ``gel_shear_modulus_Pa``,
+    ``thickness_um``). A field-schedule point may give ``moment_Am2`` (the bead moment at that
+    point) instead of ``strength``: strength = (m / m_ref)^2 with m_ref = the config's
+    ``moment_Am2`` (U0 scales with m^2). A point with ``field_mT`` is refused: the moment at a
+    field comes from the calibrated magnetization curve, which the feed (``chainshape feed``)
+    applies. The conversion (every input, the derived simulation value, and how it was derived)
+    is stored in ``cfg.conversion``. Chains are converted by the caller.
     """
-    from .config import _chains_from
-
     conv: dict = {"input_units": "lab", "lab_inputs": dict(lab)}
     if "bead_diameter_um" not in lab:
         raise InputError(
@@ -253,68 +251,52 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
     cfg.lattice_constant = d_um / 3.0
     conv["lattice_constant"] = f"a = d / 3 = {cfg.lattice_constant:.6g} um = L"
     T = cfg.temperature_K
-    if "moment_Am2" in lab and "parameters_json" in lab:
-        raise InputError(
-            "give moment_Am2 or parameters_json + field_mT, not both", file=file, key="moment_Am2"
-        )
     moment = None
-    params = None
     if "moment_Am2" in lab:
-        moment = float(lab["moment_Am2"])
+        moment = _moment(lab["moment_Am2"], file=file, key="moment_Am2")
+        cfg.dipole_coupling = dipole_coupling_kT(moment, d_um, T)
         conv["moment_source"] = "moment_Am2 given"
-    elif "parameters_json" in lab:
-        if "field_mT" not in lab:
-            raise InputError(
-                "parameters_json needs the field",
-                file=file,
-                key="field_mT",
-                expected="the applied field in mT",
-            )
-        from calib.parameters import read_parameters
-
-        params = read_parameters(lab["parameters_json"])
-        moment, moment_err = params.moment_at_field(float(lab["field_mT"]))
-        conv["moment_source"] = (
-            f"calib parameters {lab['parameters_json']} at "
-            f"{lab['field_mT']} mT (stderr {moment_err} A m^2)"
-        )
-    if moment is not None:
-        if not 0 < moment < 1e-9:
-            raise InputError(
-                f"{moment} A m^2",
-                file=file,
-                key="moment_Am2",
-                expected="0 < m < 1e-9 A m^2 for micro-beads",
-            )
-        cfg.dipole_coupling = dipole_coupling_from_moment(
-            moment, bead_diameter_um=d_um, temperature_K=T
-        )
         conv["moment_Am2"] = moment
         conv["dipole_coupling"] = (
             f"U0 = mu0 m^2 / (4 pi d^3 k_B T) = {cfg.dipole_coupling:.6g} kT "
-            f"(m = {moment:.4g} A m^2, d = {d_um:g} um, T = {T:g} K)"
+            f"(m = {moment:.4g} A m^2, d = {d_um:g} um, T = {T:g} K; "
+            "chainshape.magnetics.dipole_coupling_kT)"
         )
     sched = cfg.field_schedule
     if any(isinstance(p, dict) and "field_mT" in p for p in sched):
-        if params is None or moment is None:
+        raise InputError(
+            "a field schedule point gives field_mT: the simulator takes bead moments, not fields",
+            file=file,
+            key="field_schedule",
+            expected="moment_Am2 (or strength) per point; 'chainshape feed' turns fields into "
+            "moments with the calibrated magnetization curve",
+        )
+    if any(isinstance(p, dict) and "moment_Am2" in p for p in sched):
+        if moment is None:
             raise InputError(
-                "field_mT in the field schedule needs the magnetization curve",
+                "moment_Am2 in the field schedule needs the reference moment",
                 file=file,
-                key="field_schedule",
-                expected="parameters_json (calib) and the reference field_mT",
+                key="moment_Am2",
+                expected="the config's moment_Am2 (strength = (m / m_ref)^2)",
             )
         new_sched = []
-        for p in sched:
+        for i, p in enumerate(sched):
             q = dict(p)
-            if "field_mT" in q:
-                b = float(q.pop("field_mT"))
-                m_b = params.moment_at_field(b)[0] if b > 0 else 0.0
-                q["strength"] = (m_b / moment) ** 2  # U0 scales with m^2
+            if "moment_Am2" in q:
+                if "strength" in q:
+                    raise InputError(
+                        f"entry {i} gives both moment_Am2 and strength",
+                        file=file,
+                        key="field_schedule",
+                        expected="one of them",
+                    )
+                m_i = q.pop("moment_Am2")
+                m_i = 0.0 if m_i == 0 else _moment(m_i, file=file, key="field_schedule")
+                q["strength"] = (m_i / moment) ** 2  # U0 scales with m^2
             new_sched.append(q)
         cfg.field_schedule = new_sched
         conv["field_schedule"] = (
-            "strength = (m(B) / m(B_ref))^2 with m(B) from the calibrated magnetization curve, "
-            f"B_ref = {lab['field_mT']} mT: {new_sched}"
+            f"strength = (m / m_ref)^2, m_ref = moment_Am2 = {moment:.6g} A m^2: {new_sched}"
         )
     thick = float(lab.get("thickness_um", 1.0))
     if "gel_shear_modulus_Pa" in lab:
@@ -343,6 +325,17 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
             "how": "bond_K, angle_K and stiff_K multiplied by target / measured (the modulus is "
             "linear in them at small strain); measured by a simulated simple shear",
         }
-    cfg.chains = _chains_from(chains_raw, lab=True, scale=1.0, file=file)
     cfg.conversion = conv
     return cfg
+
+
+def _moment(value, *, file, key) -> float:
+    try:
+        m = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"not a number: {value!r}", file=file, key=key) from None
+    if not 0 < m < 1e-9:
+        raise InputError(
+            f"{value} A m^2", file=file, key=key, expected="0 < m < 1e-9 A m^2 for micro-beads"
+        )
+    return m

@@ -14,11 +14,8 @@ import pytest
 
 from chainshape.sim import ChainSpec, SimConfig, build_system, config_from_dict, load_config
 from chainshape.sim.run import run_simulation
-from chainshape.sim.units import (
-    affine_shear_modulus,
-    dipole_coupling_from_moment,
-    measure_shear_modulus,
-)
+from chainshape.magnetics import dipole_coupling_kT
+from chainshape.sim.units import affine_shear_modulus, measure_shear_modulus
 from labframe.cli import run_cli
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 from labframe.errors import InputError, PlausibilityWarning
@@ -116,11 +113,13 @@ def test_outputs_h5md_contours_record(tmp_path):
         pos = f["particles/mesh/position"]
         assert list(pos["step"][...]) == [0, 100, 200, 300]
         np.testing.assert_allclose(pos["time"][...], [0.0, 0.1, 0.2, 0.3])
-        assert pos["value"].shape == (4, 25 * 17, 2)
-        assert f["particles/mesh/box"].attrs["dimension"] == 2
-        assert f["particles/beads/position/value"].shape == (4, 3, 2)
+        # 3D for MDAnalysis: z = 0, the box's third axis is ignored
+        assert pos["value"].shape == (4, 25 * 17, 3)
+        assert not pos["value"][..., 2].any()
+        assert f["particles/mesh/box"].attrs["dimension"] == 3
+        assert f["particles/beads/position/value"].shape == (4, 3, 3)
     with h5py.File(out / "final_state.h5") as f:
-        assert f["particles/mesh/velocity/value"].shape == (1, 25 * 17, 2)
+        assert f["particles/mesh/velocity/value"].shape == (1, 25 * 17, 3)
     con = pd.read_csv(out / "contours.csv")
     assert list(con.columns) == ["chain", "s_um", "x_um", "y_um", "z_um"]
     assert len(con) == 3
@@ -177,17 +176,23 @@ def test_bad_inputs_exit_2_with_reason(tmp_path, capsys):
 def test_lammps_only_options_refused_by_native_engine(tmp_path, capsys):
     cfg = tmp_path / "c.json"
     cfg.write_text(json.dumps({"nx": 25, "ny": 17, "n_steps": 2, "chains": [{"n_beads": 2}]}))
-    for option in ("--mpi-ranks", "--omp-threads"):
+    for option, value in (
+        ("--mpi-ranks", "2"),
+        ("--omp-threads", "2"),
+        ("--lammps-cmd", "lmp"),
+        ("--mpi-cmd", "srun"),
+    ):
         out = tmp_path / "o"
-        rc = _cli(["sim", "run", str(cfg), "-o", str(out), option, "2"])
+        rc = _cli(["sim", "run", str(cfg), "-o", str(out), option, value])
         err = capsys.readouterr().err
         assert rc == 2
-        assert option in err
-        assert "--engine lammps" in err
+        assert option in err  # the command layer names its flag
+        assert "lammps" in err
         assert not out.exists()  # refused before anything is written
+    # the library names the quantity, not a command-line flag
     with pytest.raises(InputError) as info:
         run_simulation(config_from_dict({"nx": 25, "ny": 17}), tmp_path / "p", mpi_ranks=3)
-    assert info.value.key == "--mpi-ranks"
+    assert info.value.key == "mpi_ranks"
 
 
 def test_prepare_run_checks_and_creates_out_dir(tmp_path):
@@ -282,9 +287,7 @@ def test_lab_units_conversion(tmp_path):
     assert cfg.lattice_constant == pytest.approx(0.5)
     u0 = MU0_T_M_PER_A * (2e-14) ** 2 / (4 * math.pi * (1.5e-6) ** 3) / (K_B_J_PER_K * 295.0)
     assert cfg.dipole_coupling == pytest.approx(u0, rel=1e-12)
-    assert dipole_coupling_from_moment(
-        2e-14, bead_diameter_um=1.5, temperature_K=295.0
-    ) == pytest.approx(u0)
+    assert dipole_coupling_kT(2e-14, 1.5, 295.0) == pytest.approx(u0, rel=1e-12)
     # the scaled mesh, measured again, has the requested modulus
     assert measure_shear_modulus(cfg).G_Pa == pytest.approx(1.2, rel=1e-3)
     assert cfg.conversion["shear_modulus"]["target_Pa"] == 1.2
@@ -338,38 +341,28 @@ def test_cli_help_mentions_units(capsys):
     assert sys.executable  # the CLI runs in-process
 
 
-def test_lab_field_ramp_in_mT_uses_magnetization_curve(monkeypatch, tmp_path):
-    import calib.parameters as cp
-
-    class FakeParams:  # a saturating curve: m(B) = 3e-14 A m^2 * B / (B + 20 mT)
-        def moment_at_field(self, field_mT):
-            return 3e-14 * field_mT / (field_mT + 20.0), 1e-15
-
-    monkeypatch.setattr(cp, "read_parameters", lambda path: FakeParams())
+def test_lab_field_ramp_takes_moments_and_refuses_fields(tmp_path):
     cfg = config_from_dict(
         {
             "units": "lab",
             "bead_diameter_um": 1.48,
-            "parameters_json": str(tmp_path / "p.json"),
-            "field_mT": 40.0,
+            "moment_Am2": 2e-14,
             "nx": 31,
             "ny": 21,
             "field_schedule": [
-                {"step": 0, "field_mT": 0.0},
-                {"step": 100, "field_mT": 20.0},
-                {"step": 200, "field_mT": 40.0, "angle_deg": 45.0},
+                {"step": 0, "moment_Am2": 0.0},
+                {"step": 100, "moment_Am2": 1.5e-14},
+                {"step": 200, "moment_Am2": 2e-14, "angle_deg": 45.0},
             ],
         }
     )
-    m40 = 3e-14 * 40 / 60
-    assert cfg.dipole_coupling == pytest.approx(
-        dipole_coupling_from_moment(m40, bead_diameter_um=1.48, temperature_K=300.0)
-    )
+    assert cfg.dipole_coupling == pytest.approx(dipole_coupling_kT(2e-14, 1.48, 300.0))
     strengths = [p["strength"] for p in cfg.field_schedule]
-    # m(20 mT) = 1.5e-14, m(40 mT) = 2e-14: strength = (m / m_ref)^2 = 0.5625
+    # strength = (m / m_ref)^2: (1.5 / 2)^2 = 0.5625
     assert strengths == pytest.approx([0.0, 0.5625, 1.0])
     assert cfg.field_schedule[2]["angle_deg"] == 45.0
-    with pytest.raises(InputError, match="magnetization curve"):
+    # a field in mT needs the magnetization curve: the feed's job, and the error says so
+    with pytest.raises(InputError, match="chainshape feed") as info:
         config_from_dict(
             {
                 "units": "lab",
@@ -378,13 +371,30 @@ def test_lab_field_ramp_in_mT_uses_magnetization_curve(monkeypatch, tmp_path):
                 "field_schedule": [{"step": 0, "field_mT": 5.0}],
             }
         )
+    assert info.value.key == "field_schedule"
+    # per-point moments need the reference moment
+    with pytest.raises(InputError, match="reference moment"):
+        config_from_dict(
+            {
+                "units": "lab",
+                "bead_diameter_um": 1.48,
+                "field_schedule": [{"step": 0, "moment_Am2": 1e-14}],
+            }
+        )
+    # the simulator no longer reads calib's parameters.json itself
+    for key, value in (("parameters_json", str(tmp_path / "p.json")), ("field_mT", 40.0)):
+        with pytest.raises(InputError, match="chainshape feed") as info:
+            config_from_dict(
+                {"units": "lab", "bead_diameter_um": 1.48, "moment_Am2": 1e-14, key: value}
+            )
+        assert info.value.key == key
 
 
 def test_config_carries_provenance_notes_and_a_failed_run_releases_its_trajectory(tmp_path):
     import h5py
 
     from chainshape.sim import config_from_dict
-    from chainshape.sim.run import _close_on_error
+    from chainshape.sim.frame import _close_on_error
 
     cfg = config_from_dict(
         {"nx": 21, "ny": 11, "chains": [], "provenance": {"dipole": "SI default"}, "notes": "x"}

@@ -9,6 +9,7 @@ The table tests run everywhere; the cross-checks need the optional ``lammps`` mo
 from __future__ import annotations
 
 import math
+import os
 import re
 
 import numpy as np
@@ -139,35 +140,104 @@ def test_angle_table_runs_0_to_180_degrees_with_force_per_degree(tmp_path):
     )
 
 
-def test_deck_sets_dipoles_along_the_scheduled_field(tmp_path):
+def _deck_variable(deck, name):
+    """The expression of ``variable NAME equal EXPR`` in a deck."""
+    for ln in deck.splitlines():
+        if ln.startswith(f"variable {name} equal "):
+            return ln.split(" equal ", 1)[1]
+    raise AssertionError(f"no variable {name}")
+
+
+def _eval_lammps(expr, **values):
+    """Evaluate a LAMMPS equal-style expression of ternary, sqrt, cos, sin, PI, + - * /, < <=
+    and v_ names (the subset the deck uses) with Python: an independent reading of what the deck says."""
+    for k, v in values.items():
+        expr = expr.replace(f"v_{k}", repr(float(v)))
+    names = {"ternary": lambda c, a, b: a if c else b, "PI": math.pi}
+    names.update(sqrt=math.sqrt, cos=math.cos, sin=math.sin)
+    return eval(expr, names)  # noqa: S307
+
+
+@pytest.mark.parametrize("interpolation", ["linear", "step"])
+def test_deck_runs_a_field_ramp_as_a_lammps_loop(tmp_path, interpolation):
+    # 201 segments of a ramp over 20100 steps: one loop, not 201 unrolled run lines
+    sched = [
+        {"step": 0, "angle_deg": 0.0, "strength": 0.0},
+        {"step": 5000, "angle_deg": 30.0, "strength": 0.5},
+        {"step": 5000, "angle_deg": 35.0, "strength": 0.6},
+        {"step": 15000, "angle_deg": 90.0, "strength": 1.0},
+    ]
     cfg = small_config(
-        n_steps=300,
+        n_steps=20100, table_points=1000, field_schedule=sched, field_interpolation=interpolation
+    )
+    s = build_system(cfg)
+    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=20100, field_update_every=100)
+    deck = exp.input_file.read_text()
+    runs = [ln for ln in deck.splitlines() if ln.startswith("run ")]
+    assert runs == ["run 0 post no", "run ${fn}"]
+    assert "variable fseg loop 201" in deck
+    assert deck.count(f"set type {L.ATOM_TYPE_CENTRE} dipole") == 1
+    assert deck.index("run 0") < deck.index(f"set type {L.ATOM_TYPE_CENTRE} dipole")
+    assert "jump SELF field_segment" in deck
+    assert "special_bonds lj/coul 1.0 1.0 1.0" in deck
+    assert "thermo_modify norm no" in deck
+    assert "# needs the LAMMPS packages MOLECULE" in deck
+    # the loop's field at each segment start is the unrolled export's (field_at_step)
+    from chainshape.sim.system import field_at_step
+
+    u0d3 = 5.0 * s.bead_diameter**3
+    for first in range(0, 20100, 100):
+        ang = _eval_lammps(_deck_variable(deck, "fang"), fstep=first)
+        st = _eval_lammps(_deck_variable(deck, "fstr"), fstep=first)
+        a_ref, s_ref = field_at_step(cfg, first)
+        # 1e-12: the same linear interpolation, written once as np.interp and once as ternaries
+        assert math.radians(ang) == pytest.approx(a_ref, abs=1e-12), first
+        assert st == pytest.approx(s_ref, abs=1e-12), first
+        mux = _eval_lammps(_deck_variable(deck, "mux"), fstr=st, fang=ang)
+        assert mux == pytest.approx(math.sqrt(u0d3 * s_ref) * math.cos(a_ref), abs=1e-12)
+        n = _eval_lammps(_deck_variable(deck, "fn").replace("v_fstep", str(first)))
+        assert n == min(100, 20100 - first)
+
+
+def test_exported_loop_deck_runs_in_lammps_with_the_scheduled_dipoles(lammps_module, tmp_path):
+    # 250 steps in segments of 100: 3 segments (100, 100, 50), the dipoles set at 0, 100, 200
+    cfg = small_config(
+        n_steps=250,
         table_points=1000,
+        energy_every=50,
         field_schedule=[{"step": 0, "angle_deg": 0.0}, {"step": 300, "angle_deg": 90.0}],
     )
     s = build_system(cfg)
-    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=300, field_update_every=100)
-    deck = exp.input_file.read_text()
-    sets = [
-        ln.split()
-        for ln in deck.splitlines()
-        if ln.startswith(f"set type {L.ATOM_TYPE_CENTRE} dipole")
-    ]
-    runs = [
-        int(ln.split()[1])
-        for ln in deck.splitlines()
-        if ln.startswith("run ") and not ln.startswith("run 0")
-    ]
-    assert runs == [100, 100, 100]
-    mu = math.sqrt(5.0 * s.bead_diameter**3)
-    for (_, _, _, _, mx, my, _), deg in zip(sets, (0.0, 30.0, 60.0), strict=True):
-        assert float(mx) == pytest.approx(mu * math.cos(math.radians(deg)), abs=1e-9)
-        assert float(my) == pytest.approx(mu * math.sin(math.radians(deg)), abs=1e-9)
-    # the data file carries no dipoles: fix rigid must set the bodies up without them
-    assert "reinit no" in deck
-    assert deck.index("run 0") < deck.index(f"set type {L.ATOM_TYPE_CENTRE} dipole")
-    assert "special_bonds lj/coul 1.0 1.0 1.0" in deck
-    assert "thermo_modify norm no" in deck
+    exp = L.write_lammps_files(
+        s, tmp_path, config=cfg, n_steps=250, energy_every=50, field_update_every=100
+    )
+    lmp = lammps_module.lammps(cmdargs=["-log", str(tmp_path / "log.lammps"), "-screen", "none"])
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        lmp.file(exp.input_file.name)
+        step = int(lmp.get_thermo("step"))
+        nlocal = lmp.extract_global("nlocal")
+        ids = np.array(lmp.numpy.extract_atom("id")[:nlocal])
+        mu = np.array(lmp.numpy.extract_atom("mu")[:nlocal, :2])
+    finally:
+        os.chdir(cwd)
+        lmp.close()
+    assert step == 250
+    log = (tmp_path / "log.lammps").read_text()
+    seen = re.findall(r"field segment from step (\d+): angle (\S+) deg", log)
+    assert [int(a) for a, _ in seen] == [0, 100, 200]
+    for (_, ang), deg in zip(seen, (0.0, 30.0, 60.0), strict=True):
+        assert float(ang) == pytest.approx(deg, abs=1e-9)
+    # the moments left on the particle centres are the last segment's: 60 degrees
+    centre = np.isin(ids - 1, s.body_sites[:, 0])
+    m = math.sqrt(5.0 * s.bead_diameter**3)
+    np.testing.assert_allclose(
+        mu[centre], [[m * math.cos(math.pi / 3), m * math.sin(math.pi / 3)]] * 3, rtol=1e-12
+    )
+    # fix print repeats a segment's first step (each run's setup prints it): read as ours does
+    rows = L.read_lammps_energies(tmp_path / "energies.lammps.txt", s, cfg)
+    assert [r["step"] for r in rows] == [0, 50, 100, 150, 200, 250]
 
 
 def test_cli_export_lammps_writes_files_and_rejects_bad_input(tmp_path, capsys):
