@@ -59,8 +59,7 @@ def failure_message(out, exc) -> str:
     info = existing_run(out)
     if info["last_good_checkpoint"]:
         left = (
-            f"last good checkpoint: {info['last_good_checkpoint']} (step "
-            f"{info['checkpoint_step']})"
+            f"last good checkpoint: {info['last_good_checkpoint']} (step {info['checkpoint_step']})"
         )
     else:
         left = "no checkpoint was written (checkpoint_every = 0 writes none before the end)"

@@ -22,8 +22,9 @@ Layout written by :class:`H5MDWriter`::
     /parameters                attrs config (JSON), unit_system (JSON), length_unit_um,
                                unit_note (how the units are stated)
 
-Lengths are in nm (H5MD unit string ``nm``: the one that both the H5MD units module and
-MDAnalysis read); the simulation's own length unit L is ``length_unit_um`` um, so
+Strings are fixed-length as H5MD 1.1 asks, except the ``unit`` attributes, which are
+variable-length ASCII (see :func:`_unit`). Lengths are in nm (H5MD unit string ``nm``: the one
+that both the H5MD units module and MDAnalysis read); the simulation's own length unit L is ``length_unit_um`` um, so
 ``x_nm = x_L * 1000 * length_unit_um``. Times are in the reduced unit tau, which has no lab value
 (:mod:`chainshape.sim.units`): the ``time`` datasets carry no unit attribute, and the unit
 system is stated in ``/parameters``. MDAnalysis therefore opens the files with
@@ -67,6 +68,13 @@ def _fixed_string(obj, name: str, text: str) -> None:
     obj.attrs.create(name, data=np.array(data, dtype=dtype), dtype=dtype)
 
 
+def _unit(obj, unit: str) -> None:
+    """The ``unit`` attribute: an ASCII string, variable-length. The units module asks for
+    fixed length, but h5py returns fixed-length strings as bytes and MDAnalysis (2.11, whose
+    own H5MD writer stores variable-length units) then rejects b'nm'; so this one deviates."""
+    obj.attrs.create("unit", data=unit, dtype=h5py.string_dtype("ascii"))
+
+
 def _timeseries(group, name, shape, dtype, unit):
     """A time-dependent H5MD element ``name`` (step, time, value); ``unit`` None: no unit."""
     g = group.require_group(name)
@@ -81,7 +89,7 @@ def _timeseries(group, name, shape, dtype, unit):
             chunks=(1, *shape) if shape and all(shape) else None,
         )
         if unit is not None:
-            _fixed_string(g["value"], "unit", unit)
+            _unit(g["value"], unit)
     return g
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import _kernels as K
@@ -115,8 +116,6 @@ def _paired(tab: np.ndarray) -> np.ndarray:
 def _block_rows(s: System) -> int:
     """Rows per block of the fused kernel: 2 blocks per thread (1 block below the parallel
     threshold); each block recomputes 2 rows of pass 1, so blocks should not be tiny."""
-    import numba
-
     if s.n_sites < PARALLEL_MIN_SITES:
         return max(1, s.ny - 2)
     n_blocks = 2 * numba.get_num_threads()
@@ -221,8 +220,6 @@ def advance(
     ws.x_b[:] = s.positions
     ws.v_b[:] = s.velocities
     u0, ang = _schedule(s, n_steps, field_fn)
-    import numba
-
     old_threads = numba.get_num_threads()
     # parallel regions cost a thread wake-up per pass: not worth it for small meshes
     if s.n_sites < PARALLEL_MIN_SITES:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from labframe.errors import InputError
+from labframe.errors import InputError, check_finite_columns
 
 __all__ = [
     "OFFSETS_EVEN",
@@ -111,9 +111,7 @@ def chain_centres_from_contours(path: str | Path, *, bead_diameter_um: float) ->
         One array per chain, in the order of the ``chain`` column; the set is shifted so that the
         mean of all bead centres is at (0, 0).
     """
-    import pandas as pd
-
-    from labframe.errors import check_finite_columns
+    import pandas as pd  # only for reading a contours file: pandas is slow to import
 
     path = Path(path)
     if not path.is_file():

@@ -453,3 +453,70 @@ def test_run_lammps_without_lammps_says_how_to_install(monkeypatch, tmp_path):
     with pytest.raises(InputError, match=r"pip install .*lammps"):
         L.run_lammps(small_config(n_steps=10), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def _wrapper(path, marker, target, env_line=""):
+    """A shell script standing in for a site's executable: records its arguments, runs target."""
+    path.write_text(
+        f'#!/bin/sh\n{env_line}\nprintf "%s\\n" "$@" >> "{marker}"\nexec "{target}" "$@"\n'
+    )
+    path.chmod(0o755)
+    return path
+
+
+def test_site_lammps_binary_and_launcher(lammps_module, tmp_path, monkeypatch):
+    import json
+    import shlex
+    import sys
+    from pathlib import Path
+
+    wheel_lmp = Path(lammps_module.__file__).parent / "lmp"
+    lib = L._mpich_lib_dir()
+    # a "site" LAMMPS that needs its own library path, as a module system would set it
+    env_line = f'export LD_LIBRARY_PATH="{lib}:$LD_LIBRARY_PATH"' if lib else ""
+    site_lmp = _wrapper(tmp_path / "site lmp", tmp_path / "lmp.args", wheel_lmp, env_line)
+    mpiexec = Path(sys.prefix) / "bin" / "mpiexec"
+    if not mpiexec.exists():
+        pytest.skip(f"no mpiexec at {mpiexec}")
+    launcher = _wrapper(tmp_path / "site-mpirun", tmp_path / "mpi.args", mpiexec)
+    cfg = tmp_path / "c.json"
+    cfg.write_text(
+        json.dumps(
+            {
+                "nx": 31,
+                "ny": 21,
+                "chains": [{"n_beads": 3}],
+                "dipole_coupling": 5.0,
+                "n_steps": 20,
+                "energy_every": 10,
+                "table_points": 5000,
+            }
+        )
+    )
+    e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
+    # 1. the executable from the environment variable, serial: a subprocess run of it
+    monkeypatch.setenv(L.LAMMPS_CMD_ENV, shlex.quote(str(site_lmp)))
+    out = tmp_path / "serial"
+    argv = ["sim", "run", str(cfg), "-o", str(out), "--engine", "lammps", "--no-plots"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 0
+    assert "-in\nin.chainshape\n" in (tmp_path / "lmp.args").read_text()
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["parameters"]["lammps_command"] == [str(site_lmp)]
+    assert rec["results"]["lammps_version"].startswith("LAMMPS (")
+    assert rec["results"]["lammps_packages"] == ["MOLECULE", "DIPOLE", "RIGID"]
+    en = pd.read_csv(out / "energies.csv")
+    assert en["E_bond"].iloc[0] == pytest.approx(e0["bond"], rel=1e-6)
+    # 2. options beat the environment: a launcher with a {ranks} placeholder, 2 ranks
+    monkeypatch.setenv(L.LAMMPS_CMD_ENV, "/nonexistent/lmp")
+    out = tmp_path / "mpi"
+    argv = ["sim", "run-lammps", str(cfg), "-o", str(out), "--no-plots", "--no-progress"]
+    argv += ["--lammps-cmd", shlex.quote(str(site_lmp)), "--mpi-ranks", "2"]
+    argv += ["--mpi-cmd", f"{shlex.quote(str(launcher))} -n {{ranks}}"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli_lammps"], argv) == 0
+    assert (tmp_path / "mpi.args").read_text().splitlines()[:3] == ["-n", "2", str(site_lmp)]
+    log = (out / "lammps" / "log.lammps").read_text()
+    assert re.search(r"2 by 1 by 1 MPI processor grid", log)
+    # 3. a launcher that is not there: one clear error naming the flag, nothing written
+    argv = ["sim", "run", str(cfg), "-o", str(tmp_path / "x"), "--engine", "lammps"]
+    argv += ["--lammps-cmd", str(site_lmp), "--mpi-cmd", "/nonexistent/srun"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 2

@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from chainshape.magnetics import dipole_coupling_kT
 from chainshape.sim import ChainSpec, SimConfig, build_system, config_from_dict, load_config
 from chainshape.sim.run import run_simulation
-from chainshape.magnetics import dipole_coupling_kT
 from chainshape.sim.units import affine_shear_modulus, measure_shear_modulus
 from labframe.cli import run_cli
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
