@@ -9,7 +9,7 @@ from labframe.cli import subcommand_group
 from labframe.errors import InputError
 from labframe.records import staged_output, write_record
 
-from ._cli import add_run_options, execute_run
+from ._cli_run import add_run_options, execute_run
 
 SIM_HELP = "MD simulation of magnetic chains in a gel mesh (SI 4)"
 
