@@ -33,15 +33,18 @@ def check_out_dir(out, *, resume: bool, overwrite: bool) -> None:
             "it with --overwrite, or choose another -o",
             file=out,
         )
-    if info["state"] in ("interrupted", "partial"):
-        where = (
-            f"the checkpoint {info['last_good_checkpoint']} (step {info['checkpoint_step']})"
-            if info["last_good_checkpoint"]
-            else f"the partial trajectory {info['partial_trajectory']}"
-        )
+    if info["state"] == "interrupted":
         raise InputError(
-            f"holds an unfinished run ({where}): continue it with --resume, discard it with "
+            f"holds an unfinished run (the checkpoint {info['last_good_checkpoint']}, step "
+            f"{info['checkpoint_step']}): continue it with --resume, discard it with "
             "--overwrite, or choose another -o",
+            file=out,
+        )
+    if info["state"] == "partial":
+        raise InputError(
+            f"holds a stopped run without a checkpoint (the partial trajectory "
+            f"{info['partial_trajectory']}, up to step {info['partial_trajectory_last_step']}): "
+            "nothing to --resume from; replace it with --overwrite, or choose another -o",
             file=out,
         )
 
@@ -95,7 +98,8 @@ def execute_run(args, **options) -> int:
         print(f"chainshape sim: {failure_message(args.out, exc)}", file=sys.stderr)
         return EXIT_SIM_FAILED
     except RunInterrupted as exc:
-        print(f"chainshape sim: {exc}; continue with --resume", file=sys.stderr)
+        hint = "; continue with --resume" if exc.checkpoint else ""
+        print(f"chainshape sim: {exc}{hint}", file=sys.stderr)
         return 128 + exc.signum
     except InputError as exc:
         # the library names the quantity; here it gets its command-line flag

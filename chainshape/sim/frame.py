@@ -211,10 +211,13 @@ class RunInterrupted(KeyboardInterrupt):
         self.step = step
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         name = signal.Signals(self.signum).name
-        super().__init__(
-            f"{name} at step {step}; checkpoint written to {self.checkpoint} "
-            "(resume continues from it)"
-        )
+        if self.checkpoint is None:
+            super().__init__(f"{name} at step {step}; no checkpoint (this run writes none)")
+        else:
+            super().__init__(
+                f"{name} at step {step}; checkpoint written to {self.checkpoint} "
+                "(resume continues from it)"
+            )
 
 
 class _Interrupt:

@@ -90,6 +90,7 @@ from .config import load_config
 from .frame import (
     CHECKPOINT,
     PARTIAL_TRAJ,
+    RunInterrupted,
     _Interrupt,
     finish_run,
     prepare_run,
@@ -1405,17 +1406,24 @@ def run_lammps(
         argv += ["-in", exp.input_file.name, "-log", "log.lammps", "-nocite", *omp_args]
         env["OMP_NUM_THREADS"] = str(omp_threads)
         tail: list[str] = []
-        with subprocess.Popen(
-            argv, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        ) as proc:
+        step = start_step
+        with (
+            subprocess.Popen(
+                argv, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            ) as proc,
+            _Interrupt() as intr,
+        ):
             try:
                 for line in proc.stdout:
                     tail = (tail + [line.rstrip()])[-20:]
-                    if progress and re.match(r"^\s*\d+\s+[-\d.eE+]", line):
+                    if re.match(r"^\s*\d+\s+[-\d.eE+]", line):
                         step = int(line.split()[0])
-                        print_progress(
-                            step, total, start_step, t_start, system.n_sites, engine="lammps"
-                        )
+                        if progress:
+                            print_progress(
+                                step, total, start_step, t_start, system.n_sites, engine="lammps"
+                            )
+                    if intr.hit:  # SIGINT / SIGTERM: stop LAMMPS too (it writes no checkpoint)
+                        raise RunInterrupted(intr.signum, step=step)
                 rc = proc.wait()
             except KeyboardInterrupt:
                 proc.terminate()

@@ -377,25 +377,30 @@ def test_run_lammps_outputs_resume_and_mpi(lammps_module, tmp_path):
         assert row0[f"E_{term}"] == pytest.approx(e0[term], rel=1e-6, abs=1e-9)
 
 
+def _config_file(tmp_path, **kw):
+    """small_config() as a JSON file: 20 steps, energies every 10, 5000 table points."""
+    import json
+
+    raw = {
+        "nx": 31,
+        "ny": 21,
+        "chains": [{"n_beads": 3}],
+        "dipole_coupling": 5.0,
+        "field_angle_deg": 80.0,
+        "n_steps": 20,
+        "energy_every": 10,
+        "table_points": 5000,
+        **kw,
+    }
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(raw))
+    return path
+
+
 def test_sim_run_engine_lammps_forwards_mpi_ranks_and_omp_threads(lammps_module, tmp_path):
     import json
 
-    cfg = tmp_path / "c.json"
-    cfg.write_text(
-        json.dumps(
-            {
-                "nx": 31,
-                "ny": 21,
-                "chains": [{"n_beads": 3}],
-                "dipole_coupling": 5.0,
-                "field_angle_deg": 80.0,
-                "n_steps": 20,
-                "energy_every": 10,
-                "trajectory_every": 10,
-                "table_points": 5000,
-            }
-        )
-    )
+    cfg = _config_file(tmp_path, trajectory_every=10)
     e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
     out = tmp_path / "run"
     argv = ["sim", "run", str(cfg), "-o", str(out), "--engine", "lammps", "--no-plots"]
@@ -479,20 +484,7 @@ def test_site_lammps_binary_and_launcher(lammps_module, tmp_path, monkeypatch):
     if not mpiexec.exists():
         pytest.skip(f"no mpiexec at {mpiexec}")
     launcher = _wrapper(tmp_path / "site-mpirun", tmp_path / "mpi.args", mpiexec)
-    cfg = tmp_path / "c.json"
-    cfg.write_text(
-        json.dumps(
-            {
-                "nx": 31,
-                "ny": 21,
-                "chains": [{"n_beads": 3}],
-                "dipole_coupling": 5.0,
-                "n_steps": 20,
-                "energy_every": 10,
-                "table_points": 5000,
-            }
-        )
-    )
+    cfg = _config_file(tmp_path)
     e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
     # 1. the executable from the environment variable, serial: a subprocess run of it
     monkeypatch.setenv(L.LAMMPS_CMD_ENV, shlex.quote(str(site_lmp)))
