@@ -512,3 +512,30 @@ def test_site_lammps_binary_and_launcher(lammps_module, tmp_path, monkeypatch):
     argv = ["sim", "run", str(cfg), "-o", str(tmp_path / "x"), "--engine", "lammps"]
     argv += ["--lammps-cmd", str(site_lmp), "--mpi-cmd", "/nonexistent/srun"]
     assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 2
+
+
+def test_table_warnings_are_exactly_the_refined_nodes(lammps_module, tmp_path):
+    # LAMMPS flags a node whose force is not between the secant slopes of E to its neighbours.
+    # The export refines each table onto one common length by inserting nodes on the linear
+    # interpolant of E and of F separately (as the model interpolates): those, and only those,
+    # are flagged. The deck says so; this checks the count: N - n per table.
+    cfg = small_config(table_points=1000)
+    s = build_system(cfg)
+    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=0)
+    assert "inconsistent with -dE/dr" in exp.input_file.read_text()
+    lmp = lammps_module.lammps(cmdargs=["-log", str(tmp_path / "log.lammps"), "-screen", "none"])
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        lmp.file(exp.input_file.name)
+    finally:
+        os.chdir(cwd)
+        lmp.close()
+    log = (tmp_path / "log.lammps").read_text()
+    flagged = [
+        (int(a), int(b))
+        for a, b in re.findall(r"WARNING: (\d+) of (\d+) force values in table", log)
+    ]
+    n_nodes = [len(L.bond_table_rows(t)[0]) for t in s.bond_tables]  # 1000 and 667 (clipped)
+    n_common = L.bond_table_length(s)
+    assert flagged == [(n_common - n, n_common) for n in n_nodes]
