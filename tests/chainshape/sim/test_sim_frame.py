@@ -150,7 +150,7 @@ def test_rerun_into_a_used_folder_is_refused_without_resume_or_overwrite(tmp_pat
     assert len(err.strip().splitlines()) == 1
     assert "--resume" in err
     assert "--overwrite" in err
-    assert "(step 150)" in err
+    assert "step 150" in err
     assert (out / "checkpoint.npz").read_bytes() == ckpt
     assert _cli(["sim", "run", str(p), "-o", str(out), "--resume", "--overwrite"]) == 2
     capsys.readouterr()
