@@ -4,46 +4,23 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
-import sys
 from importlib import resources
 from pathlib import Path
 
 from labframe.cli import subcommand_group
-from labframe.records import atomic_write_json, build_record, staged_output
+from labframe.records import atomic_write_json, build_record, staged_output, write_record
 
-EXIT_SIM_FAILED = 3
+from ._cli_run import EXIT_SIM_FAILED, add_run_options, execute_run  # noqa: F401 - EXIT_SIM_FAILED: public here before
 
+# the command functions import the simulator when they run: it loads numba (seconds), and
+# `chainshape --help` must not
 HELP = "2D MD of magnetic bead chains in a gel mesh (SI 4): run, measure the mesh modulus, check"
 
 
 def _cmd_run(args) -> int:
-    from .config import load_config
-    from .run import run_simulation
-    from .system import SimulationError
-
-    cfg = load_config(args.config)
-    try:
-        res = run_simulation(
-            cfg,
-            args.out,
-            resume=args.resume,
-            engine=args.engine,
-            n_steps=args.steps,
-            kernel_engine=args.kernel,
-            make_plots=not args.no_plots,
-            mpi_ranks=args.mpi_ranks,
-            omp_threads=args.omp_threads,
-        )
-    except SimulationError as exc:
-        print(
-            f"chainshape sim run: simulation stopped: {exc}; last good checkpoint: "
-            f"{Path(args.out) / 'checkpoint.npz'} (details in failure.json)",
-            file=sys.stderr,
-        )
-        return EXIT_SIM_FAILED
-    if hasattr(res, "report"):
-        print(res.report())
-    return 0
+    return execute_run(
+        args, engine=args.engine, kernel_engine=args.kernel, make_plots=not args.no_plots
+    )
 
 
 def _cmd_shear(args) -> int:
@@ -96,7 +73,8 @@ def _cmd_check(args) -> int:
         f"per period at dt = {cfg.dt:g} (omega dt = {ts['omega_dt']:.3f}; unstable >= 2)"
     )
     with staged_output(args.out) as stage:
-        rec = build_record(
+        write_record(
+            stage,
             "chainshape sim check",
             inputs={"config": args.config},
             parameters=cfg.to_dict(),
@@ -107,7 +85,6 @@ def _cmd_check(args) -> int:
                 "n_bodies": s.n_bodies,
             },
         )
-        atomic_write_json(stage / "record.json", rec)
     return 0
 
 
@@ -124,9 +101,7 @@ def _cmd_examples(args) -> int:
             shutil.copy(p, stage / p.name)
             names.append(p.name)
             print(p.name)
-        atomic_write_json(
-            stage / "record.json", build_record("chainshape sim examples", results={"files": names})
-        )
+        write_record(stage, "chainshape sim examples", results={"files": names})
     return 0
 
 
@@ -139,27 +114,16 @@ def register(subparsers) -> None:
         description="Run the MD simulation of a config (JSON; simulation units L = um-scale "
         'length unit, E = kT, or lab units with "units": "lab"). Writes trajectory.h5 '
         "(H5MD), final_state.h5, energies.csv (kT), contours.csv and chains.csv (um), "
-        "mesh.png, record.json; checkpoint.npz every checkpoint_every steps and on Ctrl-C. "
-        "Exit code 3 when the run had to stop (bond or angle past its limit, NaN).",
+        "mesh.png, record.json; checkpoint.npz every checkpoint_every steps and on Ctrl-C or "
+        "SIGTERM (exit 130 / 143). Exit code 3 when the run had to stop (bond or angle past "
+        "its limit, NaN). A folder holding an earlier run needs --resume or --overwrite.",
     )
-    p.add_argument("config", help="JSON config file")
-    p.add_argument("-o", "--out", required=True, help="output folder")
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue from OUT/checkpoint.npz (bit-identical to an uninterrupted run)",
-    )
+    add_run_options(p)
     p.add_argument(
         "--engine",
         choices=["native", "lammps"],
         default="native",
-        help="native (numba) or LAMMPS (needs the lammps Python package)",
-    )
-    p.add_argument(
-        "--steps",
-        type=int,
-        default=None,
-        help="total number of steps (overrides n_steps in the config)",
+        help="native (numba) or LAMMPS (needs the lammps Python package or --lammps-cmd)",
     )
     p.add_argument(
         "--kernel",
@@ -167,21 +131,6 @@ def register(subparsers) -> None:
         default="numba",
         help="native force engine (python: the slow NumPy reference)",
     )
-    p.add_argument(
-        "--mpi-ranks",
-        type=int,
-        default=1,
-        help="--engine lammps only: MPI ranks (> 1 runs mpiexec -n N lmp; no checkpoints, "
-        "no --resume) (default 1)",
-    )
-    p.add_argument(
-        "--omp-threads",
-        type=int,
-        default=1,
-        help="--engine lammps only: OpenMP threads per rank (-sf omp) (default 1; the native "
-        "engine's numba threads follow NUMBA_NUM_THREADS)",
-    )
-    p.add_argument("--no-plots", action="store_true", help="skip mesh.png / energies.png")
     p.set_defaults(func=_cmd_run)
 
     p = group.add_parser(

@@ -9,6 +9,7 @@ The table tests run everywhere; the cross-checks need the optional ``lammps`` mo
 from __future__ import annotations
 
 import math
+import os
 import re
 
 import numpy as np
@@ -139,35 +140,104 @@ def test_angle_table_runs_0_to_180_degrees_with_force_per_degree(tmp_path):
     )
 
 
-def test_deck_sets_dipoles_along_the_scheduled_field(tmp_path):
+def _deck_variable(deck, name):
+    """The expression of ``variable NAME equal EXPR`` in a deck."""
+    for ln in deck.splitlines():
+        if ln.startswith(f"variable {name} equal "):
+            return ln.split(" equal ", 1)[1]
+    raise AssertionError(f"no variable {name}")
+
+
+def _eval_lammps(expr, **values):
+    """Evaluate a LAMMPS equal-style expression of ternary, sqrt, cos, sin, PI, + - * /, < <=
+    and v_ names (the subset the deck uses) with Python: an independent reading of what the deck says."""
+    for k, v in values.items():
+        expr = expr.replace(f"v_{k}", repr(float(v)))
+    names = {"ternary": lambda c, a, b: a if c else b, "PI": math.pi}
+    names.update(sqrt=math.sqrt, cos=math.cos, sin=math.sin)
+    return eval(expr, names)  # noqa: S307
+
+
+@pytest.mark.parametrize("interpolation", ["linear", "step"])
+def test_deck_runs_a_field_ramp_as_a_lammps_loop(tmp_path, interpolation):
+    # 201 segments of a ramp over 20100 steps: one loop, not 201 unrolled run lines
+    sched = [
+        {"step": 0, "angle_deg": 0.0, "strength": 0.0},
+        {"step": 5000, "angle_deg": 30.0, "strength": 0.5},
+        {"step": 5000, "angle_deg": 35.0, "strength": 0.6},
+        {"step": 15000, "angle_deg": 90.0, "strength": 1.0},
+    ]
     cfg = small_config(
-        n_steps=300,
+        n_steps=20100, table_points=1000, field_schedule=sched, field_interpolation=interpolation
+    )
+    s = build_system(cfg)
+    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=20100, field_update_every=100)
+    deck = exp.input_file.read_text()
+    runs = [ln for ln in deck.splitlines() if ln.startswith("run ")]
+    assert runs == ["run 0 post no", "run ${fn}"]
+    assert "variable fseg loop 201" in deck
+    assert deck.count(f"set type {L.ATOM_TYPE_CENTRE} dipole") == 1
+    assert deck.index("run 0") < deck.index(f"set type {L.ATOM_TYPE_CENTRE} dipole")
+    assert "jump SELF field_segment" in deck
+    assert "special_bonds lj/coul 1.0 1.0 1.0" in deck
+    assert "thermo_modify norm no" in deck
+    assert "# needs the LAMMPS packages MOLECULE" in deck
+    # the loop's field at each segment start is the unrolled export's (field_at_step)
+    from chainshape.sim.system import field_at_step
+
+    u0d3 = 5.0 * s.bead_diameter**3
+    for first in range(0, 20100, 100):
+        ang = _eval_lammps(_deck_variable(deck, "fang"), fstep=first)
+        st = _eval_lammps(_deck_variable(deck, "fstr"), fstep=first)
+        a_ref, s_ref = field_at_step(cfg, first)
+        # 1e-12: the same linear interpolation, written once as np.interp and once as ternaries
+        assert math.radians(ang) == pytest.approx(a_ref, abs=1e-12), first
+        assert st == pytest.approx(s_ref, abs=1e-12), first
+        mux = _eval_lammps(_deck_variable(deck, "mux"), fstr=st, fang=ang)
+        assert mux == pytest.approx(math.sqrt(u0d3 * s_ref) * math.cos(a_ref), abs=1e-12)
+        n = _eval_lammps(_deck_variable(deck, "fn").replace("v_fstep", str(first)))
+        assert n == min(100, 20100 - first)
+
+
+def test_exported_loop_deck_runs_in_lammps_with_the_scheduled_dipoles(lammps_module, tmp_path):
+    # 250 steps in segments of 100: 3 segments (100, 100, 50), the dipoles set at 0, 100, 200
+    cfg = small_config(
+        n_steps=250,
         table_points=1000,
+        energy_every=50,
         field_schedule=[{"step": 0, "angle_deg": 0.0}, {"step": 300, "angle_deg": 90.0}],
     )
     s = build_system(cfg)
-    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=300, field_update_every=100)
-    deck = exp.input_file.read_text()
-    sets = [
-        ln.split()
-        for ln in deck.splitlines()
-        if ln.startswith(f"set type {L.ATOM_TYPE_CENTRE} dipole")
-    ]
-    runs = [
-        int(ln.split()[1])
-        for ln in deck.splitlines()
-        if ln.startswith("run ") and not ln.startswith("run 0")
-    ]
-    assert runs == [100, 100, 100]
-    mu = math.sqrt(5.0 * s.bead_diameter**3)
-    for (_, _, _, _, mx, my, _), deg in zip(sets, (0.0, 30.0, 60.0), strict=True):
-        assert float(mx) == pytest.approx(mu * math.cos(math.radians(deg)), abs=1e-9)
-        assert float(my) == pytest.approx(mu * math.sin(math.radians(deg)), abs=1e-9)
-    # the data file carries no dipoles: fix rigid must set the bodies up without them
-    assert "reinit no" in deck
-    assert deck.index("run 0") < deck.index(f"set type {L.ATOM_TYPE_CENTRE} dipole")
-    assert "special_bonds lj/coul 1.0 1.0 1.0" in deck
-    assert "thermo_modify norm no" in deck
+    exp = L.write_lammps_files(
+        s, tmp_path, config=cfg, n_steps=250, energy_every=50, field_update_every=100
+    )
+    lmp = lammps_module.lammps(cmdargs=["-log", str(tmp_path / "log.lammps"), "-screen", "none"])
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        lmp.file(exp.input_file.name)
+        step = int(lmp.get_thermo("step"))
+        nlocal = lmp.extract_global("nlocal")
+        ids = np.array(lmp.numpy.extract_atom("id")[:nlocal])
+        mu = np.array(lmp.numpy.extract_atom("mu")[:nlocal, :2])
+    finally:
+        os.chdir(cwd)
+        lmp.close()
+    assert step == 250
+    log = (tmp_path / "log.lammps").read_text()
+    seen = re.findall(r"field segment from step (\d+): angle (\S+) deg", log)
+    assert [int(a) for a, _ in seen] == [0, 100, 200]
+    for (_, ang), deg in zip(seen, (0.0, 30.0, 60.0), strict=True):
+        assert float(ang) == pytest.approx(deg, abs=1e-9)
+    # the moments left on the particle centres are the last segment's: 60 degrees
+    centre = np.isin(ids - 1, s.body_sites[:, 0])
+    m = math.sqrt(5.0 * s.bead_diameter**3)
+    np.testing.assert_allclose(
+        mu[centre], [[m * math.cos(math.pi / 3), m * math.sin(math.pi / 3)]] * 3, rtol=1e-12
+    )
+    # fix print repeats a segment's first step (each run's setup prints it): read as ours does
+    rows = L.read_lammps_energies(tmp_path / "energies.lammps.txt", s, cfg)
+    assert [r["step"] for r in rows] == [0, 50, 100, 150, 200, 250]
 
 
 def test_cli_export_lammps_writes_files_and_rejects_bad_input(tmp_path, capsys):
@@ -307,25 +377,30 @@ def test_run_lammps_outputs_resume_and_mpi(lammps_module, tmp_path):
         assert row0[f"E_{term}"] == pytest.approx(e0[term], rel=1e-6, abs=1e-9)
 
 
+def _config_file(tmp_path, **kw):
+    """small_config() as a JSON file: 20 steps, energies every 10, 5000 table points."""
+    import json
+
+    raw = {
+        "nx": 31,
+        "ny": 21,
+        "chains": [{"n_beads": 3}],
+        "dipole_coupling": 5.0,
+        "field_angle_deg": 80.0,
+        "n_steps": 20,
+        "energy_every": 10,
+        "table_points": 5000,
+        **kw,
+    }
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(raw))
+    return path
+
+
 def test_sim_run_engine_lammps_forwards_mpi_ranks_and_omp_threads(lammps_module, tmp_path):
     import json
 
-    cfg = tmp_path / "c.json"
-    cfg.write_text(
-        json.dumps(
-            {
-                "nx": 31,
-                "ny": 21,
-                "chains": [{"n_beads": 3}],
-                "dipole_coupling": 5.0,
-                "field_angle_deg": 80.0,
-                "n_steps": 20,
-                "energy_every": 10,
-                "trajectory_every": 10,
-                "table_points": 5000,
-            }
-        )
-    )
+    cfg = _config_file(tmp_path, trajectory_every=10)
     e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
     out = tmp_path / "run"
     argv = ["sim", "run", str(cfg), "-o", str(out), "--engine", "lammps", "--no-plots"]
@@ -383,3 +458,84 @@ def test_run_lammps_without_lammps_says_how_to_install(monkeypatch, tmp_path):
     with pytest.raises(InputError, match=r"pip install .*lammps"):
         L.run_lammps(small_config(n_steps=10), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def _wrapper(path, marker, target, env_line=""):
+    """A shell script standing in for a site's executable: records its arguments, runs target."""
+    path.write_text(
+        f'#!/bin/sh\n{env_line}\nprintf "%s\\n" "$@" >> "{marker}"\nexec "{target}" "$@"\n'
+    )
+    path.chmod(0o755)
+    return path
+
+
+def test_site_lammps_binary_and_launcher(lammps_module, tmp_path, monkeypatch):
+    import json
+    import shlex
+    import sys
+    from pathlib import Path
+
+    wheel_lmp = Path(lammps_module.__file__).parent / "lmp"
+    lib = L._mpich_lib_dir()
+    # a "site" LAMMPS that needs its own library path, as a module system would set it
+    env_line = f'export LD_LIBRARY_PATH="{lib}:$LD_LIBRARY_PATH"' if lib else ""
+    site_lmp = _wrapper(tmp_path / "site lmp", tmp_path / "lmp.args", wheel_lmp, env_line)
+    mpiexec = Path(sys.prefix) / "bin" / "mpiexec"
+    if not mpiexec.exists():
+        pytest.skip(f"no mpiexec at {mpiexec}")
+    launcher = _wrapper(tmp_path / "site-mpirun", tmp_path / "mpi.args", mpiexec)
+    cfg = _config_file(tmp_path)
+    e0 = compute_energy_forces(build_system(small_config(table_points=5000))).energies
+    # 1. the executable from the environment variable, serial: a subprocess run of it
+    monkeypatch.setenv(L.LAMMPS_CMD_ENV, shlex.quote(str(site_lmp)))
+    out = tmp_path / "serial"
+    argv = ["sim", "run", str(cfg), "-o", str(out), "--engine", "lammps", "--no-plots"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 0
+    assert "-in\nin.chainshape\n" in (tmp_path / "lmp.args").read_text()
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["parameters"]["lammps_command"] == [str(site_lmp)]
+    assert rec["results"]["lammps_version"].startswith("LAMMPS (")
+    assert rec["results"]["lammps_packages"] == ["MOLECULE", "DIPOLE", "RIGID"]
+    en = pd.read_csv(out / "energies.csv")
+    assert en["E_bond"].iloc[0] == pytest.approx(e0["bond"], rel=1e-6)
+    # 2. options beat the environment: a launcher with a {ranks} placeholder, 2 ranks
+    monkeypatch.setenv(L.LAMMPS_CMD_ENV, "/nonexistent/lmp")
+    out = tmp_path / "mpi"
+    argv = ["sim", "run-lammps", str(cfg), "-o", str(out), "--no-plots", "--no-progress"]
+    argv += ["--lammps-cmd", shlex.quote(str(site_lmp)), "--mpi-ranks", "2"]
+    argv += ["--mpi-cmd", f"{shlex.quote(str(launcher))} -n {{ranks}}"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli_lammps"], argv) == 0
+    assert (tmp_path / "mpi.args").read_text().splitlines()[:3] == ["-n", "2", str(site_lmp)]
+    log = (out / "lammps" / "log.lammps").read_text()
+    assert re.search(r"2 by 1 by 1 MPI processor grid", log)
+    # 3. a launcher that is not there: one clear error naming the flag, nothing written
+    argv = ["sim", "run", str(cfg), "-o", str(tmp_path / "x"), "--engine", "lammps"]
+    argv += ["--lammps-cmd", str(site_lmp), "--mpi-cmd", "/nonexistent/srun"]
+    assert run_cli("chainshape", "t", ["chainshape.sim._cli"], argv) == 2
+
+
+def test_table_warnings_are_exactly_the_refined_nodes(lammps_module, tmp_path):
+    # LAMMPS flags a node whose force is not between the secant slopes of E to its neighbours.
+    # The export refines each table onto one common length by inserting nodes on the linear
+    # interpolant of E and of F separately (as the model interpolates): those, and only those,
+    # are flagged. The deck says so; this checks the count: N - n per table.
+    cfg = small_config(table_points=1000)
+    s = build_system(cfg)
+    exp = L.write_lammps_files(s, tmp_path, config=cfg, n_steps=0)
+    assert "inconsistent with -dE/dr" in exp.input_file.read_text()
+    lmp = lammps_module.lammps(cmdargs=["-log", str(tmp_path / "log.lammps"), "-screen", "none"])
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        lmp.file(exp.input_file.name)
+    finally:
+        os.chdir(cwd)
+        lmp.close()
+    log = (tmp_path / "log.lammps").read_text()
+    flagged = [
+        (int(a), int(b))
+        for a, b in re.findall(r"WARNING: (\d+) of (\d+) force values in table", log)
+    ]
+    n_nodes = [len(L.bond_table_rows(t)[0]) for t in s.bond_tables]  # 1000 and 667 (clipped)
+    n_common = L.bond_table_length(s)
+    assert flagged == [(n_common - n, n_common) for n in n_nodes]
