@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 def accuracy_table() -> None:
     """The accuracy table of the issue note: one chain per 20 x 128 x 128 stack (seed 11)."""
-    from chainshape import microscopy as m
+    from chainshape.contour import microscopy as m
     from chainshape.contour import extract_chains
 
     vox, shape = (0.5, 0.2, 0.2), (20, 128, 128)
@@ -120,9 +120,9 @@ def main() -> None:
     from skimage.filters import apply_hysteresis_threshold
     from skimage.morphology import skeletonize
 
-    from chainshape import microscopy
+    from chainshape.contour import microscopy
     from chainshape.contour import extract_chains
-    from chainshape.segment import segment
+    from chainshape.contour.segment import segment
 
     vox = (0.5, 0.2, 0.2)
     shape = (30, 256, 256) if args.quick else (60, 512, 512)

@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the reduced demo of the tests")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
-    from chainshape.demo import run_demo
+    from chainshape.pipeline.demo import run_demo
 
     out = a.out or Path(tempfile.mkdtemp(prefix="chainshape-demo-"))
     t0 = time.perf_counter()

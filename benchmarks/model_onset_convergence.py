@@ -24,7 +24,9 @@ import numpy as np
 from scipy import optimize
 
 from chainshape import model as M
-from chainshape import onset as O
+from chainshape.model import energy as ME
+from chainshape.model import equilibrium as MQ
+from chainshape.model import onset as O
 
 B = 2.53  # C_b / (W d^2): critical wavelength ~15 beads
 
@@ -119,12 +121,12 @@ def speed():
         sol = M.solve(mdl, n_starts=6, n_hops=0)  # the same 6 starts as the peer
         t_an = time.perf_counter() - t0
         rng = np.random.default_rng(0)
-        starts = M._discrete_starts(n, mdl.b, mdl.c, 6, rng, None)
-        w = M._centre_weights(n)
-        bounds = [(-M._THETA_MAX, M._THETA_MAX)] * n + [(None, None)]
+        starts = MQ._discrete_starts(n, mdl.b, mdl.c, 6, rng, None)
+        w = ME._centre_weights(n)
+        bounds = [(-ME._THETA_MAX, ME._THETA_MAX)] * n + [(None, None)]
 
         def energy_only(z, b=mdl.b, c=mdl.c, w=w):
-            return M._chain_energy_grad(z, b, c, "paper", w)[0]
+            return ME._chain_energy_grad(z, b, c, "paper", w)[0]
 
         t0 = time.perf_counter()
         best = math.inf

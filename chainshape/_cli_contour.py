@@ -128,7 +128,7 @@ def _extract(args, vox, z_scale, ckpt, progress):
 
 
 def run(args: argparse.Namespace) -> int:
-    from chainshape.overlay import write_overlay
+    from chainshape.contour.overlay import write_overlay
 
     z_scale = args.z_scale
     if str(z_scale).lower() != "auto":

@@ -1,16 +1,25 @@
-"""``chainshape model fit | solve``: thin argparse layer over :mod:`chainshape.modelfit` and
+"""``chainshape model fit | solve``: thin argparse layer over :mod:`chainshape.model.fit` and
 :mod:`chainshape.model` (imported when a command runs, so ``--help`` stays fast)."""
 
 from __future__ import annotations
 
+import json
+import math
 import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
 
 from labframe.cli import subcommand_group
+from labframe.errors import InputError, PlausibilityWarning, check_finite_columns
+from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from labframe.tables import read_csv_table
 
 
 def _cmd_fit(args) -> int:
-    from chainshape.modelfit import fit_command
-
     res = fit_command(
         args.out,
         args.contours,
@@ -45,8 +54,6 @@ def _cmd_fit(args) -> int:
 
 
 def _cmd_solve(args) -> int:
-    from chainshape.model import solve_command
-
     sol = solve_command(
         args.out,
         W_J_per_m=args.W_J_per_m,
@@ -64,6 +71,462 @@ def _cmd_solve(args) -> int:
     )
     print(sol.report(), file=sys.stderr)
     return 0
+
+
+def _read_csv(path, what, required):
+    p = Path(path)
+    df = read_csv_table(p, what=what)
+    for col in required:
+        if col not in df.columns:
+            raise InputError(
+                f"column missing (found {list(df.columns)[:12]})", file=p, key=col, expected=what
+            )
+    return df
+
+
+def _ids(ids) -> str:
+    shown = sorted(ids, key=str)[:5]
+    return ", ".join(str(i.item() if hasattr(i, "item") else i) for i in shown) + (
+        ", ..." if len(ids) > 5 else ""
+    )
+
+
+def _select_frame(contours: pd.DataFrame, frame, path) -> pd.DataFrame:
+    """One frame of a time series (``frame`` column of chainshape contour's tables)."""
+    if "frame" not in contours.columns:
+        if frame is not None:
+            raise InputError(
+                "no frame column: not a time series", file=path, key="--frame",
+                expected="no --frame for a single stack",
+            )  # fmt: skip
+        return contours
+    frames = pd.to_numeric(contours["frame"], errors="coerce")
+    present = sorted(int(f) for f in frames.dropna().unique())
+    if frame is None:
+        if len(present) > 1:
+            raise InputError(
+                f"a time series of {len(present)} frames ({_ids(present)}): the field and the "
+                "chains change between frames",
+                file=path,
+                key="--frame",
+                expected="--frame N to fit one frame",
+            )
+        return contours
+    if int(frame) not in present:
+        raise InputError(
+            f"frame {frame} is not in the table ({_ids(present)})", file=path, key="--frame",
+            expected="one of the frames present",
+        )  # fmt: skip
+    return contours[frames == int(frame)]
+
+
+def _psi_by_construction(chains_path) -> bool:
+    """True if chains.csv was written by ``chainshape contour`` without a field direction or an
+    undeformed axis: then each chain's own principal axis is its frame x axis and psi = 0."""
+    rec_p = Path(chains_path).parent / "record.json"
+    try:
+        rec = json.loads(rec_p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(rec, dict) or rec.get("command") != "chainshape contour":
+        return False
+    par = rec.get("parameters") or {}
+    return par.get("field_direction") is None and par.get("undeformed_axis") is None
+
+
+def fit_command(
+    out_dir,
+    contours_path,
+    *,
+    chains_path=None,
+    parameters=None,
+    field_mT: float | None = None,
+    bead_diameter_um: float | None = None,
+    field_angle_deg: float | None = None,
+    psi_sigma_deg: float | None = None,
+    fix_Cd_from_psi: bool = False,
+    span: str = "auto",
+    frame: int | None = None,
+) -> dict:
+    """``chainshape model fit``: fit C_b/W and C_d/W; write result.json, fit_chains.csv,
+    model_contours.csv, fit.png and record.json into ``out_dir`` (nothing on bad input).
+
+    Straight chains (``shape_class`` straight/rotated) feed the psi(L) fit, buckled ones the
+    contour fit. With ``parameters`` and ``field_mT``, W is computed and C_b (J m), C_d (Pa)
+    are reported with propagated errors. Headline ``Cd_over_W_per_um2``: the contour fit's
+    unless it was fixed from psi or absent, then the psi fit's.
+    """
+    # the science is imported when a command runs, so that `chainshape --help` stays fast
+    from chainshape.magnetics import W_from_parameters
+    from chainshape.model import fit_contours, fit_psi_vs_length, linear_onset, plot_fit
+    from chainshape.model.energy import _check_param
+    from chainshape.model.fit import BUCKLED_CLASSES, STRAIGHT_CLASSES, chain_summary
+
+    contours = _read_csv(
+        contours_path,
+        "contours.csv with chain, s_um, x_um, y_um, z_um",
+        ["chain", "s_um", "x_um", "y_um"],
+    )
+    check_finite_columns(contours, ["s_um", "x_um", "y_um"], file=contours_path)
+    contours = _select_frame(contours, frame, contours_path)
+    chains = None
+    pre_warns: list[str] = []
+    inputs = {"contours": contours_path}
+    if chains_path is not None:
+        chains = _read_csv(chains_path, "chains.csv with chain, length_um, n_beads, ...", ["chain"])
+        inputs["chains"] = chains_path
+        if "frame" in chains.columns and frame is not None:
+            chains = chains[pd.to_numeric(chains["frame"], errors="coerce") == int(frame)]
+        c_ids, t_ids = set(contours["chain"].unique()), set(chains["chain"].unique())
+        if not c_ids & t_ids:
+            raise InputError(
+                f"no chain id of the contours ({_ids(c_ids)}) is in the chain table "
+                f"({_ids(t_ids)})",
+                file=chains_path,
+                key="chain",
+                expected="the chains.csv written with this contours.csv",
+            )
+        if "psi_deg" in chains.columns and _psi_by_construction(chains_path):
+            chains = chains.drop(columns=["psi_deg"])
+            pre_warns.append(
+                f"{Path(chains_path).name} comes from chainshape contour without "
+                "--field-direction / --undeformed-axis: its psi_deg is 0 by construction and is "
+                "not used"
+                + (
+                    "; psi is measured from the contours and --field-angle-deg"
+                    if field_angle_deg is not None
+                    else "; give --field-angle-deg (or rerun contour with --field-direction)"
+                )
+            )
+        useful = {"length_um", "n_beads", "psi_deg", "shape_class"}
+        if not useful & set(chains.columns):
+            raise InputError(
+                f"none of the columns {sorted(useful)} (found {list(chains.columns)[:8]})",
+                file=chains_path,
+                key="n_beads",
+                expected="a chains.csv from chainshape contour",
+            )
+    if field_angle_deg is not None and not math.isfinite(float(field_angle_deg)):
+        raise InputError(
+            f"{field_angle_deg!r}", key="--field-angle-deg", expected="an angle in degrees"
+        )
+    w_info = None
+    if parameters is not None:
+        if field_mT is None:
+            raise InputError(
+                "a parameters.json needs the field of the experiment",
+                key="--field-mT",
+                expected="the applied field in mT",
+            )
+        w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
+        bead_diameter_um = w_info["bead_diameter_um"]
+        inputs["parameters"] = parameters
+    elif field_mT is not None:
+        raise InputError(
+            "--field-mT without --parameters cannot give W",
+            key="--parameters",
+            expected="a calib parameters.json",
+        )
+    if bead_diameter_um is not None:
+        bead_diameter_um = _check_param("bead_diameter_um", bead_diameter_um, "um")
+    try:
+        summary = chain_summary(
+            contours,
+            chains=chains,
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=field_angle_deg,
+        )
+    except InputError as exc:
+        raise InputError(
+            exc.message, file=exc.file or contours_path, key=exc.key, expected=exc.expected
+        ) from None
+    warns: list[str] = list(pre_warns)
+    cls = summary["shape_class"].str.lower()
+    straight = summary[cls.isin(STRAIGHT_CLASSES) & summary["psi_deg"].notna()]
+    buckled = summary[cls.isin(BUCKLED_CLASSES)]
+    other = summary[~cls.isin(STRAIGHT_CLASSES | BUCKLED_CLASSES)]
+    if len(other):
+        warns.append(f"{len(other)} chain(s) of class {sorted(set(other.shape_class))} not used")
+    if (cls.isin(STRAIGHT_CLASSES) & summary["psi_deg"].isna()).any():
+        warns.append(
+            "straight chains without psi_deg are not used: give chains.csv with "
+            "psi_deg or --field-angle-deg"
+        )
+    psi_fit = None
+    if len(straight) >= 3:
+        psi_fit = fit_psi_vs_length(
+            straight["length_um"].to_numpy(float),
+            straight["psi_deg"].to_numpy(float),
+            psi_sigma_deg=psi_sigma_deg,
+        )
+        warns += list(psi_fit.warnings)
+    elif len(straight):
+        warns.append(
+            f"only {len(straight)} straight chain(s) with psi: psi(L) fit skipped (needs 3)"
+        )
+    contour_fit = None
+    if len(buckled):
+        if buckled["n_beads"].isna().any():
+            raise InputError(
+                "bead count unknown for buckled chains",
+                file=chains_path,
+                key="n_beads",
+                expected="chains.csv with n_beads, --bead-diameter-um or "
+                "--parameters with bead_diameter",
+            )
+        sub = contours[contours["chain"].isin(set(buckled["chain"]))]
+        fixed = psi_fit.Cd_over_W_per_um2 if (fix_Cd_from_psi and psi_fit) else None
+        if fix_Cd_from_psi and psi_fit is None:
+            warns.append("--fix-Cd-from-psi ignored: no psi(L) fit")
+        contour_fit = fit_contours(
+            sub,
+            n_beads={r.chain: int(r.n_beads) for r in buckled.itertuples()},
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=field_angle_deg,
+            Cd_over_W_per_um2=fixed,
+            span=span,
+            lengths_um={r.chain: float(r.length_um) for r in buckled.itertuples()},
+            file=contours_path,
+        )
+        warns += list(contour_fit.warnings)
+    if psi_fit is None and contour_fit is None:
+        raise InputError(
+            "nothing to fit: no buckled chains and fewer than 3 straight chains with psi",
+            file=contours_path,
+            key="shape_class",
+            expected="buckled chains, or >= 3 straight chains with psi_deg",
+        )
+    # headline ratios
+    if contour_fit is not None and not contour_fit.Cd_fixed:
+        cdw, s_cdw, cd_src = (
+            contour_fit.Cd_over_W_per_um2,
+            contour_fit.Cd_over_W_stderr_per_um2,
+            "contour fit",
+        )
+    else:
+        cdw, s_cdw, cd_src = (
+            psi_fit.Cd_over_W_per_um2,
+            psi_fit.Cd_over_W_stderr_per_um2,
+            "psi(L) fit",
+        )
+    if psi_fit is not None and contour_fit is not None and not contour_fit.Cd_fixed:
+        a, sa = contour_fit.Cd_over_W_per_um2, contour_fit.Cd_over_W_stderr_per_um2
+        b, sb = psi_fit.Cd_over_W_per_um2, psi_fit.Cd_over_W_stderr_per_um2
+        if a > 0 and b > 0 and sa and sb and math.isfinite(sa) and math.isfinite(sb):
+            z = abs(math.log(a / b)) / math.hypot(sa / a, sb / b)
+            if z > 3:
+                warns.append(
+                    f"C_d/W from the contours ({a:.3g} +- {sa:.2g} 1/um^2) and from psi(L) "
+                    f"({b:.3g} +- {sb:.2g} 1/um^2) disagree by {z:.1f} sigma; the headline is "
+                    "the contour fit's (--fix-Cd-from-psi uses psi(L))"
+                )
+    if contour_fit is not None:
+        d_ref = bead_diameter_um
+        if d_ref is None:
+            d_ref = float(np.nanmedian(buckled["length_um"] / buckled["n_beads"]))
+        rms = contour_fit.rms_residual_um
+        if math.isfinite(rms) and math.isfinite(d_ref) and rms > 0.25 * d_ref:
+            warns.append(
+                f"the model's equilibrium shapes miss the buckled contours by {rms:.3g} um RMS "
+                f"({rms / d_ref:.2f} bead diameters): a poor fit, C_b/W and C_d/W from it are "
+                "doubtful"
+            )
+    cbw = None if contour_fit is None else contour_fit.Cb_over_W_um2
+    s_cbw = None if contour_fit is None else contour_fit.Cb_over_W_stderr_um2
+    result: dict[str, Any] = {
+        "Cb_over_W_um2": cbw,
+        "Cb_over_W_stderr_um2": s_cbw,
+        "Cd_over_W_per_um2": cdw,
+        "Cd_over_W_stderr_per_um2": s_cdw,
+        "Cd_over_W_source": cd_src,
+        "W_J_per_m": None,
+        "W_stderr_J_per_m": None,
+        "Cb_J_m": None,
+        "Cb_stderr_J_m": None,
+        "Cd_Pa": None,
+        "Cd_stderr_Pa": None,
+        "bead_diameter_um": bead_diameter_um,
+    }
+    if w_info is not None:
+        W, sW = w_info["W_J_per_m"], w_info["W_stderr_J_per_m"]
+        result["W_J_per_m"], result["W_stderr_J_per_m"] = W, sW
+
+        def combine(v, sv, scale):
+            if v is None:
+                return None, None
+            rel2 = (sv / v) ** 2 if sv is not None else math.nan
+            if sW is not None:
+                rel2 += (sW / W) ** 2
+            return v * W * scale, (v * W * scale * math.sqrt(rel2) if math.isfinite(rel2) else None)
+
+        result["Cb_J_m"], result["Cb_stderr_J_m"] = combine(cbw, s_cbw, 1e-12)  # um^2 -> m^2
+        result["Cd_Pa"], result["Cd_stderr_Pa"] = combine(cdw, s_cdw, 1e12)  # 1/um^2 -> 1/m^2
+        if result["Cd_Pa"] is not None and not 1e-4 <= result["Cd_Pa"] <= 1e3:
+            warns.append(f"C_d = {result['Cd_Pa']:.3g} Pa is far from the moduli of these gels")
+        if result["Cb_J_m"] is not None and result["Cd_Pa"] is not None:
+            lo = linear_onset(W, result["Cb_J_m"], result["Cd_Pa"], constraint="inextensible")
+            result["onset_ratio_inextensible"] = lo.ratio
+            result["onset_ratio_paper_S20"] = linear_onset(
+                W, result["Cb_J_m"], result["Cd_Pa"], constraint="paper"
+            ).ratio
+    else:
+        warns.append(
+            "no calibration given (--parameters, --field-mT): only C_b/W and C_d/W are reported"
+        )
+    for w in warns:
+        if w.startswith("C_d ="):
+            warnings.warn(w, PlausibilityWarning, stacklevel=2)
+    result["psi_fit"] = None if psi_fit is None else psi_fit.to_dict()
+    result["contour_fit"] = None if contour_fit is None else contour_fit.to_dict()
+    result["W_from_parameters"] = w_info
+    result["warnings"] = warns
+    table = summary.copy()
+    table["used_in"] = np.where(
+        table["chain"].isin(set(straight["chain"])) & (psi_fit is not None),
+        "psi_fit",
+        np.where(table["chain"].isin(set(buckled["chain"])), "contour_fit", "none"),
+    )
+    if psi_fit is not None:
+        table["model_psi_deg"] = np.where(
+            table["used_in"] == "psi_fit",
+            psi_fit.predict_deg(table["length_um"].to_numpy(float)),
+            np.nan,
+        )
+    if contour_fit is not None:
+        table = table.merge(
+            contour_fit.per_chain[["chain", "rms_residual_um", "span"]], on="chain", how="left"
+        )
+    with staged_output(out_dir) as stage:
+        atomic_write_json(stage / "result.json", result)
+        atomic_write_csv(stage / "fit_chains.csv", table)
+        if contour_fit is not None:
+            atomic_write_csv(stage / "model_contours.csv", contour_fit.model_contours)
+        plot_fit(stage / "fit.png", psi_fit=psi_fit, contour_fit=contour_fit)
+        params = {
+            "field_mT": field_mT,
+            "bead_diameter_um": bead_diameter_um,
+            "field_angle_deg": field_angle_deg,
+            "psi_sigma_deg": psi_sigma_deg,
+            "fix_Cd_from_psi": fix_Cd_from_psi,
+            "span": span,
+            "frame": frame,
+        }
+        rec = build_record(
+            "chainshape model fit",
+            inputs=inputs,
+            parameters=params,
+            results={
+                k: result[k]
+                for k in ("Cb_over_W_um2", "Cd_over_W_per_um2", "Cb_J_m", "Cd_Pa", "W_J_per_m")
+            },
+            warnings_list=warns,
+        )
+        atomic_write_json(stage / "record.json", rec)
+    result["_psi_fit"] = psi_fit
+    result["_contour_fit"] = contour_fit
+    return result
+
+
+def solve_command(
+    out_dir,
+    *,
+    Cb_J_m: float,
+    Cd_Pa: float,
+    n_beads: int,
+    W_J_per_m: float | None = None,
+    parameters=None,
+    field_mT: float | None = None,
+    bead_diameter_um: float | None = None,
+    ansatz: str = "none",
+    n_starts: int = 6,
+    n_hops: int = 10,
+    seed: int = 0,
+    displacement: str = "paper",
+):
+    """``chainshape model solve``: write ``result.json``, ``shape.csv`` and ``record.json``.
+
+    W is given directly or computed from ``parameters`` (calib parameters.json) at ``field_mT``.
+    Nothing is written when an input is bad (InputError).
+    """
+    # the science is imported when a command runs, so that `chainshape --help` stays fast
+    from chainshape.magnetics import W_from_parameters
+    from chainshape.model import ChainModel, linear_onset, plausibility_warnings, solve
+
+    inputs = {}
+    w_info = None
+    if W_J_per_m is None:
+        if parameters is None or field_mT is None:
+            raise InputError(
+                "W is not given",
+                key="--W-J-per-m",
+                expected="--W-J-per-m, or --parameters with --field-mT",
+            )
+        w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
+        W_J_per_m = w_info["W_J_per_m"]
+        bead_diameter_um = w_info["bead_diameter_um"]
+        inputs["parameters"] = parameters
+    elif parameters is not None:
+        raise InputError("give either --W-J-per-m or --parameters, not both", key="--parameters")
+    if bead_diameter_um is None:
+        raise InputError(
+            "bead diameter not given",
+            key="--bead-diameter-um",
+            expected="a diameter in um (or a parameters.json with bead_diameter)",
+        )
+    model = ChainModel(W_J_per_m, Cb_J_m, Cd_Pa, bead_diameter_um, n_beads, displacement)
+    warns = plausibility_warnings(model)
+    for w in warns:
+        warnings.warn(w, PlausibilityWarning, stacklevel=2)
+    sol = solve(model, ansatz=ansatz, n_starts=n_starts, n_hops=n_hops, seed=seed)
+    warns += list(sol.warnings)
+    onset = {}
+    if model.Cb_J_m > 0 and model.Cd_Pa > 0:
+        for cons in ("inextensible", "paper"):
+            lo = linear_onset(model.W_J_per_m, model.Cb_J_m, model.Cd_Pa, constraint=cons)
+            onset[cons] = {
+                "ratio_W2_over_Wc2": lo.ratio,
+                "W_critical_J_per_m": lo.W_critical_J_per_m,
+                "wavelength_critical_um": lo.wavelength_critical_um,
+            }
+    result = {
+        "energy_J": sol.energy_J,
+        **sol.terms,
+        "psi_deg": sol.psi_deg,
+        "max_deflection_um": sol.max_deflection_um,
+        "ansatz": ansatz,
+        "ansatz_parameters": sol.parameters,
+        "start_energies_J": list(sol.start_energies_J),
+        "n_at_best": sol.n_at_best,
+        "converged": sol.converged,
+        **model.to_dict(),
+        "W_from_parameters": w_info,
+        "linear_onset": onset,
+        "energy_convention": "E_magn = W int ds cos^2(theta) (constant -W L dropped); "
+        "y from the undeformed chain axis",
+        "warnings": warns,
+    }
+    shape = pd.DataFrame({"s_um": sol.s_um, "x_um": sol.x_um, "y_um": sol.y_um})
+    with staged_output(out_dir) as stage:
+        atomic_write_json(stage / "result.json", result)
+        atomic_write_csv(stage / "shape.csv", shape)
+        params = {
+            **model.to_dict(),
+            "ansatz": ansatz,
+            "n_starts": n_starts,
+            "seed": seed,
+            "field_mT": field_mT,
+        }
+        rec = build_record(
+            "chainshape model solve",
+            inputs=inputs,
+            parameters=params,
+            results={
+                k: result[k] for k in ("energy_J", "E_magn_J", "E_bend_J", "E_displ_J", "psi_deg")
+            },
+            warnings_list=warns,
+        )
+        atomic_write_json(stage / "record.json", rec)
+    return sol
 
 
 def register(subparsers) -> None:

@@ -1,7 +1,7 @@
 """``chainshape feed | compare | sweep | report | demo``: the lab pipeline's commands.
 
-Thin argparse layer over :mod:`chainshape.feed`, :mod:`chainshape.compare`,
-:mod:`chainshape.sweep`, :mod:`chainshape.report` and :mod:`chainshape.demo`; the modules are
+Thin argparse layer over :mod:`chainshape.pipeline.feed`, :mod:`chainshape.pipeline.compare`,
+:mod:`chainshape.pipeline.sweep`, :mod:`chainshape.pipeline.report` and :mod:`chainshape.pipeline.demo`; the modules are
 imported when a command runs, so ``chainshape --help`` stays fast.
 """
 
@@ -34,7 +34,7 @@ def _progress_printer(prefix: str):
 
 
 def _cmd_feed(args) -> int:
-    from chainshape.feed import feed_command
+    from chainshape.pipeline.feed import feed_command
 
     res = feed_command(
         args.out,
@@ -57,7 +57,7 @@ def _cmd_feed(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from chainshape.compare import compare_command
+    from chainshape.pipeline.compare import compare_command
 
     result = compare_command(
         args.out,
@@ -76,7 +76,7 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from chainshape.sweep import run_sweep
+    from chainshape.pipeline.sweep import run_sweep
 
     result = run_sweep(
         args.config,
@@ -98,7 +98,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from chainshape.report import build_report
+    from chainshape.pipeline.report import build_report
 
     path = build_report(args.out, args.inputs, title=args.title)
     print(f"report: {path}", file=sys.stderr)
@@ -106,7 +106,7 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from chainshape.demo import run_demo
+    from chainshape.pipeline.demo import run_demo
 
     summary = run_demo(args.out, quick=args.quick, workers=args.workers)
     return 0 if summary["ok"] else 1

@@ -258,7 +258,7 @@ def test_microrheo_run_on_a_single_image_says_it_needs_a_time_series(tmp_path, c
 
 
 def _fit_tables(tmp_path, cdw_psi, cdw_contour):
-    from chainshape import modelfit as F
+    from chainshape.model import fit as F
 
     d, cbw, n = 1.5, 5.7, 26  # um, um^2 (W^2/16 C_b C_d = 0.55 at C_d/W = 0.02: buckled)
     buck = F.synthetic_buckled_contours(cbw, cdw_contour, [n], bead_diameter_um=d, seed=7)
@@ -315,7 +315,7 @@ def test_model_fit_says_when_psi_and_contours_disagree(tmp_path, capsys):
 
 
 def test_contour_fit_recovers_a_noise_free_model_chain_missed_by_the_best_grid_point():
-    from chainshape import modelfit as F
+    from chainshape.model import fit as F
 
     # 26 beads, C_b/W = 5.7 um^2, C_d/W = 0.02 /um^2: refining only the lowest-cost start point
     # ended in a local minimum 3 um RMS away (C_d/W = 0.0024); noise-free data must be exact

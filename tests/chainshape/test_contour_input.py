@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 import tifffile
 
-from chainshape import microscopy as m
 from chainshape.contour import extract_chains
+from chainshape.contour import microscopy as m
 from labframe.cli import run_cli
 from labframe.errors import InputError
 
@@ -203,7 +203,7 @@ def test_time_series_file_through_cli(tmp_path):
 
 
 def test_time_series_resumes_from_checkpoint(tmp_path, monkeypatch):
-    import chainshape.contour as contour
+    import chainshape.contour.extract as contour
 
     frames = [[m.rotated_chain(6, psi_deg=p, center_um=(8, 8, 3))] for p in (0, 5, 10)]
     ts = m.render_time_series(frames, shape=(10, 80, 80), voxel_um=VOX, seed=7)
@@ -233,7 +233,7 @@ def test_time_series_resumes_from_checkpoint(tmp_path, monkeypatch):
 
 
 def test_cli_resume_uses_and_then_removes_the_checkpoint(tmp_path, monkeypatch):
-    import chainshape.contour as contour
+    import chainshape.contour.extract as contour
 
     frames = [[m.rotated_chain(6, psi_deg=p, center_um=(8, 8, 3))] for p in (0, 6)]
     ts = m.render_time_series(frames, shape=(10, 80, 80), voxel_um=VOX, seed=3)

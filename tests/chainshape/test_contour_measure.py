@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chainshape.centerline import link_beads
 from chainshape.contour import calibrate_z_scale, parse_direction
-from chainshape.measure import chain_frame, measure_chain, orient_centerline, undulation
+from chainshape.contour.centerline import link_beads
+from chainshape.contour.measure import chain_frame, measure_chain, orient_centerline, undulation
 from labframe.errors import InputError
 
 

@@ -1,6 +1,6 @@
 """Numba kernels of the contour step (private; array-only signatures, preallocated outputs).
 
-Each kernel has a NumPy reference in :mod:`chainshape.centerline` (``_ridge_moments_python``,
+Each kernel has a NumPy reference in :mod:`chainshape.contour.centerline` (``_ridge_moments_python``,
 ``_bead_mean_shift_python``); ``tests/test_contour_kernels.py`` checks that both agree.
 """
 

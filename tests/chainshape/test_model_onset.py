@@ -1,4 +1,4 @@
-"""Tests of chainshape.onset: linear onset (S19, S20), finite chains, (S18) shooting (Fig. S10)."""
+"""Tests of chainshape.model.onset: linear onset (S19, S20), finite chains, (S18) shooting (Fig. S10)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from chainshape import model as M
-from chainshape import onset as O
+from chainshape.model import onset as O
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError
 

@@ -10,6 +10,7 @@ import pytest
 from scipy.optimize import approx_fprime
 
 from chainshape import model as M
+from chainshape.model import energy as ME
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError
 
@@ -191,12 +192,12 @@ def test_straight_chain_energy_matches_graph_form():
 def test_discrete_gradient_matches_finite_differences(n, displacement):
     rng = np.random.default_rng(n)
     z = np.concatenate([0.4 * rng.standard_normal(n), [0.3]])
-    w = M._centre_weights(n)
+    w = ME._centre_weights(n)
 
     def f(v):
-        return M._chain_energy_grad(v, 1.3, 0.7, displacement, w)[0]
+        return ME._chain_energy_grad(v, 1.3, 0.7, displacement, w)[0]
 
-    g = M._chain_energy_grad(z, 1.3, 0.7, displacement, w)[1]
+    g = ME._chain_energy_grad(z, 1.3, 0.7, displacement, w)[1]
     # forward differences with step 1e-7 err by ~1e-7 x the second derivative (O(1) here)
     np.testing.assert_allclose(g, approx_fprime(z, f, 1e-7), atol=2e-5 * n)
 

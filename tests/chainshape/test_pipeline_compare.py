@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape.compare import (
+from chainshape.pipeline.compare import (
     align_curves,
     chain_figure,
     compare,
@@ -124,7 +124,7 @@ def buckled_simulation(tmp_path_factory):
 
 def test_round_trip_simulate_render_extract_compare(buckled_simulation, tmp_path):
     from chainshape.contour import extract_chains
-    from chainshape.render import render_state
+    from chainshape.pipeline.render import render_state
 
     res = buckled_simulation
     rs = render_state(res.system, seed=7)
@@ -279,7 +279,7 @@ def test_other_geometry_and_missing_columns_are_clear_errors(tmp_path, capsys):
 
 
 def test_render_places_beads_and_mesh_tracers(buckled_simulation):
-    from chainshape.render import beads_from_state, render_state
+    from chainshape.pipeline.render import beads_from_state, render_state
 
     res = buckled_simulation
     plain = render_state(res.system, noise=False)

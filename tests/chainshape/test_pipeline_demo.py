@@ -10,7 +10,7 @@ import json
 import pandas as pd
 import pytest
 
-from chainshape.demo import DEMO_TRUTH, STAGES, _moment_true_Am2
+from chainshape.pipeline.demo import DEMO_TRUTH, STAGES, _moment_true_Am2
 from labframe.cli import run_cli
 
 
@@ -64,7 +64,7 @@ def test_quick_demo_runs_every_stage_and_recovers_the_truth(tmp_path, capsys):
 
 def test_demo_runs_what_exists_and_names_what_does_not(tmp_path, monkeypatch):
     """A stage whose package is absent is 'unavailable', those that need it are 'skipped'."""
-    import chainshape.demo as demo
+    import chainshape.pipeline.demo as demo
 
     real = demo._have
     monkeypatch.setattr(demo, "_have", lambda m: False if m == "chainshape.sim.run" else real(m))

@@ -2,12 +2,12 @@
 
 The simulated 2D state (bead centres of every chain, mesh site positions) is placed in the mid
 plane of a stack with the lab's voxel size, and rendered by the contour package's confocal
-renderer :func:`chainshape.microscopy.render_stack` (PSF, labelling, shot noise; not duplicated
+renderer :func:`chainshape.contour.microscopy.render_stack` (PSF, labelling, shot noise; not duplicated
 here). The same contour extraction then runs on images and on simulations, and they are compared
 in the same space.
 
 Coordinates: the stack's voxel ``(k, j, i)`` centre is at image coordinates
-``(x, y, z) = (i vx, j vy, k vz)`` um (the convention of :mod:`chainshape.microscopy` and
+``(x, y, z) = (i vx, j vy, k vz)`` um (the convention of :mod:`chainshape.contour.microscopy` and
 :mod:`chainshape.contour`). Simulation coordinates (um) map to image coordinates by adding
 ``origin_um`` (stored in the :class:`RenderedStack` and in ``render.json``), so an extracted
 contour is mapped back with :meth:`RenderedStack.to_simulation`.
@@ -292,7 +292,7 @@ def render_state(
     signal_photons, background_photons : float
         Expected counts in a labelled region and of the background per voxel.
     labelling : {"solid", "ring"}
-        Dye distribution in the beads (see :func:`chainshape.microscopy.render_stack`).
+        Dye distribution in the beads (see :func:`chainshape.contour.microscopy.render_stack`).
     margin_um : float
         Free border around the beads, um.
     n_z : int, optional
@@ -311,7 +311,7 @@ def render_state(
     -------
     RenderedStack
     """
-    from chainshape.microscopy import render_stack
+    from chainshape.contour.microscopy import render_stack
 
     beads = beads_from_state(state)
     if chains is not None:
@@ -382,7 +382,7 @@ def render_state(
         "noise": noise,
         "seed": seed,
         "bead_diameter_um": d,
-        "renderer": "chainshape.microscopy.render_stack",
+        "renderer": "chainshape.contour.microscopy.render_stack",
     }
     return RenderedStack(
         data=data,
@@ -400,6 +400,8 @@ def read_render_info(folder) -> dict:
     p = p / "render.json" if p.is_dir() else p
     if not p.is_file():
         raise InputError(
-            "render.json not found", file=p, expected="a folder written by chainshape.render"
+            "render.json not found",
+            file=p,
+            expected="a folder written by chainshape.pipeline.render",
         )
     return json.loads(p.read_text())

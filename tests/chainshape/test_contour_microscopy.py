@@ -1,11 +1,11 @@
-"""Synthetic confocal renderer and chain generators (chainshape.microscopy)."""
+"""Synthetic confocal renderer and chain generators (chainshape.contour.microscopy)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from chainshape import microscopy as m
+from chainshape.contour import microscopy as m
 from labframe.errors import InputError
 
 VOX = (0.5, 0.2, 0.2)

@@ -1,6 +1,6 @@
 """Chains in synthetic confocal stacks: accuracy of centre lines, lengths, counts, classes.
 
-Every stack is rendered by chainshape.microscopy with a confocal Gaussian PSF (lateral FWHM
+Every stack is rendered by chainshape.contour.microscopy with a confocal Gaussian PSF (lateral FWHM
 0.25 um, axial 0.7 um), anisotropic voxels 0.5 x 0.2 x 0.2 um (z, y, x), 100 signal photons on
 a 5-photon background and Poisson shot noise, 20 x 128 x 128 voxels, fixed seeds.
 The truth is the generating centre line through the bead centres (2 nm samples).
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from chainshape import microscopy as m
 from chainshape.contour import extract_chains
+from chainshape.contour import microscopy as m
 from labframe.errors import PlausibilityWarning
 
 VOX = (0.5, 0.2, 0.2)
@@ -234,7 +234,7 @@ def test_wrong_voxel_size_is_flagged():
 
 
 def test_background_gradient_is_removed():
-    from chainshape.segment import estimate_background
+    from chainshape.contour.segment import estimate_background
 
     # oracle: a linear ramp is reproduced by the block medians + bilinear interpolation
     # between the block centres (exact there; constant extension beyond the outer centres)

@@ -28,7 +28,7 @@ Sweep configuration (JSON)
 
 The ``sim`` runner builds a :class:`chainshape.sim.config.SimConfig` from ``base`` plus the
 member's values (lab quantities ``field_mT`` / ``G_storage_Pa`` go through
-:func:`chainshape.feed.sim_overrides_for` and the calibration; any other key is a config field),
+:func:`chainshape.pipeline.feed.sim_overrides_for` and the calibration; any other key is a config field),
 runs :func:`chainshape.sim.run.run_simulation` and classifies the final shape. A custom runner is
 any importable ``f(parameters, *, seed, out_dir, resume) -> dict`` returning JSON-able results
 (with ``shape_class`` for the phase diagram).
@@ -319,7 +319,7 @@ def _sim_runner(
     calibration: str | None = None,
 ) -> dict:
     """Run one simulation with ``base`` + ``parameters`` and classify its final shape."""
-    from chainshape.feed import sim_overrides_for
+    from chainshape.pipeline.feed import sim_overrides_for
     from chainshape.sim.config import config_from_dict
     from chainshape.sim.run import CHECKPOINT, run_simulation
 

@@ -1,4 +1,4 @@
-"""Tests of chainshape.modelfit: psi(L) of straight chains, buckled contours, the fit command."""
+"""Tests of chainshape.model.fit: psi(L) of straight chains, buckled contours, the fit command."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape import modelfit as F
 from chainshape.model import W_from_moment
+from chainshape.model import fit as F
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError
 

@@ -33,10 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import integrate, optimize
 
-from labframe.constants import MU0_T_M_PER_A
+from chainshape.magnetics import moment_from_W
 from labframe.errors import InputError
 
-from .model import _centre_weights, _check_n_beads, _check_param, functional_derivative
+from .energy import _centre_weights, _check_n_beads, _check_param, functional_derivative
 
 __all__ = [
     "CONSTRAINTS",
@@ -321,8 +321,7 @@ def critical_field_mT(
         When the moment at the top of ``field_range_mT`` is still below the critical moment.
     """
     Wc = critical_W(Cb_J_m, Cd_Pa, constraint=constraint)
-    d = _check_param("bead_diameter_um", bead_diameter_um, "um") * 1e-6
-    mc = math.sqrt(4 * math.pi * d**4 * Wc / (3 * MU0_T_M_PER_A))
+    mc = moment_from_W(Wc, bead_diameter_um)
     mfun = _moment_callable(moment_at_field)
     lo, hi = field_range_mT
     f_lo, f_hi = mfun(lo)[0] - mc, mfun(hi)[0] - mc

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chainshape import microscopy as m
-from chainshape.centerline import (
+from chainshape.contour import microscopy as m
+from chainshape.contour.centerline import (
     TAPER_OUT,
     TAPER_W,
     _bead_mean_shift_python,
@@ -51,7 +51,7 @@ def test_ridge_moments_numba_equals_numpy(is2d):
 
 
 def test_bead_mean_shift_numba_equals_numpy():
-    from chainshape._kernels import bead_mean_shift
+    from chainshape.contour._kernels import bead_mean_shift
 
     vox = np.array([0.5, 0.2, 0.2])
     ch = m.buckled_chain(8, wavelength_um=7, amplitude_um=0.8, center_um=(6.3, 5.1, 2.7))

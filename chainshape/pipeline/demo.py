@@ -8,13 +8,13 @@ Stages, each calling the owning package's public API (no re-implementation here)
    percolation table, run through the ``calib`` commands into ``parameters.json``.
 3. ``simulation`` -- :func:`chainshape.sim.run.run_simulation` of chains in a gel mesh with a
    stiff boundary layer (they buckle), at the calibrated dipole strength.
-4. ``microscopy`` -- :func:`chainshape.render.render_state` renders the simulated state as a
+4. ``microscopy`` -- :func:`chainshape.pipeline.render.render_state` renders the simulated state as a
    confocal stack (the lab's voxel size, PSF and noise).
 5. ``contours`` -- ``chainshape contour`` extracts the chains from the stacks.
-6. ``feed`` -- :func:`chainshape.feed.feed` collects calibration, modulus and chains.
-7. ``compare`` -- :func:`chainshape.compare.compare` : images vs model vs simulation.
-8. ``sweep`` -- :func:`chainshape.sweep.run_sweep` over field and gel modulus (small).
-9. ``report`` -- :func:`chainshape.report.build_report`, one HTML page.
+6. ``feed`` -- :func:`chainshape.pipeline.feed.feed` collects calibration, modulus and chains.
+7. ``compare`` -- :func:`chainshape.pipeline.compare.compare` : images vs model vs simulation.
+8. ``sweep`` -- :func:`chainshape.pipeline.sweep.run_sweep` over field and gel modulus (small).
+9. ``report`` -- :func:`chainshape.pipeline.report.build_report`, one HTML page.
 
 A stage whose package is not installed (yet) is listed as ``unavailable`` with the missing
 module; a stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its
@@ -349,7 +349,7 @@ def _stage_simulation(ctx: dict) -> dict:
 
 
 def _stage_microscopy(ctx: dict) -> dict:
-    from chainshape.render import render_state
+    from chainshape.pipeline.render import render_state
 
     system = ctx.get("_experiment_system")
     if system is None:
@@ -398,7 +398,7 @@ def _stage_contours(ctx: dict) -> dict:
 
 
 def _stage_feed(ctx: dict) -> dict:
-    from chainshape.feed import feed_command
+    from chainshape.pipeline.feed import feed_command
 
     d = ctx["out"] / "feed"
     with _quiet():
@@ -481,7 +481,7 @@ def _find(obj, key):
 def _stage_compare(ctx: dict) -> dict:
     import json
 
-    from chainshape.compare import compare_command
+    from chainshape.pipeline.compare import compare_command
 
     fdir = Path(ctx["results"]["feed"]["dir"])
     # the prediction: a simulation from the feed's config (measured chains, calibrated moment,
@@ -518,7 +518,7 @@ def _stage_compare(ctx: dict) -> dict:
 
 
 def _stage_sweep(ctx: dict) -> dict:
-    from chainshape.sweep import run_sweep
+    from chainshape.pipeline.sweep import run_sweep
     from labframe.records import atomic_write_json
 
     t = DEMO_TRUTH
@@ -575,7 +575,7 @@ def _stage_sweep(ctx: dict) -> dict:
 
 
 def _stage_report(ctx: dict) -> dict:
-    from chainshape.report import build_report
+    from chainshape.pipeline.report import build_report
 
     inputs = []
     for name in ("calibration", "microrheology", "contours", "feed", "model", "compare", "sweep"):
@@ -627,7 +627,7 @@ STAGES: tuple[Stage, ...] = (
     Stage(
         "microscopy",
         _stage_microscopy,
-        ("chainshape.microscopy", "chainshape.render"),
+        ("chainshape.contour.microscopy", "chainshape.pipeline.render"),
         ("simulation",),
         "simulated state -> synthetic confocal stack",
     ),
@@ -641,32 +641,34 @@ STAGES: tuple[Stage, ...] = (
     Stage(
         "feed",
         _stage_feed,
-        ("chainshape.feed", "chainshape.sim.units"),
+        ("chainshape.pipeline.feed", "chainshape.sim.units"),
         ("calibration", "microrheology", "contours"),
         "parameters + G' + chains -> model input and simulator config",
     ),
     Stage(
         "model",
         _stage_model,
-        ("chainshape.model", "chainshape.modelfit"),
+        ("chainshape.model", "chainshape.model.fit"),
         ("contours",),
         "fit C_b/W and C_d/W of the minimal model to the extracted contours",
     ),
     Stage(
         "compare",
         _stage_compare,
-        ("chainshape.compare", "chainshape.sim.run"),
+        ("chainshape.pipeline.compare", "chainshape.sim.run"),
         ("contours", "feed", "microscopy"),
         "predicted simulation from the feed; measured chains vs model vs simulation",
     ),
     Stage(
         "sweep",
         _stage_sweep,
-        ("chainshape.sweep", "chainshape.sim.run", "chainshape.feed"),
+        ("chainshape.pipeline.sweep", "chainshape.sim.run", "chainshape.pipeline.feed"),
         (),
         "shape vs field and gel modulus (dask LocalCluster; serial with --workers 1)",
     ),
-    Stage("report", _stage_report, ("chainshape.report",), (), "everything in one HTML page"),
+    Stage(
+        "report", _stage_report, ("chainshape.pipeline.report",), (), "everything in one HTML page"
+    ),
 )
 
 

@@ -6,12 +6,12 @@
    ``axes`` ``"YX"``, ``"ZYX"`` or ``"TZYX"``; voxel sizes from the metadata or ``voxel_um``;
    an optional z-scale factor for the refractive-index mismatch (or ``"auto"``: calibrated so that
    resolved neighbouring beads lie one diameter apart);
-2. segmentation (:mod:`chainshape.segment`), with debris, single beads and aggregates rejected
+2. segmentation (:mod:`chainshape.contour.segment`), with debris, single beads and aggregates rejected
    with reasons;
-3. centre lines (:mod:`chainshape.centerline`) by the ridge, bead or hybrid route; branched
+3. centre lines (:mod:`chainshape.contour.centerline`) by the ridge, bead or hybrid route; branched
    objects (touching or crossing chains) are separated by bead linking where the beads are
    resolved, else rejected with a reason;
-4. measures (:mod:`chainshape.measure`) in a chain frame; chains touching the stack border are
+4. measures (:mod:`chainshape.contour.measure`) in a chain frame; chains touching the stack border are
    kept and flagged (their length is a lower bound);
 5. for time series, chains are matched between frames (nearest centres, Hungarian assignment), so
    that ``chain`` is the same chain in every frame.
@@ -48,7 +48,7 @@ from scipy import ndimage as ndi
 from scipy.optimize import linear_sum_assignment, minimize_scalar
 from scipy.spatial import cKDTree
 
-from chainshape.centerline import (
+from chainshape.contour.centerline import (
     Centerline,
     _bead_centerline,
     _Crop,
@@ -59,8 +59,8 @@ from chainshape.centerline import (
     resolve_engine,
     ridge_centerline,
 )
-from chainshape.measure import chain_frame, measure_chain, orient_centerline
-from chainshape.segment import REJECTED_COLUMNS, segment
+from chainshape.contour.measure import chain_frame, measure_chain, orient_centerline
+from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_bytes
@@ -744,7 +744,7 @@ def extract_chains(
         beads; ``beads`` links located beads only.
     field_direction, undeformed_axis : angle (deg) or vector, optional
         Field direction (frame y) and undeformed chain axis (frame x), see
-        :mod:`chainshape.measure`. With neither, each chain's principal axis is its x axis
+        :mod:`chainshape.contour.measure`. With neither, each chain's principal axis is its x axis
         (psi = 0 by construction; a warning says so).
     threshold : float, optional
         Low segmentation threshold (background-subtracted grey values); default automatic.

@@ -9,12 +9,11 @@ import subprocess
 import numpy as np
 import pandas as pd
 import pytest
-from test_feed import lab  # noqa: F401 - the known calibration/modulus/chains fixture
 
-from chainshape.compare import compare_command
-from chainshape.feed import feed_command
-from chainshape.report import build_report, collect_inputs
-from chainshape.sweep import run_sweep
+from chainshape.pipeline.compare import compare_command
+from chainshape.pipeline.feed import feed_command
+from chainshape.pipeline.report import build_report, collect_inputs
+from chainshape.pipeline.sweep import run_sweep
 from labframe.cli import run_cli
 from labframe.errors import InputError
 
@@ -41,7 +40,7 @@ def pipeline_dirs(lab, tmp_path):  # noqa: F811 - pytest fixture by name
         tmp_path / "compare", chains=lab / "ch", simulation=tmp_path / "sim", n_bootstrap=5
     )
     sweep = {
-        "runner": "test_sweep:walk_member",
+        "runner": "_sweep_runners:walk_member",
         "vary": {"a": [1.0, 2.0], "b": [0.5]},
         "seeds": [1],
     }

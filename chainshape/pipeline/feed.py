@@ -699,7 +699,7 @@ def feed(
         lam,
         None if lam_rel is None else lam * lam_rel,
         "kT",
-        "chainshape.feed.dipole_strength_kT",
+        "chainshape.pipeline.feed.dipole_strength_kT",
         si_default=moment["si_default"] or d_entry["si_default"] or T_entry["si_default"],
         formula="lambda = mu0 m^2 / (4 pi d^3 kT)",
         inputs={"moment_Am2": moment, "bead_diameter_um": d_entry, "temperature_K": T_entry},
