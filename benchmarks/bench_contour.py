@@ -28,8 +28,8 @@ from scipy.spatial import cKDTree
 
 def accuracy_table() -> None:
     """The accuracy table of the issue note: one chain per 20 x 128 x 128 stack (seed 11)."""
-    from chainshape.contour import microscopy as m
     from chainshape.contour import extract_chains
+    from chainshape.contour import microscopy as m
 
     vox, shape = (0.5, 0.2, 0.2), (20, 128, 128)
 
@@ -120,8 +120,7 @@ def main() -> None:
     from skimage.filters import apply_hysteresis_threshold
     from skimage.morphology import skeletonize
 
-    from chainshape.contour import microscopy
-    from chainshape.contour import extract_chains
+    from chainshape.contour import extract_chains, microscopy
     from chainshape.contour.segment import segment
 
     vox = (0.5, 0.2, 0.2)

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import warnings
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from chainshape.pipeline.records import read_record
 from labframe.cli import subcommand_group
 from labframe.errors import InputError, PlausibilityWarning, check_finite_columns
 from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
@@ -123,14 +123,13 @@ def _select_frame(contours: pd.DataFrame, frame, path) -> pd.DataFrame:
 def _psi_by_construction(chains_path) -> bool:
     """True if chains.csv was written by ``chainshape contour`` without a field direction or an
     undeformed axis: then each chain's own principal axis is its frame x axis and psi = 0."""
-    rec_p = Path(chains_path).parent / "record.json"
     try:
-        rec = json.loads(rec_p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+        rec = read_record(Path(chains_path).parent)
+    except InputError:
         return False
-    if not isinstance(rec, dict) or rec.get("command") != "chainshape contour":
+    if rec is None or rec.command != "chainshape contour":
         return False
-    par = rec.get("parameters") or {}
+    par = rec.parameters
     return par.get("field_direction") is None and par.get("undeformed_axis") is None
 
 

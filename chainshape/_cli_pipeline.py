@@ -8,7 +8,17 @@ imported when a command runs, so ``chainshape --help`` stays fast.
 from __future__ import annotations
 
 import sys
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
+
+from ._cli_common import save_figure
 
 
 def _progress_printer(prefix: str):
@@ -33,9 +43,171 @@ def _progress_printer(prefix: str):
     return show
 
 
-def _cmd_feed(args) -> int:
-    from chainshape.pipeline.feed import feed_command
+def feed_command(
+    out,
+    *,
+    calibration=None,
+    moduli=None,
+    chains=None,
+    field_mT=None,
+    temperature_K=None,
+    allow_si_defaults=False,
+    thickness_um=None,
+    field_angle_deg=90.0,
+):
+    """``chainshape feed``: run :func:`chainshape.pipeline.feed.feed` and write its outputs.
 
+    Writes ``model_input.json``, ``sim_config.json`` (a lab-unit config for ``chainshape sim
+    run``), ``sim_conversion.json`` (what the simulator derived from it, and how),
+    ``conversions.json`` + ``conversions.csv`` (every conversion, its formula and source; SI
+    defaults marked) and ``record.json``.
+    """
+    # the feed is imported when the command runs, so that `chainshape --help` stays fast
+    from chainshape.pipeline.feed import feed
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PlausibilityWarning)
+        res = feed(
+            calibration=calibration,
+            moduli=moduli,
+            chains=chains,
+            field_mT=field_mT,
+            temperature_K=temperature_K,
+            allow_si_defaults=allow_si_defaults,
+            thickness_um=thickness_um,
+            field_angle_deg=field_angle_deg,
+        )
+    for w in caught:
+        if not issubclass(w.category, PlausibilityWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    with staged_output(out) as stage:
+        atomic_write_json(stage / "model_input.json", res.model_input)
+        atomic_write_json(stage / "sim_config.json", res.sim_config["config"])
+        atomic_write_json(
+            stage / "sim_conversion.json",
+            {k: v for k, v in res.sim_config.items() if k != "config"},
+        )
+        atomic_write_json(stage / "conversions.json", res.conversions)
+        rows = [
+            {
+                k: c.get(k)
+                for k in ("quantity", "value", "stderr", "unit", "formula", "source", "si_default")
+            }
+            for c in res.conversions
+        ]
+        atomic_write_csv(stage / "conversions.csv", pd.DataFrame(rows))
+        write_record(
+            stage,
+            "chainshape feed",
+            inputs={k: v["file"] for k, v in res.inputs.items()},
+            parameters={
+                "field_mT": field_mT,
+                "temperature_K": temperature_K,
+                "allow_si_defaults": allow_si_defaults,
+                "thickness_um": thickness_um,
+                "field_angle_deg": field_angle_deg,
+            },
+            results={
+                "W_J_per_m": res.model_input["W_J_per_m"]["value"],
+                "dipole_strength_kT": next(
+                    c["value"] for c in res.conversions if c["quantity"] == "dipole_strength_kT"
+                ),
+                "si_defaults": res.si_defaults,
+            },
+            warnings_list=res.warnings,
+        )
+    return res
+
+
+def compare_command(
+    out,
+    *,
+    chains,
+    simulation,
+    model=None,
+    images=None,
+    length_tol_rel: float = 0.25,
+    field_angle_deg: float = 90.0,
+    ansatz: Sequence[str] = ("none", "cubic"),
+    n_bootstrap: int = 40,
+    seed: int = 0,
+):
+    """``chainshape compare``: read, compare, write tables, figures and record.json into ``out``.
+
+    Outputs: ``comparison.csv`` (one row per chain and source), ``shapes.csv`` (aligned
+    shapes), ``figures/chain_<id>.png``, ``summary.json``, ``record.json``.
+    """
+    # the science is imported when the command runs, so that `chainshape --help` stays fast
+    from chainshape.pipeline.compare import chain_figure, compare
+    from chainshape.pipeline.records import (
+        read_contour_output,
+        read_model_parameters,
+        read_simulation_output,
+    )
+    from microrheo.io import read_stack
+
+    meas = read_contour_output(chains, require_chains=False)
+    sim = read_simulation_output(simulation)
+    params = read_model_parameters(model).to_dict() if model is not None else None
+    image, voxel = None, None
+    if images is not None:
+        p = Path(images)
+        if p.is_dir():
+            tifs = sorted(p.glob("*.tif")) + sorted(p.glob("*.tiff"))
+            if not tifs:
+                raise InputError("no TIFF stacks", file=p, expected="a folder with a .tif stack")
+            p = tifs[0]
+        st = read_stack(p)
+        image, voxel = st.data, st.voxel_um
+    res = compare(
+        meas.contours,
+        measured_chains=meas.chains,
+        simulated_contours=sim.contours,
+        simulated_chains=sim.chains,
+        model_parameters=params,
+        ansatz=ansatz,
+        field_angle_deg=field_angle_deg,
+        length_tol_rel=length_tol_rel,
+        n_bootstrap=n_bootstrap,
+        seed=seed,
+    )
+    with staged_output(out) as stage:
+        atomic_write_csv(stage / "comparison.csv", res.table)
+        atomic_write_csv(stage / "shapes.csv", res.shapes)
+        figs = []
+        for cid in sorted(res.table["chain"].unique()):
+            f = stage / "figures" / f"chain_{cid}.png"
+            save_figure(chain_figure(res, cid, image=image, voxel_um=voxel), f)
+            figs.append(str(Path("figures") / f.name))
+        summary = {
+            "n_chains": int(res.table["chain"].nunique()),
+            "matches": res.matches,
+            "figures": figs,
+            "warnings": res.warnings,
+            "parameters": res.parameters,
+        }
+        for src, g in res.table.groupby("source"):
+            if src != "measured":
+                summary[f"median_rms_{src}_um"] = float(np.nanmedian(g["rms_to_measured_um"]))
+        atomic_write_json(stage / "summary.json", summary)
+        inputs = {"chains": meas.files["contours"], "simulation": sim.files["contours"]}
+        if model is not None:
+            for i, m in enumerate(model if isinstance(model, (list, tuple)) else [model]):
+                inputs[f"model{i}"] = m
+        if images is not None:
+            inputs["images"] = images
+        write_record(
+            stage,
+            "chainshape compare",
+            inputs=inputs,
+            parameters=res.parameters,
+            results={k: v for k, v in summary.items() if k.startswith("median_")},
+            warnings_list=res.warnings,
+        )
+    return res
+
+
+def _cmd_feed(args) -> int:
     res = feed_command(
         args.out,
         calibration=args.calibration,
@@ -57,8 +229,6 @@ def _cmd_feed(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from chainshape.pipeline.compare import compare_command
-
     result = compare_command(
         args.out,
         chains=args.chains,

@@ -28,6 +28,7 @@ __all__ = [
     "W_from_moment",
     "W_from_parameters",
     "moment_from_W",
+    "power_law_rel_stderr",
     "dipole_coupling_J",
     "dipole_pair_energy_J",
     "dipole_coupling_kT",
@@ -133,6 +134,53 @@ def moment_from_W(
     return math.sqrt(W / W_unit)
 
 
+def power_law_rel_stderr(
+    moment_power: float,
+    diameter_power: float,
+    *,
+    moment_rel: float | None,
+    diameter_rel: float | None,
+    moment_from_diameter: bool,
+) -> float | None:
+    """Relative standard error of ``Q = m^a d^b`` (first order, independent inputs).
+
+    The error propagation of every dipole energy scale in one place: ``W ~ m^2 / d^4``
+    (``a = 2, b = -4``), ``U0 ~ m^2 / d^3`` (``a = 2, b = -3``).
+
+    Parameters
+    ----------
+    moment_power, diameter_power : float
+        ``a`` and ``b``.
+    moment_rel : float or None
+        Relative stderr of the moment; with ``moment_from_diameter`` only the share of the
+        other inputs (density, magnetization), i.e. the moment's error at a fixed diameter.
+    diameter_rel : float or None
+        Relative stderr of the bead diameter.
+    moment_from_diameter : bool
+        True when the moment was computed from the same diameter, ``m = (pi/6) d^3 rho M``: then
+        ``Q ~ (rho M)^a d^(3a + b)`` and the diameter enters once, with power ``3a + b``.
+        False for a moment measured independently of ``d`` (e.g. by magnetophoresis).
+
+    Returns
+    -------
+    float or None
+        ``s_Q / Q``; None when neither input has an error.
+
+    Examples
+    --------
+    >>> round(power_law_rel_stderr(2, -4, moment_rel=0.0, diameter_rel=0.1,
+    ...                            moment_from_diameter=True), 6)
+    0.2
+    >>> round(power_law_rel_stderr(2, -4, moment_rel=0.0, diameter_rel=0.1,
+    ...                            moment_from_diameter=False), 6)
+    0.4
+    """
+    if moment_rel is None and diameter_rel is None:
+        return None
+    d_power = 3.0 * moment_power + diameter_power if moment_from_diameter else diameter_power
+    return math.hypot(moment_power * (moment_rel or 0.0), d_power * (diameter_rel or 0.0))
+
+
 def dipole_pair_energy_J(moment_Am2, separation_um, angle_to_x_rad):
     """Full dipole-dipole energy (S6) of two equal moments along y, J.
 
@@ -167,10 +215,10 @@ def W_from_parameters(
     """``W`` (J/m) and its standard error from a calib ``parameters.json`` at ``field_mT``.
 
     The moment is ``m = (pi/6) d^3 rho M(B)`` (``ParameterSet.moment_at_field``), so
-    ``W = 3 mu0 m^2 / (4 pi d^4) ~ d^2 rho^2 M^2``: the errors propagate through that dependency,
-    ``s_W / W = sqrt((2 s_d/d)^2 + (2 s_rho/rho)^2 + (2 s_M/M)^2)`` (first order, independent
-    inputs). The diameter enters once, with power 2 (not 6 and 4 as if ``m`` and ``d`` were
-    independent). A ``bead_diameter_um`` given here wins over the calibration and counts as exact.
+    ``W = 3 mu0 m^2 / (4 pi d^4) ~ d^2 rho^2 M^2``: the errors propagate through that dependency
+    (:func:`power_law_rel_stderr`), ``s_W / W = sqrt((2 s_d/d)^2 + (2 s_rho/rho)^2 +
+    (2 s_M/M)^2)`` (first order, independent inputs). The diameter enters once, with power 2
+    (not 6 and 4 as if ``m`` and ``d`` were independent). A ``bead_diameter_um`` given here wins over the calibration and counts as exact.
 
     Parameters
     ----------
@@ -202,11 +250,16 @@ def W_from_parameters(
     # the moment's stderr with the diameter's share, as the calibration reports it
     sm = ps.moment_at_field(B)[1] if bead_diameter_um is None else sm_rest
     W = W_from_moment(m, d, dipole_sum=dipole_sum)
-    rel2 = (2.0 * sm_rest / m) ** 2 + ((2.0 * sd / d) ** 2 if sd else 0.0)
-    has_err = bool(sm_rest) or bool(sd)
+    rel = power_law_rel_stderr(
+        2,
+        -4,
+        moment_rel=abs(sm_rest / m) if sm_rest else None,
+        diameter_rel=sd / d if sd else None,
+        moment_from_diameter=True,
+    )
     return {
         "W_J_per_m": W,
-        "W_stderr_J_per_m": W * math.sqrt(rel2) if has_err else None,
+        "W_stderr_J_per_m": None if rel is None else W * rel,
         "moment_Am2": m,
         "moment_stderr_Am2": sm,
         "bead_diameter_um": d,

@@ -28,6 +28,7 @@ from .energy import (
     straight_chain_energy,
     straight_chain_psi_rad,
 )
+from .equilibrium import ModelSolution, solve
 from .fit import (
     ContourFit,
     PsiFit,
@@ -52,7 +53,6 @@ from .onset import (
     linear_onset,
     straight_chain_hessian,
 )
-from .equilibrium import ModelSolution, solve
 
 __all__ = [
     "ANSATZ_NAMES",

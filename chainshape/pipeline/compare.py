@@ -42,29 +42,21 @@ plus an overlay of the three.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from chainshape.model import ChainModel, solve
 from labframe.errors import InputError, PlausibilityWarning
-from labframe.records import (
-    atomic_write_bytes,
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    staged_output,
-)
 
 __all__ = [
     "ComparisonResult",
     "align_curves",
+    "chain_figure",
     "compare",
-    "compare_command",
     "curve_rms_um",
     "resample_by_arclength",
     "shape_metrics",
@@ -322,41 +314,6 @@ def shape_metrics(
 # --------------------------------------------------------------------------- inputs
 
 
-def _read_contours(path, *, what: str) -> tuple[pd.DataFrame, pd.DataFrame | None, Path]:
-    p = Path(path)
-    folder = p if p.is_dir() else p.parent
-    cp = folder / "contours.csv" if p.is_dir() else p
-    if not cp.is_file():
-        raise InputError(
-            f"{what}: contours.csv not found",
-            file=cp,
-            expected="contours.csv (chain, s_um, x_um, y_um[, z_um]) or its folder",
-        )
-    try:
-        df = pd.read_csv(cp)
-    except Exception as exc:  # noqa: BLE001 - any parse failure is bad input
-        raise InputError(f"cannot read as CSV ({exc})", file=cp) from None
-    for col in ("chain", "s_um", "x_um", "y_um"):
-        if col not in df.columns:
-            raise InputError(
-                "column missing",
-                file=cp,
-                key=col,
-                expected="chain, s_um, x_um, y_um[, z_um] (um)",
-            )
-    if len(df) == 0:
-        raise InputError(f"{what}: no contour points", file=cp, expected="at least one chain")
-    chains_p = folder / "chains.csv"
-    chains = pd.read_csv(chains_p) if chains_p.is_file() else None
-    if "frame" in df.columns and df["frame"].nunique() > 1:
-        # a time series: compare the last frame (the shape the field has made)
-        last = df["frame"].max()
-        df = df[df["frame"] == last].reset_index(drop=True)
-        if chains is not None and "frame" in chains.columns:
-            chains = chains[chains["frame"] == last].reset_index(drop=True)
-    return df, chains, cp
-
-
 def _sigma_column(df: pd.DataFrame) -> str | None:
     for c in df.columns:
         if c in ("sigma_um", "err_um", "uncertainty_um", "position_err_um") or (
@@ -392,83 +349,6 @@ def _correlated_noise(rng, xy: np.ndarray, corr_um: float = 0.25) -> np.ndarray:
 
     z = np.column_stack([gaussian_filter1d(z[:, k], width, mode="wrap") for k in (0, 1)])
     return z / z.std(axis=0, keepdims=True)
-
-
-def _find_key(obj, key):
-    if isinstance(obj, dict):
-        if key in obj:
-            v = obj[key]
-            return v.get("value") if isinstance(v, dict) and "value" in v else v
-        for v in obj.values():
-            r = _find_key(v, key)
-            if r is not None:
-                return r
-    elif isinstance(obj, list):
-        for v in obj:
-            r = _find_key(v, key)
-            if r is not None:
-                return r
-    return None
-
-
-def read_model_parameters(folder) -> dict:
-    """W (J/m), C_b (J m), C_d (Pa), bead diameter (um) from feed / model-fit output folders.
-
-    Looks through the folder's JSON files (``model_input.json`` of ``chainshape feed``, the
-    fit's JSON of ``chainshape model fit``) for ``W_J_per_m``, ``Cb_J_m``, ``Cd_Pa`` (or
-    ``Cb_over_W_um2`` and ``Cd_over_W_per_um2`` of a contour fit, multiplied by W) and
-    ``bead_diameter_um``; InputError naming what is missing. ``base`` may be a list of folders.
-    """
-    folders = [Path(f) for f in folder] if isinstance(folder, (list, tuple)) else [Path(folder)]
-    base = folders[0]
-    files = []
-    for b in folders:
-        files += [b] if b.is_file() else sorted(b.glob("*.json"))
-    if not files:
-        raise InputError(
-            "no JSON files",
-            file=base,
-            expected="the output of 'chainshape model fit' or 'chainshape feed'",
-        )
-    found: dict = {"sources": {}}
-    for f in files:
-        try:
-            obj = json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        for key in (
-            "W_J_per_m",
-            "Cb_J_m",
-            "Cd_Pa",
-            "bead_diameter_um",
-            "Cb_over_W_um2",
-            "Cd_over_W_per_um2",
-        ):
-            if key in found:
-                continue
-            v = _find_key(obj, key)
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-                found[key] = float(v)
-                found["sources"][key] = f.name
-    # a contour fit gives C_b / W (um^2) and C_d / W (1/um^2); with W (J/m) from the feed:
-    if "W_J_per_m" in found:
-        W = found["W_J_per_m"]
-        if "Cb_J_m" not in found and "Cb_over_W_um2" in found:
-            found["Cb_J_m"] = found["Cb_over_W_um2"] * 1e-12 * W
-            found["sources"]["Cb_J_m"] = "C_b/W x W: " + found["sources"]["Cb_over_W_um2"]
-        if "Cd_Pa" not in found and "Cd_over_W_per_um2" in found:
-            found["Cd_Pa"] = found["Cd_over_W_per_um2"] * 1e12 * W
-            found["sources"]["Cd_Pa"] = "C_d/W x W: " + found["sources"]["Cd_over_W_per_um2"]
-    missing = [k for k in ("W_J_per_m", "Cb_J_m", "Cd_Pa") if k not in found]
-    if missing:
-        raise InputError(
-            f"model parameters {missing} not found",
-            file=base,
-            key=missing[0],
-            expected="a folder with 'chainshape model fit' output (C_b, C_d) and/or "
-            "'chainshape feed' output (W)",
-        )
-    return found
 
 
 # --------------------------------------------------------------------------- comparison
@@ -627,7 +507,8 @@ def compare(
     simulated_contours, simulated_chains : DataFrame, optional
         The simulation's tables (same formats).
     model_parameters : dict, optional
-        ``W_J_per_m, Cb_J_m, Cd_Pa[, bead_diameter_um]`` (see :func:`read_model_parameters`).
+        ``W_J_per_m, Cb_J_m, Cd_Pa[, bead_diameter_um]`` (e.g.
+        :meth:`chainshape.pipeline.records.ModelParameters.to_dict`).
     ansatz : sequence of str
         Model families to solve (``"none"`` = ansatz-free discrete chain).
     field_angle_deg, sim_field_angle_deg : float
@@ -789,8 +670,6 @@ def compare(
 
         # ---- model
         if model_parameters is not None:
-            from chainshape.model import ChainModel, solve
-
             if n_beads is None or n_beads < 2:
                 raise InputError(
                     f"chain {cid}: bead count unknown",
@@ -870,19 +749,36 @@ _SOURCE_STYLE = {
 
 
 def chain_figure(
-    result: ComparisonResult, cid, path, *, image=None, voxel_um=None, title: str | None = None
-) -> Path:
-    """Save the figure of one chain: image | model | simulation on the same scale, + overlay.
+    result: ComparisonResult,
+    cid,
+    *,
+    image=None,
+    voxel_um=None,
+    title: str | None = None,
+    axes=None,
+):
+    """Figure of one chain: image | model | simulation on the same scale, + overlay.
 
-    ``image`` is the (z, y, x) stack (or a (y, x) projection) the chain was measured in, with
-    ``voxel_um`` (z, y, x); without it the first panel shows the contour alone.
+    Parameters
+    ----------
+    result : ComparisonResult
+    cid : chain id
+    image : (z, y, x) or (y, x) ndarray, optional
+        The stack the chain was measured in (or a projection); without it the first panel shows
+        the contour alone.
+    voxel_um : (3,) sequence of float, um, optional
+        Voxel size (z, y, x) of ``image``.
+    title : str, optional
+    axes : sequence of 4 matplotlib Axes, optional
+        Panels to draw into (default: a new Figure with four).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The caller saves it (``fig.savefig(path)``).
     """
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # matplotlib is imported only when a figure is drawn (heavy; optional for the science)
+    from matplotlib.figure import Figure
 
     sh = result.shapes[result.shapes["chain"] == cid]
     meas = sh[sh["source"] == "measured"][["x_um", "y_um"]].to_numpy()
@@ -897,7 +793,11 @@ def chain_figure(
         lo[short], hi[short] = c - need / 2, c + need / 2
     aspect = float(np.clip((hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9), 0.5, 2.0))
     models = [s for s in sh["source"].unique() if s.startswith("model_")]
-    fig, axes = plt.subplots(1, 4, figsize=(14, 1.4 + 3.3 * aspect), dpi=100)
+    if axes is None:
+        fig = Figure(figsize=(14, 1.4 + 3.3 * aspect), dpi=100)
+        axes = fig.subplots(1, 4)
+    else:
+        fig = axes[0].figure
     ax = axes[0]
     if image is not None and voxel_um is not None:
         img = np.asarray(image, dtype=float)
@@ -953,94 +853,4 @@ def chain_figure(
             )
     fig.suptitle(title or f"chain {cid}: image | model | simulation (same scale)")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-# --------------------------------------------------------------------------- command
-
-
-def compare_command(
-    out,
-    *,
-    chains,
-    simulation,
-    model=None,
-    images=None,
-    length_tol_rel: float = 0.25,
-    field_angle_deg: float = 90.0,
-    ansatz: Sequence[str] = ("none", "cubic"),
-    n_bootstrap: int = 40,
-    seed: int = 0,
-) -> ComparisonResult:
-    """``chainshape compare``: read, compare, write tables, figures and record.json into ``out``.
-
-    Outputs: ``comparison.csv`` (one row per chain and source), ``shapes.csv`` (aligned
-    shapes), ``figures/chain_<id>.png``, ``summary.json``, ``record.json``.
-    """
-    meas, meas_chains, meas_file = _read_contours(chains, what="measured chains")
-    sim, sim_chains, sim_file = _read_contours(simulation, what="simulation")
-    params = read_model_parameters(model) if model is not None else None
-    image, voxel = None, None
-    if images is not None:
-        from microrheo.io import read_stack
-
-        p = Path(images)
-        if p.is_dir():
-            tifs = sorted(p.glob("*.tif")) + sorted(p.glob("*.tiff"))
-            if not tifs:
-                raise InputError("no TIFF stacks", file=p, expected="a folder with a .tif stack")
-            p = tifs[0]
-        st = read_stack(p)
-        image, voxel = st.data, st.voxel_um
-    res = compare(
-        meas,
-        measured_chains=meas_chains,
-        simulated_contours=sim,
-        simulated_chains=sim_chains,
-        model_parameters=params,
-        ansatz=ansatz,
-        field_angle_deg=field_angle_deg,
-        length_tol_rel=length_tol_rel,
-        n_bootstrap=n_bootstrap,
-        seed=seed,
-    )
-    with staged_output(out) as stage:
-        atomic_write_csv(stage / "comparison.csv", res.table)
-        atomic_write_csv(stage / "shapes.csv", res.shapes)
-        figs = []
-        for cid in sorted(res.table["chain"].unique()):
-            f = chain_figure(
-                res, cid, stage / "figures" / f"chain_{cid}.png", image=image, voxel_um=voxel
-            )
-            figs.append(str(Path("figures") / f.name))
-        summary = {
-            "n_chains": int(res.table["chain"].nunique()),
-            "matches": res.matches,
-            "figures": figs,
-            "warnings": res.warnings,
-            "parameters": res.parameters,
-        }
-        for src, g in res.table.groupby("source"):
-            if src != "measured":
-                summary[f"median_rms_{src}_um"] = float(np.nanmedian(g["rms_to_measured_um"]))
-        atomic_write_json(stage / "summary.json", summary)
-        inputs = {"chains": meas_file, "simulation": sim_file}
-        if model is not None:
-            for i, m in enumerate(model if isinstance(model, (list, tuple)) else [model]):
-                inputs[f"model{i}"] = m
-        if images is not None:
-            inputs["images"] = images
-        atomic_write_json(
-            stage / "record.json",
-            build_record(
-                "chainshape compare",
-                inputs=inputs,
-                parameters=res.parameters,
-                results={k: v for k, v in summary.items() if k.startswith("median_")},
-                warnings_list=res.warnings,
-            ),
-        )
-    return res
+    return fig

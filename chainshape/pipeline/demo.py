@@ -16,23 +16,40 @@ Stages, each calling the owning package's public API (no re-implementation here)
 8. ``sweep`` -- :func:`chainshape.pipeline.sweep.run_sweep` over field and gel modulus (small).
 9. ``report`` -- :func:`chainshape.pipeline.report.build_report`, one HTML page.
 
-A stage whose package is not installed (yet) is listed as ``unavailable`` with the missing
-module; a stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its
-error (and the demo returns ``ok = False``). ``summary.json`` lists all of them.
+A stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its error (and
+the demo returns ``ok = False``). ``summary.json`` lists all of them.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import importlib.util
+import math
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-from labframe.records import atomic_write_json, atomic_write_text, build_record
+import numpy as np
+import pandas as pd
+
+from calib import steps
+from calib import synthetic as cs
+from chainshape.cli import main as chainshape_main
+from chainshape.sim.config import config_from_dict
+from chainshape.sim.run import run_simulation
+from labframe.constants import K_B_J_PER_K
+from labframe.errors import PlausibilityWarning
+from labframe.records import atomic_write_csv, atomic_write_json, atomic_write_text, build_record
+from microrheo.pipeline import run_microrheology
+from microrheo.synthetic import make_synthetic_video
+
+from .records import read_comparison, read_feed_output, read_model_fit
+from .render import render_state
+from .report import build_report
+from .sweep import run_sweep
 
 __all__ = ["STAGES", "run_demo"]
 
@@ -41,16 +58,8 @@ __all__ = ["STAGES", "run_demo"]
 class Stage:
     name: str
     func: Callable[[dict], dict]
-    needs_modules: tuple[str, ...] = ()
     needs_stages: tuple[str, ...] = ()
     description: str = ""
-
-
-def _have(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except (ImportError, ValueError):
-        return False
 
 
 # --------------------------------------------------------------------------- stages
@@ -80,10 +89,6 @@ DEMO_TRUTH = {
 
 def _moment_true_Am2(field_mT: float) -> float:
     """m = (4/3) pi R^3 rho Ms L(mu_p B / kT) of the demo's beads (the generators' truth)."""
-    import math
-
-    from labframe.constants import K_B_J_PER_K
-
     t = DEMO_TRUTH
     x = t["langevin_core_moment_Am2"] * field_mT * 1e-3 / (K_B_J_PER_K * t["temperature_K"])
     L = 1.0 / math.tanh(x) - 1.0 / x
@@ -94,19 +99,12 @@ def _moment_true_Am2(field_mT: float) -> float:
 @contextlib.contextmanager
 def _quiet():
     """The demo reports plausibility warnings in its outputs, not on the console."""
-    import warnings
-
-    from labframe.errors import PlausibilityWarning
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PlausibilityWarning)
         yield
 
 
 def _stage_microrheology(ctx: dict) -> dict:
-    from microrheo.pipeline import run_microrheology
-    from microrheo.synthetic import make_synthetic_video
-
     t = DEMO_TRUTH
     d = ctx["out"] / "microrheology"
     video = d / "input" / "video.tif"
@@ -159,12 +157,6 @@ def _stage_microrheology(ctx: dict) -> dict:
 
 
 def _stage_calibration(ctx: dict) -> dict:
-    import numpy as np
-
-    from calib import steps
-    from calib import synthetic as cs
-    from labframe.records import atomic_write_csv
-
     t = DEMO_TRUTH
     d = ctx["out"] / "calibration"
     inp = d / "input"
@@ -304,9 +296,6 @@ def _sim_base(quick: bool, chains: list[dict] | None = None) -> dict:
 
 
 def _run_sim(config_dict: dict, out_dir, *, seed: int = 0):
-    from chainshape.sim.config import config_from_dict
-    from chainshape.sim.run import run_simulation
-
     cfg = dict(config_dict)
     cfg["seed"] = seed
     with _quiet():
@@ -320,8 +309,6 @@ def _stage_simulation(ctx: dict) -> dict:
     A lab-unit config with the generators' true values (bead diameter, moment at the experiment
     field, gel modulus, temperature); the simulator converts it itself.
     """
-    from labframe.records import atomic_write_json
-
     t = DEMO_TRUTH
     cfg = _sim_base(ctx["quick"], _demo_chains(ctx["quick"]))
     cfg.update(
@@ -349,8 +336,6 @@ def _stage_simulation(ctx: dict) -> dict:
 
 
 def _stage_microscopy(ctx: dict) -> dict:
-    from chainshape.pipeline.render import render_state
-
     system = ctx.get("_experiment_system")
     if system is None:
         raise RuntimeError("no simulated state in memory")
@@ -368,8 +353,6 @@ def _stage_microscopy(ctx: dict) -> dict:
 
 
 def _stage_contours(ctx: dict) -> dict:
-    from chainshape.cli import main as chainshape_main
-
     st = ctx["results"]["microscopy"]
     d = ctx["out"] / "contours"
     argv = [
@@ -386,8 +369,6 @@ def _stage_contours(ctx: dict) -> dict:
         rc = chainshape_main(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape contour exited {rc}")
-    import pandas as pd
-
     ch = pd.read_csv(d / "chains.csv")
     return {
         "dir": str(d),
@@ -398,31 +379,33 @@ def _stage_contours(ctx: dict) -> dict:
 
 
 def _stage_feed(ctx: dict) -> dict:
-    from chainshape.pipeline.feed import feed_command
-
     d = ctx["out"] / "feed"
+    argv = [
+        "feed",
+        "-o",
+        str(d),
+        "--calibration",
+        ctx["results"]["calibration"]["dir"],
+        "--moduli",
+        ctx["results"]["microrheology"]["dir"],
+        "--chains",
+        ctx["results"]["contours"]["dir"],
+    ]
     with _quiet():
-        res = feed_command(
-            d,
-            calibration=ctx["results"]["calibration"]["dir"],
-            moduli=ctx["results"]["microrheology"]["dir"],
-            chains=ctx["results"]["contours"]["dir"],
-        )
-    W = res.model_input["W_J_per_m"]
+        rc = chainshape_main(argv)
+    if rc != 0:
+        raise RuntimeError(f"chainshape feed exited {rc}")
+    res = read_feed_output(d)
     lam = next(c for c in res.conversions if c["quantity"] == "dipole_strength_kT")
     return {
         "dir": str(d),
-        "W_J_per_m": W["value"],
+        "W_J_per_m": res.W_J_per_m,
         "dipole_strength_kT": lam["value"],
-        "headline": f"W = {W['value']:.3g} J/m, dipole strength {lam['value']:.3g} kT",
+        "headline": f"W = {res.W_J_per_m:.3g} J/m, dipole strength {lam['value']:.3g} kT",
     }
 
 
 def _stage_model(ctx: dict) -> dict:
-    import json
-
-    from chainshape.cli import main as chainshape_main
-
     cdir = Path(ctx["results"]["contours"]["dir"])
     cal = ctx["results"]["calibration"]
     d = ctx["out"] / "model"
@@ -445,13 +428,8 @@ def _stage_model(ctx: dict) -> dict:
         rc = chainshape_main(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape model fit exited {rc}")
-    res = json.loads((d / "result.json").read_text())
-
-    def val(key):
-        v = _find(res, key)
-        return v.get("value") if isinstance(v, dict) else v
-
-    cb, cd = val("Cb_over_W_um2"), val("Cd_over_W_per_um2")
+    fit = read_model_fit(d)
+    cb, cd = fit.Cb_over_W_um2, fit.Cd_over_W_per_um2
     return {
         "dir": str(d),
         "Cb_over_W_um2": cb,
@@ -462,31 +440,11 @@ def _stage_model(ctx: dict) -> dict:
     }
 
 
-def _find(obj, key):
-    if isinstance(obj, dict):
-        if key in obj:
-            return obj[key]
-        for v in obj.values():
-            r = _find(v, key)
-            if r is not None:
-                return r
-    elif isinstance(obj, list):
-        for v in obj:
-            r = _find(v, key)
-            if r is not None:
-                return r
-    return None
-
-
 def _stage_compare(ctx: dict) -> dict:
-    import json
-
-    from chainshape.pipeline.compare import compare_command
-
     fdir = Path(ctx["results"]["feed"]["dir"])
     # the prediction: a simulation from the feed's config (measured chains, calibrated moment,
     # measured modulus), run as 'chainshape sim run' would
-    cfg = json.loads((fdir / "sim_config.json").read_text())
+    cfg = dict(read_feed_output(fdir).sim_config)
     cfg.update({k: v for k, v in _sim_base(ctx["quick"]).items() if k not in ("nx", "ny")})
     if ctx["quick"]:  # a shorter prediction run (the comparison still has all its parts)
         cfg["n_steps"] = 3000
@@ -497,30 +455,38 @@ def _stage_compare(ctx: dict) -> dict:
     if ctx["results"].get("model"):
         model_dirs.append(Path(ctx["results"]["model"]["dir"]))
     d = ctx["out"] / "compare"
+    argv = [
+        "compare",
+        "-o",
+        str(d),
+        "--chains",
+        ctx["results"]["contours"]["dir"],
+        "--simulation",
+        str(sim_dir),
+        "--images",
+        ctx["results"]["microscopy"]["stack"],
+        "--n-bootstrap",
+        str(20 if ctx["quick"] else 40),
+    ]
+    if len(model_dirs) > 1:
+        argv += ["--model", *map(str, model_dirs)]
     with _quiet():
-        res = compare_command(
-            d,
-            chains=ctx["results"]["contours"]["dir"],
-            simulation=sim_dir,
-            model=model_dirs if len(model_dirs) > 1 else None,
-            images=ctx["results"]["microscopy"]["stack"],
-            n_bootstrap=20 if ctx["quick"] else 40,
-        )
+        rc = chainshape_main(argv)
+    if rc != 0:
+        raise RuntimeError(f"chainshape compare exited {rc}")
+    res = read_comparison(d)
     tab = res.table
     sim_rms = tab.loc[tab["source"] == "simulation", "rms_to_measured_um"]
     return {
         "dir": str(d),
         "simulation_dir": str(sim_dir),
         "median_rms_simulation_um": float(sim_rms.median()) if len(sim_rms) else None,
-        "headline": res.report().splitlines()[0]
+        "headline": f"compare: {tab['chain'].nunique()} chain(s)"
         + (f"; simulation RMS {sim_rms.median():.3g} um" if len(sim_rms) else ""),
     }
 
 
 def _stage_sweep(ctx: dict) -> dict:
-    from chainshape.pipeline.sweep import run_sweep
-    from labframe.records import atomic_write_json
-
     t = DEMO_TRUTH
     cal = ctx["results"].get("calibration")
     base = _sim_base(True, [{"n_beads": 12, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}])
@@ -575,8 +541,6 @@ def _stage_sweep(ctx: dict) -> dict:
 
 
 def _stage_report(ctx: dict) -> dict:
-    from chainshape.pipeline.report import build_report
-
     inputs = []
     for name in ("calibration", "microrheology", "contours", "feed", "model", "compare", "sweep"):
         r = ctx["results"].get(name)
@@ -606,69 +570,58 @@ STAGES: tuple[Stage, ...] = (
     Stage(
         "microrheology",
         _stage_microrheology,
-        ("microrheo.synthetic", "microrheo.pipeline"),
         (),
         "synthetic video of beads in a gel -> tracks -> MSD -> GSER -> plateau G'",
     ),
     Stage(
         "calibration",
         _stage_calibration,
-        ("calib.parameters", "calib.steps", "calib.synthetic"),
         (),
         "synthetic magnetization curve, magnetophoresis and percolation -> parameters.json",
     ),
     Stage(
         "simulation",
         _stage_simulation,
-        ("chainshape.sim.config", "chainshape.sim.run"),
         (),
         "MD simulation of bead chains in a gel mesh (stiff boundary layer)",
     ),
     Stage(
         "microscopy",
         _stage_microscopy,
-        ("chainshape.contour.microscopy", "chainshape.pipeline.render"),
         ("simulation",),
         "simulated state -> synthetic confocal stack",
     ),
     Stage(
         "contours",
         _stage_contours,
-        ("chainshape.contour", "chainshape._cli_contour"),
         ("microscopy",),
         "confocal stack -> chains.csv, contours.csv",
     ),
     Stage(
         "feed",
         _stage_feed,
-        ("chainshape.pipeline.feed", "chainshape.sim.units"),
         ("calibration", "microrheology", "contours"),
         "parameters + G' + chains -> model input and simulator config",
     ),
     Stage(
         "model",
         _stage_model,
-        ("chainshape.model", "chainshape.model.fit"),
         ("contours",),
         "fit C_b/W and C_d/W of the minimal model to the extracted contours",
     ),
     Stage(
         "compare",
         _stage_compare,
-        ("chainshape.pipeline.compare", "chainshape.sim.run"),
         ("contours", "feed", "microscopy"),
         "predicted simulation from the feed; measured chains vs model vs simulation",
     ),
     Stage(
         "sweep",
         _stage_sweep,
-        ("chainshape.pipeline.sweep", "chainshape.sim.run", "chainshape.pipeline.feed"),
         (),
         "shape vs field and gel modulus (dask LocalCluster; serial with --workers 1)",
     ),
-    Stage(
-        "report", _stage_report, ("chainshape.pipeline.report",), (), "everything in one HTML page"
-    ),
+    Stage("report", _stage_report, (), "everything in one HTML page"),
 )
 
 
@@ -727,12 +680,8 @@ def run_demo(
             rec.update(status="not requested")
             records.append(rec)
             continue
-        missing = [m for m in stage.needs_modules if not _have(m)]
         blocked = [s for s in stage.needs_stages if ctx["results"].get(s) is None]
-        if missing:
-            rec.update(status="unavailable", reason=f"module(s) not installed yet: {missing}")
-            progress(f"{head}: unavailable ({', '.join(missing)} not present)")
-        elif blocked:
+        if blocked:
             rec.update(status="skipped", reason=f"needs the output of: {blocked}")
             progress(f"{head}: skipped (needs {', '.join(blocked)})")
         else:

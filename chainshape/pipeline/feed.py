@@ -32,35 +32,24 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import warnings
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
+from calib.diameter import bead_diameter_from_chains
+from chainshape.magnetics import W_from_moment, dipole_coupling_kT, power_law_rel_stderr
+from chainshape.sim.config import config_from_dict
 from labframe.errors import InputError, PlausibilityWarning, check_range
-from labframe.records import (
-    atomic_write_csv,
-    atomic_write_json,
-    build_record,
-    file_sha256,
-    staged_output,
-)
+
+from .records import ChainTables, read_calibration, read_contour_output, read_moduli
 
 __all__ = [
     "SI_DEFAULTS",
     "FeedResult",
-    "dipole_strength_kT",
     "feed",
-    "feed_command",
-    "read_chains",
-    "read_moduli",
     "sim_overrides_for",
-    "W_J_per_m",
 ]
 
 #: Values from the SI (arXiv:1504.03884) used only with ``allow_si_defaults=True``.
@@ -105,27 +94,7 @@ SI_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
-# --------------------------------------------------------------------------- formulas
-
-
-def W_J_per_m(moment_Am2: float, bead_diameter_um: float) -> float:
-    """Magnetic energy per chain length W = 3 mu0 m^2 / (4 pi d^4), J/m (SI Eq. S11).
-
-    Calls :func:`chainshape.model.W_from_moment` when the model package is installed, so that
-    the model and the feed share one implementation.
-    """
-    try:
-        from chainshape.model import W_from_moment
-    except ImportError:
-        d = bead_diameter_um * 1e-6
-        return 3.0 * MU0_T_M_PER_A * moment_Am2**2 / (4.0 * math.pi * d**4)
-    return float(W_from_moment(moment_Am2, bead_diameter_um))
-
-
-def dipole_strength_kT(moment_Am2: float, bead_diameter_um: float, temperature_K: float) -> float:
-    """Dipole strength at contact in units of kT: mu0 m^2 / (4 pi d^3 kT) (dimensionless)."""
-    d = bead_diameter_um * 1e-6
-    return MU0_T_M_PER_A * moment_Am2**2 / (4.0 * math.pi * d**3 * K_B_J_PER_K * temperature_K)
+# --------------------------------------------------------------------------- helpers
 
 
 def _rel(stderr, value):
@@ -139,164 +108,6 @@ def _combine_rel(*terms):
     if any(rel is None for _, rel in terms):
         return None
     return math.sqrt(sum((k * rel) ** 2 for k, rel in terms))
-
-
-# --------------------------------------------------------------------------- reading inputs
-
-
-def _resolve(path, name: str, what: str) -> Path:
-    p = Path(path)
-    if p.is_dir():
-        p = p / name
-    if not p.is_file():
-        raise InputError(f"{what} not found", file=p, expected=f"a folder holding {name}")
-    return p
-
-
-def _folder_record(path: Path) -> dict | None:
-    rec = path.parent / "record.json"
-    if rec.is_file():
-        try:
-            return json.loads(rec.read_text())
-        except json.JSONDecodeError:
-            return None
-    return None
-
-
-def read_moduli(path) -> dict:
-    """Read the gel modulus from a ``microrheo run`` summary.json (file or its folder).
-
-    Returns
-    -------
-    dict
-        ``G_storage_Pa``, ``G_storage_stderr_Pa`` (None if absent), ``temperature_K`` (None if
-        not recorded), ``sample_id``, ``file``, ``sha256``.
-    """
-    p = _resolve(path, "summary.json", "microrheology summary")
-    try:
-        summary = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not valid JSON ({exc})", file=p) from None
-    flat = dict(summary)
-    for key in ("results", "summary", "gser"):
-        if isinstance(summary.get(key), dict):
-            flat = {**summary[key], **flat}
-    if "plateau_G_storage_Pa" not in flat:
-        bad = [k for k in flat if k.lower().startswith("plateau_g") and not k.endswith("_Pa")]
-        hint = f" (found {bad}: a modulus without its unit)" if bad else ""
-        raise InputError(
-            "no plateau modulus" + hint,
-            file=p,
-            key="plateau_G_storage_Pa",
-            expected="the plateau G' in Pa from 'microrheo run'",
-        )
-    G = flat["plateau_G_storage_Pa"]
-    if G is None or not np.isfinite(float(G)):
-        raise InputError(
-            "the plateau modulus is null: the gel showed no plateau",
-            file=p,
-            key="plateau_G_storage_Pa",
-            expected="a finite modulus in Pa",
-        )
-    G = float(G)
-    if G <= 0:
-        raise InputError(
-            f"non-positive modulus {G} Pa",
-            file=p,
-            key="plateau_G_storage_Pa",
-            expected="G' > 0 Pa",
-        )
-    se = flat.get("plateau_G_storage_stderr_Pa")
-    temperature = None
-    record = _folder_record(p)
-    for src in (flat, flat.get("parameters") or {}, (record or {}).get("parameters") or {}):
-        if isinstance(src, dict) and src.get("temperature_K") is not None:
-            temperature = float(src["temperature_K"])
-            break
-    sample = flat.get("sample_id") or ((record or {}).get("parameters") or {}).get("sample_id")
-    return {
-        "G_storage_Pa": G,
-        "G_storage_stderr_Pa": None if se is None else float(se),
-        "temperature_K": temperature,
-        "sample_id": sample,
-        "file": str(p.resolve()),
-        "sha256": file_sha256(p),
-        "record": record,
-    }
-
-
-def read_chains(path) -> dict:
-    """Read ``chains.csv`` and ``contours.csv`` of ``chainshape contour`` (folder).
-
-    Returns
-    -------
-    dict
-        ``chains`` (DataFrame), ``contours`` (DataFrame), ``files``, ``sha256``, ``record``.
-    """
-    folder = Path(path)
-    if folder.is_file():
-        folder = folder.parent
-    chains_p = folder / "chains.csv"
-    contours_p = folder / "contours.csv"
-    for p in (chains_p, contours_p):
-        if not p.is_file():
-            raise InputError(
-                "measured chains missing",
-                file=p,
-                expected="the output folder of 'chainshape contour' (chains.csv and contours.csv)",
-            )
-    chains = pd.read_csv(chains_p)
-    contours = pd.read_csv(contours_p)
-    notes = []
-    if "frame" in chains.columns and chains["frame"].nunique() > 1:
-        last = chains["frame"].max()
-        chains = chains[chains["frame"] == last].reset_index(drop=True)
-        if "frame" in contours.columns:
-            contours = contours[contours["frame"] == last].reset_index(drop=True)
-        notes.append(f"a time series: the chains of the last frame ({last}) are used")
-    for col in ("chain", "length_um", "n_beads"):
-        if col not in chains.columns:
-            raise InputError(
-                "column missing",
-                file=chains_p,
-                key=col,
-                expected="chains.csv of 'chainshape contour'",
-            )
-    for col in ("chain", "s_um", "x_um", "y_um"):
-        if col not in contours.columns:
-            unitless = [c for c in contours.columns if c in ("x", "y", "s")]
-            hint = f" (found pixel/unitless columns {unitless})" if unitless else ""
-            raise InputError(
-                "column missing" + hint,
-                file=contours_p,
-                key=col,
-                expected="contours.csv with chain, s_um, x_um, y_um[, z_um]",
-            )
-    if len(chains) == 0:
-        raise InputError("no chains", file=chains_p, expected="at least one measured chain")
-    missing = sorted(set(chains["chain"]) - set(contours["chain"]))
-    if missing:
-        raise InputError(
-            f"chains {missing} have no contour points",
-            file=contours_p,
-            key="chain",
-            expected="every chain of chains.csv in contours.csv",
-        )
-    return {
-        "chains": chains,
-        "contours": contours,
-        "files": {"chains": str(chains_p.resolve()), "contours": str(contours_p.resolve())},
-        "sha256": {"chains": file_sha256(chains_p), "contours": file_sha256(contours_p)},
-        "record": _folder_record(chains_p),
-        "notes": notes,
-    }
-
-
-def _read_parameter_set(path):
-    from calib.parameters import read_parameters
-
-    p = _resolve(path, "parameters.json", "calibration parameters")
-    return read_parameters(p), p
 
 
 def _quantity(ps, key):
@@ -492,8 +303,9 @@ def feed(
     ps = None
     ps_file = None
     if calibration is not None:
-        ps, ps_file = _read_parameter_set(calibration)
-        inputs["calibration"] = {"file": str(ps_file.resolve()), "sha256": file_sha256(ps_file)}
+        cal = read_calibration(calibration)
+        ps, ps_file = cal.parameters, cal.file
+        inputs["calibration"] = {"file": str(ps_file.resolve()), "sha256": cal.sha256}
         sample = getattr(ps, "sample", None)
         sid = sample.get("id") if isinstance(sample, dict) else getattr(sample, "id", None)
         if sid:
@@ -518,13 +330,11 @@ def feed(
 
     # ---- bead diameter
     q = _checked_quantity(ps, "bead_diameter", ps_file) if ps is not None else None
-    chain_data = read_chains(chains) if chains is not None else None
+    chain_data = read_contour_output(chains) if chains is not None else None
     if q is not None:
         d_entry = _entry(q[0], q[1], "um", f"{ps_file.name}: quantities.bead_diameter")
     elif chain_data is not None:
-        from calib.diameter import bead_diameter_from_chains
-
-        dres = bead_diameter_from_chains(chain_data["chains"], file=chain_data["files"]["chains"])
+        dres = bead_diameter_from_chains(chain_data.chains, file=chain_data.files["chains"])
         se = dres.stderr_um if dres.n_chains > 1 and math.isfinite(dres.stderr_um) else None
         d_entry = _entry(
             dres.diameter_um,
@@ -547,11 +357,17 @@ def feed(
 
     # ---- moment at the field
     moment = None
+    m_rest_se = None
+    moment_from_diameter = False
     if ps is not None:
         mf = _checked_quantity(ps, "moment_field", ps_file)
         mm = _checked_quantity(ps, "moment_mean", ps_file)
         try:
             m_val, m_se = ps.moment_at_field(B)
+            # the moment's error at this diameter (density and M only): W and U0 depend on the
+            # diameter through m too, propagated once (chainshape.magnetics.power_law_rel_stderr)
+            m_rest_se = ps.moment_at_field(B, bead_diameter_um=d_um)[1]
+            moment_from_diameter = True
             moment = _entry(
                 m_val,
                 m_se,
@@ -600,6 +416,7 @@ def feed(
         Ms = SI_DEFAULTS["magnetization_Am2_per_kg"]["value"]
         r = d_um * 0.5e-6
         m_val = 4.0 / 3.0 * math.pi * r**3 * rho * Ms
+        moment_from_diameter = True
         moment = _entry(
             m_val,
             None,
@@ -613,15 +430,17 @@ def feed(
     conversions.append({**moment, "quantity": "moment_Am2", "inputs": {"field_mT": field}})
 
     # ---- W
-    W = W_J_per_m(moment["value"], d_um)
-    W_rel = _combine_rel(
-        (2, _rel(moment["stderr"], moment["value"])), (4, _rel(d_entry["stderr"], d_um))
+    m_rel = _rel(m_rest_se if moment_from_diameter else moment["stderr"], moment["value"])
+    d_rel = _rel(d_entry["stderr"], d_um)
+    W = W_from_moment(moment["value"], d_um)
+    W_rel = power_law_rel_stderr(
+        2, -4, moment_rel=m_rel, diameter_rel=d_rel, moment_from_diameter=moment_from_diameter
     )
     W_entry = _entry(
         W,
         None if W_rel is None else W * W_rel,
         "J/m",
-        "chainshape.model.W_from_moment(moment, bead diameter)",
+        "chainshape.magnetics.W_from_moment(moment, bead diameter), nearest neighbours (S11)",
         si_default=moment["si_default"] or d_entry["si_default"],
         formula="W = 3 mu0 m^2 / (4 pi d^4)",
         inputs={"moment_Am2": moment, "bead_diameter_um": d_entry},
@@ -639,18 +458,18 @@ def feed(
         )
     elif moduli is not None:
         mod = read_moduli(moduli)
-        inputs["moduli"] = {"file": mod["file"], "sha256": mod["sha256"]}
-        if mod["sample_id"]:
-            samples["moduli"] = mod["sample_id"]
+        inputs["moduli"] = {"file": str(mod.file.resolve()), "sha256": mod.sha256}
+        if mod.sample_id:
+            samples["moduli"] = mod.sample_id
         G_entry = _entry(
-            mod["G_storage_Pa"],
-            mod["G_storage_stderr_Pa"],
+            mod.G_storage_Pa,
+            mod.G_storage_stderr_Pa,
             "Pa",
-            f"{Path(mod['file']).name}: plateau_G_storage_Pa (microrheo run)",
+            f"{mod.file.name}: plateau_G_storage_Pa (microrheo run)",
         )
-        if not 0.01 <= mod["G_storage_Pa"] <= 1e4:
+        if not 0.01 <= mod.G_storage_Pa <= 1e4:
             note(
-                f"gel modulus {mod['G_storage_Pa']:.3g} Pa is outside 0.01-1e4 Pa: check the "
+                f"gel modulus {mod.G_storage_Pa:.3g} Pa is outside 0.01-1e4 Pa: check the "
                 "units of the microrheology summary"
             )
     else:
@@ -667,17 +486,17 @@ def feed(
     # ---- temperature
     if temperature_K is not None:
         T_entry = _entry(temperature_K, None, "K", "command line (--temperature-K)")
-        if mod and mod["temperature_K"] and abs(mod["temperature_K"] - temperature_K) > 0.5:
+        if mod and mod.temperature_K and abs(mod.temperature_K - temperature_K) > 0.5:
             note(
-                f"--temperature-K {temperature_K} K differs from the {mod['temperature_K']} K "
+                f"the temperature {temperature_K} K differs from the {mod.temperature_K} K "
                 "the microrheology used"
             )
-    elif mod is not None and mod["temperature_K"] is not None:
+    elif mod is not None and mod.temperature_K is not None:
         T_entry = _entry(
-            mod["temperature_K"],
+            mod.temperature_K,
             None,
             "K",
-            f"{Path(mod['file']).name}: temperature_K of the microrheology",
+            f"{mod.file.name}: temperature_K of the microrheology",
         )
     else:
         v, se, u, src = _si(
@@ -691,15 +510,15 @@ def feed(
     T = T_entry["value"]
 
     # ---- dipole strength in kT
-    lam = dipole_strength_kT(moment["value"], d_um, T)
-    lam_rel = _combine_rel(
-        (2, _rel(moment["stderr"], moment["value"])), (3, _rel(d_entry["stderr"], d_um))
+    lam = dipole_coupling_kT(moment["value"], d_um, T)
+    lam_rel = power_law_rel_stderr(
+        2, -3, moment_rel=m_rel, diameter_rel=d_rel, moment_from_diameter=moment_from_diameter
     )
     lam_entry = _entry(
         lam,
         None if lam_rel is None else lam * lam_rel,
         "kT",
-        "chainshape.pipeline.feed.dipole_strength_kT",
+        "chainshape.magnetics.dipole_coupling_kT",
         si_default=moment["si_default"] or d_entry["si_default"] or T_entry["si_default"],
         formula="lambda = mu0 m^2 / (4 pi d^3 kT)",
         inputs={"moment_Am2": moment, "bead_diameter_um": d_entry, "temperature_K": T_entry},
@@ -710,18 +529,18 @@ def feed(
     chain_rows = []
     if chain_data is not None:
         inputs["chains"] = {
-            "file": chain_data["files"]["chains"],
-            "sha256": chain_data["sha256"]["chains"],
+            "file": chain_data.files["chains"],
+            "sha256": chain_data.sha256["chains"],
         }
         inputs["contours"] = {
-            "file": chain_data["files"]["contours"],
-            "sha256": chain_data["sha256"]["contours"],
+            "file": chain_data.files["contours"],
+            "sha256": chain_data.sha256["contours"],
         }
-        ch = chain_data["chains"]
-        for n in chain_data.get("notes", []):
+        ch = chain_data.chains
+        for n in chain_data.notes:
             warn_list.append(f"chains: {n}")
-        rec = chain_data["record"] or {}
-        sid = (rec.get("parameters") or {}).get("sample_id")
+        rec = chain_data.record
+        sid = rec.parameters.get("sample_id") if rec else None
         if sid:
             samples["chains"] = sid
         for _, row in ch.iterrows():
@@ -766,6 +585,7 @@ def feed(
         chain_data=chain_data,
         thickness_um=thickness_um,
         field_angle_deg=field_angle_deg,
+        moment_at_field=None if ps is None else ps.moment_at_field,
     )
     conversions.extend(sim_conv)
 
@@ -799,9 +619,9 @@ def feed(
     )
 
 
-def _check_input_hashes(chain_record: dict, inputs: dict, note) -> None:
+def _check_input_hashes(chain_record, inputs: dict, note) -> None:
     """Warn when the chains' record names a calibration file other than the one fed."""
-    rec_inputs = (chain_record or {}).get("inputs") or {}
+    rec_inputs = chain_record.inputs if chain_record is not None else {}
     cal = inputs.get("calibration")
     for name, entry in rec_inputs.items():
         if not isinstance(entry, dict) or "sha256" not in entry:
@@ -816,7 +636,7 @@ def _check_input_hashes(chain_record: dict, inputs: dict, note) -> None:
 # --------------------------------------------------------------------------- simulator mapping
 
 
-def _sim_chains(chain_data, field_angle_deg: float) -> list[dict]:
+def _sim_chains(chain_data: ChainTables | None, field_angle_deg: float) -> list[dict]:
     """Straight chains with the measured bead counts at the measured centres (lab units).
 
     The simulation starts from the undeformed state: each chain straight, perpendicular to the
@@ -824,8 +644,8 @@ def _sim_chains(chain_data, field_angle_deg: float) -> list[dict]:
     """
     if chain_data is None:
         return []
-    contours = chain_data["contours"]
-    chains = chain_data["chains"]
+    contours = chain_data.contours
+    chains = chain_data.chains
     centres = []
     for cid in chains["chain"]:
         g = contours[contours["chain"] == cid].sort_values("s_um")
@@ -874,15 +694,20 @@ def _sim_mapping(
     chain_data=None,
     thickness_um=None,
     field_angle_deg=90.0,
+    moment_at_field=None,
 ):
     """A lab-unit simulator config, converted by the simulator itself (chainshape.sim.units).
+
+    The calibration becomes numbers here and only here: ``moment_Am2`` at the experiment field,
+    and a field schedule whose points give ``field_mT`` (or ``moment_Am2``) gets each point's
+    ``strength = (m / m_ref)^2`` (the dipole coupling scales with m^2), with ``m`` from
+    ``moment_at_field`` (``ParameterSet.moment_at_field``). The config never names a
+    parameters.json.
 
     Returns the config dict (``"units": "lab"``, loadable by ``chainshape sim run``), plus the
     conversions the simulator recorded (dipole coupling, stiffness scale from its simulated
     shear test).
     """
-    from chainshape.sim.config import config_from_dict
-
     cfg: dict[str, Any] = {
         k: v
         for k, v in dict(base or {}).items()
@@ -897,6 +722,11 @@ def _sim_mapping(
             "field_mT",
         )
     }
+    schedule_conv = None
+    if cfg.get("field_schedule"):
+        cfg["field_schedule"], schedule_conv = _schedule_strengths(
+            cfg["field_schedule"], moment_entry["value"], moment_at_field
+        )
     chains = _sim_chains(chain_data, field_angle_deg)
     if chains and "chains" not in cfg and "chains_file" not in cfg:
         cfg["chains"] = chains
@@ -960,10 +790,18 @@ def _sim_mapping(
                 "si_default": bool(si_flag),
             }
         )
-    if abs(sim.dipole_coupling - lam_entry["value"]) > 1e-9 * abs(lam_entry["value"]):
-        raise RuntimeError(
-            f"the simulator's dipole coupling {sim.dipole_coupling} kT differs from the feed's "
-            f"{lam_entry['value']} kT: the unit mappings disagree"
+    if schedule_conv is not None:
+        conv.append(
+            {
+                "quantity": "sim_field_schedule",
+                "value": float(len(cfg["field_schedule"])),
+                "stderr": None,
+                "unit": "points",
+                "formula": "strength = (m(B) / m_ref)^2, m(B) = moment_at_field(B): "
+                + schedule_conv,
+                "source": "chainshape.pipeline.feed (calibration -> simulator input)",
+                "si_default": bool(moment_entry["si_default"]),
+            }
         )
     out = {
         "schema": "softgel-toolkit/sim-config/1",
@@ -996,6 +834,43 @@ def _sim_mapping(
         },
     }
     return out, conv
+
+
+def _schedule_strengths(schedule, moment_ref_Am2: float, moment_at_field):
+    """Field-schedule points with ``field_mT`` or ``moment_Am2`` -> points with ``strength``.
+
+    Returns the new schedule and a one-line account of the conversion (None if nothing changed).
+    """
+    out, done = [], []
+    for i, p in enumerate(schedule):
+        q = dict(p)
+        if "field_mT" in q and "moment_Am2" in q:
+            raise InputError(
+                f"point {i} gives both field_mT and moment_Am2",
+                key="field_schedule",
+                expected="one of field_mT, moment_Am2 or strength per point",
+            )
+        if "field_mT" in q:
+            B = float(q.pop("field_mT"))
+            if moment_at_field is None:
+                raise InputError(
+                    f"point {i} gives field_mT = {B:g} mT but there is no calibration",
+                    key="field_schedule",
+                    expected="a calibration (parameters.json), or strength / moment_Am2 values",
+                )
+            m = moment_at_field(B)[0] if B > 0 else 0.0
+            done.append(f"{B:g} mT -> m = {m:.4g} A m^2")
+        elif "moment_Am2" in q:
+            m = float(q.pop("moment_Am2"))
+            done.append(f"m = {m:.4g} A m^2")
+        else:
+            out.append(q)
+            continue
+        q["strength"] = (m / moment_ref_Am2) ** 2
+        out.append(q)
+    if not done:
+        return out, None
+    return out, f"m_ref = {moment_ref_Am2:.4g} A m^2; " + ", ".join(done)
 
 
 def sim_overrides_for(
@@ -1038,79 +913,3 @@ def sim_overrides_for(
             field_angle_deg=float(base.get("field_angle_deg", 90.0)),
         )
     return res.sim_config["config"], res.conversions
-
-
-def feed_command(
-    out,
-    *,
-    calibration=None,
-    moduli=None,
-    chains=None,
-    field_mT=None,
-    temperature_K=None,
-    allow_si_defaults=False,
-    thickness_um=None,
-    field_angle_deg=90.0,
-) -> FeedResult:
-    """``chainshape feed``: run :func:`feed` and write its outputs into ``out``.
-
-    Writes ``model_input.json``, ``sim_config.json`` (a lab-unit config for ``chainshape sim
-    run``), ``sim_conversion.json`` (what the simulator derived from it, and how),
-    ``conversions.json`` + ``conversions.csv`` (every conversion, its formula and source; SI
-    defaults marked) and ``record.json``.
-    """
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PlausibilityWarning)
-        res = feed(
-            calibration=calibration,
-            moduli=moduli,
-            chains=chains,
-            field_mT=field_mT,
-            temperature_K=temperature_K,
-            allow_si_defaults=allow_si_defaults,
-            thickness_um=thickness_um,
-            field_angle_deg=field_angle_deg,
-        )
-    for w in caught:
-        if not issubclass(w.category, PlausibilityWarning):
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    with staged_output(out) as stage:
-        atomic_write_json(stage / "model_input.json", res.model_input)
-        atomic_write_json(stage / "sim_config.json", res.sim_config["config"])
-        atomic_write_json(
-            stage / "sim_conversion.json",
-            {k: v for k, v in res.sim_config.items() if k != "config"},
-        )
-        atomic_write_json(stage / "conversions.json", res.conversions)
-        rows = [
-            {
-                k: c.get(k)
-                for k in ("quantity", "value", "stderr", "unit", "formula", "source", "si_default")
-            }
-            for c in res.conversions
-        ]
-        atomic_write_csv(stage / "conversions.csv", pd.DataFrame(rows))
-        record_inputs = {k: v["file"] for k, v in res.inputs.items()}
-        atomic_write_json(
-            stage / "record.json",
-            build_record(
-                "chainshape feed",
-                inputs=record_inputs,
-                parameters={
-                    "field_mT": field_mT,
-                    "temperature_K": temperature_K,
-                    "allow_si_defaults": allow_si_defaults,
-                    "thickness_um": thickness_um,
-                    "field_angle_deg": field_angle_deg,
-                },
-                results={
-                    "W_J_per_m": res.model_input["W_J_per_m"]["value"],
-                    "dipole_strength_kT": next(
-                        c["value"] for c in res.conversions if c["quantity"] == "dipole_strength_kT"
-                    ),
-                    "si_defaults": res.si_defaults,
-                },
-                warnings_list=res.warnings,
-            ),
-        )
-    return res

@@ -12,7 +12,7 @@ microrheology               ``summary.json`` with ``plateau_G_storage_Pa`` (``mi
 measured chains             ``chains.csv`` + ``contours.csv`` with a ``chainshape contour`` record
 simulation                  ``chains.csv`` + ``energies.csv`` (``chainshape sim run``)
 feed                        ``model_input.json`` + ``conversions.json`` (``chainshape feed``)
-model fit                   ``result.json`` of ``chainshape model fit`` (or ``model_fit.json``)
+model fit                   ``result.json`` of ``chainshape model fit``
 comparison                  ``comparison.csv`` + ``figures/`` (``chainshape compare``)
 sweep                       ``members.csv`` + ``sweep.json`` (``chainshape sweep``)
 ==========================  ===================================================================
@@ -33,7 +33,19 @@ from pathlib import Path
 import pandas as pd
 
 from labframe.errors import InputError
-from labframe.records import atomic_write_json, build_record, staged_output
+from labframe.htmlreport import QuantityRow, Section, build_html, write_html
+from labframe.records import staged_output, write_record
+
+from .records import (
+    read_calibration,
+    read_comparison,
+    read_feed_output,
+    read_microrheo_summary,
+    read_model_fit,
+    read_record,
+    read_simulation_output,
+    read_sweep,
+)
 
 __all__ = ["build_report", "classify_folder", "collect_inputs", "report_sections"]
 
@@ -58,8 +70,11 @@ def _read_json(p: Path):
 
 
 def _command_of(folder: Path) -> str:
-    rec = _read_json(folder / "record.json")
-    return rec.get("command", "") if isinstance(rec, dict) else ""
+    try:
+        rec = read_record(folder)
+    except InputError:
+        return ""
+    return rec.command if rec is not None else ""
 
 
 def classify_folder(folder: str | Path) -> list[str]:
@@ -71,8 +86,6 @@ def classify_folder(folder: str | Path) -> list[str]:
         res = _read_json(f / "result.json")
         if isinstance(res, dict) and str(res.get("step", "")).startswith("calib"):
             kinds.append("calib_step")
-        elif cmd.startswith("chainshape model fit"):
-            kinds.append("model_fit")
     if (f / "parameters.json").is_file() and "calib_step" not in kinds:
         kinds.append("parameters")
     if (f / "summary.json").is_file():
@@ -86,9 +99,7 @@ def classify_folder(folder: str | Path) -> list[str]:
             kinds.append("chains")
     if (f / "model_input.json").is_file() and (f / "conversions.json").is_file():
         kinds.append("feed")
-    if (f / "model_fit.json").is_file() or (
-        cmd.startswith("chainshape model fit") and any(f.glob("*.json"))
-    ):
+    if cmd.startswith("chainshape model fit") and (f / "result.json").is_file():
         kinds.append("model_fit")
     if (f / "comparison.csv").is_file():
         kinds.append("comparison")
@@ -139,19 +150,6 @@ def collect_inputs(input_dirs: Sequence[str | Path]) -> dict[str, list[Path]]:
 # --------------------------------------------------------------------------- sections
 
 
-def _find_key(obj, key, depth=0):
-    if depth > 6:
-        return None
-    if isinstance(obj, dict):
-        if key in obj:
-            return obj[key]
-        for v in obj.values():
-            r = _find_key(v, key, depth + 1)
-            if r is not None:
-                return r
-    return None
-
-
 def _flatten(d, prefix: str = "", depth: int = 0):
     """(dotted key, value) pairs of a nested dict, values as short strings or floats."""
     out = []
@@ -187,14 +185,11 @@ def _table_rows(df: pd.DataFrame, cols: Sequence[str], max_rows: int = 200):
 
 
 def _calibration_section(found, prov):
-    from labframe.htmlreport import QuantityRow, Section
 
     sec = Section("Calibration summary")
     for p in found["parameters"]:
-        from calib.parameters import read_parameters
-
         try:
-            ps = read_parameters(p / "parameters.json")
+            ps = read_calibration(p).parameters
         except InputError as exc:
             sec.warnings.append(str(exc))
             continue
@@ -242,36 +237,36 @@ def _calibration_section(found, prov):
 
 
 def _moduli_section(found):
-    from labframe.htmlreport import QuantityRow, Section
 
     sec = Section("Gel modulus (passive microrheology)")
     for p in found["microrheology"]:
-        s = _read_json(p / "summary.json") or {}
-        sec.paragraphs.append(f"{p}: {s.get('n_particles', '?')} particles.")
+        s = read_microrheo_summary(p)
+        n = "?" if s.n_particles is None else s.n_particles
+        sec.paragraphs.append(f"{p}: {n} particles.")
         sec.quantities += [
             QuantityRow(
                 "plateau G'",
-                s.get("plateau_G_storage_Pa"),
-                s.get("plateau_G_storage_stderr_Pa"),
+                s.plateau_G_storage_Pa,
+                s.plateau_G_storage_stderr_Pa,
                 "Pa",
                 "low-frequency plateau",
             ),
             QuantityRow(
                 "viscosity",
-                s.get("viscosity_Pa_s"),
-                s.get("viscosity_stderr_Pa_s"),
+                s.viscosity_Pa_s,
+                s.viscosity_stderr_Pa_s,
                 "Pa s",
                 "terminal regime (if any)",
             ),
             QuantityRow(
                 "localisation error",
-                s.get("localization_error_um"),
-                s.get("localization_error_stderr_um"),
+                s.localization_error_um,
+                s.localization_error_stderr_um,
                 "um",
                 "subtracted from the MSD",
             ),
         ]
-        sec.warnings += [str(w) for w in (s.get("warnings") or [])]
+        sec.warnings += s.warnings
         for fig in ("msd.png", "moduli.png", "trajectories.png"):
             if (p / fig).is_file():
                 sec.figures.append((f"{fig[:-4]} ({p.name})", p / fig))
@@ -293,7 +288,6 @@ _CHAIN_COLS = (
 
 
 def _chains_section(found):
-    from labframe.htmlreport import Section
 
     sec = Section("Measured chains")
     for p in found["chains"]:
@@ -304,8 +298,8 @@ def _chains_section(found):
             + tuple(c for c in ch.columns if c.endswith("_stderr_deg") or c.endswith("_stderr_um")),
         )
         sec.tables.append((f"{p / 'chains.csv'} ({len(ch)} chains)", cols, rows))
-        rec = _read_json(p / "record.json") or {}
-        sec.warnings += [str(w) for w in rec.get("warnings", []) or []]
+        rec = read_record(p)
+        sec.warnings += rec.warnings if rec else []
         for fig in sorted(p.glob("*.png"))[:6]:
             sec.figures.append((f"{fig.name} ({p.name})", fig))
     if not found["chains"]:
@@ -314,11 +308,11 @@ def _chains_section(found):
 
 
 def _comparison_section(found):
-    from labframe.htmlreport import Section
 
     sec = Section("Images vs model vs simulation")
     for p in found["comparison"]:
-        tab = pd.read_csv(p / "comparison.csv")
+        cmp = read_comparison(p)
+        tab = cmp.table
         cols, rows = _table_rows(
             tab,
             (
@@ -346,9 +340,8 @@ def _comparison_section(found):
                 rows,
             )
         )
-        s = _read_json(p / "summary.json") or {}
-        sec.warnings += [str(w) for w in s.get("warnings", []) or []]
-        for fig in sorted((p / "figures").glob("*.png")):
+        sec.warnings += cmp.warnings
+        for fig in cmp.figures:
             sec.figures.append(
                 (
                     f"{fig.stem}: image with extracted contour | model | "
@@ -362,39 +355,35 @@ def _comparison_section(found):
 
 
 def _simulation_section(found):
-    from labframe.htmlreport import Section
 
     sec = Section("Simulation")
     for p in found["simulation"]:
-        ch = pd.read_csv(p / "chains.csv")
+        sim = read_simulation_output(p)
+        ch = sim.chains if sim.chains is not None else pd.DataFrame()
         cols, rows = _table_rows(ch, _CHAIN_COLS + ("n_pieces", "max_gap_um"))
         sec.tables.append((f"{p / 'chains.csv'}: final state", cols, rows))
-        rec = _read_json(p / "record.json") or {}
-        us = (rec.get("parameters") or {}).get("unit_system") or (rec.get("results") or {}).get(
-            "unit_system"
-        )
+        rec = sim.record
+        us = (rec.parameters.get("unit_system") or rec.results.get("unit_system")) if rec else None
         if isinstance(us, dict):
             sec.paragraphs.append(
                 "Unit system: "
                 + "; ".join(f"{k} = {v}" for k, v in us.items() if isinstance(v, (str, int, float)))
             )
-        sec.warnings += [str(w) for w in rec.get("warnings", []) or []]
+        sec.warnings += rec.warnings if rec else []
         if (p / "mesh.png").is_file():
             sec.figures.append((f"mesh and particles ({p.name})", p / "mesh.png"))
     return sec
 
 
 def _sweep_section(found):
-    from labframe.htmlreport import Section
 
     sec = Section("Sweep: shape vs field and gel modulus")
     for p in found["sweep"]:
-        tab = pd.read_csv(p / "members.csv")
-        cfg = _read_json(p / "sweep.json") or {}
+        sw = read_sweep(p)
+        tab = sw.members
         sec.paragraphs.append(
-            f"{p}: {len(tab)} members, runner {cfg.get('runner')}, varied "
-            f"{list((cfg.get('vary') or {}).keys())}, seeds "
-            f"{cfg.get('seeds')}."
+            f"{p}: {len(tab)} members, runner {sw.runner}, varied "
+            f"{list(sw.vary)}, seeds {sw.seeds}."
         )
         if (p / "phase_diagram.png").is_file():
             sec.figures.append(
@@ -404,7 +393,7 @@ def _sweep_section(found):
             "member",
             "status",
             "attempts",
-            *(cfg.get("vary") or {}).keys(),
+            *sw.vary.keys(),
             "shape_class",
             "psi_deg",
             "max_deflection_um",
@@ -425,13 +414,12 @@ def _sweep_section(found):
 
 
 def _parameters_section(found, prov):
-    from labframe.htmlreport import Section
 
     sec = Section("Every parameter with its provenance")
     for p in found["feed"]:
-        conv = _read_json(p / "conversions.json") or []
+        fo = read_feed_output(p)
         rows = []
-        for c in conv:
+        for c in fo.conversions:
             rows.append(
                 [
                     c.get("quantity"),
@@ -457,10 +445,9 @@ def _parameters_section(found, prov):
                 rows,
             )
         )
-        mi = _read_json(p / "model_input.json") or {}
-        if mi.get("si_defaults"):
-            sec.warnings.append("SI defaults were used for: " + ", ".join(mi["si_defaults"]))
-        sc = _read_json(p / "sim_conversion.json") or {}
+        if fo.si_defaults:
+            sec.warnings.append("SI defaults were used for: " + ", ".join(fo.si_defaults))
+        sc = fo.sim_conversion or {}
         if sc.get("conversion"):
             rows = [[k, v] for k, v in _flatten(sc["conversion"])]
             sec.tables.append(
@@ -471,55 +458,32 @@ def _parameters_section(found, prov):
                     rows,
                 )
             )
-    from labframe.htmlreport import QuantityRow
 
     for p in found["model_fit"]:
-        name = "model_fit.json" if (p / "model_fit.json").is_file() else "result.json"
-        raw = _read_json(p / name) or {}
-        fit = {}
-        for key in (
-            "Cb_over_W_um2",
-            "Cb_over_W_stderr_um2",
-            "Cd_over_W_per_um2",
-            "Cd_over_W_stderr_per_um2",
-            "Cd_fixed",
-            "rms_residual_um",
-            "warnings",
-            "Cb_J_m",
-            "Cd_Pa",
-            "W_J_per_m",
-        ):
-            v = _find_key(raw, key)
-            fit[key] = v.get("value") if isinstance(v, dict) and "value" in v else v
-        for key in ("Cb_J_m", "Cd_Pa", "W_J_per_m"):
-            if isinstance(fit.get(key), (int, float)):
-                sec.quantities.append(
-                    QuantityRow(
-                        key,
-                        fit[key],
-                        None,
-                        key.split("_", 1)[1].replace("_", " "),
-                        f"{p.name}/{name}",
-                    )
-                )
+        fit = read_model_fit(p)
+        name = fit.file.name
+        for key, unit in (("Cb_J_m", "J m"), ("Cd_Pa", "Pa"), ("W_J_per_m", "J/m")):
+            v = getattr(fit, key)
+            if v is not None:
+                sec.quantities.append(QuantityRow(key, v, None, unit, f"{p.name}/{name}"))
         sec.quantities += [
             QuantityRow(
                 "C_b / W",
-                fit.get("Cb_over_W_um2"),
-                fit.get("Cb_over_W_stderr_um2"),
+                fit.Cb_over_W_um2,
+                fit.Cb_over_W_stderr_um2,
                 "um^2",
-                f"contour fit ({p.name}/model_fit.json)",
+                f"contour fit ({p.name}/{name})",
             ),
             QuantityRow(
                 "C_d / W",
-                fit.get("Cd_over_W_per_um2"),
-                fit.get("Cd_over_W_stderr_per_um2"),
+                fit.Cd_over_W_per_um2,
+                fit.Cd_over_W_stderr_per_um2,
                 "1/um^2",
-                "fixed" if fit.get("Cd_fixed") else "contour fit",
+                "fixed" if fit.Cd_fixed else "contour fit",
             ),
-            QuantityRow("fit RMS residual", fit.get("rms_residual_um"), None, "um", ""),
+            QuantityRow("fit RMS residual", fit.rms_residual_um, None, "um", ""),
         ]
-        sec.warnings += [f"model fit: {w}" for w in fit.get("warnings") or [] if isinstance(w, str)]
+        sec.warnings += [f"model fit: {w}" for w in fit.warnings]
     if not found["feed"]:
         sec.paragraphs.append(
             "No 'chainshape feed' folder was given: the parameters below "
@@ -535,20 +499,24 @@ def _record_provenance(found, prov):
             if p in seen:
                 continue
             seen.add(p)
-            rec = _read_json(p / "record.json")
-            if not isinstance(rec, dict):
+            try:
+                rec = read_record(p)
+            except InputError as exc:
+                prov.append((f"{kind}: {p}", f"unreadable record.json: {exc}"))
+                continue
+            if rec is None:
                 prov.append((f"{kind}: {p}", "no record.json"))
                 continue
             ins = "; ".join(
                 f"{k}={Path(str(v.get('path'))).name} sha256 {v.get('sha256', '?')}"
-                for k, v in (rec.get("inputs") or {}).items()
+                for k, v in rec.inputs.items()
                 if isinstance(v, dict)
             )
             prov.append(
                 (
                     f"{kind}: {p}",
-                    f"{rec.get('command')} on {rec.get('date')} "
-                    f"(softgel-toolkit {(rec.get('software') or {}).get('softgel-toolkit')}"
+                    f"{rec.command} on {rec.date} "
+                    f"(softgel-toolkit {rec.software.get('softgel-toolkit')}"
                     f"); inputs: {ins or 'none'}",
                 )
             )
@@ -582,7 +550,6 @@ def build_report(
     Returns the path of ``report.html``. InputError when an input folder holds nothing the
     report knows.
     """
-    from labframe.htmlreport import build_html, write_html
 
     found = collect_inputs(input_dirs)
     sections, prov = report_sections(found)
@@ -596,18 +563,16 @@ def build_report(
     with staged_output(out_dir) as stage:
         write_html(stage / "report.html", page)
         warn = [w for s in sections for w in s.warnings]
-        atomic_write_json(
-            stage / "record.json",
-            build_record(
-                "chainshape report",
-                inputs={f"input{i}": Path(d) for i, d in enumerate(input_dirs)},
-                parameters={"title": title},
-                results={
-                    "found": summary_of,
-                    "n_figures": sum(len(s.figures) for s in sections),
-                    "n_warnings": len(warn),
-                },
-                warnings_list=warn,
-            ),
+        write_record(
+            stage,
+            "chainshape report",
+            inputs={f"input{i}": Path(d) for i, d in enumerate(input_dirs)},
+            parameters={"title": title},
+            results={
+                "found": summary_of,
+                "n_figures": sum(len(s.figures) for s in sections),
+                "n_warnings": len(warn),
+            },
+            warnings_list=warn,
         )
     return Path(out_dir) / "report.html"

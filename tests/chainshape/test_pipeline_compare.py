@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from chainshape._cli_common import save_figure
 from chainshape.pipeline.compare import (
     align_curves,
     chain_figure,
@@ -162,7 +163,9 @@ def test_round_trip_simulate_render_extract_compare(buckled_simulation, tmp_path
 
     st = read_stack(tmp_path / "stack" / "stack.tif")
     assert st.voxel_um == pytest.approx((0.3, 0.1, 0.1))
-    p = chain_figure(out, 0, tmp_path / "fig.png", image=rs.data, voxel_um=rs.voxel_um)
+    fig = chain_figure(out, 0, image=rs.data, voxel_um=rs.voxel_um)
+    assert len(fig.axes) == 4  # image | model | simulation | overlay
+    p = save_figure(fig, tmp_path / "fig.png")
     assert p.read_bytes()[:4] == b"\x89PNG"
 
 

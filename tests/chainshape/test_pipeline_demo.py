@@ -62,12 +62,20 @@ def test_quick_demo_runs_every_stage_and_recovers_the_truth(tmp_path, capsys):
     assert len(pd.read_csv(out / "sweep" / "members.csv")) == 2
 
 
-def test_demo_runs_what_exists_and_names_what_does_not(tmp_path, monkeypatch):
-    """A stage whose package is absent is 'unavailable', those that need it are 'skipped'."""
+def test_demo_skips_what_a_failed_stage_blocks(tmp_path, monkeypatch):
+    """A stage that fails is 'failed', those that need its output are 'skipped'; not ok."""
+    import dataclasses
+
     import chainshape.pipeline.demo as demo
 
-    real = demo._have
-    monkeypatch.setattr(demo, "_have", lambda m: False if m == "chainshape.sim.run" else real(m))
+    def no_simulator(ctx):
+        raise RuntimeError("simulator unavailable")
+
+    stages = tuple(
+        dataclasses.replace(s, func=no_simulator) if s.name == "simulation" else s
+        for s in demo.STAGES
+    )
+    monkeypatch.setattr(demo, "STAGES", stages)
     lines = []
     summary = demo.run_demo(
         tmp_path / "d",
@@ -77,13 +85,13 @@ def test_demo_runs_what_exists_and_names_what_does_not(tmp_path, monkeypatch):
     )
     status = {s["stage"]: s["status"] for s in summary["stages"]}
     assert status["calibration"] == "done"
-    assert status["simulation"] == "unavailable"
-    assert "chainshape.sim.run" in next(
-        s["reason"] for s in summary["stages"] if s["stage"] == "simulation"
+    assert status["simulation"] == "failed"
+    assert "simulator unavailable" in next(
+        s["error"] for s in summary["stages"] if s["stage"] == "simulation"
     )
     assert status["microscopy"] == "skipped"
     assert status["microrheology"] == "not requested"
     assert status["report"] == "done"
     assert not summary["ok"]  # a requested stage did not run: the demo must not say "ok"
-    assert any("unavailable" in ln for ln in lines)
+    assert any("FAILED" in ln for ln in lines)
     assert (tmp_path / "d" / "report" / "report.html").is_file()

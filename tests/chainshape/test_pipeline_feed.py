@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape.pipeline.feed import feed, feed_command
+from chainshape._cli_pipeline import feed_command
+from chainshape.pipeline.feed import feed
 from labframe.cli import run_cli
 from labframe.errors import InputError, PlausibilityWarning
 

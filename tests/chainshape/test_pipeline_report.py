@@ -10,8 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape.pipeline.compare import compare_command
-from chainshape.pipeline.feed import feed_command
+from chainshape._cli_pipeline import compare_command, feed_command
 from chainshape.pipeline.report import build_report, collect_inputs
 from chainshape.pipeline.sweep import run_sweep
 from labframe.cli import run_cli
