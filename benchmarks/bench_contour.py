@@ -14,7 +14,10 @@ each run ``--repeat`` times, alternating (best wall-clock and best CPU time repo
 compilation is done before timing). Also printed: how well ours found the chains.
 
 Run: ``python benchmarks/bench_contour.py`` (``--quick`` for a 256 x 256 x 30 stack;
-``--accuracy`` for the accuracy table of single chains in the issue note).
+``--accuracy`` for the accuracy table of single chains in the issue note; ``--skimage`` for the
+comparison of our hand-written hysteresis labelling and bead maxima with scikit-image's
+``apply_hysteresis_threshold`` / ``measure.label`` / ``feature.peak_local_max`` on the same
+smoothed stack: time, ratio, and how many voxels / peaks differ).
 """
 
 from __future__ import annotations
@@ -92,7 +95,9 @@ def accuracy_table() -> None:
             shell_thickness_um=0.2,
         )
         for route in ("auto", "ridge") if lab == "solid" else ("auto",):
-            res = extract_chains(st, voxel_um=vox, field_direction=field, route=route)
+            res = extract_chains(
+                st, bead_diameter_um=1.48, voxel_um=vox, field_direction=field, route=route
+            )
             r = res.chains.iloc[0]
             est = "" if r.n_beads_counted else " est."
             print(
@@ -101,10 +106,94 @@ def accuracy_table() -> None:
             )
 
 
+def _best_of(repeat, fn):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def skimage_comparison(stack, vox, d_um: float, repeat: int) -> None:
+    """Our hysteresis labelling and bead maxima vs scikit-image's, on the same smoothed stack."""
+    from scipy import ndimage as ndi
+    from skimage.feature import peak_local_max
+    from skimage.filters import apply_hysteresis_threshold
+    from skimage.measure import label
+
+    from chainshape.contour.segment import hysteresis_labels, segment
+
+    seg = segment(stack, voxel_um=vox, bead_diameter_um=d_um)
+    sm = np.asarray(seg.smoothed)
+    low, high = seg.thresholds
+    print(f"segmentation grid {sm.shape} (z, y, x), thresholds {low:.3g} / {high:.3g}")
+
+    def ours():
+        return hysteresis_labels(sm, low, high)[0]
+
+    def sk_label26():  # skimage's labelling, our 26-connected hysteresis rule
+        lab = label(sm > low, connectivity=3)
+        keep = np.zeros(lab.max() + 1, dtype=bool)
+        keep[np.unique(lab[sm > high])] = True
+        keep[0] = False
+        return label(keep[lab], connectivity=3)
+
+    def sk_hysteresis():  # skimage's hysteresis (face-connected), then 26-connected labels
+        return label(apply_hysteresis_threshold(sm, low, high), connectivity=3)
+
+    t_ours, lab_ours = _best_of(repeat, ours)
+    for name, fn in (
+        ("measure.label (26-conn.) in our rule", sk_label26),
+        ("filters.apply_hysteresis_threshold + measure.label", sk_hysteresis),
+    ):
+        t, lab = _best_of(repeat, fn)
+        diff = int(np.count_nonzero((lab > 0) != (lab_ours > 0)))
+        same_ids = bool(np.array_equal(lab, lab_ours))
+        print(
+            f"hysteresis labelling: ours {t_ours:.3f} s, skimage {name} {t:.3f} s, "
+            f"ratio skimage / ours = {t / t_ours:.2f}; {lab_ours.max()} vs {lab.max()} objects, "
+            f"{diff} voxels differ, labels identical: {same_ids}"
+        )
+    # bead maxima: the bead-scale smoothed intensity, maxima within 0.4 d, > 0.3 of the maximum
+    g = ndi.gaussian_filter(
+        seg.residual, [0.2 * d_um / v for v in vox], mode="constant", truncate=3.0
+    ).astype(np.float64)
+    mask = seg.labels > 0
+    rad = 0.4 * d_um
+    f = [int(np.floor(rad / v)) for v in vox]
+    zz, yy, xx = np.mgrid[-f[0] : f[0] + 1, -f[1] : f[1] + 1, -f[2] : f[2] + 1]
+    fp = ((zz * vox[0]) ** 2 + (yy * vox[1]) ** 2 + (xx * vox[2]) ** 2) <= rad**2
+    thr = 0.3 * float(g[mask].max())
+
+    def ours_peaks():  # what chainshape.contour.centerline.locate_beads does per object
+        mx = ndi.maximum_filter(g, footprint=fp, mode="constant")
+        return np.argwhere((g == mx) & mask & (g > thr))
+
+    def sk_peaks():
+        return peak_local_max(
+            g, footprint=fp, labels=mask.astype(np.int32), threshold_abs=thr, exclude_border=False
+        )
+
+    t_o, p_o = _best_of(repeat, ours_peaks)
+    t_s, p_s = _best_of(repeat, sk_peaks)
+    so, ss = {tuple(p) for p in p_o}, {tuple(p) for p in p_s}
+    print(
+        f"bead maxima: ours {t_o:.3f} s ({len(so)} peaks), skimage feature.peak_local_max "
+        f"{t_s:.3f} s ({len(ss)} peaks), ratio skimage / ours = {t_s / t_o:.2f}; "
+        f"{len(so - ss)} of ours not in skimage's, {len(ss - so)} of skimage's not in ours"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="a 256 x 256 x 30 stack, 6 chains")
+    ap.add_argument(
+        "--skimage",
+        action="store_true",
+        help="compare our hysteresis labelling and bead maxima with scikit-image's",
+    )
     ap.add_argument(
         "--accuracy",
         action="store_true",
@@ -135,6 +224,9 @@ def main() -> None:
         f"stack {shape[::-1]} (x, y, z) voxels, {len(chains)} chains, "
         f"{sum(c.n_beads for c in chains)} beads; rendered in {t_render:.2f} s"
     )
+    if args.skimage:
+        skimage_comparison(stack, vox, 1.48, max(args.repeat, 3))
+        return
 
     # skan's input: the foreground at full resolution, hysteresis-thresholded with the
     # thresholds of our segmentation (our own mask is binned 2 x 2 for stacks this fine)
@@ -155,7 +247,7 @@ def main() -> None:
     best = {k: [np.inf, np.inf] for k in ("ours", "skan", "seg")}  # [wall s, CPU s]
     for _ in range(args.repeat):
         w0, c0 = time.perf_counter(), time.process_time()
-        res = extract_chains(stack, voxel_um=vox, field_direction=90)
+        res = extract_chains(stack, bead_diameter_um=1.48, voxel_um=vox, field_direction=90)
         w1, c1 = time.perf_counter(), time.process_time()
         summary = skan.summarize(skan.Skeleton(skeletonize(mask)), separator="_")
         w2, c2 = time.perf_counter(), time.process_time()

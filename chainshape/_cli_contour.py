@@ -9,8 +9,11 @@ import sys
 import warnings
 from pathlib import Path
 
+from chainshape.pipeline.records import read_calibration
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+
+from ._figures import save_figure
 
 HELP = "find bead chains in a confocal stack, extract sub-voxel centre lines, measure them"
 
@@ -40,8 +43,14 @@ def register(subparsers) -> None:
     p.add_argument(
         "--bead-diameter-um",
         type=float,
-        default=1.48,
-        help="bead diameter d in um (default 1.48, the paper's LSCM value)",
+        help="bead diameter d in um (bead counts of unresolved chains are length / d); "
+        "required unless --parameters gives it",
+    )
+    p.add_argument(
+        "--parameters",
+        type=Path,
+        metavar="JSON",
+        help="calib parameters.json (or its folder): the bead diameter from its bead_diameter",
     )
     p.add_argument(
         "--z-scale",
@@ -105,14 +114,43 @@ def register(subparsers) -> None:
 CHECKPOINT_NAME = ".contour-checkpoint"
 
 
-def _extract(args, vox, z_scale, ckpt, progress):
+def _bead_diameter(args) -> tuple[float, str]:
+    """The bead diameter (um) and where it came from: the flag or a calibration, never a default."""
+    if args.bead_diameter_um is not None and args.parameters is not None:
+        raise InputError(
+            "both --bead-diameter-um and --parameters give the bead diameter",
+            key="--bead-diameter-um",
+            expected="one of them",
+        )
+    if args.bead_diameter_um is not None:
+        return float(args.bead_diameter_um), "--bead-diameter-um"
+    if args.parameters is not None:
+        cal = read_calibration(args.parameters)
+        if "bead_diameter" not in cal.parameters:
+            raise InputError(
+                "no bead diameter in the calibration",
+                file=cal.file,
+                key="quantities.bead_diameter",
+                expected="a parameters.json with bead_diameter (calib diameter), or "
+                "--bead-diameter-um",
+            )
+        return float(cal.parameters.value("bead_diameter")), f"{cal.file}: bead_diameter"
+    raise InputError(
+        "the bead diameter is not given (bead counts of unresolved chains come from it)",
+        key="--bead-diameter-um",
+        expected="--bead-diameter-um D (um), or --parameters parameters.json from calib",
+    )
+
+
+def _extract(args, vox, z_scale, ckpt, progress, bead_diameter_um):
+    # the science is imported when the command runs, so that `chainshape --help` stays fast
     from chainshape.contour import extract_chains
 
     return extract_chains(
         args.stack,
         voxel_um=vox,
         channel=args.channel,
-        bead_diameter_um=args.bead_diameter_um,
+        bead_diameter_um=bead_diameter_um,
         z_scale=z_scale,
         route=args.route,
         field_direction=args.field_direction,
@@ -128,7 +166,8 @@ def _extract(args, vox, z_scale, ckpt, progress):
 
 
 def run(args: argparse.Namespace) -> int:
-    from chainshape.contour.overlay import write_overlay
+    # the science is imported when the command runs, so that `chainshape --help` stays fast
+    from chainshape.contour.overlay import plot_overlay
 
     z_scale = args.z_scale
     if str(z_scale).lower() != "auto":
@@ -156,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if not args.stack.is_file():
         raise InputError("file not found", file=args.stack, key="STACK")
+    d_um, d_source = _bead_diameter(args)
 
     def progress(done, total):
         if total > 1:
@@ -171,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             warnings.filterwarnings(
                 "ignore", message="regularly spaced bead maxima", category=PlausibilityWarning
             )
-            res = _extract(args, vox, z_scale, ckpt, progress)
+            res = _extract(args, vox, z_scale, ckpt, progress, d_um)
     except InputError:
         # bad input: leave nothing behind (an interruption keeps the checkpoint for --resume)
         shutil.rmtree(ckpt, ignore_errors=True)
@@ -185,15 +225,18 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_csv(stage / "beads.csv", res.beads)
         atomic_write_csv(stage / "rejected.csv", res.rejected)
         n_frames = res.projections.shape[0]
-        write_overlay(stage / "overlay.png", res, frame=0)
+        save_figure(plot_overlay(res, frame=0), stage / "overlay.png")
         if n_frames > 1:
             for t in range(1, min(n_frames, 100)):
-                write_overlay(stage / f"overlay_t{t:04d}.png", res, frame=t)
+                save_figure(plot_overlay(res, frame=t), stage / f"overlay_t{t:04d}.png")
         counts = res.chains.shape_class.value_counts().to_dict()
+        inputs = {"stack": args.stack}
+        if args.parameters is not None:
+            inputs["parameters"] = args.parameters
         rec = build_record(
             "chainshape contour",
-            inputs={"stack": args.stack},
-            parameters=res.parameters,
+            inputs=inputs,
+            parameters={**res.parameters, "bead_diameter_source": d_source},
             results=dict(
                 n_chain_rows=len(res.chains),
                 n_rejected=len(res.rejected),

@@ -18,6 +18,8 @@ from labframe.errors import InputError, PlausibilityWarning, check_finite_column
 from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
 from labframe.tables import read_csv_table
 
+from ._figures import save_figure
+
 
 def _cmd_fit(args) -> int:
     res = fit_command(
@@ -400,7 +402,7 @@ def fit_command(
         atomic_write_csv(stage / "fit_chains.csv", table)
         if contour_fit is not None:
             atomic_write_csv(stage / "model_contours.csv", contour_fit.model_contours)
-        plot_fit(stage / "fit.png", psi_fit=psi_fit, contour_fit=contour_fit)
+        save_figure(plot_fit(psi_fit=psi_fit, contour_fit=contour_fit), stage / "fit.png")
         params = {
             "field_mT": field_mT,
             "bead_diameter_um": bead_diameter_um,

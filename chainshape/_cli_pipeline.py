@@ -18,7 +18,7 @@ import pandas as pd
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 
-from ._cli_common import save_figure
+from ._figures import save_figure
 
 
 def _progress_printer(prefix: str):

@@ -198,11 +198,11 @@ def test_contour_refuses_a_truncated_tiff_and_a_directory(tmp_path, capsys):
     cut = tmp_path / "cut.ome.tif"
     cut.write_bytes(raw[: len(raw) // 2])  # an interrupted copy
     out = tmp_path / "out"
-    assert cs_main(["contour", str(cut), "-o", str(out)]) == 2
+    assert cs_main(["contour", str(cut), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "truncated or corrupt TIFF" in err
     assert "cut.ome.tif" in err
-    assert cs_main(["contour", str(tmp_path), "-o", str(out)]) == 2
+    assert cs_main(["contour", str(tmp_path), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
     assert "is a directory" in capsys.readouterr().err
     assert not out.exists()
 
@@ -214,7 +214,9 @@ def test_contour_missing_voxel_size_names_the_voxel_option(tmp_path, capsys):
 
     p = tmp_path / "plain.tif"
     tifffile.imwrite(p, np.zeros((6, 16, 16), np.uint16), photometric="minisblack")
-    assert cs_main(["contour", str(p), "-o", str(tmp_path / "o")]) == 2
+    assert (
+        cs_main(["contour", str(p), "--bead-diameter-um", "1.48", "-o", str(tmp_path / "o")]) == 2
+    )
     err = capsys.readouterr().err
     assert "--voxel-um" in err
     assert "--pixel-size-um" not in err
@@ -568,7 +570,7 @@ def test_contour_refuses_nonsense_options_without_traceback(tmp_path, capsys, op
     p = tmp_path / "s.tif"
     tifffile.imwrite(p, np.zeros((6, 16, 16), np.uint16), photometric="minisblack")
     # --sampling-um 0 was a ZeroDivisionError traceback
-    rc = cs_main(["contour", str(p), "-o", str(tmp_path / "o"), "--voxel-um", "0.5", "0.2",
+    rc = cs_main(["contour", str(p), "--bead-diameter-um", "1.48", "-o", str(tmp_path / "o"), "--voxel-um", "0.5", "0.2",
                   "0.2", option, value])  # fmt: skip
     assert rc == 2
     err = capsys.readouterr().err
@@ -683,7 +685,12 @@ def test_contour_and_track_refuse_a_channel_that_does_not_exist(tmp_path, capsys
     meta = {"axes": "ZYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5}
     tifffile.imwrite(path, stack, ome=True, metadata=meta)
     out = tmp_path / "out"
-    assert cs_main(["contour", str(path), "-o", str(out), "--channel", "5"]) == 2
+    assert (
+        cs_main(
+            ["contour", str(path), "--bead-diameter-um", "1.48", "-o", str(out), "--channel", "5"]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "one_channel.ome.tif" in err
     assert "channel 5 does not exist" in err

@@ -331,6 +331,7 @@ def _ridge_moments_python(crop: _Crop, P, n1, n2, u, v, W) -> np.ndarray:
 
 def _ridge_moments(crop: _Crop, P, n1, n2, u, v, W, engine: str) -> np.ndarray:
     if engine == "numba":
+        # numba kernels: imported (and compiled) only when the numba engine runs
         from chainshape.contour._kernels import ridge_moments
 
         out = np.empty((P.shape[0], 3))
@@ -572,6 +573,7 @@ def locate_beads(
     c = seeds.copy()
     limits = np.array(crop.img.shape, dtype=float) - 1
     if engine == "numba":
+        # numba kernels: imported (and compiled) only when the numba engine runs
         from chainshape.contour._kernels import bead_mean_shift
 
         bead_mean_shift(

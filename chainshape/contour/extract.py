@@ -21,10 +21,11 @@ Coordinates are ``(x, y, z)`` in um with the centre of voxel ``(k, j, i)`` at
 
 Examples
 --------
->>> from chainshape import microscopy, contour
+>>> from chainshape import contour
+>>> from chainshape.contour import microscopy
 >>> ch = microscopy.straight_chain(8, center_um=(12.8, 12.8, 5.0))
 >>> st = microscopy.render_stack([ch], shape=(20, 128, 128), voxel_um=(0.5, 0.2, 0.2))
->>> res = contour.extract_chains(st, voxel_um=(0.5, 0.2, 0.2))
+>>> res = contour.extract_chains(st, voxel_um=(0.5, 0.2, 0.2), bead_diameter_um=1.48)
 >>> int(res.chains.n_beads[0])
 8
 """
@@ -64,6 +65,7 @@ from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_bytes
+from microrheo.io import read_stack
 
 __all__ = [
     "CHAINS_COLUMNS",
@@ -215,8 +217,6 @@ def _load(source, *, voxel_um, axes, channel):
     """-> (data as (t, z, y, x), voxel (z, y, x) with z possibly None for 2D, is2d, dt, path)."""
     path = None
     if isinstance(source, (str, os.PathLike)):
-        from microrheo.io import read_stack
-
         path = Path(source)
         st = _read_stack_checked(read_stack, path, channel=channel, voxel_um=voxel_um)
         data, ax, vox, dt = st.data, st.axes, st.voxel_um, st.frame_interval_s
@@ -702,7 +702,7 @@ def extract_chains(
     voxel_um=None,
     axes: str | None = None,
     channel: int | None = None,
-    bead_diameter_um: float = 1.48,
+    bead_diameter_um: float | None = None,
     z_scale: float | str = 1.0,
     route: str = "auto",
     field_direction=None,
@@ -733,8 +733,10 @@ def extract_chains(
         axis is clearly the shortest is refused as probably (y, x, z)).
     channel : int, optional
         Channel of a multi-channel file.
-    bead_diameter_um : float
-        d, um (1.48 um in the paper, from LSCM chain lengths / bead counts).
+    bead_diameter_um : float, um
+        Bead diameter ``d``; required (bead counts of unresolved chains are lengths / d). Take
+        it from the calibration (``bead_diameter`` of calib's parameters.json, e.g. 1.48 um
+        in the paper from LSCM chain lengths / bead counts). Recorded in ``parameters``.
     z_scale : float or "auto"
         Factor applied to the z step (refractive-index mismatch). ``"auto"`` calibrates it from
         resolved neighbouring beads that differ in z (:func:`calibrate_z_scale`).
@@ -782,6 +784,12 @@ def extract_chains(
     engine = resolve_engine(engine)
     if route not in ROUTES:
         raise InputError(f"unknown route {route!r}", key="route", expected=" | ".join(ROUTES))
+    if bead_diameter_um is None:
+        raise InputError(
+            "the bead diameter is not given (bead counts of unresolved chains come from it)",
+            key="bead_diameter_um",
+            expected="the bead diameter in um, e.g. calib's bead_diameter",
+        )
     d = float(bead_diameter_um)
     if not 0.05 <= d <= 100:
         raise InputError(

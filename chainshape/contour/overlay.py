@@ -1,29 +1,30 @@
-"""PNG overlays: maximum projection with centre lines, bead centres, chain ids, rejected objects."""
+"""Overlays: maximum projection with centre lines, bead centres, chain ids, rejected objects."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-__all__ = ["write_overlay"]
+__all__ = ["plot_overlay"]
 
 
-def write_overlay(path, chainset, *, frame: int = 0, dpi: int = 150) -> Path:
-    """Write the overlay of one frame of a :class:`~chainshape.contour.ChainSet` as PNG.
+def plot_overlay(chainset, *, frame: int = 0, ax=None):
+    """The overlay of one frame of a :class:`~chainshape.contour.ChainSet`.
 
     Parameters
     ----------
-    path : str or Path
-        Output PNG.
     chainset : ChainSet
     frame : int
         Frame of a time series (0 for a single stack).
-    dpi : int
-    """
-    import matplotlib
+    ax : matplotlib Axes, optional
+        Axes to draw into (default: a new Figure).
 
-    matplotlib.use("Agg", force=False)
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The caller saves it.
+    """
+    # matplotlib is imported only when a figure is drawn (heavy; not needed by the extraction)
+    from matplotlib import colormaps
     from matplotlib.figure import Figure
 
     img = np.asarray(chainset.projections[frame], dtype=float)
@@ -32,8 +33,11 @@ def write_overlay(path, chainset, *, frame: int = 0, dpi: int = 150) -> Path:
     lo, hi = np.percentile(img, [1.0, 99.8])
     if hi <= lo:
         hi = lo + 1.0
-    fig = Figure(figsize=(7.0, 7.0 * ny / nx + 0.6))
-    ax = fig.add_subplot(1, 1, 1)
+    if ax is None:
+        fig = Figure(figsize=(7.0, 7.0 * ny / nx + 0.6), dpi=150)
+        ax = fig.add_subplot(1, 1, 1)
+    else:
+        fig = ax.figure
     ax.imshow(
         img,
         cmap="gray",
@@ -49,7 +53,7 @@ def write_overlay(path, chainset, *, frame: int = 0, dpi: int = 150) -> Path:
         ch = ch[ch.frame == frame]
         co = co[co.frame == frame]
         bd = bd[bd.frame == frame] if len(bd) else bd
-    colours = matplotlib.colormaps["tab10"]
+    colours = colormaps["tab10"]
     for i, row in enumerate(ch.itertuples(index=False)):
         c = colours(i % 10)
         pts = co[co.chain == row.chain]
@@ -90,6 +94,4 @@ def write_overlay(path, chainset, *, frame: int = 0, dpi: int = 150) -> Path:
         f"maximum projection, frame {frame}: {len(ch)} chains, {len(rej)} rejected", fontsize=9
     )
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=dpi)
-    return path
+    return fig

@@ -205,6 +205,39 @@ def _upsample_labels(labels: np.ndarray, objs: list, b: int, shape_yx) -> tuple:
     return up, out
 
 
+def hysteresis_labels(smoothed: np.ndarray, low: float, high: float) -> tuple[np.ndarray, list]:
+    """Hysteresis threshold and labels: 26-connected regions above ``low`` that reach ``high``.
+
+    Parameters
+    ----------
+    smoothed : (nz, ny, nx) ndarray
+    low, high : float
+        Thresholds, same units as ``smoothed``.
+
+    Returns
+    -------
+    labels : (nz, ny, nx) int32 ndarray
+        The kept regions numbered 1..n in raster order of their first voxel, 0 elsewhere.
+    objs : list of tuple of slice
+        Bounding box of each kept region (``objs[i]`` for label ``i + 1``).
+
+    Notes
+    -----
+    One labelling and a lookup table. scikit-image's ``apply_hysteresis_threshold`` connects
+    regions through faces only and a second labelling would be needed for the numbers;
+    ``python benchmarks/bench_contour.py --skimage`` compares both.
+    """
+    low_lab, n_low = ndi.label(smoothed > low, structure=np.ones((3, 3, 3), dtype=bool))
+    keep = np.zeros(n_low + 1, dtype=bool)
+    keep[np.unique(low_lab[smoothed > high])] = True
+    keep[0] = False
+    # relabel the kept regions 1..n (a lookup table instead of a second labelling)
+    lut = np.zeros(n_low + 1, dtype=np.int32)
+    lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    objs_low = ndi.find_objects(low_lab)
+    return lut[low_lab], [objs_low[i - 1] for i in np.flatnonzero(keep)]
+
+
 def _border_faces(bbox, shape) -> str:
     faces = []
     names = (("z-", "z+"), ("y-", "y+"), ("x-", "x+"))
@@ -313,19 +346,8 @@ def segment(
         high = max(6 * sigma_s, 0.4 * S)
     else:
         low, high = float(threshold), 2 * float(threshold)
-    # hysteresis: connected regions above ``low`` that reach ``high``
-    low_lab, n_low = ndi.label(smoothed > low, structure=np.ones((3, 3, 3), dtype=bool))
-    keep = np.zeros(n_low + 1, dtype=bool)
-    keep[np.unique(low_lab[smoothed > high])] = True
-    keep[0] = False
-    # relabel the kept regions 1..n (a lookup table instead of a second labelling)
-    lut = np.zeros(n_low + 1, dtype=np.int32)
-    n = int(keep.sum())
-    lut[keep] = np.arange(1, n + 1, dtype=np.int32)
-    labels = lut[low_lab]
-    objs_low = ndi.find_objects(low_lab)
-    objs = [objs_low[i - 1] for i in np.flatnonzero(keep)]
-    del low_lab
+    labels, objs = hysteresis_labels(smoothed, low, high)
+    n = len(objs)
     # close the dark centres of ring-labelled beads, slice by slice, object by object
     st2 = np.zeros((3, 3, 3), dtype=bool)
     st2[1] = ndi.generate_binary_structure(2, 1)

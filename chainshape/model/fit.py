@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from labframe.errors import InputError
+from labframe.errors import InputError, check_finite_columns
 
 from .energy import ChainModel, chain_positions, straight_chain_psi_rad
 from .equilibrium import solve
@@ -476,8 +476,6 @@ def _contour_groups(contours: pd.DataFrame, file=None) -> dict:
                 key=col,
                 expected="contours.csv columns chain, s_um, x_um, y_um, z_um",
             )
-    from labframe.errors import check_finite_columns
-
     check_finite_columns(contours, ["s_um", "x_um", "y_um"], file=file)
     out = {}
     for cid, g in contours.groupby("chain", sort=True):
@@ -778,26 +776,46 @@ def synthetic_buckled_contours(
 
 
 def plot_fit(
-    path,
     *,
     psi_fit: PsiFit | None = None,
     contour_fit: ContourFit | None = None,
     title: str | None = None,
+    axes=None,
 ):
     """Figure of data vs model: psi(L) with the fitted curve and +-1 sigma band; contours with
-    their fitted model shapes. Writes a PNG to ``path``."""
-    import matplotlib
+    their fitted model shapes.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    psi_fit : PsiFit, optional
+    contour_fit : ContourFit, optional
+        At least one of them.
+    title : str, optional
+    axes : sequence of matplotlib Axes, optional
+        One per panel (psi fit first), default: a new Figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The caller saves it.
+    """
+    # matplotlib is imported only when a figure is drawn (heavy; not needed to fit)
+    from matplotlib.figure import Figure
 
     n_pan = int(psi_fit is not None) + int(contour_fit is not None)
     if n_pan == 0:
         raise InputError("nothing to plot", key="psi_fit, contour_fit")
-    fig, axes = plt.subplots(1, n_pan, figsize=(5.5 * n_pan, 4.2), squeeze=False)
+    if axes is None:
+        fig = Figure(figsize=(5.5 * n_pan, 4.2), dpi=120)
+        axes = list(fig.subplots(1, n_pan, squeeze=False)[0])
+    else:
+        axes = list(axes)
+        if len(axes) != n_pan:
+            raise InputError(f"{len(axes)} axes for {n_pan} panels", key="axes")
+        fig = axes[0].figure
     k = 0
     if psi_fit is not None:
-        ax = axes[0, k]
+        ax = axes[k]
         k += 1
         ax.plot(psi_fit.length_um, psi_fit.psi_deg, "o", ms=4, label="straight chains")
         Lg = np.linspace(0.0, max(psi_fit.length_um.max(), psi_fit.L_critical_um) * 1.1, 300)
@@ -822,7 +840,7 @@ def plot_fit(
         ax.set_ylim(0, 92)
         ax.legend(fontsize=8)
     if contour_fit is not None:
-        ax = axes[0, k]
+        ax = axes[k]
         offset = 0.0
         for cid, g in contour_fit.data_nodes.groupby("chain", sort=True):
             mdl = contour_fit.model_contours[contour_fit.model_contours["chain"] == cid]
@@ -847,9 +865,7 @@ def plot_fit(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
 # --------------------------------------------------------------------------- chains

@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from chainshape.contour.microscopy import render_stack
 from labframe.errors import InputError
-from labframe.records import atomic_write_bytes, atomic_write_json
+from labframe.records import atomic_write_bytes, atomic_write_csv, atomic_write_json
 
 __all__ = [
     "LAB_MICROSCOPE",
@@ -99,8 +100,6 @@ class RenderedStack:
                 "parameters": self.parameters,
             },
         )
-        from labframe.records import atomic_write_csv
-
         atomic_write_csv(out / "truth_contours.csv", self.truth)
         atomic_write_csv(out / "beads.csv", self.beads)
         return path
@@ -311,8 +310,6 @@ def render_state(
     -------
     RenderedStack
     """
-    from chainshape.contour.microscopy import render_stack
-
     beads = beads_from_state(state)
     if chains is not None:
         beads = beads[beads["chain"].isin(list(chains))]

@@ -50,8 +50,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from chainshape._figures import save_figure
+from chainshape.pipeline.feed import sim_overrides_for
+from chainshape.sim.config import config_from_dict
+from chainshape.sim.run import CHECKPOINT, run_simulation
 from labframe.errors import InputError
-from labframe.records import atomic_write_bytes, atomic_write_csv, atomic_write_json
+from labframe.records import atomic_write_csv, atomic_write_json
 
 __all__ = [
     "SHAPE_CLASSES",
@@ -319,9 +323,6 @@ def _sim_runner(
     calibration: str | None = None,
 ) -> dict:
     """Run one simulation with ``base`` + ``parameters`` and classify its final shape."""
-    from chainshape.pipeline.feed import sim_overrides_for
-    from chainshape.sim.config import config_from_dict
-    from chainshape.sim.run import CHECKPOINT, run_simulation
 
     cfg = dict(base)
     lab = {k: parameters[k] for k in ("field_mT", "G_storage_Pa") if k in parameters}
@@ -484,6 +485,7 @@ def _run_serial(specs, retries, progress):
 
 
 def _run_dask(specs, retries, progress, *, scheduler, n_workers, client=None):
+    # dask.distributed is imported only when a sweep runs in parallel (heavy, starts threads)
     from distributed import Client, LocalCluster, as_completed
 
     own_cluster = None
@@ -639,12 +641,10 @@ def run_sweep(
     failed = tuple(r for r in records if r["status"] != "done")
     atomic_write_json(out / "failures.json", list(failed))
     if plot and "shape_class" in table and len(vary_keys := list(cfg.vary)) >= 1:
-        plot_phase_diagram(
-            table,
-            out / "phase_diagram.png",
-            x=vary_keys[0],
-            y=vary_keys[1] if len(vary_keys) > 1 else None,
+        fig = plot_phase_diagram(
+            table, x=vary_keys[0], y=vary_keys[1] if len(vary_keys) > 1 else None
         )
+        save_figure(fig, out / "phase_diagram.png")
     return SweepResult(
         members=table,
         records=tuple(records),
@@ -689,29 +689,36 @@ _CLASS_STYLE = {
 
 def plot_phase_diagram(
     table: pd.DataFrame,
-    path: str | Path,
     *,
     x: str,
     y: str | None = None,
     title: str = "Chain shape over the sweep",
+    ax=None,
 ):
-    """Scatter the shape class of every member over two varied quantities and save a PNG.
+    """Scatter the shape class of every member over two varied quantities.
 
     Parameters
     ----------
     table : DataFrame
         ``members.csv`` rows with the varied columns and ``shape_class``.
-    path : path
-        Output PNG.
     x, y : str
         Columns for the axes (``y=None``: a one-dimensional strip).
+    title : str
+    ax : matplotlib Axes, optional
+        Axes to draw into (default: a new Figure).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
-    import matplotlib
+    # matplotlib is imported only when a figure is drawn (heavy; not needed to run a sweep)
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.2, 4.0), dpi=110)
+    if ax is None:
+        fig = Figure(figsize=(5.2, 4.0), dpi=110)
+        ax = fig.add_subplot(1, 1, 1)
+    else:
+        fig = ax.figure
     ok = table[table["status"] == "done"] if "status" in table else table
     yv = ok[y] if y else pd.Series(np.zeros(len(ok)), index=ok.index)
     for cls in SHAPE_CLASSES:
@@ -741,9 +748,4 @@ def plot_phase_diagram(
     ax.set_title(title)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return atomic_write_bytes(Path(path), buf.getvalue())
+    return fig

@@ -55,7 +55,9 @@ def test_resolved_solid_beads(name):
     truth, cls = CASES[name]
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=11)
     # the straight chain lies at 17 deg: a field perpendicular to it leaves it unrotated
-    res = extract_chains(st, voxel_um=VOX, field_direction=107 if name == "straight" else 90)
+    res = extract_chains(
+        st, bead_diameter_um=D, voxel_um=VOX, field_direction=107 if name == "straight" else 90
+    )
     assert len(res.chains) == 1, res.report()
     row = res.chains.iloc[0]
     # the acceptance limits: centre-line RMS <= 0.05 um, length within 2 %, count exact
@@ -75,17 +77,21 @@ def test_resolved_solid_beads(name):
 def test_rotation_angle_and_sign():
     truth = m.rotated_chain(9, psi_deg=25, center_um=(12.7, 12.9, 5.1))
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=2)
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     # psi of a straight chain from bead-centre end points: ~0.03 um over 11.8 um -> 0.15 deg
     assert res.chains.psi_deg[0] == pytest.approx(25.0, abs=0.5)
     # field along -y with the undeformed axis kept along +x flips the frame y axis: psi
     # changes sign; with the field alone the frame turns by 180 deg and psi stays
-    res2 = extract_chains(st, voxel_um=VOX, field_direction=-90, undeformed_axis=0)
+    res2 = extract_chains(
+        st, bead_diameter_um=D, voxel_um=VOX, field_direction=-90, undeformed_axis=0
+    )
     assert res2.chains.psi_deg[0] == pytest.approx(-25.0, abs=0.5)
-    res2 = extract_chains(st, voxel_um=VOX, field_direction=-90)
+    res2 = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=-90)
     assert res2.chains.psi_deg[0] == pytest.approx(25.0, abs=0.5)
     # undeformed axis given at 25 deg: the chain is not rotated relative to it
-    res3 = extract_chains(st, voxel_um=VOX, undeformed_axis=25, field_direction=115)
+    res3 = extract_chains(
+        st, bead_diameter_um=D, voxel_um=VOX, undeformed_axis=25, field_direction=115
+    )
     assert res3.chains.psi_deg[0] == pytest.approx(0.0, abs=0.5)
     assert res3.chains.shape_class[0] == "straight"
 
@@ -93,7 +99,7 @@ def test_rotation_angle_and_sign():
 def test_buckled_wavelength_and_amplitude():
     truth = m.buckled_chain(16, wavelength_um=7.0, amplitude_um=0.9, center_um=(12.8, 12.8, 5.0))
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=5)
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     row = res.chains.iloc[0]
     # the wavelength is measured along s (arc length): lambda_s = lambda * mean(ds/dx)
     x = np.linspace(0, 7.0, 20001)
@@ -121,7 +127,7 @@ def test_ring_labelled_beads_ridge_route(truth):
         [truth], shape=SHAPE, voxel_um=VOX, seed=4, labelling="ring", shell_thickness_um=0.2
     )
     for route in ("ridge", "auto"):
-        res = extract_chains(st, voxel_um=VOX, route=route, field_direction=90)
+        res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, route=route, field_direction=90)
         assert len(res.chains) == 1
         row = res.chains.iloc[0]
         assert row.route == "ridge"  # auto must not take the bright contacts for beads
@@ -134,7 +140,7 @@ def test_ring_labelled_beads_ridge_route(truth):
 def test_ridge_route_on_solid_beads():
     truth, _ = CASES["rotated"]
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=6)
-    res = extract_chains(st, voxel_um=VOX, route="ridge", field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, route="ridge", field_direction=90)
     row = res.chains.iloc[0]
     assert row.route == "ridge"
     assert centerline_rms(res, truth) <= 0.05
@@ -147,7 +153,7 @@ def test_bead_route_separates_touching_chains():
     b_start = a.beads_um[4] + np.array([0.0, D, 0.0])
     b = np.array([b_start + np.array([0.0, k * D, 0.0]) for k in range(6)])
     st = m.render_stack([a, b], shape=SHAPE, voxel_um=VOX, seed=8)
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     assert sorted(res.chains.n_beads) == [6, 9], res.report()
     assert all(res.chains.route == "beads")
 
@@ -164,7 +170,7 @@ def test_several_chains_debris_single_beads_and_border():
     st = m.render_stack(
         chains, shape=SHAPE, voxel_um=VOX, seed=9, extra_beads=extra, signal_photons=150.0
     )
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     assert len(res.chains) == 4, res.report()
     border = res.chains[res.chains.touches_border]
     assert len(border) == 1
@@ -182,7 +188,7 @@ def test_several_chains_debris_single_beads_and_border():
 def test_two_dimensional_image():
     truth = m.buckled_chain(10, wavelength_um=9, amplitude_um=0.7, center_um=(12.8, 12.8, 0.0))
     img = m.render_stack([truth], shape=(1, 128, 128), voxel_um=VOX, seed=3)[0]
-    res = extract_chains(img, voxel_um=(0.2, 0.2), field_direction=90)
+    res = extract_chains(img, bead_diameter_um=D, voxel_um=(0.2, 0.2), field_direction=90)
     assert len(res.chains) == 1
     assert centerline_rms(res, truth) <= 0.05
     assert res.chains.n_beads[0] == 10
@@ -198,7 +204,9 @@ def test_time_series_keeps_chain_ids():
         for p, a in [(0, 0.3), (10, 0.6), (20, 0.9)]
     ]
     ts = m.render_time_series(frames, shape=SHAPE, voxel_um=VOX, seed=1)
-    res = extract_chains(ts, voxel_um=VOX, field_direction=90, frame_interval_s=2.0)
+    res = extract_chains(
+        ts, bead_diameter_um=D, voxel_um=VOX, field_direction=90, frame_interval_s=2.0
+    )
     assert len(res.chains) == 6
     assert set(res.chains.frame) == {0, 1, 2}
     np.testing.assert_allclose(sorted(res.chains.t_s.unique()), [0.0, 2.0, 4.0])
@@ -214,7 +222,7 @@ def test_time_series_keeps_chain_ids():
 def test_bead_route_alone():
     truth, _ = CASES["hairpin"]
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=12)
-    res = extract_chains(st, voxel_um=VOX, route="beads", field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, route="beads", field_direction=90)
     row = res.chains.iloc[0]
     assert row.route == "beads"
     assert row.n_beads == truth.n_beads
@@ -228,7 +236,7 @@ def test_wrong_voxel_size_is_flagged():
     truth = m.straight_chain(8, center_um=(12.8, 12.8, 5.0), angle_deg=30)
     st = m.render_stack([truth], shape=SHAPE, voxel_um=VOX, seed=13)
     with pytest.warns(PlausibilityWarning, match="regularly spaced bead maxima"):
-        res = extract_chains(st, voxel_um=(0.5, 0.24, 0.24), field_direction=90)
+        res = extract_chains(st, bead_diameter_um=D, voxel_um=(0.5, 0.24, 0.24), field_direction=90)
     assert any("voxel size" in w for w in res.warnings)
     assert res.chains.bead_spacing_um[0] == pytest.approx(1.2 * 1.48, rel=0.03)
 
@@ -249,7 +257,7 @@ def test_background_gradient_is_removed():
     st = m.render_stack(
         [truth], shape=SHAPE, voxel_um=VOX, seed=14, background_gradient_per_um=60 / 25.6
     )
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     assert len(res.chains) == 1
     assert centerline_rms(res, truth) <= 0.05
     assert res.chains.n_beads[0] == truth.n_beads

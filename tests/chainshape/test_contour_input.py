@@ -42,37 +42,39 @@ def test_z_scale_auto_calibrates_refractive_mismatch():
         m.straight_chain(7, center_um=(14, 17, 4.5), angle_deg=-30, elevation_deg=-30),
     ]
     st = m.render_stack(chains, shape=(24, 128, 128), voxel_um=VOX, seed=2, apparent_z_factor=1.25)
-    res = extract_chains(st, voxel_um=VOX, z_scale="auto", field_direction=90)
+    res = extract_chains(
+        st, bead_diameter_um=1.48, voxel_um=VOX, z_scale="auto", field_direction=90
+    )
     # 12 pairs with ~0.02 um localisation error in z: ~1.5 % on the factor
     assert res.parameters["z_scale"] == pytest.approx(0.8, rel=0.03)
     assert list(res.chains.n_beads) == [7, 7]
     np.testing.assert_allclose(res.chains.length_um, 7 * 1.48, rtol=0.02)
     # a given factor is applied to the z step
-    res2 = extract_chains(st, voxel_um=VOX, z_scale=0.8, field_direction=90)
+    res2 = extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX, z_scale=0.8, field_direction=90)
     assert res2.voxel_um[0] == pytest.approx(0.4)
     np.testing.assert_allclose(res2.chains.length_um, 7 * 1.48, rtol=0.02)
     # in-plane chains carry no information on the z-scale: a clear error
     flat = m.render_stack([m.straight_chain(6, center_um=(8, 8, 5))], shape=SHAPE, voxel_um=VOX)
     with pytest.raises(InputError, match="cannot calibrate the z-scale"):
-        extract_chains(flat, voxel_um=VOX, z_scale="auto")
+        extract_chains(flat, bead_diameter_um=1.48, voxel_um=VOX, z_scale="auto")
 
 
 def test_empty_and_saturated_stacks(two_chains):
     bg = m.render_stack([], shape=SHAPE, voxel_um=VOX, seed=1)
     with pytest.raises(InputError, match="no signal above the noise"):
-        extract_chains(bg, voxel_um=VOX)
+        extract_chains(bg, bead_diameter_um=1.48, voxel_um=VOX)
     with pytest.raises(InputError, match="no signal"):
-        extract_chains(np.zeros(SHAPE), voxel_um=VOX)
+        extract_chains(np.zeros(SHAPE), bead_diameter_um=1.48, voxel_um=VOX)
     sat = np.full(SHAPE, 65535, dtype=np.uint16)
     sat[:, :10] = 3
     with pytest.raises(InputError, match="saturated"):
-        extract_chains(sat, voxel_um=VOX)
+        extract_chains(sat, bead_diameter_um=1.48, voxel_um=VOX)
     # partly saturated chains: found, with a warning
     chains, _ = two_chains
     st = m.render_stack(
         chains, shape=SHAPE, voxel_um=VOX, seed=3, signal_photons=400, dtype=np.uint8
     )
-    res = extract_chains(st, voxel_um=VOX, field_direction=90)
+    res = extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX, field_direction=90)
     assert len(res.chains) == 2
     assert any("saturated" in w for w in res.warnings)
 
@@ -82,23 +84,23 @@ def test_no_chains_only_single_beads():
         [], shape=SHAPE, voxel_um=VOX, seed=4, extra_beads=[[6, 6, 5, 1.48], [18, 18, 5, 1.48]]
     )
     with pytest.raises(InputError, match=r"no chains found \(2 x single bead"):
-        extract_chains(st, voxel_um=VOX)
+        extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX)
 
 
 def test_axis_order_and_voxel_checks(two_chains):
     _, st = two_chains
     with pytest.raises(InputError, match=r"\(y, x, z\) order"):
-        extract_chains(np.moveaxis(st, 0, -1), voxel_um=VOX)
+        extract_chains(np.moveaxis(st, 0, -1), bead_diameter_um=1.48, voxel_um=VOX)
     with pytest.raises(InputError, match="voxel size unknown"):
-        extract_chains(st)
+        extract_chains(st, bead_diameter_um=1.48)
     with pytest.raises(InputError, match="z step"):
-        extract_chains(st, voxel_um=(None, 0.2, 0.2))
+        extract_chains(st, bead_diameter_um=1.48, voxel_um=(None, 0.2, 0.2))
     with pytest.raises(InputError, match="axes"):
-        extract_chains(st, voxel_um=VOX, axes="TZYX")
+        extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX, axes="TZYX")
     with pytest.raises(InputError, match="route"):
-        extract_chains(st, voxel_um=VOX, route="magic")
+        extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX, route="magic")
     # explicit axes accept an unusual shape (no heuristic)
-    res = extract_chains(st, voxel_um=VOX, axes="ZYX", field_direction=90)
+    res = extract_chains(st, bead_diameter_um=1.48, voxel_um=VOX, axes="ZYX", field_direction=90)
     assert len(res.chains) == 2
 
 
@@ -113,7 +115,9 @@ def test_cli_writes_tables_overlay_record(tmp_path, two_chains):
         metadata={"spacing": 0.5, "unit": "um", "axes": "ZYX"},
     )
     out = tmp_path / "out"
-    rc = _cli(["contour", str(f), "-o", str(out), "--field-direction", "90"])
+    rc = _cli(
+        ["contour", str(f), "--bead-diameter-um", "1.48", "-o", str(out), "--field-direction", "90"]
+    )
     assert rc == 0
     for name in (
         "chains.csv",
@@ -151,21 +155,44 @@ def test_cli_bad_input_writes_nothing(tmp_path, capsys):
     tifffile.imwrite(f, m.render_stack([], shape=(6, 64, 64), voxel_um=VOX, seed=0))
     out = tmp_path / "out"
     # no voxel metadata and none given: exit 2, one line naming the field
-    assert _cli(["contour", str(f), "-o", str(out)]) == 2
+    assert _cli(["contour", str(f), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "empty.tif" in err
     assert not out.exists()
     # voxel given, but the stack is empty
-    assert _cli(["contour", str(f), "-o", str(out), "--voxel-um", "0.5", "0.2", "0.2"]) == 2
-    assert "no signal" in capsys.readouterr().err
-    assert not out.exists()
-    assert _cli(["contour", str(tmp_path / "missing.tif"), "-o", str(out)]) == 2
     assert (
         _cli(
             [
                 "contour",
                 str(f),
+                "--bead-diameter-um",
+                "1.48",
+                "-o",
+                str(out),
+                "--voxel-um",
+                "0.5",
+                "0.2",
+                "0.2",
+            ]
+        )
+        == 2
+    )
+    assert "no signal" in capsys.readouterr().err
+    assert not out.exists()
+    assert (
+        _cli(
+            ["contour", str(tmp_path / "missing.tif"), "--bead-diameter-um", "1.48", "-o", str(out)]
+        )
+        == 2
+    )
+    assert (
+        _cli(
+            [
+                "contour",
+                str(f),
+                "--bead-diameter-um",
+                "1.48",
                 "-o",
                 str(out),
                 "--voxel-um",
@@ -193,7 +220,21 @@ def test_time_series_file_through_cli(tmp_path):
         metadata={"spacing": 0.5, "unit": "um", "axes": "TZYX", "finterval": 3.0},
     )
     out = tmp_path / "o"
-    assert _cli(["contour", str(f), "-o", str(out), "--field-direction", "y"]) == 0
+    assert (
+        _cli(
+            [
+                "contour",
+                str(f),
+                "--bead-diameter-um",
+                "1.48",
+                "-o",
+                str(out),
+                "--field-direction",
+                "y",
+            ]
+        )
+        == 0
+    )
     ch = pd.read_csv(out / "chains.csv")
     assert list(ch.frame) == [0, 1]
     assert ch.chain.nunique() == 1
@@ -208,7 +249,9 @@ def test_time_series_resumes_from_checkpoint(tmp_path, monkeypatch):
     frames = [[m.rotated_chain(6, psi_deg=p, center_um=(8, 8, 3))] for p in (0, 5, 10)]
     ts = m.render_time_series(frames, shape=(10, 80, 80), voxel_um=VOX, seed=7)
     ck = tmp_path / "ck"
-    first = extract_chains(ts, voxel_um=VOX, field_direction=90, checkpoint_dir=ck)
+    first = extract_chains(
+        ts, bead_diameter_um=1.48, voxel_um=VOX, field_direction=90, checkpoint_dir=ck
+    )
     assert sorted(p.name for p in ck.iterdir()) == [f"frame_{t:05d}.pkl" for t in range(3)]
 
     def boom(*a, **k):
@@ -216,19 +259,23 @@ def test_time_series_resumes_from_checkpoint(tmp_path, monkeypatch):
 
     # same input and options: every frame comes from the checkpoint
     monkeypatch.setattr(contour, "_extract_frame", boom)
-    again = extract_chains(ts, voxel_um=VOX, field_direction=90, checkpoint_dir=ck)
+    again = extract_chains(
+        ts, bead_diameter_um=1.48, voxel_um=VOX, field_direction=90, checkpoint_dir=ck
+    )
     pd.testing.assert_frame_equal(first.chains, again.chains)
     pd.testing.assert_frame_equal(first.contours, again.contours)
     # different options or pixels: the stored frames do not match and are recomputed
     with pytest.raises(AssertionError, match="recomputed"):
-        extract_chains(ts, voxel_um=VOX, field_direction=80, checkpoint_dir=ck)
+        extract_chains(
+            ts, bead_diameter_um=1.48, voxel_um=VOX, field_direction=80, checkpoint_dir=ck
+        )
     ts2 = ts.copy()
     ts2[1, 0, 0, 0] += 1
     monkeypatch.undo()
     calls = []
     real = contour._extract_frame
     monkeypatch.setattr(contour, "_extract_frame", lambda *a, **k: calls.append(1) or real(*a, **k))
-    extract_chains(ts2, voxel_um=VOX, field_direction=90, checkpoint_dir=ck)
+    extract_chains(ts2, bead_diameter_um=1.48, voxel_um=VOX, field_direction=90, checkpoint_dir=ck)
     assert len(calls) == 1  # only the changed frame
 
 
@@ -248,9 +295,24 @@ def test_cli_resume_uses_and_then_removes_the_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "o"
     ck = out / ".contour-checkpoint"
     # an interrupted run left both frames in the checkpoint (same options as below)
-    extract_chains(f, field_direction="y", checkpoint_dir=ck)
+    extract_chains(f, bead_diameter_um=1.48, field_direction="y", checkpoint_dir=ck)
     monkeypatch.setattr(contour, "_extract_frame", lambda *a, **k: pytest.fail("recomputed"))
-    assert _cli(["contour", str(f), "-o", str(out), "--field-direction", "y", "--resume"]) == 0
+    assert (
+        _cli(
+            [
+                "contour",
+                str(f),
+                "--bead-diameter-um",
+                "1.48",
+                "-o",
+                str(out),
+                "--field-direction",
+                "y",
+                "--resume",
+            ]
+        )
+        == 0
+    )
     assert len(pd.read_csv(out / "chains.csv")) == 2
     assert not ck.exists()
 
@@ -267,11 +329,27 @@ def test_cli_ome_tiff_with_channels(tmp_path, capsys):
         metadata={"axes": "ZCYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5},
     )
     out = tmp_path / "o"
-    assert _cli(["contour", str(f), "-o", str(out)]) == 2  # which channel?
+    assert (
+        _cli(["contour", str(f), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
+    )  # which channel?
     assert "channel" in capsys.readouterr().err
     assert not out.exists()
     assert (
-        _cli(["contour", str(f), "-o", str(out), "--channel", "1", "--field-direction", "90"]) == 0
+        _cli(
+            [
+                "contour",
+                str(f),
+                "--bead-diameter-um",
+                "1.48",
+                "-o",
+                str(out),
+                "--channel",
+                "1",
+                "--field-direction",
+                "90",
+            ]
+        )
+        == 0
     )
     ch = pd.read_csv(out / "chains.csv")
     assert list(ch.n_beads) == [6]

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape._cli_common import save_figure
+from chainshape._figures import save_figure
 from chainshape.pipeline.compare import (
     align_curves,
     chain_figure,

@@ -213,3 +213,49 @@ def test_bead_diameter_from_chains_uses_only_counted_beads(lab, tmp_path):
     pd.concat([contours, chain2]).to_csv(folder / "contours.csv", index=False)
     res = feed(moduli=lab / "rheo", chains=folder, allow_si_defaults=True)
     assert res.model_input["bead_diameter_um"]["value"] == pytest.approx(1.5)  # not (1.5*2+2)/3
+
+
+def test_feed_turns_a_field_schedule_into_numbers(lab):
+    """The simulator config carries moments as numbers, never a parameters.json.
+
+    Schedule points in mT become strength = (m(B) / m(B_exp))^2 with m(B) from the calibrated
+    Langevin curve (M = Ms L(a H)); points given as a moment become (m / m_exp)^2.
+    """
+    from calib.parameters import read_parameters
+    from chainshape.sim.config import config_from_dict
+
+    base = {
+        "field_schedule": [
+            {"step": 0, "field_mT": 0.0},
+            {"step": 100, "field_mT": 50.0},
+            {"step": 200, "field_mT": 100.0},
+        ],
+        "parameters_json": str(lab / "cal" / "parameters.json"),
+    }
+    res = feed(calibration=lab / "cal", moduli=lab / "rheo", chains=lab / "ch", sim_base=base)
+    cfg = res.sim_config["config"]
+    assert "parameters_json" not in cfg
+    assert "field_mT" not in cfg
+    ps = read_parameters(lab / "cal" / "parameters.json")
+    m_exp, m_50 = ps.moment_at_field(100.0)[0], ps.moment_at_field(50.0)[0]
+    assert cfg["moment_Am2"] == pytest.approx(m_exp, rel=1e-12)
+    strengths = [p["strength"] for p in cfg["field_schedule"]]
+    assert strengths == pytest.approx([0.0, (m_50 / m_exp) ** 2, 1.0], rel=1e-12)
+    assert 0.0 < strengths[1] < 1.0  # the curve is not saturated at 50 mT
+    assert all("field_mT" not in p for p in cfg["field_schedule"])
+    assert _conv(res, "sim_field_schedule")["value"] == 3
+    config_from_dict(cfg)  # and the simulator takes it as it is
+    # a moment per point, the same rule
+    base = {"field_schedule": [{"step": 0, "moment_Am2": 0.5 * m_exp}]}
+    res = feed(calibration=lab / "cal", moduli=lab / "rheo", chains=lab / "ch", sim_base=base)
+    assert res.sim_config["config"]["field_schedule"][0]["strength"] == pytest.approx(0.25)
+    # mT without a calibration cannot be converted: named, not guessed
+    base = {"field_schedule": [{"step": 0, "field_mT": 50.0}]}
+    with pytest.raises(InputError, match="no calibration"):
+        feed(
+            moduli=lab / "rheo",
+            chains=lab / "ch",
+            field_mT=100.0,
+            allow_si_defaults=True,
+            sim_base=base,
+        )

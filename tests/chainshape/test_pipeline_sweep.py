@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from chainshape._figures import save_figure
 from chainshape.pipeline.sweep import (
     classify_shape,
     load_sweep_config,
@@ -219,7 +220,15 @@ def test_phase_diagram_png(tmp_path):
             "status": "done",
         }
     )
-    p = plot_phase_diagram(t, tmp_path / "pd.png", x="field_mT", y="G_storage_Pa")
+    fig = plot_phase_diagram(t, x="field_mT", y="G_storage_Pa")
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "field_mT"
+    assert ax.get_ylabel() == "G_storage_Pa"
+    # one scatter per shape class present, each at its (field, modulus) point
+    offsets = {c.get_label(): c.get_offsets().tolist() for c in ax.collections}
+    assert offsets["buckled"] == [[20.0, 0.5]]
+    assert offsets["broken"] == [[20.0, 1.0]]
+    p = save_figure(fig, tmp_path / "pd.png")
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -1,4 +1,4 @@
-"""What the ``chainshape`` command modules share: saving a figure into an output folder."""
+"""Saving a matplotlib Figure as PNG, atomically: the one place figures become files."""
 
 from __future__ import annotations
 
