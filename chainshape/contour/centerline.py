@@ -35,7 +35,9 @@ from scipy import ndimage as ndi
 from scipy.interpolate import make_interp_spline, make_lsq_spline
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
+from skimage.feature import peak_local_max
 
+from chainshape.curves import arclength, interp_along
 from labframe.errors import InputError
 
 __all__ = [
@@ -132,27 +134,21 @@ class _Crop:
 # --------------------------------------------------------------------------- curve helpers
 
 
-def _arclength(poly: np.ndarray) -> np.ndarray:
-    if poly.shape[0] < 2:
-        return np.zeros(poly.shape[0])
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
-
-
 def _resample(
     poly: np.ndarray, step_um: float, s0: float | None = None, s1: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    s = _arclength(poly)
+    s = arclength(poly)
     a = 0.0 if s0 is None else s0
     b = s[-1] if s1 is None else s1
     n = max(int(np.round((b - a) / step_um)), 1)
     q = np.linspace(a, b, n + 1)
-    out = np.column_stack([np.interp(q, s, poly[:, k]) for k in range(3)])
+    out = interp_along(s, poly[:, :3], q)
     return out, q - a
 
 
 def _lsq_curve(points: np.ndarray, knot_spacing_um: float) -> np.ndarray:
     """Least-squares cubic B-spline through ordered points -> dense polyline."""
-    u = _arclength(points)
+    u = arclength(points)
     keep = np.concatenate([[True], np.diff(u) > 1e-9])
     points, u = points[keep], u[keep]
     if points.shape[0] < 2:
@@ -173,7 +169,7 @@ def _lsq_curve(points: np.ndarray, knot_spacing_um: float) -> np.ndarray:
 
 def _interp_curve(points: np.ndarray) -> np.ndarray:
     """Interpolating cubic spline (chord-length parameter) through points -> dense polyline."""
-    u = _arclength(points)
+    u = arclength(points)
     k = min(3, points.shape[0] - 1)
     spl = make_interp_spline(u, points, k=k)
     q = np.linspace(0, u[-1], max(int(u[-1] / _DENSE_UM), 2) + 1)
@@ -201,7 +197,7 @@ def _normals(t: np.ndarray, is2d: bool) -> tuple[np.ndarray, np.ndarray]:
 
 def _end_extension(poly: np.ndarray, d: float, length: float) -> np.ndarray:
     """Extend a dense polyline at both ends along its end tangents by ``length`` um."""
-    s = _arclength(poly)
+    s = arclength(poly)
     w = min(0.3 * d, 0.4 * s[-1])
     i0 = max(int(np.searchsorted(s, w)), 1)
     i1 = min(int(np.searchsorted(s, s[-1] - w)), poly.shape[0] - 2)
@@ -378,10 +374,10 @@ def _refine_points(
 
 def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: float) -> float:
     """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1)."""
-    s = _arclength(poly_ext)
+    s = arclength(poly_ext)
     q = np.arange(s_end - outward * 1.0 * d, s_end + outward * 1.5 * d, outward * 0.02)
     q = np.clip(q, 0, s[-1])
-    pts = np.column_stack([np.interp(q, s, poly_ext[:, k]) for k in range(3)])
+    pts = interp_along(s, poly_ext[:, :3], q)
     prof = crop.sample(pts, "smooth")
     rel = outward * (q - s_end)
 
@@ -450,18 +446,18 @@ def ridge_centerline(
     knot = d if knot_spacing_um is None else float(knot_spacing_um)
     notes: list[str] = []
     path = _initial_path(crop)
-    s = _arclength(path)
+    s = arclength(path)
     if s[-1] < 0.5 * d:
         raise ValueError("object too short for a centre line")
     # smooth the voxel path, then drop its ends (they run into the surface of the end caps)
     path_s = _lsq_curve(path, knot) if path.shape[0] >= 4 else path
-    ss = _arclength(path_s)
+    ss = arclength(path_s)
     trim = min(0.5 * d, 0.3 * ss[-1])
     core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
     pts, dense = _refine_points(crop, core, d, n_iter, knot, engine)
     for _ in range(2):
         ext = _end_extension(dense, d, 2.0 * d)
-        se = _arclength(ext)
+        se = arclength(ext)
         s_a, s_b = 2.0 * d, se[-1] - 2.0 * d  # ends of the fitted part in ext
         tip_a = _find_tip(crop, ext, s_a, -1, d)
         tip_b = _find_tip(crop, ext, s_b, +1, d)
@@ -470,7 +466,7 @@ def ridge_centerline(
         seg, _ = _resample(ext, _REFINE_STEP_UM, tip_a + 0.3 * d, tip_b - 0.3 * d)
         pts, dense = _refine_points(crop, seg, d, 2, knot, engine)
     ext = _end_extension(dense, d, 2.0 * d)
-    se = _arclength(ext)
+    se = arclength(ext)
     tip_a = _find_tip(crop, ext, 2.0 * d, -1, d)
     tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d)
     # the half maximum lies inside the bead surface by an amount set by the PSF and the bead
@@ -481,7 +477,7 @@ def ridge_centerline(
     notes.append(f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)")
     tip_a, tip_b = max(tip_a - corr, 0.0), min(tip_b + corr, se[-1])
     length = tip_b - tip_a
-    tips = np.column_stack([np.interp([tip_a, tip_b], se, ext[:, k]) for k in range(3)])
+    tips = interp_along(se, ext[:, :3], [tip_a, tip_b])
     if length <= d:
         raise ValueError("chain shorter than one bead diameter")
     points, s_out = _resample(ext, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
@@ -492,7 +488,7 @@ def ridge_centerline(
 
 def _project(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest vertex of a dense polyline for each point: (distance um, arc length um)."""
-    s = _arclength(poly)
+    s = arclength(poly)
     d2 = ((points[:, None, :] - poly[None, ::1, :]) ** 2).sum(axis=2)
     j = np.argmin(d2, axis=1)
     return np.sqrt(d2[np.arange(points.shape[0]), j]), s[j]
@@ -556,12 +552,19 @@ def locate_beads(
     fy, fx = int(np.floor(rad / v[1])), int(np.floor(rad / v[2]))
     zz, yy, xx = np.mgrid[-fz : fz + 1, -fy : fy + 1, -fx : fx + 1]
     fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
-    mx = ndi.maximum_filter(G, footprint=fp, mode="constant")
     gmax = G[crop.mask].max() if crop.mask.any() else 0.0
-    pk = (G == mx) & crop.mask & (G > 0.3 * gmax)
-    seeds = np.argwhere(pk).astype(float)
-    if seeds.shape[0] == 0:
+    # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
+    # (peak_local_max sorts by intensity) so the mean shift sees them as before
+    pk = peak_local_max(
+        G,
+        footprint=fp,
+        labels=crop.mask.astype(np.int32),
+        threshold_abs=0.3 * gmax,
+        exclude_border=False,
+    )
+    if pk.shape[0] == 0:
         return np.empty((0, 3))
+    seeds = pk[np.lexsort(pk.T[::-1])].astype(float)
     # mean shift on the raw (background-subtracted) intensities
     wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
     wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))
@@ -675,7 +678,7 @@ def _bead_centerline(
 ) -> Centerline:
     dense = _interp_curve(beads)
     ext = _end_extension(dense, d, 0.5 * d)
-    se = _arclength(ext)
+    se = arclength(ext)
     tips = ext[[0, -1]]
     length = float(se[-1] - se[0])
     points, s_out = _resample(dense, sampling_um)

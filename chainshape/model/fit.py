@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
+from chainshape.curves import interp_along, kabsch_2d, rotation_2d
 from labframe.errors import InputError, check_finite_columns
 
 from .energy import ChainModel, chain_positions, straight_chain_psi_rad
@@ -298,15 +299,7 @@ def _resample(s: np.ndarray, xy: np.ndarray, n_nodes: int) -> tuple[np.ndarray, 
     """Nodes at equal steps of the given arclength ``s`` (a polyline through noisy points is
     longer than the chain, so its own length is not used)."""
     sk = np.linspace(s[0], s[-1], n_nodes)
-    return (
-        np.column_stack([np.interp(sk, s, xy[:, 0]), np.interp(sk, s, xy[:, 1])]),
-        float(s[-1] - s[0]),
-    )
-
-
-def _rot(phi):
-    c, s = math.cos(phi), math.sin(phi)
-    return np.array([[c, -s], [s, c]])
+    return interp_along(s, xy[:, :2], sk), float(s[-1] - s[0])
 
 
 @dataclass
@@ -344,12 +337,12 @@ def prepare_chain(
     nodes, length = _resample(np.asarray(s_um, dtype=float), xy, n_nodes)
     d_eff = length / (n_nodes - 1)
     if field_angle_deg is not None:
-        frame = _rot(-math.radians(field_angle_deg - 90.0))  # field -> +y, chain axis -> x
+        frame = rotation_2d(-math.radians(field_angle_deg - 90.0))  # field -> +y, chain axis -> x
     else:
         c = nodes - nodes.mean(axis=0)
         _, v = np.linalg.eigh(c.T @ c)
         ax = v[:, -1]
-        frame = _rot(-math.atan2(ax[1], ax[0]))
+        frame = rotation_2d(-math.atan2(ax[1], ax[0]))
     loc = (nodes - nodes.mean(axis=0)) @ frame.T
     if loc[-1, 0] < loc[0, 0]:
         loc = loc[::-1]
@@ -370,15 +363,11 @@ def _align(P: np.ndarray, Q: np.ndarray, rotate: bool, frame: np.ndarray):
         Qv = Q * np.array([sx, sy])
         variants += [Qv, Qv[::-1]]
     for Qv in variants:
-        qc = Qv - Qv.mean(axis=0)
-        pc = P - P.mean(axis=0)
         if rotate:
-            Hm = qc.T @ pc
-            phi = math.atan2(Hm[0, 1] - Hm[1, 0], Hm[0, 0] + Hm[1, 1])
-            R = _rot(phi)
-        else:
-            R = frame.T  # chain frame -> image
-        placed = qc @ R.T + P.mean(axis=0)
+            R, t, _ = kabsch_2d(P, Qv)
+            placed = Qv @ R.T + t
+        else:  # chain frame -> image, centroids matched
+            placed = (Qv - Qv.mean(axis=0)) @ frame + P.mean(axis=0)
         r = (P - placed).ravel()
         ss = float(r @ r)
         if best is None or ss < best[2]:
@@ -764,7 +753,7 @@ def synthetic_buckled_contours(
         x = np.interp(s, sol.s_um, sol.x_um)
         y = np.interp(s, sol.s_um, sol.y_um)
         phi = rng.uniform(0, 2 * np.pi) if rotate else 0.0
-        xy = np.column_stack([x, y]) @ _rot(phi).T + rng.uniform(0, 100, 2)
+        xy = np.column_stack([x, y]) @ rotation_2d(phi).T + rng.uniform(0, 100, 2)
         xy = xy + noise_um * rng.standard_normal(xy.shape)
         frames.append(
             pd.DataFrame({"chain": i, "s_um": s, "x_um": xy[:, 0], "y_um": xy[:, 1], "z_um": 0.0})
@@ -847,7 +836,7 @@ def plot_fit(
             P = g[["x_um", "y_um"]].to_numpy(float)
             c0 = P.mean(axis=0)
             _, v = np.linalg.eigh((P - c0).T @ (P - c0))
-            R = _rot(-math.atan2(v[1, -1], v[0, -1]))
+            R = rotation_2d(-math.atan2(v[1, -1], v[0, -1]))
             Pd = (P - c0) @ R.T
             Md = (mdl[["x_um", "y_um"]].to_numpy(float) - c0) @ R.T
             top = float(Pd[:, 1].max())

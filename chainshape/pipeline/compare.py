@@ -49,6 +49,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from chainshape.curves import arclength, interp_along, kabsch_2d, rotation_2d
 from chainshape.model import ChainModel, solve
 from labframe.errors import InputError, PlausibilityWarning
 
@@ -68,10 +69,6 @@ METRICS = ("psi_deg", "end_deflection_um", "amplitude_um", "wavelength_um", "len
 # --------------------------------------------------------------------------- geometry
 
 
-def _arclength(xy: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-
-
 def _param_arclength(xy: np.ndarray, smooth_um: float | None = None) -> np.ndarray:
     """Arclength used to put two curves in correspondence (the positions are not smoothed).
 
@@ -80,7 +77,7 @@ def _param_arclength(xy: np.ndarray, smooth_um: float | None = None) -> np.ndarr
     the point spacing the arclength is taken along the curve smoothed by a 0.3 um Gaussian,
     otherwise (smooth contours, polylines) the raw arclength is exact and used.
     """
-    s_raw = _arclength(xy)
+    s_raw = arclength(xy)
     if len(xy) < 5 or s_raw[-1] <= 0:
         return s_raw
     step = s_raw[-1] / (len(xy) - 1)
@@ -96,7 +93,7 @@ def _param_arclength(xy: np.ndarray, smooth_um: float | None = None) -> np.ndarr
     pad = np.concatenate([2 * xy[0] - xy[1 : k + 1][::-1], xy, 2 * xy[-1] - xy[-k - 1 : -1][::-1]])
     sm = np.column_stack([gaussian_filter1d(pad[:, j], width, mode="nearest") for j in (0, 1)])
     sm = sm[k : k + len(xy)]
-    s = _arclength(sm)
+    s = arclength(sm)
     return s
 
 
@@ -125,22 +122,7 @@ def resample_by_arclength(xy, n: int, *, half_length_um: float | None = None) ->
     mid = s[-1] / 2
     h = mid if half_length_um is None else min(half_length_um, mid)
     t = np.linspace(mid - h, mid + h, n)
-    return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])
-
-
-def _kabsch_2d(a: np.ndarray, b: np.ndarray, allow_reflection: bool):
-    """Rigid transform (R, t) minimising |a - (b R^T + t)|; returns (R, t, rms)."""
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    A, B = a - ca, b - cb
-    H = B.T @ A
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(2)
-    if not allow_reflection and np.linalg.det(Vt.T @ U.T) < 0:
-        D[1, 1] = -1.0
-    R = Vt.T @ D @ U.T
-    t = ca - cb @ R.T
-    res = a - (b @ R.T + t)
-    return R, t, float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    return interp_along(s, xy[:, :2], t)
 
 
 def _closest_on_polyline(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +179,7 @@ def align_curves(
     for rev in (False, True):
         m = mov[::-1] if rev else mov
         b = _trimmed(m, h, n)
-        R, t, rms = _kabsch_2d(a, b, allow_reflection)
+        R, t, rms = kabsch_2d(a, b, allow_reflection=allow_reflection)
         if best is None or rms < best["rms0"] - 1e-15:
             best = {"rms0": rms, "R": R, "t": t, "reversed": rev, "b": b}
     R, t, b = best["R"], best["t"], best["b"]
@@ -206,7 +188,7 @@ def align_curves(
         q, _ = _closest_on_polyline(a, moved)
         # q are points of the moved curve; map them back to the unmoved frame
         q0 = (q - t) @ R
-        R_new, t_new, _ = _kabsch_2d(a, q0, allow_reflection)
+        R_new, t_new, _ = kabsch_2d(a, q0, allow_reflection=allow_reflection)
         if np.allclose(R_new, R, atol=1e-12) and np.allclose(t_new, t, atol=1e-12):
             break
         R, t = R_new, t_new
@@ -269,8 +251,7 @@ def shape_metrics(
     L = float(_param_arclength(xy)[-1])
     p = resample_by_arclength(xy, n)
     phi = math.radians(field_angle_deg - 90.0)  # rotate so that the chain axis is x
-    c, s = math.cos(-phi), math.sin(-phi)
-    p = p @ np.array([[c, -s], [s, c]]).T
+    p = p @ rotation_2d(-phi).T
     mid = p[n // 2]
     p = p - mid
     dx, dy = p[-1] - p[0]
@@ -340,7 +321,7 @@ def _estimate_sigma_um(xy: np.ndarray) -> float:
 def _correlated_noise(rng, xy: np.ndarray, corr_um: float = 0.25) -> np.ndarray:
     """Unit-variance noise of shape xy.shape, correlated over ``corr_um`` along the curve."""
     z = rng.normal(size=xy.shape)
-    s = _arclength(xy)
+    s = arclength(xy)
     step = s[-1] / max(len(xy) - 1, 1)
     width = corr_um / step if step > 0 else 0.0
     if width < 0.5:
@@ -436,9 +417,9 @@ def _match_simulated(meas: dict, sim: dict, length_tol_rel: float, warn: list) -
     big = 1e9
     cost = np.full((len(mk), len(sk)), big)
     for i, cid in enumerate(mk):
-        L = float(_arclength(meas[cid])[-1])
+        L = float(arclength(meas[cid])[-1])
         for j, sid in enumerate(sk):
-            Ls = float(_arclength(sim[sid])[-1])
+            Ls = float(arclength(sim[sid])[-1])
             if abs(Ls - L) / L <= length_tol_rel:
                 cost[i, j] = (
                     align_curves(meas[cid], sim[sid], n=101)["rms_um"]
@@ -446,7 +427,7 @@ def _match_simulated(meas: dict, sim: dict, length_tol_rel: float, warn: list) -
                     + float(np.linalg.norm(mm[cid] - ms[sid]))
                 )
         if np.all(cost[i] >= big):
-            lengths = {int(s): round(float(_arclength(c)[-1]), 2) for s, c in sim.items()}
+            lengths = {int(s): round(float(arclength(c)[-1]), 2) for s, c in sim.items()}
             raise InputError(
                 f"no simulated chain matches measured chain {cid} (length {L:.2f} um); "
                 f"simulated chain lengths (um): {lengths}: a simulation of another geometry",
@@ -568,7 +549,7 @@ def compare(
                 key="chain",
                 expected=">= 3 points per chain",
             )
-        L = float(_arclength(meas)[-1])
+        L = float(arclength(meas)[-1])
         n_beads = _n_beads_of(measured_chains, cid, L, d_meas or d_model)
         m_meas = shape_metrics(meas, field_angle_deg=field_angle_deg, bead_diameter_um=d_meas)
         # measurement uncertainty: bootstrap on the localisation error

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from chainshape.contour.microscopy import render_stack
+from chainshape.curves import arclength
 from labframe.errors import InputError
 from labframe.records import atomic_write_bytes, atomic_write_csv, atomic_write_json
 
@@ -242,7 +243,7 @@ def contours_from_beads(beads: pd.DataFrame) -> pd.DataFrame:
         x = g["x_um"].to_numpy(float)
         y = g["y_um"].to_numpy(float)
         z = g["z_um"].to_numpy(float) if "z_um" in g else np.zeros_like(x)
-        s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+        s = arclength(np.column_stack([x, y]))
         rows.append(pd.DataFrame({"chain": int(cid), "s_um": s, "x_um": x, "y_um": y, "z_um": z}))
     if not rows:
         return pd.DataFrame(columns=["chain", "s_um", "x_um", "y_um", "z_um"])

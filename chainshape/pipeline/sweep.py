@@ -52,8 +52,8 @@ import pandas as pd
 
 from chainshape._figures import save_figure
 from chainshape.pipeline.feed import sim_overrides_for
+from chainshape.sim import run as sim_run
 from chainshape.sim.config import config_from_dict
-from chainshape.sim.run import CHECKPOINT, run_simulation
 from labframe.errors import InputError
 from labframe.records import atomic_write_csv, atomic_write_json
 
@@ -337,8 +337,11 @@ def _sim_runner(
     config = config_from_dict(cfg)
     if cfg.get("checkpoint_every", 0) == 0 and config.n_steps >= 2000:
         config.checkpoint_every = max(500, config.n_steps // 10)
-    result = run_simulation(
-        config, out_dir, resume=resume and (Path(out_dir) / CHECKPOINT).is_file(), progress=False
+    result = sim_run.run_simulation(
+        config,
+        out_dir,
+        resume=resume and (Path(out_dir) / sim_run.CHECKPOINT).is_file(),
+        progress=False,
     )
     contours = result.contours
     d_um = _bead_diameter_um_of(config)
