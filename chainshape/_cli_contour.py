@@ -11,7 +11,7 @@ from pathlib import Path
 
 from chainshape.pipeline.records import read_calibration
 from labframe.errors import InputError, PlausibilityWarning
-from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from labframe.records import atomic_write_csv, staged_output, write_record
 
 from ._figures import save_figure
 
@@ -233,7 +233,8 @@ def run(args: argparse.Namespace) -> int:
         inputs = {"stack": args.stack}
         if args.parameters is not None:
             inputs["parameters"] = args.parameters
-        rec = build_record(
+        write_record(
+            stage,
             "chainshape contour",
             inputs=inputs,
             parameters={**res.parameters, "bead_diameter_source": d_source},
@@ -245,7 +246,6 @@ def run(args: argparse.Namespace) -> int:
             ),
             warnings_list=res.warnings,
         )
-        atomic_write_json(stage / "record.json", rec)
     shutil.rmtree(ckpt, ignore_errors=True)
     print(res.report())
     print(

@@ -15,7 +15,7 @@ import pandas as pd
 from chainshape.pipeline.records import read_record
 from labframe.cli import subcommand_group
 from labframe.errors import InputError, PlausibilityWarning, check_finite_columns
-from labframe.records import atomic_write_csv, atomic_write_json, build_record, staged_output
+from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from labframe.tables import read_csv_table
 
 from ._figures import save_figure
@@ -412,7 +412,8 @@ def fit_command(
             "span": span,
             "frame": frame,
         }
-        rec = build_record(
+        write_record(
+            stage,
             "chainshape model fit",
             inputs=inputs,
             parameters=params,
@@ -422,7 +423,6 @@ def fit_command(
             },
             warnings_list=warns,
         )
-        atomic_write_json(stage / "record.json", rec)
     result["_psi_fit"] = psi_fit
     result["_contour_fit"] = contour_fit
     return result
@@ -517,7 +517,8 @@ def solve_command(
             "seed": seed,
             "field_mT": field_mT,
         }
-        rec = build_record(
+        write_record(
+            stage,
             "chainshape model solve",
             inputs=inputs,
             parameters=params,
@@ -526,7 +527,6 @@ def solve_command(
             },
             warnings_list=warns,
         )
-        atomic_write_json(stage / "record.json", rec)
     return sol
 
 

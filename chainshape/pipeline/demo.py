@@ -42,7 +42,7 @@ from chainshape.sim.config import config_from_dict
 from chainshape.sim.run import run_simulation
 from labframe.constants import K_B_J_PER_K
 from labframe.errors import PlausibilityWarning
-from labframe.records import atomic_write_csv, atomic_write_json, atomic_write_text, build_record
+from labframe.records import atomic_write_csv, atomic_write_json, atomic_write_text, write_record
 from microrheo.pipeline import run_microrheology
 from microrheo.synthetic import make_synthetic_video
 
@@ -721,17 +721,15 @@ def run_demo(
         "stages": records,
     }
     atomic_write_json(out / "summary.json", summary)
-    atomic_write_json(
-        out / "record.json",
-        build_record(
-            "chainshape demo",
-            parameters={"quick": quick, "workers": workers},
-            results={
-                "ok": summary["ok"],
-                "elapsed_s": elapsed,
-                "stages": {r["stage"]: r["status"] for r in records},
-            },
-        ),
+    write_record(
+        out,
+        "chainshape demo",
+        parameters={"quick": quick, "workers": workers},
+        results={
+            "ok": summary["ok"],
+            "elapsed_s": elapsed,
+            "stages": {r["stage"]: r["status"] for r in records},
+        },
     )
     counts: dict[str, int] = {}
     for r in records:
