@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from labframe.errors import InputError, PlausibilityWarning
+from labframe.htmlreport import build_html, write_html
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 
 from ._figures import save_figure
@@ -267,9 +268,48 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def _cmd_report(args) -> int:
-    from chainshape.pipeline.report import build_report
+def build_report(
+    out_dir,
+    input_dirs: Sequence[str | Path],
+    *,
+    title: str = "Bead chains in a soft gel: pipeline report",
+) -> Path:
+    """``chainshape report``: write ``report.html`` (self-contained) and ``record.json``.
 
+    Returns the path of ``report.html``. InputError when an input folder holds nothing the
+    report knows.
+    """
+    # the report's readers are imported when the command runs (fast --help)
+    from chainshape.pipeline.report import collect_inputs, report_sections
+
+    found = collect_inputs(input_dirs)
+    sections, prov = report_sections(found)
+    summary_of = {k: [str(p) for p in v] for k, v in found.items() if v}
+    page = build_html(
+        title,
+        sections,
+        provenance=prov,
+        subtitle="Inputs: " + "; ".join(f"{k}: {len(v)}" for k, v in summary_of.items()),
+    )
+    with staged_output(out_dir) as stage:
+        write_html(stage / "report.html", page)
+        warn = [w for s in sections for w in s.warnings]
+        write_record(
+            stage,
+            "chainshape report",
+            inputs={f"input{i}": Path(d) for i, d in enumerate(input_dirs)},
+            parameters={"title": title},
+            results={
+                "found": summary_of,
+                "n_figures": sum(len(s.figures) for s in sections),
+                "n_warnings": len(warn),
+            },
+            warnings_list=warn,
+        )
+    return Path(out_dir) / "report.html"
+
+
+def _cmd_report(args) -> int:
     path = build_report(args.out, args.inputs, title=args.title)
     print(f"report: {path}", file=sys.stderr)
     return 0

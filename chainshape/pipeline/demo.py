@@ -11,10 +11,12 @@ Stages, each calling the owning package's public API (no re-implementation here)
 4. ``microscopy`` -- :func:`chainshape.pipeline.render.render_state` renders the simulated state as a
    confocal stack (the lab's voxel size, PSF and noise).
 5. ``contours`` -- ``chainshape contour`` extracts the chains from the stacks.
-6. ``feed`` -- :func:`chainshape.pipeline.feed.feed` collects calibration, modulus and chains.
-7. ``compare`` -- :func:`chainshape.pipeline.compare.compare` : images vs model vs simulation.
+6. ``feed`` -- ``chainshape feed`` (:func:`chainshape.pipeline.feed.feed`) collects calibration,
+   modulus and chains.
+7. ``compare`` -- ``chainshape compare`` (:func:`chainshape.pipeline.compare.compare`): images vs
+   model vs simulation.
 8. ``sweep`` -- :func:`chainshape.pipeline.sweep.run_sweep` over field and gel modulus (small).
-9. ``report`` -- :func:`chainshape.pipeline.report.build_report`, one HTML page.
+9. ``report`` -- ``chainshape report``, one HTML page.
 
 A stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its error (and
 the demo returns ``ok = False``). ``summary.json`` lists all of them.
@@ -48,7 +50,6 @@ from microrheo.synthetic import make_synthetic_video
 
 from .records import read_comparison, read_feed_output, read_model_fit
 from .render import render_state
-from .report import build_report
 from .sweep import run_sweep
 
 __all__ = ["STAGES", "run_demo"]
@@ -556,9 +557,13 @@ def _stage_report(ctx: dict) -> dict:
         inputs.append(sim["dir"])
     if not inputs:
         raise RuntimeError("no stage produced anything to report")
-    path = build_report(
-        ctx["out"] / "report", inputs, title="chainshape demo: synthetic lab, whole pipeline"
-    )
+    d = ctx["out"] / "report"
+    title = "chainshape demo: synthetic lab, whole pipeline"
+    with _quiet():
+        rc = chainshape_main(["report", "-o", str(d), *map(str, inputs), "--title", title])
+    if rc != 0:
+        raise RuntimeError(f"chainshape report exited {rc}")
+    path = d / "report.html"
     return {
         "dir": str(path.parent),
         "report_html": str(path),

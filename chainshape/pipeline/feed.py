@@ -112,22 +112,8 @@ def _combine_rel(*terms):
 
 def _quantity(ps, key):
     """(value, stderr, unit, provenance) of a quantity of a ParameterSet, or None."""
-    q = None
-    quantities = getattr(ps, "quantities", None)
-    if isinstance(quantities, dict):
-        q = quantities.get(key)
-    elif hasattr(ps, "get"):
-        q = ps.get(key)
-    if q is None:
-        return None
-    if isinstance(q, dict):
-        return q.get("value"), q.get("stderr"), q.get("unit"), q.get("provenance")
-    return (
-        getattr(q, "value", None),
-        getattr(q, "stderr", None),
-        getattr(q, "unit", None),
-        getattr(q, "provenance", None),
-    )
+    q = ps.quantities.get(key)
+    return None if q is None else (q.value, q.stderr, q.unit, q.provenance)
 
 
 _EXPECTED_UNITS = {
@@ -306,10 +292,8 @@ def feed(
         cal = read_calibration(calibration)
         ps, ps_file = cal.parameters, cal.file
         inputs["calibration"] = {"file": str(ps_file.resolve()), "sha256": cal.sha256}
-        sample = getattr(ps, "sample", None)
-        sid = sample.get("id") if isinstance(sample, dict) else getattr(sample, "id", None)
-        if sid:
-            samples["calibration"] = sid
+        if ps.sample_id:
+            samples["calibration"] = ps.sample_id
 
     # ---- field
     if field_mT is not None:

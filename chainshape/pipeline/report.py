@@ -33,8 +33,7 @@ from pathlib import Path
 import pandas as pd
 
 from labframe.errors import InputError
-from labframe.htmlreport import QuantityRow, Section, build_html, write_html
-from labframe.records import staged_output, write_record
+from labframe.htmlreport import QuantityRow, Section
 
 from .records import (
     read_calibration,
@@ -47,7 +46,7 @@ from .records import (
     read_sweep,
 )
 
-__all__ = ["build_report", "classify_folder", "collect_inputs", "report_sections"]
+__all__ = ["classify_folder", "collect_inputs", "report_sections"]
 
 _KINDS = (
     "parameters",
@@ -537,42 +536,3 @@ def report_sections(found: dict[str, list[Path]]):
     sections.append(_parameters_section(found, prov))
     _record_provenance(found, prov)
     return sections, prov
-
-
-def build_report(
-    out_dir,
-    input_dirs: Sequence[str | Path],
-    *,
-    title: str = "Bead chains in a soft gel: pipeline report",
-) -> Path:
-    """Write ``report.html`` (self-contained) and ``record.json`` into ``out_dir``.
-
-    Returns the path of ``report.html``. InputError when an input folder holds nothing the
-    report knows.
-    """
-
-    found = collect_inputs(input_dirs)
-    sections, prov = report_sections(found)
-    summary_of = {k: [str(p) for p in v] for k, v in found.items() if v}
-    page = build_html(
-        title,
-        sections,
-        provenance=prov,
-        subtitle="Inputs: " + "; ".join(f"{k}: {len(v)}" for k, v in summary_of.items()),
-    )
-    with staged_output(out_dir) as stage:
-        write_html(stage / "report.html", page)
-        warn = [w for s in sections for w in s.warnings]
-        write_record(
-            stage,
-            "chainshape report",
-            inputs={f"input{i}": Path(d) for i, d in enumerate(input_dirs)},
-            parameters={"title": title},
-            results={
-                "found": summary_of,
-                "n_figures": sum(len(s.figures) for s in sections),
-                "n_warnings": len(warn),
-            },
-            warnings_list=warn,
-        )
-    return Path(out_dir) / "report.html"

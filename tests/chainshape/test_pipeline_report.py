@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chainshape._cli_pipeline import compare_command, feed_command
-from chainshape.pipeline.report import build_report, collect_inputs
+from chainshape._cli_pipeline import build_report, compare_command, feed_command
+from chainshape.pipeline.report import collect_inputs
 from chainshape.pipeline.sweep import run_sweep
 from labframe.cli import run_cli
 from labframe.errors import InputError
