@@ -355,3 +355,45 @@ def test_cli_ome_tiff_with_channels(tmp_path, capsys):
     assert list(ch.n_beads) == [6]
     rec = json.loads((out / "record.json").read_text())
     assert rec["parameters"]["voxel_um"] == pytest.approx([0.5, 0.2, 0.2])  # OME metadata
+
+
+def test_bead_diameter_is_required_or_taken_from_a_calibration(tmp_path, two_chains, capsys):
+    """No silent 1.48 um: the flag, or calib's bead_diameter, and the record says which."""
+    from calib.parameters import ParameterSet, Quantity, make_provenance, write_parameters
+
+    _, st = two_chains
+    f = tmp_path / "stack.tif"
+    tifffile.imwrite(
+        f,
+        st,
+        imagej=True,
+        resolution=(5.0, 5.0),
+        metadata={"spacing": 0.5, "unit": "um", "axes": "ZYX"},
+    )
+    with pytest.raises(InputError, match="bead diameter is not given"):
+        extract_chains(st, voxel_um=VOX)
+    assert _cli(["contour", str(f), "-o", str(tmp_path / "none")]) == 2
+    assert "--bead-diameter-um" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+    cal = tmp_path / "cal"
+    cal.mkdir()
+    write_parameters(
+        cal / "parameters.json",
+        ParameterSet(
+            {"bead_diameter": Quantity(1.48, 0.05, "um", make_provenance("test", "by hand"))}
+        ),
+    )
+    out = tmp_path / "out"
+    assert _cli(["contour", str(f), "-o", str(out), "--parameters", str(cal)]) == 0
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["parameters"]["bead_diameter_um"] == 1.48
+    assert rec["parameters"]["bead_diameter_source"].endswith("parameters.json: bead_diameter")
+    assert "parameters" in rec["inputs"]
+    assert sorted(pd.read_csv(out / "chains.csv").n_beads) == [6, 7]
+    # both: ambiguous, refused
+    both = ["--parameters", str(cal), "--bead-diameter-um", "1.5"]
+    assert _cli(["contour", str(f), "-o", str(tmp_path / "both"), *both]) == 2
+    # a calibration without a bead diameter is named
+    write_parameters(cal / "parameters.json", ParameterSet({}))
+    assert _cli(["contour", str(f), "-o", str(tmp_path / "nod"), "--parameters", str(cal)]) == 2
+    assert "bead_diameter" in capsys.readouterr().err
