@@ -73,6 +73,7 @@ from PIL import Image
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning, check_finite_columns, check_range
 from labframe.logs import logger_level
+from labframe.tables import read_csv_table
 
 __all__ = [
     "FrameSequence",
@@ -1392,7 +1393,6 @@ def read_features_csv(path) -> pd.DataFrame:
     InputError
         Missing file or column, non-numeric or NaN value, non-integer or negative frame.
     """
-    from labframe.tables import read_csv_table
 
     path = Path(path)
     # the lab-table reader: ``;``/tab delimiters, decimal commas, BOM, ``#`` comments

@@ -21,11 +21,9 @@ PACKAGES = ("labframe", "microrheo", "calib", "chainshape")
 #: optional dependencies (the top-level module name) -> how to get them
 OPTIONAL = {"lammps": 'the optional LAMMPS engine: pip install -e ".[lammps]"'}
 
-#: chainshape modules whose examples failed on this branch; the chainshape helpers fix them, and
-#: strict xfail turns each fix into a failure here until its entry is removed at the merge
-KNOWN_FAILING: dict[str, str] = {
-    "chainshape.feed": "module docstring example marked +SKIP (needs step folders); chainshape helper",
-}
+#: modules whose examples are known to fail (strict xfail: a fixed one fails here until its entry
+#: is removed); none today
+KNOWN_FAILING: dict[str, str] = {}
 
 FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 

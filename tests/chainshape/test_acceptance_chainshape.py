@@ -32,11 +32,11 @@ def test_contour_refuses_a_truncated_tiff_and_a_directory(tmp_path, capsys):
     cut = tmp_path / "cut.ome.tif"
     cut.write_bytes(raw[: len(raw) // 2])  # an interrupted copy
     out = tmp_path / "out"
-    assert cs_main(["contour", str(cut), "-o", str(out)]) == 2
+    assert cs_main(["contour", str(cut), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "truncated or corrupt TIFF" in err
     assert "cut.ome.tif" in err
-    assert cs_main(["contour", str(tmp_path), "-o", str(out)]) == 2
+    assert cs_main(["contour", str(tmp_path), "--bead-diameter-um", "1.48", "-o", str(out)]) == 2
     assert "is a directory" in capsys.readouterr().err
     assert not out.exists()
 
@@ -48,14 +48,16 @@ def test_contour_missing_voxel_size_names_the_voxel_option(tmp_path, capsys):
 
     p = tmp_path / "plain.tif"
     tifffile.imwrite(p, np.zeros((6, 16, 16), np.uint16), photometric="minisblack")
-    assert cs_main(["contour", str(p), "-o", str(tmp_path / "o")]) == 2
+    assert (
+        cs_main(["contour", str(p), "--bead-diameter-um", "1.48", "-o", str(tmp_path / "o")]) == 2
+    )
     err = capsys.readouterr().err
     assert "--voxel-um" in err
     assert "--pixel-size-um" not in err
 
 
 def _fit_tables(tmp_path, cdw_psi, cdw_contour):
-    from chainshape import modelfit as F
+    from chainshape.model import fit as F
 
     d, cbw, n = 1.5, 5.7, 26  # um, um^2 (W^2/16 C_b C_d = 0.55 at C_d/W = 0.02: buckled)
     buck = F.synthetic_buckled_contours(cbw, cdw_contour, [n], bead_diameter_um=d, seed=7)
@@ -112,7 +114,7 @@ def test_model_fit_says_when_psi_and_contours_disagree(tmp_path, capsys):
 
 
 def test_contour_fit_recovers_a_noise_free_model_chain_missed_by_the_best_grid_point():
-    from chainshape import modelfit as F
+    from chainshape.model import fit as F
 
     # 26 beads, C_b/W = 5.7 um^2, C_d/W = 0.02 /um^2: refining only the lowest-cost start point
     # ended in a local minimum 3 um RMS away (C_d/W = 0.0024); noise-free data must be exact
@@ -242,7 +244,7 @@ def test_contour_refuses_nonsense_options_without_traceback(tmp_path, capsys, op
     p = tmp_path / "s.tif"
     tifffile.imwrite(p, np.zeros((6, 16, 16), np.uint16), photometric="minisblack")
     # --sampling-um 0 was a ZeroDivisionError traceback
-    rc = cs_main(["contour", str(p), "-o", str(tmp_path / "o"), "--voxel-um", "0.5", "0.2",
+    rc = cs_main(["contour", str(p), "--bead-diameter-um", "1.48", "-o", str(tmp_path / "o"), "--voxel-um", "0.5", "0.2",
                   "0.2", option, value])  # fmt: skip
     assert rc == 2
     err = capsys.readouterr().err
@@ -284,7 +286,12 @@ def test_contour_refuses_a_channel_that_does_not_exist(tmp_path, capsys):
     meta = {"axes": "ZYX", "PhysicalSizeX": 0.2, "PhysicalSizeY": 0.2, "PhysicalSizeZ": 0.5}
     tifffile.imwrite(path, stack, ome=True, metadata=meta)
     out = tmp_path / "out"
-    assert cs_main(["contour", str(path), "-o", str(out), "--channel", "5"]) == 2
+    assert (
+        cs_main(
+            ["contour", str(path), "--bead-diameter-um", "1.48", "-o", str(out), "--channel", "5"]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "one_channel.ome.tif" in err
     assert "channel 5 does not exist" in err
