@@ -243,7 +243,7 @@ def register(subparsers) -> None:
         default=None,
         help="worker processes of the LocalCluster (default: config's n_workers)",
     )
-    p.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_cmd_sweep, resumes_in_place=True)  # labframe.cli: reruns resume
 
     p = subparsers.add_parser(
         "report",

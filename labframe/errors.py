@@ -2,8 +2,10 @@
 
 Bad input raises :class:`InputError`, which names the file, the key (column, record key or
 parameter) and what was expected; the command frame (:mod:`labframe.cli`) prints it as one line
-on stderr and exits with code 2. :class:`PlausibilityWarning` marks a number that was computed but
-lies outside what these systems can plausibly give.
+on stderr and exits with code 2. An output that cannot be written (no permission, a read-only
+file system, a full disk, a path under a file) raises :class:`OutputError`, printed the same way
+(``PROG: error: cannot write OUT/x.csv: Permission denied``, exit 2). :class:`PlausibilityWarning`
+marks a number that was computed but lies outside what these systems can plausibly give.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ __all__ = [
     "EXIT_BAD_INPUT",
     "EXIT_INTERRUPTED",
     "InputError",
+    "OutputError",
     "PlausibilityWarning",
     "check_finite_columns",
     "check_range",
@@ -68,6 +71,40 @@ class InputError(ValueError):
         if self.expected:
             text += f" (expected {self.expected})"
         return text
+
+
+class OutputError(OSError):
+    """An output could not be written: names the path and the cause.
+
+    An :class:`OSError` (so ``except OSError`` still catches it) with the path the user knows:
+    the published file (``OUT/x.csv``), never the hidden staging or temporary file it was written
+    through. ``str()`` is the one-line message ``cannot write PATH: CAUSE``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file or folder that could not be written.
+    cause : OSError or str
+        The underlying error (its ``strerror``, e.g. ``Permission denied``, ``No space left on
+        device``, ``Read-only file system``, is the cause shown) or a plain-words cause.
+    errno : int, optional
+        The error number when ``cause`` is a string.
+    """
+
+    def __init__(self, path: str | os.PathLike, cause: OSError | str, errno: int | None = None):
+        if isinstance(cause, OSError):
+            errno, text = cause.errno, cause.strerror or str(cause)
+        else:
+            text = str(cause)
+        super().__init__(errno, text, str(path))
+        self.path = str(path)
+        self.cause = text
+
+    def __str__(self) -> str:
+        return f"cannot write {self.path}: {self.cause}"
+
+    def __reduce__(self):  # picklable across worker processes
+        return (type(self), (self.path, self.cause, self.errno))
 
 
 class PlausibilityWarning(UserWarning):

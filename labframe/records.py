@@ -1,10 +1,14 @@
 """Outputs that are never partial, and the record every command writes.
 
 * :func:`staged_output` stages a command's outputs in a hidden folder inside the output
-  directory and moves them into place only when the whole command succeeded;
+  directory and moves them into place only when the whole command succeeded (and, should one of
+  those moves fail, moves back what it had moved: the folder keeps what it held);
 * the ``atomic_write_*`` functions write one file through a temporary file and a rename;
+* an output that cannot be written raises :class:`~labframe.errors.OutputError` naming the
+  published path (``OUT/x.csv``, not the staging or temporary file) and the cause;
 * :func:`build_record` builds ``record.json`` (inputs with SHA-256, parameters, software versions,
-  date, results, warnings).
+  date, results, warnings, and ``outputs``: the files the record describes, relative to its
+  folder; :func:`staged_output` fills it in when the command did not).
 * :func:`check_record_units` states and checks the rule for units in record keys: every number
   in a record has a unit suffix in its key (``_um``, ``_Pa``, ``_mT``...), sits in a quantity
   object ``{"value", "stderr", "unit"}``, names a quantity of the record, or is dimensionless
@@ -15,11 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import hashlib
 import importlib.metadata
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -29,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from labframe.errors import InputError
+from labframe.errors import InputError, OutputError
 
 __all__ = [
     "atomic_write_bytes",
@@ -42,6 +48,8 @@ __all__ = [
     "check_record_units",
     "file_sha256",
     "json_dumps",
+    "public_path",
+    "record_outputs",
     "software_versions",
     "staged_output",
     "toolkit_version",
@@ -110,10 +118,17 @@ def _current_umask() -> int:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    Raises :class:`~labframe.errors.OutputError` (naming ``path`` as the user will see it, see
+    :func:`public_path`) when the file cannot be written; no temporary file is left behind.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(public_path(path), exc) from exc
     try:
         os.fchmod(fd, 0o666 & ~_current_umask())  # mkstemp makes 0600; outputs are for sharing
         with os.fdopen(fd, "wb") as fh:
@@ -121,9 +136,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise OutputError(public_path(path), exc) from exc
         raise
     return path
 
@@ -144,6 +161,150 @@ def atomic_write_csv(path: str | os.PathLike, df, **to_csv_kwargs) -> Path:
     return atomic_write_text(path, df.to_csv(**to_csv_kwargs))
 
 
+#: name prefix of the hidden staging folder :func:`staged_output` makes inside the output folder
+STAGING_PREFIX = ".staging-"
+#: name prefix of the hidden folder holding replaced files while :func:`staged_output` publishes
+REPLACED_PREFIX = ".replaced-"
+_TMP_NAME = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # atomic_write_bytes' temporary files
+
+#: errors of writing, whichever file they name (a full disk, a quota, a read-only file system)
+WRITE_ERRNOS = frozenset(
+    e for e in (errno.ENOSPC, getattr(errno, "EDQUOT", None), errno.EROFS, errno.EFBIG) if e
+)
+
+
+def public_path(path: str | os.PathLike) -> Path:
+    """The path a user knows for a file written through :func:`staged_output`.
+
+    The hidden staging folder is left out and a temporary file of the ``atomic_write_*``
+    functions is named by the file it becomes.
+
+    Examples
+    --------
+    >>> str(public_path("out/.staging-k2j4/sub/tracks.csv"))
+    'out/sub/tracks.csv'
+    >>> str(public_path("out/.tracks.csv.a8f3x.tmp"))
+    'out/tracks.csv'
+    """
+    p = Path(os.fspath(path))
+    parts = [q for q in p.parts if not q.startswith((STAGING_PREFIX, REPLACED_PREFIX))]
+    if parts and (m := _TMP_NAME.match(parts[-1])):
+        parts[-1] = m["name"]
+    return Path(*parts) if parts else p
+
+
+def _in_folder(path, folder: Path) -> bool:
+    try:
+        Path(os.path.abspath(os.fspath(path))).relative_to(os.path.abspath(folder))
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _output_error(exc: OSError, out: Path, stage: Path) -> OSError:
+    """``exc`` raised inside the staging block as an OutputError when it is one of writing."""
+    if isinstance(exc, OutputError):
+        return exc
+    names = [f for f in (exc.filename, exc.filename2) if isinstance(f, (str, os.PathLike))]
+    for f in names:
+        if _in_folder(f, stage):
+            return OutputError(public_path(f), exc)
+    if exc.errno in WRITE_ERRNOS:
+        return OutputError(public_path(names[0]) if names else out, exc)
+    return exc
+
+
+def _missing_dirs(folder: Path) -> list[Path]:
+    """``folder`` and those of its parents that do not exist yet, outermost first."""
+    missing = []
+    p = folder
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing[::-1]
+
+
+def _remove_empty(dirs: Sequence[Path]) -> None:
+    for d in reversed(dirs):
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def record_outputs(record: Mapping[str, Any]) -> list[str] | None:
+    """The files a record says it describes (``outputs``, or ``results.outputs``), or None.
+
+    Paths are relative to the record's folder; absolute paths and ``..`` are dropped.
+    """
+    outs = record.get("outputs")
+    if outs is None and isinstance(record.get("results"), Mapping):
+        outs = record["results"].get("outputs")
+    if not isinstance(outs, (list, tuple)):
+        return None
+    keep = []
+    for o in outs:
+        if isinstance(o, str) and o and not os.path.isabs(o) and ".." not in Path(o).parts:
+            keep.append(Path(o).as_posix())
+    return keep
+
+
+def _list_outputs_in_record(stage: Path, files: Sequence[Path]) -> None:
+    """Add ``outputs`` (the staged files) to a staged record.json that does not list them."""
+    rec_p = stage / "record.json"
+    if not rec_p.is_file():
+        return
+    try:
+        rec = json.loads(rec_p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    if not isinstance(rec, dict) or "outputs" in rec:
+        return
+    rec["outputs"] = [
+        f.relative_to(stage).as_posix() for f in files if f.is_file() and f != rec_p
+    ]
+    atomic_write_json(rec_p, rec)
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Move every staged file into ``out``; on a failure move everything back (OutputError)."""
+    files = sorted(stage.rglob("*"))
+    _list_outputs_in_record(stage, files)
+    moved: list[tuple[Path, Path | None]] = []  # (published file, the file it replaced)
+    made: list[Path] = []
+    replaced_dir: Path | None = None
+    dst = out
+    try:
+        for src in files:
+            dst = out / src.relative_to(stage)
+            if src.is_dir():
+                if not dst.is_dir():
+                    dst.mkdir()
+                    made.append(dst)
+                continue
+            backup = None
+            if dst.is_dir() and not dst.is_symlink():
+                raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(dst))
+            if dst.exists() or dst.is_symlink():
+                if replaced_dir is None:
+                    replaced_dir = Path(tempfile.mkdtemp(prefix=REPLACED_PREFIX, dir=out))
+                backup = replaced_dir / str(len(moved))
+                os.replace(dst, backup)
+            moved.append((dst, backup))
+            os.replace(src, dst)
+    except OSError as exc:
+        for published, backup in reversed(moved):
+            with contextlib.suppress(OSError):
+                if backup is not None:
+                    os.replace(backup, published)
+                else:
+                    os.unlink(published)
+        _remove_empty(made)
+        if replaced_dir is not None:
+            shutil.rmtree(replaced_dir, ignore_errors=True)
+        raise OutputError(public_path(dst), exc) from exc
+    if replaced_dir is not None:
+        shutil.rmtree(replaced_dir, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     """Stage a command's outputs and publish them only if the block succeeds.
@@ -151,7 +312,19 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     Yields a hidden staging folder inside ``out_dir``. Write every output there. On normal exit
     each staged file is moved into ``out_dir`` with an atomic rename; on any exception the staging
     folder is removed and ``out_dir`` keeps exactly what it held before (it is removed again if
-    this call created it and it is empty).
+    this call created it and it is empty). Should a move fail while publishing (a file in the
+    way is a folder, the disk is full...), the files already moved are moved back.
+
+    A staged ``record.json`` that does not say which files it describes gets ``outputs``: the
+    staged files, relative to ``out_dir``.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` exists and is not a folder.
+    OutputError
+        The folder or a file in it cannot be written (an :class:`OSError` of writing inside the
+        block becomes one, naming the published path).
 
     Examples
     --------
@@ -166,27 +339,26 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     ['tracks.csv']
     """
     out = Path(out_dir)
-    created = not out.exists()
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a directory", file=out, expected="an output folder")
-    out.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    made = _missing_dirs(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+    except OSError as exc:
+        _remove_empty(made)
+        raise OutputError(out, exc) from exc
     try:
         yield stage
-    except BaseException:
+        _publish(stage, out)
+    except BaseException as exc:
         shutil.rmtree(stage, ignore_errors=True)
-        if created:
-            with contextlib.suppress(OSError):
-                out.rmdir()
+        _remove_empty(made)
+        if isinstance(exc, OSError):
+            err = _output_error(exc, out, stage)
+            if err is not exc:
+                raise err from exc
         raise
-    for src in sorted(stage.rglob("*")):
-        rel = src.relative_to(stage)
-        dst = out / rel
-        if src.is_dir():
-            dst.mkdir(parents=True, exist_ok=True)
-        else:
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(src, dst)
     shutil.rmtree(stage, ignore_errors=True)
 
 
@@ -226,6 +398,7 @@ def build_record(
     parameters: Mapping[str, Any] | None = None,
     results: Mapping[str, Any] | None = None,
     warnings_list: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """The machine-readable record a command writes as ``record.json``.
 
@@ -241,6 +414,10 @@ def build_record(
         Headline results (small; big tables go to CSV).
     warnings_list : sequence of str, optional
         Plain-language warnings raised while computing.
+    outputs : sequence of str, optional
+        The files the record describes, relative to its folder. Omitted, :func:`staged_output`
+        lists the files published with the record. ``--overwrite`` (:mod:`labframe.cli`)
+        removes the listed files that a later command into the same folder does not write.
     """
     rec_inputs = {}
     for name, p in (inputs or {}).items():
@@ -249,7 +426,7 @@ def build_record(
         if path.exists():
             entry["sha256"] = file_sha256(path)
         rec_inputs[name] = entry
-    return {
+    rec = {
         "command": command,
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "software": software_versions(),
@@ -258,6 +435,9 @@ def build_record(
         "results": dict(results or {}),
         "warnings": list(warnings_list or []),
     }
+    if outputs is not None:
+        rec["outputs"] = [Path(o).as_posix() for o in outputs]
+    return rec
 
 
 def write_record(
@@ -268,6 +448,7 @@ def write_record(
     parameters: Mapping[str, Any] | None = None,
     results: Mapping[str, Any] | None = None,
     warnings_list: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
 ) -> Path:
     """Write ``record.json`` (see :func:`build_record`) into ``folder``, atomically.
 
@@ -275,7 +456,12 @@ def write_record(
     after the outputs are written, so the record is published together with them or not at all.
     """
     rec = build_record(
-        command, inputs=inputs, parameters=parameters, results=results, warnings_list=warnings_list
+        command,
+        inputs=inputs,
+        parameters=parameters,
+        results=results,
+        warnings_list=warnings_list,
+        outputs=outputs,
     )
     return atomic_write_json(Path(folder) / "record.json", rec)
 

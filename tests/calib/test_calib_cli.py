@@ -273,23 +273,31 @@ def test_cli_warnings_are_one_line_once_and_still_recordable(tmp_path, capsys):
     assert ".py:" not in cp.stderr  # no source path / code line
 
 
-def test_rerun_into_a_results_folder_is_said(tmp_path, capsys):
-
+def test_rerun_into_a_results_folder_needs_overwrite(tmp_path, capsys):
     chain_table(bead_diameter_um=1.48, bead_sd_um=0.1, n_chains=25, seed=1).to_csv(
         tmp_path / "chains.csv", index=False
     )
     df = vsm_curve(Ms_Am2_per_kg=20, core_moment_Am2=2e-19, noise_sd_Am2_per_kg=0.05, seed=1)
     df.to_csv(tmp_path / "vsm.csv", index=False)
-    out = str(tmp_path / "o")
-    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
-    assert "already held" not in capsys.readouterr().err  # a fresh folder: nothing to say
-    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", out]) == 0
-    assert "already held results" in capsys.readouterr().err
-    # another command into the same folder: its stale files are named
-    assert main(["diameter", str(tmp_path / "chains.csv"), "-o", out]) == 0
+    out = tmp_path / "o"
+    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", str(out)]) == 0
+    assert "held results" not in capsys.readouterr().err  # a fresh folder: nothing to say
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    # a second run into the same folder is refused: one line, exit 2, nothing changed
+    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--overwrite" in err[0] and "'calib magnetization'" in err[0]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", str(out), "--overwrite"]) == 0
+    assert "held results of 'calib magnetization'" in capsys.readouterr().err
+    # another command into the same folder: the previous command's other files are removed
+    assert main(["diameter", str(tmp_path / "chains.csv"), "--out", str(out), "--overwrite"]) == 0
     err = capsys.readouterr().err
-    assert "of 'calib magnetization'" in err
-    assert "curve.csv" in err
+    assert "of 'calib magnetization'" in err and "curve.csv" in err and "removed" in err
+    assert not (out / "curve.csv").exists()
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["command"] == "calib diameter"
+    assert sorted(p.name for p in out.iterdir()) == sorted([*rec["outputs"], "record.json"])
 
 
 # --------------------------------------------------------------------------- units in record keys

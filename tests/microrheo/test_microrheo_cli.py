@@ -309,7 +309,9 @@ def test_gser_bad_msd_file_and_existing_dir_untouched(tmp_path, capsys):
     out = tmp_path / "existing"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    assert main(gser_args(bad, out)) == 2
+    # a folder holding files is refused without --overwrite (labframe.cli), and with it a bad
+    # input still leaves the folder as it was
+    assert main(gser_args(bad, out, "--overwrite")) == 2
     assert "msd_um2" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
 
