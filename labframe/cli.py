@@ -339,10 +339,11 @@ class _OutputFolder:
         if _stat(out / "record.json") != self.before.get("record.json"):
             new_rec = _read_record(out / "record.json")
         new_outputs = set(record_outputs(new_rec) or ()) if new_rec else set()
-        new_inputs = set()
-        for entry in ((new_rec or {}).get("inputs") or {}).values():
-            if isinstance(entry, dict) and isinstance(entry.get("path"), str):
-                new_inputs.add(os.path.abspath(entry["path"]))
+        new_inputs = [
+            Path(entry["path"])
+            for entry in ((new_rec or {}).get("inputs") or {}).values()
+            if isinstance(entry, dict) and isinstance(entry.get("path"), str)
+        ]
 
         def untouched(rel: str) -> bool:
             st = self.before.get(rel)
@@ -356,7 +357,7 @@ class _OutputFolder:
                     rel != "record.json"
                     and untouched(rel)
                     and _inside(p, out)
-                    and os.path.abspath(p) not in new_inputs
+                    and not any(_inside(p, inp) for inp in new_inputs)  # an input, or in one
                     and p.is_file()
                 ):
                     try:

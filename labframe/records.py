@@ -258,9 +258,7 @@ def _list_outputs_in_record(stage: Path, files: Sequence[Path]) -> None:
         return
     if not isinstance(rec, dict) or "outputs" in rec:
         return
-    rec["outputs"] = [
-        f.relative_to(stage).as_posix() for f in files if f.is_file() and f != rec_p
-    ]
+    rec["outputs"] = [f.relative_to(stage).as_posix() for f in files if f.is_file() and f != rec_p]
     atomic_write_json(rec_p, rec)
 
 

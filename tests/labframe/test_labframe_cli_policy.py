@@ -30,6 +30,7 @@ import chainshape.cli
 import microrheo.cli
 from calib.synthetic import chain_table
 from labframe.cli import OUTPUT_DESTS, build_parser, leaf_commands, run_cli
+from labframe.errors import OutputError
 from labframe.logs import NORMAL, verbosity
 from labframe.records import build_record, staged_output, write_record
 from microrheo.synthetic import newtonian_trajectories
@@ -296,7 +297,46 @@ def test_a_command_running_commands_into_its_own_folder(monkeypatch, tmp_path, c
     assert "elsewhere: already holds files" in capsys.readouterr().err
 
 
+def test_overwrite_keeps_what_the_new_command_read(monkeypatch, tmp_path):
+    """As ``calib report -o STEP --overwrite STEP``: the old outputs it read from stay."""
+
+    def report(args) -> int:
+        with staged_output(args.out) as stage:
+            (stage / "report.html").write_text("<p>report</p>")
+            write_record(stage, "tool report", inputs={"steps": Path(args.out) / "step"})
+        return 0
+
+    def register(sub):
+        p = sub.add_parser("report")
+        p.add_argument("-o", "--out", required=True)
+        p.set_defaults(func=report)
+
+    tool = _fake_cli(monkeypatch, register)
+    out = tmp_path / "out"
+    (out / "step").mkdir(parents=True)
+    (out / "step" / "result.json").write_text("{}")
+    (out / "curve.csv").write_text("x\n")
+    rec = build_record("tool step", outputs=["step/result.json", "curve.csv"])
+    (out / "record.json").write_text(json.dumps(rec))
+    assert tool(["report", "-o", str(out), "--overwrite"]) == 0
+    assert (out / "step" / "result.json").exists()  # inside an input of the new record
+    assert not (out / "curve.csv").exists()
+
+
 # --------------------------------------------------------------------------- writing fails
+
+
+def test_staged_output_names_the_published_file_of_a_failed_write(tmp_path):
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # no file named (a library's write)
+    with pytest.raises(OutputError) as info, staged_output(tmp_path / "a"):
+        raise full
+    assert str(info.value) == f"cannot write {tmp_path / 'a'}: No space left on device"
+    with pytest.raises(OutputError) as info, staged_output(tmp_path / "b") as stage:
+        raise PermissionError(errno.EACCES, "Permission denied", str(stage / "fig.png"))
+    assert str(info.value) == f"cannot write {tmp_path / 'b' / 'fig.png'}: Permission denied"
+    with pytest.raises(FileNotFoundError), staged_output(tmp_path / "c"):
+        open(tmp_path / "missing-input.csv")  # reading an input: not an error of writing
+    assert list(tmp_path.iterdir()) == []  # each folder the calls created is removed again
 
 
 @pytest.mark.parametrize("cli", sorted(CLIS))

@@ -624,7 +624,9 @@ def test_cli_bad_inputs_exit_2_and_leave_nothing(tmp_path, capsys):
     out.mkdir()
     (out / "keep.txt").write_text("user file")
     for name, args, file_part, field_part in cases:
-        rc = cli(["track", args[0], "-o", str(out), *args[1:]])
+        # --overwrite: a folder holding files is refused without it (labframe.cli); with it, bad
+        # input still leaves the folder as it was
+        rc = cli(["track", args[0], "-o", str(out), "--overwrite", *args[1:]])
         err = capsys.readouterr().err.strip().splitlines()
         err = [line for line in err if "locating:" not in line]
         assert rc == 2, name
