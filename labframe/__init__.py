@@ -8,12 +8,15 @@ Nothing here knows about microrheology, calibration or chains, and nothing here 
 * :mod:`labframe.constants` - physical constants;
 * :mod:`labframe.records` - atomic writers, staged outputs, ``record.json``, the unit rule of
   record keys (:func:`~labframe.records.check_record_units`);
-* :mod:`labframe.cli` - the command-line frame (error policy, one-line warnings, sub-command groups);
+* :mod:`labframe.cli` - the command-line frame (error policy, output-folder policy with
+  ``--overwrite``, ``-o/--out/--output``, ``--quiet``/``--verbose``, warnings once, sub-command
+  groups);
 * :mod:`labframe.tables` - the one reader of lab CSV tables;
 * :mod:`labframe.columns` - the column-name contract of the tables that flow between commands;
 * :mod:`labframe.htmlreport` - self-contained HTML report pages;
 * :mod:`labframe.figures` - figures outside pyplot (plot functions return them, commands save them);
-* :mod:`labframe.logs` - a logger's level changed for one block only.
+* :mod:`labframe.logs` - a logger's level changed for one block only; the running command's
+  verbosity (:func:`~labframe.logs.progress_enabled`).
 """
 
 from labframe.errors import InputError, PlausibilityWarning

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import dataclasses
 import errno
 import functools
@@ -289,6 +290,7 @@ class _OutputFolder:
         self.record: dict | None = None
         self.old_outputs: list[str] | None = None
         self.before: dict = {}
+        self.existed = True
         self.overwrite = bool(getattr(args, "overwrite", False))
         self.frame_overwrite = policy is not None and policy.frame_overwrite
         if policy is None or policy.out_dest is None:
@@ -297,6 +299,7 @@ class _OutputFolder:
         if value is None:
             return
         self.out = Path(os.fspath(value))
+        self.existed = self.out.exists()
         outer = next((r for r in reversed(_RUNNING) if r.out is not None), None)
         nested = outer is not None and _inside(self.out, outer.out)
         if nested:
@@ -389,6 +392,12 @@ class _OutputFolder:
             )
         print(msg, file=sys.stderr)
 
+    def failed(self) -> None:
+        """After a failed run: a folder that did not exist before and is empty goes again."""
+        if self.out is not None and not self.existed:
+            with contextlib.suppress(OSError):
+                self.out.rmdir()  # only if empty: a checkpoint to resume from stays
+
     def _prune(self, folder: Path) -> None:
         """Remove now-empty folders from ``folder`` up to (not including) the output folder."""
         while folder != self.out and _inside(folder, self.out):
@@ -420,6 +429,8 @@ def _equip(parser: argparse.ArgumentParser) -> None:
         for alias in ("--out", "--output"):
             if alias not in opts:
                 _add_alias(parser, out_action, alias)
+        rank = {"-o": 0, "--out": 1, "--output": 2}  # the same order in every --help
+        out_action.option_strings.sort(key=lambda o: rank.get(o, 3))
         if "--overwrite" not in opts and not in_place:
             common.add_argument(
                 "--overwrite",
@@ -433,7 +444,7 @@ def _equip(parser: argparse.ArgumentParser) -> None:
     if "--quiet" not in opts:
         loud.append(("-q", "--quiet", "no progress lines or notes (warnings and errors show)"))
     if "--verbose" not in opts:
-        loud.append(("-v", "--verbose", "progress detail, and third-party logs (e.g. trackpy)"))
+        loud.append(("-v", "--verbose", "progress detail, and the logs of third-party libraries"))
     group = common.add_mutually_exclusive_group() if len(loud) == 2 else common
     for short, long, text in loud:
         names = [n for n in (short, long) if n not in opts]
@@ -594,6 +605,8 @@ def run_cli(
         except KeyboardInterrupt:
             message, rc = f"{name}: interrupted", EXIT_INTERRUPTED
     finally:
+        if failed and folder is not None:
+            folder.failed()
         if quiet is not None:
             quiet.close(failed=failed)
             sys.stderr = real_stderr

@@ -286,14 +286,18 @@ def test_rerun_into_a_results_folder_needs_overwrite(tmp_path, capsys):
     # a second run into the same folder is refused: one line, exit 2, nothing changed
     assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--overwrite" in err[0] and "'calib magnetization'" in err[0]
+    assert len(err) == 1
+    assert "--overwrite" in err[0]
+    assert "'calib magnetization'" in err[0]
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert main(["magnetization", str(tmp_path / "vsm.csv"), "-o", str(out), "--overwrite"]) == 0
     assert "held results of 'calib magnetization'" in capsys.readouterr().err
     # another command into the same folder: the previous command's other files are removed
     assert main(["diameter", str(tmp_path / "chains.csv"), "--out", str(out), "--overwrite"]) == 0
     err = capsys.readouterr().err
-    assert "of 'calib magnetization'" in err and "curve.csv" in err and "removed" in err
+    assert "of 'calib magnetization'" in err
+    assert "curve.csv" in err
+    assert "removed" in err
     assert not (out / "curve.csv").exists()
     rec = json.loads((out / "record.json").read_text())
     assert rec["command"] == "calib diameter"

@@ -30,7 +30,7 @@ import chainshape.cli
 import microrheo.cli
 from calib.synthetic import chain_table
 from labframe.cli import OUTPUT_DESTS, build_parser, leaf_commands, run_cli
-from labframe.errors import OutputError
+from labframe.errors import InputError, OutputError
 from labframe.logs import NORMAL, verbosity
 from labframe.records import build_record, staged_output, write_record
 from microrheo.synthetic import newtonian_trajectories
@@ -450,6 +450,26 @@ def test_a_read_only_file_system_is_found_before_the_command_runs(inputs, tmp_pa
     ]
     assert "features located" not in cap.out  # refused before any tracking
     assert not out.exists()
+
+
+def test_a_failed_command_leaves_no_empty_folder_it_made(monkeypatch, tmp_path):
+    def fail(args):
+        Path(args.out).mkdir()  # as `chainshape demo` and `sweep` make theirs, not staged
+        if args.checkpoint:
+            (Path(args.out) / ".checkpoint").write_text("state")
+        raise InputError("bad", key="x")
+
+    def register(sub):
+        p = sub.add_parser("fail")
+        p.add_argument("-o", "--out", required=True)
+        p.add_argument("--checkpoint", action="store_true")
+        p.set_defaults(func=fail)
+
+    tool = _fake_cli(monkeypatch, register)
+    assert tool(["fail", "-o", str(tmp_path / "a")]) == 2
+    assert not (tmp_path / "a").exists()
+    assert tool(["fail", "-o", str(tmp_path / "b"), "--checkpoint"]) == 2
+    assert (tmp_path / "b" / ".checkpoint").exists()  # something to resume from: kept
 
 
 def test_other_os_errors_name_the_file_and_bugs_keep_their_traceback(monkeypatch, capsys):
