@@ -307,7 +307,7 @@ class _OutputFolder:
         self.held = _has_results(self.out, checkpoints=policy.has_resume)
         resuming = bool(getattr(args, "resume", False)) or policy.in_place
         if self.held and self.frame_overwrite and not (self.overwrite or resuming or nested):
-            raise InputError(self._refusal(policy), file=self.out, expected=self._ways(policy))
+            raise InputError(self._refusal(), file=self.out, expected=self._ways(policy))
         _check_writable(self.out)
         self.record = _read_record(self.out / "record.json") if self.held else None
         self.old_outputs = record_outputs(self.record) if self.record else None
@@ -315,8 +315,9 @@ class _OutputFolder:
         watched = {n for n in self.held if not n.endswith("/")} | set(self.old_outputs or ())
         self.before = {rel: _stat(self.out / rel) for rel in watched}
 
-    def _refusal(self, policy: _Policy) -> str:
-        command = (self.record_command() or "").strip()
+    def _refusal(self) -> str:
+        rec = _read_record(self.out / "record.json")
+        command = str((rec or {}).get("command") or "").strip()
         what = f"results of '{command}'" if command else "files"
         return f"already holds {what} ({_short_list(self.held)}); nothing was changed"
 
@@ -327,10 +328,6 @@ class _OutputFolder:
                 "or --overwrite to replace its results"
             )
         return "a new or empty output folder, or --overwrite to replace its results"
-
-    def record_command(self) -> str | None:
-        rec = _read_record(self.out / "record.json") if self.out is not None else None
-        return rec.get("command") if rec else None
 
     def finish(self) -> None:
         """After a successful run: remove the previous record's stale outputs; say so."""
