@@ -208,6 +208,7 @@ def add_track_arguments(parser) -> None:
         help="the same as --drift-correction off",
     )
     parser.add_argument(
+        "-v",
         "--verbose",
         action="store_true",
         help="show trackpy's per-frame linking log (quiet by default)",

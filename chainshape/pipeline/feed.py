@@ -740,7 +740,7 @@ def _sim_mapping(
             "sim_dipole_coupling_kT",
             sim.dipole_coupling,
             "kT",
-            "U0 = mu0 m^2 / (4 pi d^3 k_B T) (chainshape.sim.units.dipole_coupling_from_moment)",
+            "U0 = mu0 m^2 / (4 pi d^3 k_B T) (chainshape.magnetics.dipole_coupling_kT)",
             si_dipole,
         ),
         (

@@ -79,8 +79,8 @@ def execute_run(args, **options) -> int:
     from .run import RunInterrupted, run_simulation
     from .system import SimulationError
 
-    cfg = load_config(args.config)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
+    cfg = load_config(args.config)
     try:
         res = run_simulation(
             cfg,
