@@ -2,19 +2,35 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from labframe.errors import check_finite_columns
+from labframe.errors import InputError, check_finite_columns
+from labframe.jsonschemas import validate_read, validate_written
+from labframe.records import atomic_write_json
 from labframe.tables import read_csv_table
 
-__all__ = ["RESERVED_RESULT_KEYS", "quantity", "read_table", "require_columns"]
+__all__ = [
+    "RESERVED_RESULT_KEYS",
+    "RESULT_SCHEMA",
+    "quantity",
+    "read_result",
+    "read_table",
+    "require_columns",
+    "write_result",
+]
+
+#: schema id of a step's ``result.json`` (``calib/schemas/result.schema.json``)
+RESULT_SCHEMA = "softgel-toolkit/calib-result/1"
 
 #: the keys of a step's ``result.json`` that are not quantities
-RESERVED_RESULT_KEYS = ("step", "warnings", "figures", "details")
+RESERVED_RESULT_KEYS = ("schema", "step", "warnings", "figures", "details")
 
 
 def read_table(path, *, what: str = "table") -> pd.DataFrame:
@@ -36,3 +52,31 @@ def quantity(value: float, stderr: float | None, unit: str) -> dict[str, Any]:
     v = float(value)
     s = None if stderr is None or not math.isfinite(float(stderr)) else float(stderr)
     return {"value": v, "stderr": s, "unit": unit}
+
+
+def write_result(path: str | os.PathLike, result: dict[str, Any]) -> Path:
+    """Write a step's ``result.json`` with its schema id, validated (a failure is a bug)."""
+    d = {"schema": RESULT_SCHEMA, **{k: v for k, v in result.items() if k != "schema"}}
+    validate_written(d, "calib", "result.schema.json")
+    return atomic_write_json(path, d)
+
+
+def read_result(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and validate a step's ``result.json`` (a file or the step folder).
+
+    Raises
+    ------
+    InputError
+        Missing file, bad JSON, or a key that breaks ``calib/schemas/result.schema.json``
+        (named by its dotted path).
+    """
+    p = Path(path)
+    p = p / "result.json" if p.is_dir() else p
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("not found", file=p, expected="result.json written by a calib step") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", file=p, expected="valid JSON") from None
+    validate_read(d, "calib", "result.schema.json", file=p)
+    return d

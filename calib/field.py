@@ -19,7 +19,6 @@ of area ``region_mm2`` (side ``sqrt(region_mm2)``).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -331,8 +330,11 @@ class FieldCalibration:
         """From a ``calib field`` output folder (or its result.json) of a separation table."""
         p = Path(path)
         p = p / "result.json" if p.is_dir() else p
+        from calib._io import read_result
+
+        res = read_result(p)  # validated against calib/schemas/result.schema.json
         try:
-            cal = json.loads(p.read_text(encoding="utf-8"))["details"]["calibration"]
+            cal = res["details"]["calibration"]
             table = pd.DataFrame({"separation_mm": cal["separation_mm"], "B_mT": cal["B_mT"]})
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(

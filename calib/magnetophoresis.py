@@ -47,6 +47,7 @@ from calib.magnetization import LangevinFit, MagnetizationAnalysis
 from calib.parameters import ParameterSet, read_parameters
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 from labframe.errors import InputError, check_range
+from labframe.records import read_record
 from microrheo.track import track
 
 __all__ = [
@@ -88,10 +89,7 @@ def read_tracks(path, *, notes: list[str] | None = None) -> pd.DataFrame:
     rec_p = folder / "record.json"
     if not rec_p.is_file():
         return df
-    try:
-        rec = json.loads(rec_p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return df
+    rec = read_record(rec_p)  # validated: a broken record is an InputError naming the key
     params = rec.get("parameters") or {}
     if rec.get("command") == "microrheo run":  # track + msd + gser: tracking options nested
         params = params.get("track") or {}

@@ -1,6 +1,7 @@
 """The ``parameters.json`` record: every calibrated quantity with uncertainty, unit, provenance.
 
-This module is the one place that defines and validates the schema (``SCHEMA``)::
+This module is the one place that defines and validates the schema (``SCHEMA``; published as the
+JSON Schema ``calib/schemas/parameters.schema.json``, checked on write and on read)::
 
     {"schema": "softgel-toolkit/parameters/1",
      "created": ISO date, "software_version": str,
@@ -31,6 +32,7 @@ import numpy as np
 from calib.magnetization import LangevinFit
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError, check_range
+from labframe.jsonschemas import validate_read, validate_written
 from labframe.records import atomic_write_json, toolkit_version
 
 __all__ = [
@@ -264,6 +266,9 @@ def validate_parameters(d: Any, *, file=None) -> None:
     def bad(field_, msg, expected=None):
         raise InputError(msg, file=file, key=field_, expected=expected)
 
+    # the published schema first (calib/schemas/parameters.schema.json), then what JSON Schema
+    # cannot say (finite numbers, the magnetization curve's own checks)
+    validate_read(d, "calib", "parameters.schema.json", file=file, legacy_without_schema=False)
     if not isinstance(d, Mapping):
         bad("(root)", "not a JSON object", "a parameters.json object")
     if d.get("schema") != SCHEMA:
@@ -331,6 +336,7 @@ def read_parameters(path: str | os.PathLike) -> ParameterSet:
 def write_parameters(path: str | os.PathLike, params: ParameterSet) -> Path:
     """Validate and write ``params`` atomically as JSON."""
     d = params.to_dict()
+    validate_written(d, "calib", "parameters.schema.json")  # a failure here is a bug
     validate_parameters(json.loads(json.dumps(d, default=_np_default)), file=path)
     return atomic_write_json(path, d)
 

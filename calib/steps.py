@@ -4,6 +4,9 @@
   ``"step"``, ``"warnings"`` (list of str), ``"figures"`` (PNG files in the folder) and
   ``"details"`` (everything else: intervals, correlations, per-step tables);
 * ``record.json``: inputs with SHA-256, parameters, software versions (``write_record``);
+* each carries its schema id in ``"schema"`` and is validated against its JSON Schema when it is
+  written (``calib/schemas/result.schema.json``, ``parameters.schema.json``,
+  ``labframe/schemas/record.schema.json``) and when a later step or the report reads it;
 * ``parameters.json``: the step's quantities with provenance (schema in
   :mod:`calib.parameters`), so that step folders can be merged;
 * a figure (PNG) and step tables (CSV) where useful.
@@ -14,14 +17,13 @@ All outputs are staged: on any error nothing is written. Warnings are also emitt
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from calib._io import RESERVED_RESULT_KEYS, quantity
+from calib._io import RESERVED_RESULT_KEYS, quantity, read_result, write_result
 from calib.diameter import bead_diameter_from_chains, plot_diameter
 from calib.field import analyze_field_scan, plot_field, read_field_table, separation_calibration
 from calib.magnet_compare import magnets_step_outputs
@@ -48,8 +50,8 @@ from labframe.figures import save_figure
 from labframe.htmlreport import write_html
 from labframe.records import (
     atomic_write_csv,
-    atomic_write_json,
     file_sha256,
+    read_record,
     staged_output,
     write_record,
 )
@@ -114,7 +116,7 @@ def _write_step(
             prov.update(provenance_extra[k])
         qs[k] = Quantity(q["value"], q["stderr"], q["unit"], prov)
     write_parameters(stage / "parameters.json", ParameterSet(qs, magnetization_curve))
-    atomic_write_json(stage / "result.json", result)
+    write_result(stage / "result.json", result)
     inputs = {} if input_file is None else {"input": input_file}
     inputs.update(extra_inputs or {})
     write_record(
@@ -600,21 +602,10 @@ def run_merge(
 
 
 def _read_step_dir(d: Path) -> tuple[dict, dict]:
-    res_p, rec_p = d / "result.json", d / "record.json"
-    if not res_p.is_file():
+    if not (d / "result.json").is_file():
         raise InputError("no result.json", file=d, expected="a calib step output folder")
-    try:
-        res = json.loads(res_p.read_text(encoding="utf-8"))
-        rec = json.loads(rec_p.read_text(encoding="utf-8")) if rec_p.is_file() else {}
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", file=res_p, expected="valid JSON") from None
-    if not isinstance(res, dict) or "step" not in res:
-        raise InputError(
-            "not a calib result",
-            file=res_p,
-            key="step",
-            expected="result.json written by a calib step",
-        )
+    res = read_result(d / "result.json")
+    rec = read_record(d / "record.json") if (d / "record.json").is_file() else {}
     return res, rec
 
 

@@ -8,6 +8,9 @@ Nothing here knows about microrheology, calibration or chains, and nothing here 
 * :mod:`labframe.constants` - physical constants;
 * :mod:`labframe.records` - atomic writers, staged outputs, ``record.json``, the unit rule of
   record keys (:func:`~labframe.records.check_record_units`);
+* :mod:`labframe.jsonschemas` - the JSON Schemas of the records (``labframe/schemas/``, one per
+  package) and their validation on write (a bug) and on read (an :class:`InputError`);
+* :mod:`labframe.tiff` - OME-TIFF writing (:func:`~labframe.tiff.write_ome_tiff`);
 * :mod:`labframe.cli` - the command-line frame (error policy, one-line warnings, sub-command groups);
 * :mod:`labframe.tables` - the one reader of lab CSV tables;
 * :mod:`labframe.columns` - the column-name contract of the tables that flow between commands;

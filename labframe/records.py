@@ -3,8 +3,9 @@
 * :func:`staged_output` stages a command's outputs in a hidden folder inside the output
   directory and moves them into place only when the whole command succeeded;
 * the ``atomic_write_*`` functions write one file through a temporary file and a rename;
-* :func:`build_record` builds ``record.json`` (inputs with SHA-256, parameters, software versions,
-  date, results, warnings).
+* :func:`build_record` builds ``record.json`` (schema id, inputs with SHA-256, parameters,
+  software versions, date, results, warnings); :func:`write_record` validates it against
+  ``labframe/schemas/record.schema.json`` before writing, :func:`read_record` when reading.
 * :func:`check_record_units` states and checks the rule for units in record keys: every number
   in a record has a unit suffix in its key (``_um``, ``_Pa``, ``_mT``...), sits in a quantity
   object ``{"value", "stderr", "unit"}``, names a quantity of the record, or is dimensionless
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from labframe.errors import InputError
+from labframe.jsonschemas import RECORD_SCHEMA, validate_read, validate_written
 
 __all__ = [
     "atomic_write_bytes",
@@ -42,6 +44,7 @@ __all__ = [
     "check_record_units",
     "file_sha256",
     "json_dumps",
+    "read_record",
     "software_versions",
     "staged_output",
     "toolkit_version",
@@ -230,6 +233,9 @@ def build_record(
 ) -> dict[str, Any]:
     """The machine-readable record a command writes as ``record.json``.
 
+    Its schema is ``labframe/schemas/record.schema.json`` (id :data:`labframe.jsonschemas.RECORD_SCHEMA`,
+    written into the record as ``"schema"``).
+
     Parameters
     ----------
     command : str
@@ -251,6 +257,7 @@ def build_record(
             entry["sha256"] = file_sha256(path)
         rec_inputs[name] = entry
     return {
+        "schema": RECORD_SCHEMA,
         "command": command,
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "software": software_versions(),
@@ -278,7 +285,30 @@ def write_record(
     rec = build_record(
         command, inputs=inputs, parameters=parameters, results=results, warnings_list=warnings_list
     )
+    validate_written(rec, "labframe", "record.schema.json")
     return atomic_write_json(Path(folder) / "record.json", rec)
+
+
+def read_record(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``record.json`` (a file or a folder holding one) and validate it.
+
+    Raises
+    ------
+    InputError
+        When the file is missing, not JSON, or breaks ``labframe/schemas/record.schema.json``
+        (naming the file and the dotted path of the offending key). A record written before the
+        schemas were published (no ``"schema"`` key) is read if it otherwise validates.
+    """
+    p = Path(path)
+    p = p / "record.json" if p.is_dir() else p
+    try:
+        rec = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("not found", file=p, expected="a record.json") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not valid JSON: {exc}", file=p, expected="a record.json") from None
+    validate_read(rec, "labframe", "record.schema.json", file=p)
+    return rec
 
 
 # --------------------------------------------------------------------------- units in record keys

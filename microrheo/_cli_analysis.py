@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -13,7 +12,7 @@ import pandas as pd
 
 from labframe import columns as C
 from labframe.errors import InputError, check_finite_columns
-from labframe.records import staged_output, write_record
+from labframe.records import read_record, staged_output, write_record
 from labframe.tables import read_csv_table
 from microrheo._cli_track import add_track_arguments, require_diameter, track_kwargs
 from microrheo.gser import gser_analysis
@@ -254,10 +253,7 @@ def _check_dims_against_record(msd_path: Path, dims: int) -> None:
     rec_path = msd_path.parent / "record.json"
     if not rec_path.is_file():
         return
-    try:
-        rec = json.loads(rec_path.read_text())
-    except (OSError, ValueError):
-        return
+    rec = read_record(rec_path)  # validated: a broken record is an InputError naming the key
     if rec.get("command") not in ("microrheo msd", "microrheo run"):
         return
     params = rec.get("parameters", {})

@@ -7,6 +7,7 @@ Outputs in ``out_dir`` (published together, only when everything succeeded):
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Any
 
 from labframe import columns as C
 from labframe.errors import InputError, check_range
+from labframe.jsonschemas import validate_read, validate_written
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from microrheo.gser import METHODS, gser_analysis
 from microrheo.io import open_frames
@@ -22,10 +24,13 @@ from microrheo.track import track
 
 __all__ = [
     "MSD_OPTION_DEFAULTS",
+    "SUMMARY_SCHEMA",
     "TRACK_OPTION_DEFAULTS",
+    "read_summary",
     "run_microrheology",
     "write_gser_outputs",
     "write_msd_outputs",
+    "write_summary",
 ]
 
 #: options of :func:`microrheo.track.track` that ``run`` passes through (with their defaults)
@@ -104,6 +109,41 @@ def _summary_results(summary: dict) -> dict:
     return {k: summary.get(k) for k in keys}
 
 
+#: schema id of ``summary.json`` (``microrheo/schemas/gser_summary.schema.json``)
+SUMMARY_SCHEMA = "softgel-toolkit/microrheo-gser-summary/1"
+
+
+def write_summary(path: str | os.PathLike, summary: dict) -> Path:
+    """Write a GSER summary as ``summary.json`` with its schema id, validated, atomically.
+
+    A summary that breaks ``microrheo/schemas/gser_summary.schema.json`` is a bug
+    (:class:`labframe.jsonschemas.RecordSchemaError`).
+    """
+    d = {"schema": SUMMARY_SCHEMA, **summary}
+    validate_written(d, "microrheo", "gser_summary.schema.json")
+    return atomic_write_json(path, d)
+
+
+def read_summary(path: str | os.PathLike) -> dict:
+    """Read and validate a ``summary.json`` (a file or a ``microrheo gser``/``run`` folder).
+
+    Raises
+    ------
+    InputError
+        Missing file, bad JSON, or a key that breaks the schema (named by its path).
+    """
+    p = Path(path)
+    p = p / "summary.json" if p.is_dir() else p
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("not found", file=p, expected="a summary.json") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not valid JSON: {exc}", file=p, expected="a summary.json") from None
+    validate_read(d, "microrheo", "gser_summary.schema.json", file=p)
+    return d
+
+
 def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str]:
     """Write ``msd.csv``, ``msd_per_particle.csv`` and ``msd.png`` of an MSDResult."""
     from microrheo.plots import plot_msd  # matplotlib (~0.5 s to import) only when plotting
@@ -119,7 +159,7 @@ def write_gser_outputs(stage: Path, result) -> list[str]:
     from microrheo.plots import plot_moduli  # matplotlib (~0.5 s to import) only when plotting
 
     atomic_write_csv(stage / "moduli.csv", result.moduli)
-    atomic_write_json(stage / "summary.json", result.summary)
+    write_summary(stage / "summary.json", result.summary)
     plot_moduli(
         result.moduli,
         stage / "moduli.png",

@@ -18,6 +18,7 @@ from calib.magnetophoresis import (
 from calib.synthetic import magnetophoresis_tracks, vsm_curve
 from labframe.constants import MU0_T_M_PER_A
 from labframe.errors import InputError
+from labframe.records import build_record
 
 # SI values: eta = 0.61 Pa s, B = 32.7 mT, rho = 1700 kg/m^3, d = 1.48 um; the gradient is the
 # SI's number with the unit corrected by 1e3 (36.3 T/m), see physics.md section 3.
@@ -246,7 +247,7 @@ def test_drift_corrected_tracks_are_restored_or_refused(tmp_path, curve):
     d.mkdir()
     corrected.to_csv(d / "tracks.csv", index=False)
     drift.to_csv(d / "drift.csv", index=False)
-    rec = {"command": "microrheo track", "parameters": {"drift_correction": True}}
+    rec = build_record("microrheo track", parameters={"drift_correction": True})
     (d / "record.json").write_text(json.dumps(rec))
     r1 = _analyze(d / "tracks.csv", curve)
     r_ref = _analyze(tr, curve)
