@@ -75,7 +75,9 @@ def read_result(path: str | os.PathLike) -> dict[str, Any]:
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise InputError("not found", file=p, expected="result.json written by a calib step") from None
+        raise InputError(
+            "not found", file=p, expected="result.json written by a calib step"
+        ) from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(f"cannot read: {exc}", file=p, expected="valid JSON") from None
     validate_read(d, "calib", "result.schema.json", file=p)

@@ -151,4 +151,6 @@ def validate_read(
         )
     err = jsonschema.exceptions.best_match(_validator(package, filename).iter_errors(obj))
     if err is not None:
-        raise InputError(err.message, file=file, key=error_path(err), expected=f"{sid} ({filename})")
+        raise InputError(
+            err.message, file=file, key=error_path(err), expected=f"{sid} ({filename})"
+        )

@@ -37,6 +37,7 @@ from scipy.special import gamma as gamma_fn
 from labframe import columns as C
 from labframe.constants import K_B_J_PER_K
 from labframe.errors import InputError, check_range
+from labframe.tiff import write_ome_tiff
 
 __all__ = [
     "SyntheticVideo",
@@ -412,24 +413,50 @@ def render_frames(
     return frames, r.sort_values([C.PARTICLE, C.FRAME]).reset_index(drop=True)
 
 
-def write_tiff(path, frames, *, pixel_size_um, frame_interval_s):
-    """Write a (t, y, x) movie as an ImageJ multi-page TIFF with its calibration.
+def write_tiff(path, frames, *, pixel_size_um, frame_interval_s, ome=None, z_step_um=None):
+    """Write a ``(t, y, x)`` movie or ``(t, z, y, x)`` stack series with its calibration.
 
-    The pixel size goes into the TIFF resolution tags (pixels per um, ``unit = um``) and the
-    ImageJ ``spacing``-free hyperstack metadata; the frame interval into ``finterval`` (s).
+    Parameters
+    ----------
+    path : str or Path
+    frames : (t, y, x) or (t, z, y, x) ndarray
+    pixel_size_um : float, um
+    frame_interval_s : float, s
+    ome : bool, optional
+        True: OME-TIFF (:func:`labframe.tiff.write_ome_tiff`: ``PhysicalSizeX/Y[/Z]`` in um,
+        ``TimeIncrement`` in s, read by Fiji/Bio-Formats, napari, OMERO). False: ImageJ
+        hyperstack (pixel size in the resolution tags, pixels per um with ``unit = um``; z step
+        in ``spacing``; frame interval in ``finterval``). None (default): OME-TIFF when the name
+        ends in ``.ome.tif`` / ``.ome.tiff``, ImageJ otherwise.
+    z_step_um : float, um
+        Required for a ``(t, z, y, x)`` array.
     """
     px = check_range("pixel_size_um", pixel_size_um, 1e-3, 100.0, "um")
     if not (frame_interval_s > 0):
         raise InputError(f"{frame_interval_s!r}", key="frame_interval_s", expected="> 0 s")
+    arr = np.asarray(frames)
+    if arr.ndim not in (3, 4):
+        raise InputError(f"shape {arr.shape}", key="frames", expected="(t, y, x) or (t, z, y, x)")
+    axes = "TYX" if arr.ndim == 3 else "TZYX"
     path = Path(path)
+    if ome is None:
+        ome = path.name.lower().endswith((".ome.tif", ".ome.tiff"))
+    if ome:
+        return write_ome_tiff(
+            path,
+            arr,
+            axes=axes,
+            pixel_size_um=px,
+            z_step_um=z_step_um,
+            frame_interval_s=frame_interval_s,
+        )
+    meta = {"axes": axes, "unit": "um", "finterval": float(frame_interval_s)}
+    if arr.ndim == 4:
+        if z_step_um is None:
+            raise InputError("a (t, z, y, x) series needs its z step", key="z_step_um")
+        meta["spacing"] = check_range("z_step_um", z_step_um, 1e-4, 1e4, "um")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tifffile.imwrite(
-        path,
-        np.asarray(frames),
-        imagej=True,
-        resolution=(1.0 / px, 1.0 / px),
-        metadata={"axes": "TYX", "unit": "um", "finterval": float(frame_interval_s)},
-    )
+    tifffile.imwrite(path, arr, imagej=True, resolution=(1.0 / px, 1.0 / px), metadata=meta)
     return path
 
 
@@ -474,13 +501,16 @@ def make_synthetic_video(
     static_error_um=0.0,
     margin_um=1.0,
     seed=0,
+    ome=None,
 ) -> SyntheticVideo:
     """Trajectories of one model rendered into a movie (and written as TIFF if ``path``).
 
     Parameters
     ----------
     path : str or Path, optional
-        TIFF to write.
+        TIFF to write (see :func:`write_tiff`).
+    ome : bool, optional
+        Write OME-TIFF instead of an ImageJ TIFF (None: OME when ``path`` ends in ``.ome.tif``).
     model : {"newtonian", "kelvin_voigt", "maxwell"}
     G_Pa : float
         Elastic modulus for ``kelvin_voigt`` and ``maxwell``, Pa.
@@ -552,6 +582,6 @@ def make_synthetic_video(
     out = None
     if path is not None:
         out = write_tiff(
-            path, frames, pixel_size_um=pixel_size_um, frame_interval_s=frame_interval_s
+            path, frames, pixel_size_um=pixel_size_um, frame_interval_s=frame_interval_s, ome=ome
         )
     return SyntheticVideo(frames=frames, tracks=rendered, parameters=params, path=out)
