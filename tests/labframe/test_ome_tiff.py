@@ -83,7 +83,8 @@ def test_a_single_z_stack_reads_as_a_stack_with_its_voxel(tmp_path):
     p = write_ome_tiff(tmp_path / "z.ome.tif", vol, axes="ZYX", pixel_size_um=PX_UM,
                        z_step_um=DZ_UM)  # fmt: skip
     a, axes, _, _ = _pixels(p)
-    assert axes == "ZYX" and "TimeIncrement" not in a
+    assert axes == "ZYX"
+    assert "TimeIncrement" not in a
     st = read_stack(p)
     assert tuple(st.voxel_um) == pytest.approx((DZ_UM, PX_UM, PX_UM), rel=1e-12)
     np.testing.assert_array_equal(st.data, vol)
