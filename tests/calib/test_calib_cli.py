@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 
+import jsonschema
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,6 +17,7 @@ from calib.synthetic import (
 )
 from labframe.errors import PlausibilityWarning
 from labframe.htmlreport import external_references, render_png
+from labframe.jsonschemas import load_schema
 from labframe.records import check_record_units
 
 UNITS = {
@@ -320,6 +322,21 @@ def test_every_record_of_every_calib_command_obeys_the_unit_rule(steps_dir, tmp_
     assert {f"{n}/result.json" for n in steps} <= set(checked)
     assert {f"{n}/parameters.json" for n in [*steps, "merged"]} <= set(checked)
     assert {k: v for k, v in checked.items() if v} == {}
+    # and every record validates against its published JSON Schema (read by jsonschema itself)
+    schemas = {
+        "record.json": ("labframe", "record.schema.json"),
+        "result.json": ("calib", "result.schema.json"),
+        "parameters.json": ("calib", "parameters.schema.json"),
+    }
+    invalid = {}
+    for name in checked:
+        d = json.loads((folders[name.split("/")[0]] / name.split("/", 1)[1]).read_text())
+        schema = load_schema(*schemas[name.rsplit("/", 1)[-1]])
+        assert d["schema"] == schema["$id"], name
+        errs = [e.message for e in jsonschema.Draft202012Validator(schema).iter_errors(d)]
+        if errs:
+            invalid[name] = errs
+    assert invalid == {}
     # parameters.json keys carry no unit (chainshape reads them by name): rule 2 covers them
     merged = json.loads((tmp_path / "merged" / "parameters.json").read_text())["quantities"]
     assert {"saturation_magnetization", "moment_mean", "density", "G0", "bead_diameter"} <= set(

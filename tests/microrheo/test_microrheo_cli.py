@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 
+import jsonschema
 import numpy as np
 import pandas as pd
 import pytest
 
+from labframe.jsonschemas import load_schema
 from labframe.records import check_record_units
 from microrheo.cli import main
 from microrheo.msd import compute_msd
@@ -630,3 +632,17 @@ def test_every_record_of_every_microrheo_command_obeys_the_unit_rule(tmp_path):
     )
     assert {"gser/summary.json", "run/summary.json"} <= set(checked)
     assert {k: v for k, v in checked.items() if v} == {}
+    # every record validates against its published JSON Schema (read by jsonschema itself)
+    schemas = {
+        "record.json": ("labframe", "record.schema.json"),
+        "summary.json": ("microrheo", "gser_summary.schema.json"),
+    }
+    invalid = {}
+    for name in checked:
+        d = json.loads((d_out := tmp_path / name).read_text())
+        schema = load_schema(*schemas[d_out.name])  # a JSON file of no known kind: KeyError
+        assert d["schema"] == schema["$id"], name
+        errs = [e.message for e in jsonschema.Draft202012Validator(schema).iter_errors(d)]
+        if errs:
+            invalid[name] = errs
+    assert invalid == {}
