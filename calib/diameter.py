@@ -177,7 +177,7 @@ def plot_diameter(res: DiameterResult, *, ax=None):
         The histogram, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import new_axes, pm_label  # matplotlib (~0.5 s) only when plotting
 
     fig, ax = new_axes(ax, figsize=(6.0, 3.6))
     ax.hist(
@@ -190,6 +190,8 @@ def plot_diameter(res: DiameterResult, *, ax=None):
     ax.set_xlabel("length / n_beads (um)")
     ax.set_ylabel("chains")
     ax.set_title(
-        f"d = {res.diameter_um:.3f} +- {res.stderr_um:.3f} um ({res.n_chains} chains)", fontsize=9
+        pm_label("bead diameter d", res.diameter_um, res.stderr_um, "um")
+        + f" ({res.n_chains} chains)",
+        fontsize=9,
     )
     return fig

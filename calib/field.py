@@ -403,7 +403,7 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
         The field plot, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import new_axes, pm_label  # matplotlib (~0.5 s) only when plotting
 
     fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     if isinstance(res, FieldCalibration):
@@ -421,7 +421,8 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
             res.center_mm[0] + res.region_half_mm,
             color="orange",
             alpha=0.2,
-            label=f"region ({res.homogeneity_ppm:.0f} ppm)",
+            label="region: "
+            + pm_label("homogeneity", res.homogeneity_ppm, res.homogeneity_stderr_ppm, "ppm"),
         )
         xx = np.linspace(-res.region_half_mm, res.region_half_mm, 100)
         ax.plot(xx + res.center_mm[0], _design("line", xx) @ np.array(res.coefficients), "k-", lw=1)
@@ -442,4 +443,11 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
+    if not isinstance(res, FieldCalibration):
+        ax.set_title(
+            pm_label("centre field", res.center_field_mT, res.center_field_stderr_mT, "mT")
+            + ", "
+            + pm_label("homogeneity", res.homogeneity_ppm, res.homogeneity_stderr_ppm, "ppm"),
+            fontsize=9,
+        )
     return fig

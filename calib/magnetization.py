@@ -743,7 +743,7 @@ def plot_magnetization(analysis: MagnetizationAnalysis, *, ax=None):
         Curve and residuals, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import new_axes, pm_label  # matplotlib (~0.5 s) only when plotting
 
     d, fit = analysis.data, analysis.fit
     fig, (ax, axr) = new_axes(
@@ -760,7 +760,20 @@ def plot_magnetization(analysis: MagnetizationAnalysis, *, ax=None):
             label=f"branch {b} ({direc})",
         )
     hh = np.linspace(d.H_A_per_m.min(), d.H_A_per_m.max(), 400)
-    ax.plot(hh / 1e3, fit(hh), "k-", lw=1, label="Langevin fit")
+    ax.plot(
+        hh / 1e3,
+        fit(hh),
+        "k-",
+        lw=1,
+        label="Langevin fit",
+    )
+    ax.set_title(
+        "Langevin fit: "
+        + pm_label("Ms", fit.Ms_Am2_per_kg, fit.Ms_stderr_Am2_per_kg, "A m$^2$/kg")
+        + ", "
+        + pm_label("core moment", fit.core_moment_Am2, fit.core_moment_stderr_Am2, "A m$^2$"),
+        fontsize=9,
+    )
     ax.set_ylabel("M (A m$^2$/kg)")
     ax.legend(fontsize=8)
     axr.plot(d.H_A_per_m / 1e3, d.M_Am2_per_kg - fit(d.H_A_per_m), ".", ms=3)

@@ -686,17 +686,28 @@ def plot_magnetophoresis(res: MagnetophoresisResult, *, ax=None):
         The velocity histogram, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import new_axes, pm_label  # matplotlib (~0.5 s) only when plotting
 
     v = res.per_particle["v_par_um_per_s"].to_numpy()
     fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     ax.hist(v, bins=max(5, int(math.sqrt(v.size)) + 2), color="#4477aa", edgecolor="white")
-    ax.axvline(res.velocity_mean_um_per_s, color="k", lw=1, label="mean")
+    ax.axvline(
+        res.velocity_mean_um_per_s,
+        color="k",
+        lw=1,
+        label=pm_label(
+            "mean", res.velocity_mean_um_per_s, res.velocity_mean_stderr_um_per_s, "um/s"
+        ),
+    )
     ax.set_xlabel("velocity along the gradient (um/s)")
     ax.set_ylabel("particles")
     ax.set_title(
-        f"{v.size} particles; moment {res.moment_mean_Am2:.3g} A m$^2$, spread "
-        f"{100 * res.moment_spread_rel:.0f} %",
+        f"{v.size} particles; "
+        + pm_label("moment", res.moment_mean_Am2, res.moment_mean_stderr_Am2, "A m$^2$")
+        + ", "
+        + pm_label(
+            "spread", 100 * res.moment_spread_rel, 100 * res.moment_spread_rel_stderr, "%"
+        ),
         fontsize=9,
     )
     ax.legend(fontsize=8)

@@ -416,16 +416,23 @@ def plot_percolation(fit: PercolationFit, *, ax=None):
         Both panels, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import legible_log_axis, new_axes, pm_label  # matplotlib: ~0.5 s
 
     c, G, e = fit.c_wt_percent, fit.G_storage_Pa, fit.G_storage_err_Pa
     fig, (a1, a2) = new_axes(ax, figsize=(9, 3.8), ncols=2)
     cc = np.linspace(fit.c_star_wt_percent, c.max() * 1.02, 300)
-    a1.errorbar(c, G, yerr=e, fmt="o", ms=4, capsize=2)
-    a1.plot(cc, fit.G_storage_at(cc), "k-", lw=1)
-    a1.axvline(fit.c_star_wt_percent, color="r", lw=0.8, ls="--", label="c*")
-    a1.set_xlabel("c (wt%)")
-    a1.set_ylabel("G' (Pa)")
+    fit_label = "G' = G0 (c - c*)^t"
+    a1.errorbar(c, G, yerr=e, fmt="o", ms=4, capsize=2, label="measured")
+    a1.plot(cc, fit.G_storage_at(cc), "k-", lw=1, label=fit_label)
+    a1.axvline(
+        fit.c_star_wt_percent,
+        color="r",
+        lw=0.8,
+        ls="--",
+        label=pm_label("c*", fit.c_star_wt_percent, fit.c_star_stderr_wt_percent, "wt%"),
+    )
+    a1.set_xlabel("concentration c (wt%)")
+    a1.set_ylabel("storage modulus G' (Pa)")
     a1.legend(fontsize=8)
     dc = c - fit.c_star_wt_percent
     a2.errorbar(dc, G, yerr=e, fmt="o", ms=4, capsize=2)
@@ -433,7 +440,19 @@ def plot_percolation(fit: PercolationFit, *, ax=None):
     a2.plot(dd, fit.G0_Pa * dd**fit.t, "k-", lw=1)
     a2.set_xscale("log")
     a2.set_yscale("log")
-    a2.set_xlabel("c - c* (wt%)")
-    a2.set_ylabel("G' (Pa)")
-    a2.set_title(f"t = {fit.t:.2f}", fontsize=9)
+    a2.set_xlabel("distance to the gel point c - c* (wt%)")
+    a2.set_ylabel("storage modulus G' (Pa)")
+    legible_log_axis(a2.xaxis)
+    legible_log_axis(a2.yaxis)
+    fig.suptitle(
+        f"{fit_label}:  "
+        + ",  ".join(
+            (
+                pm_label("G0", fit.G0_Pa, fit.G0_stderr_Pa, "Pa"),
+                pm_label("c*", fit.c_star_wt_percent, fit.c_star_stderr_wt_percent, "wt%"),
+                pm_label("t", fit.t, fit.t_stderr),
+            )
+        ),
+        fontsize=10,
+    )
     return fig

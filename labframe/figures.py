@@ -16,7 +16,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["DPI", "new_axes", "new_figure", "save_figure"]
+__all__ = ["DPI", "legible_log_axis", "new_axes", "new_figure", "pm_label", "save_figure"]
 
 #: resolution of every PNG the toolkit writes, dots per inch
 DPI = 110
@@ -82,3 +82,61 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     fig.tight_layout()
     fig.savefig(path, format="png", dpi=DPI)
     return path
+
+
+def pm_label(name: str, value, stderr=None, unit: str = "") -> str:
+    """``"name = value ± stderr unit"``, the value rounded to the stderr's 2 significant digits.
+
+    A missing, zero or non-finite stderr leaves ``± ...`` out (the value is then given to 4
+    significant digits).
+
+    Examples
+    --------
+    >>> pm_label("G0", 12.3456, 0.4123, "Pa")
+    'G0 = 12.35 ± 0.41 Pa'
+    >>> pm_label("C_b/W", 15.1, 5.6e5, "um^2")
+    'C_b/W = 15 ± 5.6e+05 um^2'
+    >>> pm_label("t", 1.9234)
+    't = 1.923'
+    """
+    import math
+
+    from labframe.htmlreport import format_value
+
+    tail = f" {unit}" if unit else ""
+    if value is None or not math.isfinite(float(value)):
+        return f"{name} = n/a{tail}"
+    if stderr is None or not math.isfinite(float(stderr)) or float(stderr) <= 0:
+        return f"{name} = {float(value):.4g}{tail}"
+    v, e = format_value(float(value), float(stderr))
+    if abs(float(value)) < abs(float(stderr)):  # the error swamps the value: say so plainly
+        v, e = f"{float(value):.2g}", f"{float(stderr):.2g}"
+    return f"{name} = {v} ± {e}{tail}"
+
+
+def legible_log_axis(axis) -> None:
+    """Tick labels of a log axis that never run into each other.
+
+    Matplotlib labels minor ticks of a log axis spanning less than about a decade
+    (``2x10^-1 3x10^-1 ...``) and the labels overlap into an illegible string. This keeps at
+    most about six major ticks at ``1, 2, 5 x 10^k`` (just ``10^k`` over a wide range), labels them
+    as plain numbers (``0.02``, ``0.05``, ``1e-05`` when small or large), and leaves the minor
+    ticks unlabelled.
+
+    Parameters
+    ----------
+    axis : matplotlib.axis.Axis
+        ``ax.xaxis`` or ``ax.yaxis`` of a log-scaled axes.
+    """
+    import math
+
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = sorted(abs(v) for v in axis.get_view_interval())
+    decades = math.log10(hi / lo) if lo > 0 and hi > 0 else 10.0
+    subs = (1.0, 2.0, 5.0) if decades < 2.5 else (1.0,)
+    axis.set_major_locator(LogLocator(base=10.0, subs=subs, numticks=12))
+    axis.set_major_formatter(
+        FuncFormatter(lambda x, _pos: f"{x:.6g}" if 1e-4 <= abs(x) < 1e5 else f"{x:.0e}")
+    )
+    axis.set_minor_formatter(NullFormatter())

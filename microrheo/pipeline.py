@@ -150,7 +150,13 @@ def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str
 
     atomic_write_csv(stage / "msd.csv", res.table)
     atomic_write_csv(stage / "msd_per_particle.csv", res.per_particle)
-    plot_msd(res.table, stage / "msd.png", noise_floor_um2=res.noise_floor_um2, title=title)
+    plot_msd(
+        res.table,
+        stage / "msd.png",
+        per_particle=res.per_particle,
+        noise_floor_um2=res.noise_floor_um2,
+        title=title,
+    )
     return ["msd.csv", "msd_per_particle.csv", "msd.png"]
 
 

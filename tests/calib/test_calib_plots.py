@@ -103,3 +103,76 @@ def test_no_library_module_switches_the_backend_or_uses_pyplot():
                     if any("pyplot" in n for n in names):
                         offenders.append(f"{path.name}:{node.lineno} pyplot")
     assert offenders == []
+
+
+# --------------------------------------------------------------------------- publication figures
+
+
+def _texts(fig) -> str:
+    parts = [t.get_text() for t in fig.texts]
+    for ax in fig.axes:
+        parts.append(ax.get_title())
+        leg = ax.get_legend()
+        if leg is not None:
+            parts += [t.get_text() for t in leg.get_texts()]
+    return "\n".join(parts)
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        (
+            "percolation",
+            [r"G0 = \d+ ± \d+ Pa", r"c\* = [\d.]+ ± [\d.]+ wt%", r"t = [\d.]+ ± [\d.]+"],
+        ),
+        ("magnetization", [r"Ms = [\d.]+ ± [\d.]+ A m\$\^2\$/kg"]),
+        ("magnetophoresis", [r"moment = [\d.e+-]+ ± [\d.e+-]+ A m", r"spread = [\d.]+ ± [\d.]+ %"]),
+        ("diameter", [r"d = [\d.]+ ± [\d.]+ um"]),
+        ("field", [r"centre field = [\d.]+ ± [\d.]+ mT", r"homogeneity = \d+ ± \d+ ppm"]),
+    ],
+)
+def test_fit_titles_and_labels_carry_their_uncertainties(results, name, expected):
+    import re
+
+    plot, res, _ = results[name]
+    text = _texts(plot(res))
+    for pattern in expected:
+        assert re.search(pattern, text), (pattern, text)
+    assert "+-" not in text
+
+
+def _overlapping_tick_labels(fig, axis) -> list[tuple[str, str]]:
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    labels = [t for t in axis.get_ticklabels(minor=False) + axis.get_ticklabels(minor=True)
+              if t.get_visible() and t.get_text()]  # fmt: skip
+    lo, hi = sorted(axis.get_view_interval())
+    labels = [
+        t for t in labels if lo <= (t.get_position()[0 if axis.axis_name == "x" else 1]) <= hi
+    ]
+    boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in labels]
+    return [
+        (a, b) for i, (a, ba) in enumerate(boxes) for b, bb in boxes[i + 1 :] if ba.overlaps(bb)
+    ]
+
+
+@pytest.mark.parametrize(
+    "c_wt_percent",
+    [
+        [3.0, 3.05, 3.1, 3.15, 3.2, 3.25, 3.3],  # c - c* within one decade: minor labels before
+        [2.9, 2.95, 3.0, 3.1],  # less than a decade, three points
+        [2.76, 2.78, 2.8, 2.85, 2.9, 3.0, 3.1, 3.25, 3.4, 3.6],  # two decades
+    ],
+)
+def test_percolation_log_axes_have_legible_plain_tick_labels(c_wt_percent):
+    from calib.synthetic import percolation_table
+
+    t = percolation_table(G0_Pa=600, c_star_wt_percent=2.74, t=1.9, c_wt_percent=c_wt_percent,
+                          rel_noise=0.05, seed=1)  # fmt: skip
+    fig = plot_percolation(fit_percolation(t.c_wt_percent, t.G_storage_Pa, t.G_storage_err_Pa))
+    log_ax = fig.axes[1]
+    for axis in (log_ax.xaxis, log_ax.yaxis):
+        assert _overlapping_tick_labels(fig, axis) == []
+        shown = [t.get_text() for t in axis.get_ticklabels() if t.get_text()]
+        assert len(shown) >= 2  # the axis is still labelled
+        assert not any("times" in s or "^" in s for s in shown), shown  # plain numbers
