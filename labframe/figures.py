@@ -96,6 +96,8 @@ def pm_label(name: str, value, stderr=None, unit: str = "") -> str:
     'G0 = 12.35 ± 0.41 Pa'
     >>> pm_label("C_b/W", 15.1, 5.6e5, "um^2")
     'C_b/W = 15 ± 5.6e+05 um^2'
+    >>> pm_label("homogeneity", 3099.2, 143.0, "ppm")
+    'homogeneity = 3100 ± 140 ppm'
     >>> pm_label("t", 1.9234)
     't = 1.923'
     """
@@ -109,6 +111,9 @@ def pm_label(name: str, value, stderr=None, unit: str = "") -> str:
     if stderr is None or not math.isfinite(float(stderr)) or float(stderr) <= 0:
         return f"{name} = {float(value):.4g}{tail}"
     v, e = format_value(float(value), float(stderr))
+    if "e" not in v and float(stderr) >= 10:  # 3099 +- 1.4e+02 -> 3100 +- 140
+        digits = math.floor(math.log10(float(stderr))) - 1
+        v, e = f"{round(float(value), -digits):.0f}", f"{round(float(stderr), -digits):.0f}"
     if abs(float(value)) < abs(float(stderr)):  # the error swamps the value: say so plainly
         v, e = f"{float(value):.2g}", f"{float(stderr):.2g}"
     return f"{name} = {v} ± {e}{tail}"
