@@ -705,9 +705,7 @@ def plot_magnetophoresis(res: MagnetophoresisResult, *, ax=None):
         f"{v.size} particles; "
         + pm_label("moment", res.moment_mean_Am2, res.moment_mean_stderr_Am2, "A m$^2$")
         + ", "
-        + pm_label(
-            "spread", 100 * res.moment_spread_rel, 100 * res.moment_spread_rel_stderr, "%"
-        ),
+        + pm_label("spread", 100 * res.moment_spread_rel, 100 * res.moment_spread_rel_stderr, "%"),
         fontsize=9,
     )
     ax.legend(fontsize=8)

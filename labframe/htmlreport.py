@@ -19,6 +19,7 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import html
+import json
 import math
 import os
 import re
@@ -32,13 +33,16 @@ from pathlib import Path
 from labframe.records import atomic_write_text, toolkit_version
 
 __all__ = [
+    "InteractivePlot",
     "QuantityRow",
     "RenderResult",
     "Section",
+    "Series",
     "build_html",
     "external_references",
     "format_value",
     "png_data_uri",
+    "probe_page",
     "render_png",
     "write_html",
 ]
@@ -46,13 +50,119 @@ __all__ = [
 
 @dataclass(frozen=True)
 class QuantityRow:
-    """One row of a quantity table: ``name = value +- stderr unit`` and a note."""
+    """One row of a quantity table: ``name = value +- stderr unit`` and a note.
+
+    ``truth`` is the value the synthetic data were generated with (same unit), shown in a
+    "generated truth" column beside the recovered value, with the deviation in standard errors.
+    """
 
     name: str
     value: float | str | None
     stderr: float | None = None
     unit: str = ""
     note: str = ""
+    truth: float | None = None
+
+
+@dataclass(frozen=True)
+class Series:
+    """One data series of an :class:`InteractivePlot`.
+
+    Attributes
+    ----------
+    label : str
+        Legend text.
+    x, y : sequence of float
+        Data (non-finite values break a line; non-positive ones are skipped on a log axis).
+    kind : {"line", "points", "band"}
+        A band fills between ``low`` and ``high`` (``y`` is ignored).
+    low, high : sequence of float, optional
+        Band limits; for ``points``, error bars.
+    color : str
+        CSS colour.
+    width : float
+        Line width or point radius, px.
+    alpha : float
+        Opacity, 0-1.
+    legend : bool
+        False leaves it out of the legend (e.g. the 2nd to last of many per-particle curves).
+    """
+
+    label: str
+    x: Sequence[float]
+    y: Sequence[float] = ()
+    kind: str = "line"
+    low: Sequence[float] | None = None
+    high: Sequence[float] | None = None
+    color: str = "#1f77b4"
+    width: float = 1.5
+    alpha: float = 1.0
+    legend: bool = True
+
+
+@dataclass
+class InteractivePlot:
+    """A zoomable, pannable plot drawn in the page by a few lines of inline JavaScript.
+
+    The data travel inside the page (a JSON ``<script>`` block) and are drawn on a canvas:
+    mouse wheel zooms around the pointer, dragging pans, a double click resets. Nothing is
+    fetched.
+
+    Attributes
+    ----------
+    title, xlabel, ylabel : str
+    series : list of Series
+    xlog, ylog : bool
+        Logarithmic axes.
+    vlines, hlines : list of (position, label, colour)
+        Marker lines (a crossover, a plateau).
+    """
+
+    title: str
+    xlabel: str
+    ylabel: str
+    series: list[Series] = field(default_factory=list)
+    xlog: bool = False
+    ylog: bool = False
+    vlines: list[tuple[float, str, str]] = field(default_factory=list)
+    hlines: list[tuple[float, str, str]] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        def arr(v):
+            return None if v is None else [_finite_or_none(x) for x in v]
+
+        return {
+            "title": self.title,
+            "xlabel": self.xlabel,
+            "ylabel": self.ylabel,
+            "xlog": self.xlog,
+            "ylog": self.ylog,
+            "series": [
+                {
+                    "label": se.label,
+                    "kind": se.kind,
+                    "x": arr(se.x),
+                    "y": arr(se.y),
+                    "low": arr(se.low),
+                    "high": arr(se.high),
+                    "color": se.color,
+                    "width": se.width,
+                    "alpha": se.alpha,
+                    "legend": se.legend,
+                }
+                for se in self.series
+            ],
+            "vlines": [[_finite_or_none(v), lab, col] for v, lab, col in self.vlines],
+            "hlines": [[_finite_or_none(v), lab, col] for v, lab, col in self.hlines],
+        }
+
+
+def _finite_or_none(x):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
 
 
 @dataclass
@@ -67,6 +177,12 @@ class Section:
     tables : list of (caption, column names, rows)
     paragraphs : list of str
     warnings : list of str
+        Listed once, in the warning box at the top of the page (which names and links the
+        section); the section links to its entries there.
+    plots : list of InteractivePlot
+        Zoomable plots (MSD, moduli...), drawn from data inside the page.
+    synthetic : bool
+        The section shows synthetic (generated) data: marked so on the page.
     """
 
     title: str
@@ -75,22 +191,42 @@ class Section:
     tables: list[tuple[str, Sequence[str], Sequence[Sequence]]] = field(default_factory=list)
     paragraphs: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    plots: list[InteractivePlot] = field(default_factory=list)
+    synthetic: bool = False
 
 
 _CSS = """
+*{box-sizing:border-box}
 body{font-family:-apple-system,'Segoe UI',Helvetica,Arial,sans-serif;margin:2em auto;
-max-width:1100px;color:#222;line-height:1.4;padding:0 1em}
+max-width:1100px;color:#222;line-height:1.4;padding:0 1em;overflow-wrap:break-word}
+p,li,figcaption{overflow-wrap:anywhere}
 h1{font-size:1.6em;border-bottom:2px solid #446;padding-bottom:.2em}
 h2{font-size:1.25em;margin-top:1.8em;color:#335}
-table{border-collapse:collapse;margin:.6em 0}
+.scroll{max-width:100%;overflow-x:auto;margin:.6em 0}
+table{border-collapse:collapse;margin:0;max-width:100%}
+.tcap{font-weight:600;margin-top:.8em}
 th,td{border:1px solid #bbb;padding:.25em .6em;text-align:left;vertical-align:top}
-th{background:#eef}
+td{overflow-wrap:anywhere;min-width:5em}
+th{background:#eef;overflow-wrap:normal}
 td.num{text-align:right;font-family:Menlo,Consolas,monospace;white-space:nowrap}
+table.quantities{table-layout:fixed;width:100%}
+table.quantities col.name{width:22%}table.quantities col.v{width:13%}
+table.quantities col.u{width:10%}
+td.truth{background:#eef7ee}
 .warnings{background:#fff3cd;border:2px solid #e0a800;padding:.6em 1em;margin:1em 0}
 .warnings h2,.warnings h3{margin:.2em 0;color:#8a5a00}
+.warnings .where{font-size:.85em;color:#6b5200}
+.warnref{background:#fff3cd;border-left:4px solid #e0a800;padding:.3em .8em;margin:.6em 0}
 .ok{background:#e8f5e9;border:1px solid #7cb342;padding:.4em 1em}
+section.synthetic{border-left:6px solid #7b3fa0;padding-left:1em;
+background:repeating-linear-gradient(135deg,#fff,#fff 14px,#f7f0fb 14px,#f7f0fb 28px)}
+.synthetic-mark{display:inline-block;background:#7b3fa0;color:#fff;font-size:.7em;
+font-weight:700;letter-spacing:.05em;padding:.15em .5em;border-radius:3px;margin-left:.6em;
+vertical-align:middle}
 figure{margin:1em 0}
-figure img{max-width:100%;border:1px solid #ddd}
+figure img{max-width:100%;height:auto;border:1px solid #ddd}
+figure canvas.iplot{width:100%;max-width:900px;height:440px;border:1px solid #ddd;
+cursor:grab;touch-action:none;display:block}
 figcaption{font-size:.9em;color:#555}
 .prov td{font-size:.85em;word-break:break-all}
 footer{margin-top:2em;font-size:.8em;color:#777}
@@ -136,43 +272,132 @@ def _warn_box(title: str, items: Sequence[str], level: str = "h2") -> str:
     )
 
 
-def _section_html(sec: Section, idx: int) -> str:
-    out = [f'<section id="s{idx}"><h2>{_esc(sec.title)}</h2>']
+def _norm(w: str) -> str:
+    return " ".join(str(w).split())
+
+
+def _warning_index(page_warnings, sections) -> dict[str, tuple[int, list[int]]]:
+    """Each distinct warning -> (its number, the sections that raised it), in page order."""
+    index: dict[str, tuple[int, list[int]]] = {}
+    for w in page_warnings:
+        index.setdefault(_norm(w), (len(index) + 1, []))
+    for i, sec in enumerate(sections):
+        for w in sec.warnings:
+            n, where = index.setdefault(_norm(w), (len(index) + 1, []))
+            if i not in where:
+                where.append(i)
+    return index
+
+
+def _warnings_html(index, sections) -> str:
+    items = []
+    for text, (n, where) in index.items():
+        links = ", ".join(f'<a href="#s{i}">{_esc(sections[i].title)}</a>' for i in where)
+        items.append(
+            f'<li id="w{n}">{_esc(text)}'
+            + (f' <span class="where">(in {links})</span>' if links else "")
+            + "</li>"
+        )
+    return (
+        f'<div class="warnings" role="alert"><h2>{len(index)} warning(s)</h2>'
+        f"<ol>{''.join(items)}</ol></div>"
+    )
+
+
+def _table(caption: str | None, head: str, body: list[str], cls: str = "") -> str:
+    # the caption outside the table: a narrow table would squeeze it into a column
+    cap = f'<div class="tcap">{_esc(caption)}</div>' if caption else ""
+    klass = f' class="{cls}"' if cls else ""
+    return f'{cap}<div class="scroll"><table{klass}>{head}' + "".join(body) + "</table></div>"
+
+
+def _deviation(q: QuantityRow) -> str:
+    try:
+        v, t, e = float(q.value), float(q.truth), float(q.stderr)
+    except (TypeError, ValueError):
+        return ""
+    if not (math.isfinite(v) and math.isfinite(t) and math.isfinite(e)) or e <= 0:
+        return ""
+    return f"{(v - t) / e:+.1f} \u03c3"
+
+
+def _quantities_html(rows: Sequence[QuantityRow]) -> str:
+    truths = any(q.truth is not None for q in rows)
+    cols = '<colgroup><col class="name"><col class="v"><col class="v">'
+    head = "<tr><th>quantity</th><th>value</th><th>&plusmn; stderr</th>"
+    if truths:
+        cols += '<col class="v"><col class="v">'
+        head += "<th>generated truth</th><th>deviation</th>"
+    cols += '<col class="u"><col></colgroup>'
+    head += "<th>unit</th><th>note</th></tr>"
+    body = []
+    for q in rows:
+        v, s = format_value(q.value, q.stderr)
+        cells = (
+            f'<td>{_esc(q.name)}</td><td class="num">{_esc(v)}</td><td class="num">{_esc(s)}</td>'
+        )
+        if truths:
+            t = "" if q.truth is None else format_value(q.truth, q.stderr)[0]
+            cells += (
+                f'<td class="num truth">{_esc(t)}</td>'
+                f'<td class="num">{_esc(_deviation(q) if q.truth is not None else "")}</td>'
+            )
+        cells += f"<td>{_esc(q.unit)}</td><td>{_esc(q.note)}</td>"
+        body.append(f"<tr>{cells}</tr>")
+    return _table(None, cols + head, body, "quantities")
+
+
+def _json_script(obj) -> str:
+    # "</" would end the script element early; JSON allows "<\/" for it
+    return json.dumps(obj, allow_nan=False).replace("</", "<\\/")
+
+
+def _plot_html(plot: InteractivePlot, pid: str) -> str:
+    return (
+        f'<figure><canvas class="iplot" data-spec="{pid}" role="img" '
+        f'aria-label="{_esc(plot.title)}"></canvas>'
+        f"<figcaption>{_esc(plot.title)} (interactive: mouse wheel zooms, drag pans, double "
+        f'click resets)</figcaption></figure><script type="application/json" id="{pid}">'
+        f"{_json_script(plot.to_dict())}</script>"
+    )
+
+
+def _section_html(sec: Section, idx: int, warn_index=None) -> str:
+    mark = ' <span class="synthetic-mark">SYNTHETIC DATA</span>' if sec.synthetic else ""
+    cls = ' class="synthetic"' if sec.synthetic else ""
+    out = [f'<section id="s{idx}"{cls}><h2>{_esc(sec.title)}{mark}</h2>']
+    if sec.synthetic:
+        out.append(
+            "<p><strong>Synthetic data:</strong> the values below were recovered from data "
+            "generated by the toolkit, not measured.</p>"
+        )
     if sec.warnings:
-        out.append(_warn_box("Warnings", sec.warnings, "h3"))
+        nums = sorted({(warn_index or {}).get(_norm(w), (0, []))[0] for w in sec.warnings} - {0})
+        refs = ", ".join(f'<a href="#w{n}">warning {n}</a>' for n in nums)
+        out.append(
+            f'<div class="warnref" role="note">&#9888; {len(nums)} warning(s) for this '
+            f"section, listed at the top of the page: {refs}</div>"
+        )
     for p in sec.paragraphs:
         out.append(f"<p>{_esc(p)}</p>")
     if sec.quantities:
-        out.append(
-            '<table class="quantities"><tr><th>quantity</th><th>value</th><th>&plusmn; '
-            "stderr</th><th>unit</th><th>note</th></tr>"
-        )
-        for q in sec.quantities:
-            v, s = format_value(q.value, q.stderr)
-            out.append(
-                f'<tr><td>{_esc(q.name)}</td><td class="num">{_esc(v)}</td>'
-                f'<td class="num">{_esc(s)}</td><td>{_esc(q.unit)}</td>'
-                f"<td>{_esc(q.note)}</td></tr>"
-            )
-        out.append("</table>")
+        out.append(_quantities_html(sec.quantities))
     for caption, cols, rows in sec.tables:
-        out.append(
-            f"<table><caption>{_esc(caption)}</caption><tr>"
-            + "".join(f"<th>{_esc(c)}</th>" for c in cols)
-            + "</tr>"
-        )
-        for r in rows:
-            out.append(
-                "<tr>"
-                + "".join(
-                    f'<td class="num">{_esc(format_value(x)[0])}</td>'
-                    if isinstance(x, float)
-                    else f"<td>{_esc(x)}</td>"
-                    for x in r
-                )
-                + "</tr>"
+        head = "<tr>" + "".join(f"<th>{_esc(c)}</th>" for c in cols) + "</tr>"
+        body = [
+            "<tr>"
+            + "".join(
+                f'<td class="num">{_esc(format_value(x)[0])}</td>'
+                if isinstance(x, float)
+                else f"<td>{_esc(x)}</td>"
+                for x in r
             )
-        out.append("</table>")
+            + "</tr>"
+            for r in rows
+        ]
+        out.append(_table(caption, head, body))
+    for j, plot in enumerate(sec.plots):
+        out.append(_plot_html(plot, f"plot-s{idx}-{j}"))
     for caption, png in sec.figures:
         out.append(
             f'<figure><img alt="{_esc(caption)}" src="{png_data_uri(png)}">'
@@ -180,6 +405,13 @@ def _section_html(sec: Section, idx: int) -> str:
         )
     out.append("</section>")
     return "\n".join(out)
+
+
+def _plot_script() -> str:
+    from importlib import resources
+
+    js = resources.files("labframe").joinpath("assets", "iplot.js").read_text(encoding="utf-8")
+    return f"<script>{js}</script>"
 
 
 def build_html(
@@ -199,26 +431,34 @@ def build_html(
     provenance : sequence of (key, value)
         Inputs, hashes, software versions, dates.
     warnings : sequence of str
-        Page-level warnings; every section's warnings are repeated in the top box too.
+        Page-level warnings. They and every section's warnings are listed in the box at the top,
+        each distinct text once (with links to the sections that raised it); a section links to
+        its entries.
     subtitle : str, optional
     """
-    all_warn = list(warnings) + [f"{s.title}: {w}" for s in sections for w in s.warnings]
+    index = _warning_index(warnings, sections)
     body = [f"<h1>{_esc(title)}</h1>"]
     if subtitle:
         body.append(f"<p>{_esc(subtitle)}</p>")
-    if all_warn:
-        body.append(_warn_box(f"{len(all_warn)} warning(s)", all_warn))
+    if index:
+        body.append(_warnings_html(index, sections))
     else:
         body.append('<p class="ok">No warnings.</p>')
-    body += [_section_html(s, i) for i, s in enumerate(sections)]
+    body += [_section_html(s, i, index) for i, s in enumerate(sections)]
     if provenance:
-        body.append('<section id="provenance"><h2>Provenance</h2><table class="prov">')
-        body += [f"<tr><th>{_esc(k)}</th><td>{_esc(v)}</td></tr>" for k, v in provenance]
-        body.append("</table></section>")
+        rows = [f"<tr><th>{_esc(k)}</th><td>{_esc(v)}</td></tr>" for k, v in provenance]
+        body.append(
+            '<section id="provenance"><h2>Provenance</h2>'
+            + _table(None, "", rows, "prov")
+            + "</section>"
+        )
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     body.append(f"<footer>softgel-toolkit {_esc(toolkit_version())}, generated {now}</footer>")
+    if any(s.plots for s in sections):
+        body.append(_plot_script())
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
         f"<title>{_esc(title)}</title><style>{_CSS}</style></head><body>\n"
         + "\n".join(body)
         + "\n</body></html>\n"
@@ -346,3 +586,79 @@ def render_png(
     if not wrote:
         errors = errors + ("no PNG written",)
     return RenderResult(ok, proc.returncode, png, errors, proc.stderr, cmd)
+
+
+_PROBE_HEAD = (
+    "<script>window.__probeErrors=[];window.addEventListener('error',function(e){"
+    "window.__probeErrors.push(String(e.message));});</script>"
+)
+_PROBE_TAIL = (
+    "<script>(function(){var out={};try{out.result=(function(){{SCRIPT}})();}catch(e){"
+    "window.__probeErrors.push('probe: '+e.message);}"
+    "var d=document.documentElement;out.scrollWidth=d.scrollWidth;out.clientWidth=d.clientWidth;"
+    "out.innerWidth=window.innerWidth;out.errors=window.__probeErrors;"
+    "var p=document.createElement('pre');p.id='__probe';p.textContent=JSON.stringify(out);"
+    "document.body.appendChild(p);})();</script>"
+)
+
+
+def probe_page(
+    html_path: str | os.PathLike,
+    *,
+    script: str = "",
+    chromium: str | None = None,
+    window_size: tuple[int, int] = (1400, 900),
+    timeout_s: float = 90.0,
+) -> dict:
+    """Load a page in headless Chromium and measure it (for tests: overflow, script errors).
+
+    A copy of the page gets a probe: an error listener before everything else, and at the end
+    of the body a script that runs ``script`` (the body of a JavaScript function; its return
+    value is kept) and records the page's widths. The DOM is read back with ``--dump-dom``.
+
+    Returns
+    -------
+    dict
+        ``scrollWidth``, ``clientWidth``, ``innerWidth`` (px), ``errors`` (uncaught script
+        errors), ``result`` (what ``script`` returned).
+
+    Raises
+    ------
+    RuntimeError
+        No Chromium, or it wrote no probe result.
+    """
+    exe = chromium or next(
+        (p for n in ("chromium", "chromium-browser", "google-chrome") if (p := shutil.which(n))),
+        None,
+    )
+    if exe is None:
+        raise RuntimeError("no Chromium binary found")
+    page = Path(html_path).read_text(encoding="utf-8")
+    page = page.replace("<head>", "<head>" + _PROBE_HEAD, 1)
+    page = page.replace("</body>", _PROBE_TAIL.replace("{SCRIPT}", script) + "</body>", 1)
+    with tempfile.TemporaryDirectory(prefix="chromium-probe-") as tmp:
+        src = Path(tmp) / "page.html"
+        src.write_text(page, encoding="utf-8")
+        cmd = (
+            exe,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-extensions",
+            "--disable-dev-shm-usage",
+            "--hide-scrollbars",
+            f"--user-data-dir={Path(tmp) / 'profile'}",
+            f"--window-size={window_size[0]},{window_size[1]}",
+            "--dump-dom",
+            src.as_uri(),
+        )
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+    m = re.search(r'<pre id="__probe">(.*?)</pre>', proc.stdout, re.DOTALL)
+    if m is None:
+        raise RuntimeError(
+            f"chromium gave no probe result (rc={proc.returncode}): {proc.stderr[-800:]}"
+        )
+    return json.loads(html.unescape(m.group(1)))
