@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -11,8 +10,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from labframe.errors import InputError, check_finite_columns
-from labframe.jsonschemas import validate_read, validate_written
+from labframe.errors import check_finite_columns
+from labframe.jsonschemas import read_validated, validate_written
 from labframe.records import atomic_write_json
 from labframe.tables import read_csv_table
 
@@ -70,15 +69,10 @@ def read_result(path: str | os.PathLike) -> dict[str, Any]:
         Missing file, bad JSON, or a key that breaks ``calib/schemas/result.schema.json``
         (named by its dotted path).
     """
-    p = Path(path)
-    p = p / "result.json" if p.is_dir() else p
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(
-            "not found", file=p, expected="result.json written by a calib step"
-        ) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", file=p, expected="valid JSON") from None
-    validate_read(d, "calib", "result.schema.json", file=p)
-    return d
+    return read_validated(
+        path,
+        "calib",
+        "result.schema.json",
+        default_name="result.json",
+        what="result.json written by a calib step",
+    )

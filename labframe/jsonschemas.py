@@ -33,6 +33,7 @@ import json
 import os
 from collections.abc import Mapping
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from labframe.errors import InputError
@@ -42,6 +43,7 @@ __all__ = [
     "RecordSchemaError",
     "error_path",
     "load_schema",
+    "read_validated",
     "schema_errors",
     "validate_read",
     "validate_written",
@@ -154,3 +156,25 @@ def validate_read(
         raise InputError(
             err.message, file=file, key=error_path(err), expected=f"{sid} ({filename})"
         )
+
+
+def read_validated(
+    path: str | os.PathLike, package: str, filename: str, *, default_name: str, what: str
+) -> Any:
+    """Read a JSON record (a file, or a folder holding ``default_name``) and validate it.
+
+    Raises
+    ------
+    InputError
+        Missing file, not JSON, or breaking the schema (see :func:`validate_read`).
+    """
+    p = Path(path)
+    p = p / default_name if p.is_dir() else p
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("not found", file=p, expected=what) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not valid JSON: {exc}", file=p, expected=what) from None
+    validate_read(d, package, filename, file=p)
+    return d

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from labframe.errors import InputError
-from labframe.jsonschemas import RECORD_SCHEMA, validate_read, validate_written
+from labframe.jsonschemas import RECORD_SCHEMA, read_validated, validate_written
 
 __all__ = [
     "atomic_write_bytes",
@@ -299,16 +299,9 @@ def read_record(path: str | os.PathLike) -> dict[str, Any]:
         (naming the file and the dotted path of the offending key). A record written before the
         schemas were published (no ``"schema"`` key) is read if it otherwise validates.
     """
-    p = Path(path)
-    p = p / "record.json" if p.is_dir() else p
-    try:
-        rec = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError("not found", file=p, expected="a record.json") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"not valid JSON: {exc}", file=p, expected="a record.json") from None
-    validate_read(rec, "labframe", "record.schema.json", file=p)
-    return rec
+    return read_validated(
+        path, "labframe", "record.schema.json", default_name="record.json", what="a record.json"
+    )
 
 
 # --------------------------------------------------------------------------- units in record keys

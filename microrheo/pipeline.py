@@ -7,7 +7,6 @@ Outputs in ``out_dir`` (published together, only when everything succeeded):
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Any
 
 from labframe import columns as C
 from labframe.errors import InputError, check_range
-from labframe.jsonschemas import validate_read, validate_written
+from labframe.jsonschemas import read_validated, validate_written
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from microrheo.gser import METHODS, gser_analysis
 from microrheo.io import open_frames
@@ -132,16 +131,13 @@ def read_summary(path: str | os.PathLike) -> dict:
     InputError
         Missing file, bad JSON, or a key that breaks the schema (named by its path).
     """
-    p = Path(path)
-    p = p / "summary.json" if p.is_dir() else p
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError("not found", file=p, expected="a summary.json") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"not valid JSON: {exc}", file=p, expected="a summary.json") from None
-    validate_read(d, "microrheo", "gser_summary.schema.json", file=p)
-    return d
+    return read_validated(
+        path,
+        "microrheo",
+        "gser_summary.schema.json",
+        default_name="summary.json",
+        what="a summary.json",
+    )
 
 
 def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str]:
