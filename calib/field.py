@@ -19,7 +19,6 @@ of area ``region_mm2`` (side ``sqrt(region_mm2)``).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np
 import pandas as pd
 from scipy import interpolate, optimize
 
-from calib._io import read_table, require_columns
+from calib._io import read_result, read_table, require_columns
 from labframe.errors import InputError
 
 __all__ = [
@@ -331,8 +330,10 @@ class FieldCalibration:
         """From a ``calib field`` output folder (or its result.json) of a separation table."""
         p = Path(path)
         p = p / "result.json" if p.is_dir() else p
+
+        res = read_result(p)  # validated against calib/schemas/result.schema.json
         try:
-            cal = json.loads(p.read_text(encoding="utf-8"))["details"]["calibration"]
+            cal = res["details"]["calibration"]
             table = pd.DataFrame({"separation_mm": cal["separation_mm"], "B_mT": cal["B_mT"]})
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(
@@ -401,7 +402,7 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
         The field plot, in ``ax.figure`` when ``ax`` is given; the caller saves it
         (:func:`labframe.figures.save_figure`).
     """
-    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
+    from labframe.figures import new_axes, pm_label  # matplotlib (~0.5 s) only when plotting
 
     fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     if isinstance(res, FieldCalibration):
@@ -419,7 +420,8 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
             res.center_mm[0] + res.region_half_mm,
             color="orange",
             alpha=0.2,
-            label=f"region ({res.homogeneity_ppm:.0f} ppm)",
+            label="region: "
+            + pm_label("homogeneity", res.homogeneity_ppm, res.homogeneity_stderr_ppm, "ppm"),
         )
         xx = np.linspace(-res.region_half_mm, res.region_half_mm, 100)
         ax.plot(xx + res.center_mm[0], _design("line", xx) @ np.array(res.coefficients), "k-", lw=1)
@@ -440,4 +442,11 @@ def plot_field(res: FieldMapResult | FieldCalibration, *, ax=None):
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
+    if not isinstance(res, FieldCalibration):
+        ax.set_title(
+            pm_label("centre field", res.center_field_mT, res.center_field_stderr_mT, "mT")
+            + ", "
+            + pm_label("homogeneity", res.homogeneity_ppm, res.homogeneity_stderr_ppm, "ppm"),
+            fontsize=9,
+        )
     return fig

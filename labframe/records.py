@@ -9,6 +9,8 @@
 * :func:`build_record` builds ``record.json`` (inputs with SHA-256, parameters, software versions,
   date, results, warnings, and ``outputs``: the files the record describes, relative to its
   folder; :func:`staged_output` fills it in when the command did not).
+* :func:`write_record` validates it against
+  ``labframe/schemas/record.schema.json`` before writing, :func:`read_record` when reading.
 * :func:`check_record_units` states and checks the rule for units in record keys: every number
   in a record has a unit suffix in its key (``_um``, ``_Pa``, ``_mT``...), sits in a quantity
   object ``{"value", "stderr", "unit"}``, names a quantity of the record, or is dimensionless
@@ -23,7 +25,6 @@ import errno
 import hashlib
 import importlib.metadata
 import json
-import math
 import os
 import re
 import shutil
@@ -36,6 +37,8 @@ from typing import Any
 import numpy as np
 
 from labframe.errors import InputError, OutputError
+from labframe.jsonio import json_dumps
+from labframe.jsonschemas import RECORD_SCHEMA, read_validated, validate_written
 
 __all__ = [
     "atomic_write_bytes",
@@ -50,51 +53,12 @@ __all__ = [
     "json_dumps",
     "public_path",
     "record_outputs",
+    "read_record",
     "software_versions",
     "staged_output",
     "toolkit_version",
     "write_record",
 ]
-
-
-def _json_default(obj: Any):
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return _clean_float(float(obj))
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, (_dt.datetime, _dt.date)):
-        return obj.isoformat()
-    if hasattr(obj, "to_dict"):
-        return _clean(obj.to_dict())
-    raise TypeError(f"cannot serialise {type(obj).__name__} to JSON")
-
-
-def _clean_float(x: float):
-    return x if math.isfinite(x) else None
-
-
-def _clean(obj: Any):
-    """Replace NaN/inf by None recursively (JSON has no NaN)."""
-    if isinstance(obj, float):
-        return _clean_float(obj)
-    if isinstance(obj, np.floating):
-        return _clean_float(float(obj))
-    if isinstance(obj, Mapping):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
-def json_dumps(obj: Any) -> str:
-    """Serialise to strict JSON (NaN and inf become null; numpy types become Python types)."""
-    return json.dumps(_clean(obj), default=_json_default, indent=2, allow_nan=False) + "\n"
 
 
 def file_sha256(path: str | os.PathLike, *, chunk_bytes: int = 1 << 20) -> str:
@@ -401,6 +365,9 @@ def build_record(
 ) -> dict[str, Any]:
     """The machine-readable record a command writes as ``record.json``.
 
+    Its schema is ``labframe/schemas/record.schema.json`` (id :data:`labframe.jsonschemas.RECORD_SCHEMA`,
+    written into the record as ``"schema"``).
+
     Parameters
     ----------
     command : str
@@ -426,6 +393,7 @@ def build_record(
             entry["sha256"] = file_sha256(path)
         rec_inputs[name] = entry
     rec = {
+        "schema": RECORD_SCHEMA,
         "command": command,
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "software": software_versions(),
@@ -462,7 +430,23 @@ def write_record(
         warnings_list=warnings_list,
         outputs=outputs,
     )
+    validate_written(rec, "labframe", "record.schema.json")
     return atomic_write_json(Path(folder) / "record.json", rec)
+
+
+def read_record(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``record.json`` (a file or a folder holding one) and validate it.
+
+    Raises
+    ------
+    InputError
+        When the file is missing, not JSON, or breaks ``labframe/schemas/record.schema.json``
+        (naming the file and the dotted path of the offending key). A record written before the
+        schemas were published (no ``"schema"`` key) is read if it otherwise validates.
+    """
+    return read_validated(
+        path, "labframe", "record.schema.json", default_name="record.json", what="a record.json"
+    )
 
 
 # --------------------------------------------------------------------------- units in record keys

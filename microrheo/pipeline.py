@@ -14,6 +14,7 @@ from typing import Any
 
 from labframe import columns as C
 from labframe.errors import InputError, check_range
+from labframe.jsonschemas import read_validated, validate_written
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from microrheo.gser import METHODS, gser_analysis
 from microrheo.io import open_frames
@@ -22,10 +23,13 @@ from microrheo.track import track
 
 __all__ = [
     "MSD_OPTION_DEFAULTS",
+    "SUMMARY_SCHEMA",
     "TRACK_OPTION_DEFAULTS",
+    "read_summary",
     "run_microrheology",
     "write_gser_outputs",
     "write_msd_outputs",
+    "write_summary",
 ]
 
 #: options of :func:`microrheo.track.track` that ``run`` passes through (with their defaults)
@@ -104,13 +108,51 @@ def _summary_results(summary: dict) -> dict:
     return {k: summary.get(k) for k in keys}
 
 
+#: schema id of ``summary.json`` (``microrheo/schemas/gser_summary.schema.json``)
+SUMMARY_SCHEMA = "softgel-toolkit/microrheo-gser-summary/1"
+
+
+def write_summary(path: str | os.PathLike, summary: dict) -> Path:
+    """Write a GSER summary as ``summary.json`` with its schema id, validated, atomically.
+
+    A summary that breaks ``microrheo/schemas/gser_summary.schema.json`` is a bug
+    (:class:`labframe.jsonschemas.RecordSchemaError`).
+    """
+    d = {"schema": SUMMARY_SCHEMA, **summary}
+    validate_written(d, "microrheo", "gser_summary.schema.json")
+    return atomic_write_json(path, d)
+
+
+def read_summary(path: str | os.PathLike) -> dict:
+    """Read and validate a ``summary.json`` (a file or a ``microrheo gser``/``run`` folder).
+
+    Raises
+    ------
+    InputError
+        Missing file, bad JSON, or a key that breaks the schema (named by its path).
+    """
+    return read_validated(
+        path,
+        "microrheo",
+        "gser_summary.schema.json",
+        default_name="summary.json",
+        what="a summary.json",
+    )
+
+
 def write_msd_outputs(stage: Path, res, *, title: str | None = None) -> list[str]:
     """Write ``msd.csv``, ``msd_per_particle.csv`` and ``msd.png`` of an MSDResult."""
     from microrheo.plots import plot_msd  # matplotlib (~0.5 s to import) only when plotting
 
     atomic_write_csv(stage / "msd.csv", res.table)
     atomic_write_csv(stage / "msd_per_particle.csv", res.per_particle)
-    plot_msd(res.table, stage / "msd.png", noise_floor_um2=res.noise_floor_um2, title=title)
+    plot_msd(
+        res.table,
+        stage / "msd.png",
+        per_particle=res.per_particle,
+        noise_floor_um2=res.noise_floor_um2,
+        title=title,
+    )
     return ["msd.csv", "msd_per_particle.csv", "msd.png"]
 
 
@@ -119,7 +161,7 @@ def write_gser_outputs(stage: Path, result) -> list[str]:
     from microrheo.plots import plot_moduli  # matplotlib (~0.5 s to import) only when plotting
 
     atomic_write_csv(stage / "moduli.csv", result.moduli)
-    atomic_write_json(stage / "summary.json", result.summary)
+    write_summary(stage / "summary.json", result.summary)
     plot_moduli(
         result.moduli,
         stage / "moduli.png",

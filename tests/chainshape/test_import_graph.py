@@ -57,6 +57,7 @@ LOCAL_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {
     ("chainshape.sim._cli_run", "chainshape.sim.system"): _CLI_LAZY,
     ("chainshape.sim.frame", "chainshape.sim.plots"): _MATPLOTLIB,
     ("microrheo.pipeline", "microrheo.plots"): _MATPLOTLIB,
+    ("microrheo.report", "microrheo.plots"): _MATPLOTLIB,
     ("calib.diameter", "labframe.figures"): _MATPLOTLIB,
     ("calib.field", "labframe.figures"): _MATPLOTLIB,
     ("calib.magnetization", "labframe.figures"): _MATPLOTLIB,
