@@ -87,8 +87,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--straight-tolerance-um",
         type=float,
-        default=0.2,
-        help="deflection below which a chain is straight, um (default 0.2)",
+        default=None,
+        help="deflection below which a chain is straight, um (default 0.25 x the bead "
+        "diameter, the shared threshold of chainshape.shapes)",
     )
     p.add_argument(
         "--frame-interval-s",

@@ -709,8 +709,8 @@ def extract_chains(
     undeformed_axis=None,
     threshold: float | None = None,
     min_beads: int = 2,
-    straight_tolerance_um: float = 0.2,
-    psi_tolerance_deg: float = 2.0,
+    straight_tolerance_um: float | None = None,
+    psi_tolerance_deg: float | None = None,
     sampling_um: float = 0.1,
     frame_interval_s: float | None = None,
     match_distance_um: float | None = None,
@@ -752,10 +752,12 @@ def extract_chains(
         Low segmentation threshold (background-subtracted grey values); default automatic.
     min_beads : int
         Objects with fewer beads are rejected as single beads / debris.
-    straight_tolerance_um : float
-        Deflection below which a chain counts as straight (also at least 1 % of its length).
-    psi_tolerance_deg : float
-        |psi| below which a straight chain is ``straight`` rather than ``rotated``.
+    straight_tolerance_um : float, optional
+        Deflection below which a chain counts as straight; default 0.25 d, the threshold of
+        :mod:`chainshape.shapes` that the simulator's tables, compare and sweep use too.
+    psi_tolerance_deg : float, optional
+        |psi| below which a straight chain is ``straight`` rather than ``rotated`` (default 2,
+        also from :mod:`chainshape.shapes`).
     sampling_um : float
         Spacing of the contour points, um.
     frame_interval_s : float, optional
@@ -804,6 +806,8 @@ def extract_chains(
         ("straight_tolerance_um", straight_tolerance_um, 0.0, 10.0 * float(bead_diameter_um), "um"),
         ("psi_tolerance_deg", psi_tolerance_deg, 0.0, 90.0, "deg"),
     ):
+        if value is None:
+            continue
         v = float(value)
         if not (math.isfinite(v) and low <= v <= high):
             raise InputError(

@@ -24,10 +24,10 @@ grid of wavelengths between 2 d and 2 L_c (then refined); amplitude = sqrt(a^2 +
 
 Classes
 -------
-``hairpin``: the tangent turns by more than 120 degrees and the end-to-end distance is under half
-the centre-line length; ``straight`` / ``rotated``: max deflection under the tolerance and |psi|
-under / over ``psi_tolerance_deg``; otherwise the number of lobes of u (runs of one sign whose
-peak exceeds the tolerance): 2 = ``s-shape``, 1 or >= 3 = ``buckled``.
+One classifier for contours and simulated chains, :func:`chainshape.shapes.classify_shape`, on
+the centre line in the frame's xy plane (x the undeformed axis, y the field): ``straight``,
+``rotated``, ``buckled``, ``s-shape``, ``hairpin`` (thresholds relative to the bead diameter;
+see that module). ``n_lobes`` and ``turning_deg`` are its measures.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+
+from chainshape.shapes import PSI_TOL_DEG, classify_shape, decide
 
 __all__ = [
     "ChainFrame",
@@ -187,22 +189,6 @@ def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     return lam, float(np.hypot(coef[0], coef[1]))
 
 
-def _lobes(u: np.ndarray, tol: float) -> int:
-    sign = np.sign(u)
-    n = 0
-    last = 0
-    i = 0
-    while i < u.size:
-        j = i
-        while j + 1 < u.size and sign[j + 1] == sign[i]:
-            j += 1
-        if sign[i] != 0 and np.max(np.abs(u[i : j + 1])) > tol and sign[i] != last:
-            n += 1
-            last = sign[i]
-        i = j + 1
-    return n
-
-
 def classify(
     *,
     max_deflection_um,
@@ -212,14 +198,20 @@ def classify(
     end_to_end_um,
     centerline_length_um,
     tolerance_um,
-    psi_tolerance_deg,
+    psi_tolerance_deg=PSI_TOL_DEG,
 ) -> str:
-    """Shape class from the measures (see the module docstring)."""
-    if turning_deg > 120 and end_to_end_um < 0.5 * centerline_length_um:
-        return "hairpin"
-    if max_deflection_um <= tolerance_um:
-        return "straight" if abs(psi_deg) < psi_tolerance_deg else "rotated"
-    return "s-shape" if n_lobes == 2 else "buckled"
+    """Shape class from the measures: :func:`chainshape.shapes.decide` for one piece."""
+    return decide(
+        psi_deg=psi_deg,
+        max_deflection_um=max_deflection_um,
+        n_lobes=n_lobes,
+        turning_deg=turning_deg,
+        end_to_end_um=end_to_end_um,
+        length_um=centerline_length_um,
+        n_pieces=1,
+        deflection_tolerance_um=tolerance_um,
+        psi_tolerance_deg=psi_tolerance_deg,
+    )
 
 
 def measure_chain(
@@ -228,10 +220,14 @@ def measure_chain(
     frame: ChainFrame,
     *,
     bead_diameter_um: float,
-    straight_tolerance_um: float = 0.2,
-    psi_tolerance_deg: float = 2.0,
+    straight_tolerance_um: float | None = None,
+    psi_tolerance_deg: float | None = None,
 ) -> tuple[dict, dict]:
     """Measures of one oriented centre line.
+
+    The class is :func:`chainshape.shapes.classify_shape` of the centre line in the frame's xy
+    plane; ``straight_tolerance_um`` / ``psi_tolerance_deg`` override its shared thresholds
+    (default: 0.25 d and 2 deg, the same as for simulated chains).
 
     Returns
     -------
@@ -262,9 +258,6 @@ def measure_chain(
     d2 = np.gradient(d1, axis=0) / ds[:, None]
     sp = np.linalg.norm(d1, axis=1)
     kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
-    f1 = np.gradient(F, axis=0) / ds[:, None]
-    theta = np.unwrap(np.arctan2(f1[:, 1], f1[:, 0]))
-    turning = float(np.degrees(theta.max() - theta.min()))
     # chain plane
     c = P - P.mean(axis=0)
     _, sv, vt = np.linalg.svd(c, full_matrices=False)
@@ -273,19 +266,16 @@ def measure_chain(
     if planar and normal[2] < 0:
         normal = -normal
     tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")
-    tol = max(straight_tolerance_um, 0.01 * Lc)
     max_defl = float(dist.max())
-    n_lobes = _lobes(u, tol)
-    shape = classify(
-        max_deflection_um=max_defl,
-        psi_deg=psi,
-        n_lobes=n_lobes,
-        turning_deg=turning,
-        end_to_end_um=e2e,
-        centerline_length_um=Lc,
-        tolerance_um=tol,
+    cls = classify_shape(
+        F[:, 0],
+        F[:, 1],
+        bead_diameter_um=bead_diameter_um,
+        field_angle_deg=90.0,  # frame y is the field direction
+        deflection_tolerance_um=straight_tolerance_um,
         psi_tolerance_deg=psi_tolerance_deg,
     )
+    shape, n_lobes, turning = cls.shape_class, cls.n_lobes, cls.turning_deg
     if shape in ("straight", "rotated", "hairpin"):
         lam, amp = float("nan"), float("nan")
     else:

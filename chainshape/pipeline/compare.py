@@ -21,6 +21,9 @@ and computes, for each shape, in the frame whose x axis is perpendicular to the 
     twice the mean spacing, along the end-to-end line, of alternating extrema of that distance
     (NaN with fewer than two extrema);
 ``length_um``, ``n_beads``;
+``shape_class``
+    the class of :func:`chainshape.shapes.classify_shape`, the same classifier as for the
+    contours and the simulator's chains.csv;
 ``rms_to_measured_um``
     RMS distance (point to curve, both ways) to the measured contour after the optimal rigid
     alignment (rotation + translation, both directions of traversal; a mirror image is allowed
@@ -50,6 +53,7 @@ import numpy as np
 import pandas as pd
 
 from chainshape.curves import arclength, interp_along, kabsch_2d, rotation_2d
+from chainshape.shapes import classify_shape
 from chainshape.model import ChainModel, solve
 from labframe.errors import InputError, PlausibilityWarning
 
@@ -245,7 +249,8 @@ def shape_metrics(
     -------
     dict
         ``psi_deg, end_deflection_um, amplitude_um, wavelength_um, length_um`` (see the module
-        docstring).
+        docstring) and ``shape_class`` (:func:`chainshape.shapes.classify_shape`; empty without
+        a bead diameter).
     """
     xy = np.asarray(xy, dtype=float)[:, :2]
     L = float(_param_arclength(xy)[-1])
@@ -289,6 +294,12 @@ def shape_metrics(
         "amplitude_um": amplitude,
         "wavelength_um": wavelength,
         "length_um": L,
+        # the shared classifier (the contour extractor's and the simulator's); needs d
+        "shape_class": classify_shape(
+            xy[:, 0], xy[:, 1], bead_diameter_um=bead_diameter_um, field_angle_deg=field_angle_deg
+        ).shape_class
+        if bead_diameter_um
+        else "",
     }
 
 

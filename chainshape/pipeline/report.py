@@ -386,7 +386,7 @@ def _sweep_section(found):
         )
         if (p / "phase_diagram.png").is_file():
             sec.figures.append(
-                ("phase diagram (straight / rotated / buckled / broken)", p / "phase_diagram.png")
+                ("phase diagram (shape classes of chainshape.shapes)", p / "phase_diagram.png")
             )
         cols = [
             "member",

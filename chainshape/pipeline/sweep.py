@@ -52,6 +52,7 @@ import pandas as pd
 
 from chainshape._figures import save_figure
 from chainshape.pipeline.feed import sim_overrides_for
+from chainshape.shapes import classify_shape as shape_of
 from chainshape.sim import run as sim_run
 from chainshape.sim.config import config_from_dict
 from labframe.errors import InputError
@@ -70,8 +71,8 @@ __all__ = [
 ]
 
 SCHEMA = "softgel-toolkit/sweep/1"
-#: The four shape classes of the phase diagram, in order.
-SHAPE_CLASSES = ("straight", "rotated", "buckled", "broken")
+#: The shape classes of the phase diagram (those of :mod:`chainshape.shapes`), in order.
+SHAPE_CLASSES = ("straight", "rotated", "s-shape", "buckled", "hairpin", "broken")
 RESULT_FILE = "result.json"
 
 
@@ -226,10 +227,15 @@ def classify_shape(
     n_chains_expected: int | None = None,
     bead_diameter_um: float,
     field_angle_deg: float = 90.0,
-    straight_tol_deg: float = 5.0,
-    deflection_tol_d: float = 0.25,
+    straight_tol_deg: float | None = None,
+    deflection_tol_d: float | None = None,
 ) -> dict:
-    """Classify a (simulated or measured) configuration as straight / rotated / buckled / broken.
+    """Classify a (simulated or measured) configuration with :func:`chainshape.shapes.classify_shape`.
+
+    Each chain (piece) of ``contours`` is classified by the shared classifier; the
+    configuration takes the class of its most deformed chain (broken > hairpin > buckled >
+    s-shape > rotated > straight), and is ``broken`` too when there are more pieces than
+    ``n_chains_expected``.
 
     Parameters
     ----------
@@ -238,52 +244,55 @@ def classify_shape(
     n_chains_expected : int, optional
         Chains at the start; more pieces at the end means ``broken``.
     bead_diameter_um : float
-        Bead diameter d, um; the deflection threshold is ``deflection_tol_d * d``.
+        Bead diameter d, um (the classifier's thresholds are multiples of it).
     field_angle_deg : float
-        Direction of the field in the x-y plane, degrees from x (the chains start
-        perpendicular to it in the paper's geometry; only used to report the angle to it).
-    straight_tol_deg : float
-        Largest rotation of the chain's end-to-end axis, degrees, still called straight.
-    deflection_tol_d : float
-        Largest RMS distance from the end-to-end line, in bead diameters, still called straight
-        or rotated (not buckled).
+        Direction of the field in the x-y plane, degrees from x; psi is measured from the axis
+        perpendicular to it (the chains start along it in the paper's geometry).
+    straight_tol_deg, deflection_tol_d : float, optional
+        Overrides of the shared ``PSI_TOL_DEG`` and ``DEFLECTION_TOL_D`` (default: those).
 
     Returns
     -------
     dict
-        ``shape_class``, ``n_pieces``, ``psi_deg`` (largest |rotation| of a chain's end-to-end
-        axis from the x axis), ``max_deflection_um`` (largest distance of a contour point from
-        its chain's end-to-end line), ``rms_deflection_um``.
+        ``shape_class``, ``n_pieces``, ``psi_deg`` (largest |psi| of a chain),
+        ``max_deflection_um`` (largest distance of a contour point from its chain's
+        end-to-end line), ``rms_deflection_um`` (largest per-chain RMS of that distance),
+        ``chain_classes`` (comma-separated, per chain), ``field_angle_deg``.
     """
     if contours is None or len(contours) == 0:
         raise InputError("no contour points to classify", key="contours")
     pieces = sorted(contours["chain"].unique())
-    n_pieces = len(pieces)
-    psi_max = 0.0
-    dmax = 0.0
-    drms = 0.0
+    n_pieces = 0
+    psi_max = dmax = drms = 0.0
+    classes = []
     for cid in pieces:
         c = contours[contours["chain"] == cid].sort_values("s_um")
         x = c["x_um"].to_numpy(float)
         y = c["y_um"].to_numpy(float)
-        if len(x) < 2:
+        if len(x) < 2 or math.hypot(x[-1] - x[0], y[-1] - y[0]) == 0:
+            n_pieces += 1
             continue
-        dx, dy = x[-1] - x[0], y[-1] - y[0]
-        length = math.hypot(dx, dy)
-        if length == 0:
-            continue
-        psi = math.degrees(math.atan2(dy, dx))
-        psi = (psi + 90.0) % 180.0 - 90.0  # axis orientation, -90..90
-        psi_max = max(psi_max, abs(psi))
-        dist = np.abs((x - x[0]) * dy - (y - y[0]) * dx) / length
-        dmax = max(dmax, float(dist.max()))
+        sc = shape_of(
+            x,
+            y,
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=field_angle_deg,
+            psi_tolerance_deg=straight_tol_deg,
+            deflection_tolerance_um=None
+            if deflection_tol_d is None
+            else deflection_tol_d * bead_diameter_um,
+        )
+        classes.append(sc.shape_class)
+        n_pieces += sc.n_pieces
+        psi_max = max(psi_max, abs(sc.psi_deg))
+        dmax = max(dmax, sc.max_deflection_um)
+        e = np.array([x[-1] - x[0], y[-1] - y[0]]) / sc.end_to_end_um
+        dist = (x - x[0]) * e[1] - (y - y[0]) * e[0]
         drms = max(drms, float(np.sqrt(np.mean(dist**2))))
     if n_chains_expected is not None and n_pieces > n_chains_expected:
         cls = "broken"
-    elif drms > deflection_tol_d * bead_diameter_um:
-        cls = "buckled"
-    elif psi_max > straight_tol_deg:
-        cls = "rotated"
+    elif classes:
+        cls = min(classes, key=_SEVERITY.index)
     else:
         cls = "straight"
     return {
@@ -292,8 +301,13 @@ def classify_shape(
         "psi_deg": psi_max,
         "max_deflection_um": dmax,
         "rms_deflection_um": drms,
+        "chain_classes": ",".join(classes),
         "field_angle_deg": field_angle_deg,
     }
+
+
+#: a configuration's class is its most deformed chain's, in this order
+_SEVERITY = ("broken", "hairpin", "buckled", "s-shape", "rotated", "straight")
 
 
 # --------------------------------------------------------------------------- members
@@ -346,21 +360,18 @@ def _sim_runner(
     contours = result.contours
     d_um = _bead_diameter_um_of(config)
     n0 = _n_chains_of(config)
-    shape = classify_shape(contours, n_chains_expected=n0, bead_diameter_um=d_um)
+    shape = classify_shape(
+        contours,
+        n_chains_expected=n0,
+        bead_diameter_um=d_um,
+        field_angle_deg=float(config.field_angle_deg),
+    )
     sim_classes = []
     chains = getattr(result, "chains", None)
     if isinstance(chains, pd.DataFrame) and "shape_class" in chains:
+        # the simulator's chains.csv is classified by the same classifier (recorded for
+        # reference); the configuration's class is the one above
         sim_classes = [str(c) for c in chains["shape_class"]]
-        # the simulator's own classes (gaps between beads, deflection > d/2) decide broken and
-        # buckled; the geometric classifier above separates straight from rotated
-        if "broken" in sim_classes:
-            shape["shape_class"] = "broken"
-        elif "buckled" in sim_classes:
-            shape["shape_class"] = "buckled"
-        elif shape["shape_class"] in ("broken", "buckled"):
-            shape["shape_class"] = "rotated" if shape["psi_deg"] > 5.0 else "straight"
-        if "n_pieces" in chains:
-            shape["n_pieces"] = int(chains["n_pieces"].sum())
     out = dict(shape)
     out["sim_shape_classes"] = ",".join(sim_classes)
     out["conversions"] = conversions
@@ -685,7 +696,9 @@ def members_table(records: Sequence[dict]) -> pd.DataFrame:
 _CLASS_STYLE = {
     "straight": ("#1b9e77", "s"),
     "rotated": ("#7570b3", "D"),
+    "s-shape": ("#e6ab02", "P"),
     "buckled": ("#d95f02", "o"),
+    "hairpin": ("#66a61e", "v"),
     "broken": ("#e7298a", "X"),
 }
 
