@@ -19,6 +19,7 @@ import pandas as pd
 
 from calib._io import read_table, require_columns
 from labframe.errors import InputError
+from labframe.plausibility import check_plausible
 
 __all__ = ["DiameterResult", "bead_diameter_from_chains"]
 
@@ -152,8 +153,10 @@ def bead_diameter_from_chains(
     warns = list(notes)
     if n < 10:
         warns.append(f"only {n} chains: the standard error is itself uncertain (the SI used 20)")
-    if not (0.1 <= mean <= 50):
-        warns.append(f"diameter {mean:.3g} um is outside 0.1-50 um: check the length unit (um)")
+    # the shared rule: a diameter outside the physical range stops, outside the typical warns
+    check_plausible(
+        "bead_diameter", mean, key="bead_diameter_um (mean)", file=file, notes=warns, warn=False
+    )
     if sd > 0.3 * mean:
         warns.append(
             f"chain-to-chain spread {sd:.3g} um is {sd / mean:.0%} of the mean: gaps, "

@@ -47,6 +47,7 @@ from calib.magnetization import LangevinFit, MagnetizationAnalysis
 from calib.parameters import ParameterSet, read_parameters
 from labframe.constants import K_B_J_PER_K, MU0_T_M_PER_A
 from labframe.errors import InputError, check_range
+from labframe.plausibility import check_plausible
 from microrheo.track import track
 
 __all__ = [
@@ -376,12 +377,17 @@ def analyze_magnetophoresis(
             tracks = _track_video(p, dict(video_options or {}))
         else:
             tracks = read_tracks(p, notes=warns)
-    eta = check_range("viscosity_Pa_s", viscosity_Pa_s, 1e-5, 1e4, "Pa s")
+    # the shared rule (labframe.plausibility): error outside the physical range, a warning
+    # naming the likely unit slip outside the typical one
+    eta = check_plausible(
+        "viscosity", viscosity_Pa_s, key="viscosity_Pa_s", notes=warns, warn=False
+    )
     grad = check_range("gradient_T_per_m", gradient_T_per_m, 1e-12, 1e6, "T/m")  # magnitude
-    B = check_range("field_mT", field_mT, 0.0, 5000.0, "mT")
-    d = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
-    # a liquid sample: 200-400 K (a value like 25 is a temperature in Celsius)
-    check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
+    B = check_plausible("field", field_mT, key="field_mT", notes=warns, warn=False)
+    d = check_plausible(
+        "bead_diameter", bead_diameter_um, key="bead_diameter_um", notes=warns, warn=False
+    )
+    check_plausible("temperature", temperature_K, key="temperature_K", notes=warns, warn=False)
     for name, v in (
         ("viscosity_stderr_Pa_s", viscosity_stderr_Pa_s),
         ("gradient_stderr_T_per_m", gradient_stderr_T_per_m),

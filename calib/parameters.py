@@ -30,7 +30,8 @@ import numpy as np
 
 from calib.magnetization import LangevinFit
 from labframe.constants import MU0_T_M_PER_A
-from labframe.errors import InputError, check_range
+from labframe.errors import InputError
+from labframe.plausibility import check_plausible
 from labframe.records import atomic_write_json, toolkit_version
 
 __all__ = [
@@ -193,7 +194,7 @@ class ParameterSet:
         if bead_diameter_um is None:
             d = self.get("bead_diameter")
         else:
-            dv = check_range("bead_diameter_um", bead_diameter_um, 0.01, 1000.0, "um")
+            dv = check_plausible("bead_diameter", bead_diameter_um, key="bead_diameter_um")
             d = Quantity(value=dv, stderr=None, unit="um", provenance={})
         rho = self.get("density")
         curve = self.magnetization()

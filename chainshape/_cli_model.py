@@ -15,6 +15,7 @@ import pandas as pd
 from chainshape.pipeline.records import read_record
 from labframe.cli import subcommand_group
 from labframe.errors import InputError, PlausibilityWarning, check_finite_columns
+from labframe.plausibility import check_plausible
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from labframe.tables import read_csv_table
 
@@ -160,7 +161,6 @@ def fit_command(
     # the science is imported when a command runs, so that `chainshape --help` stays fast
     from chainshape.magnetics import W_from_parameters
     from chainshape.model import fit_contours, fit_psi_vs_length, linear_onset, plot_fit
-    from chainshape.model.energy import _check_param
     from chainshape.model.fit import BUCKLED_CLASSES, STRAIGHT_CLASSES, chain_summary
 
     contours = _read_csv(
@@ -228,8 +228,10 @@ def fit_command(
             key="--parameters",
             expected="a calib parameters.json",
         )
-    if bead_diameter_um is not None:
-        bead_diameter_um = _check_param("bead_diameter_um", bead_diameter_um, "um")
+    if bead_diameter_um is not None:  # the shared rule: error / unit-slip warning
+        bead_diameter_um = check_plausible(
+            "bead_diameter", bead_diameter_um, key="--bead-diameter-um"
+        )
     try:
         summary = chain_summary(
             contours,
@@ -474,6 +476,10 @@ def solve_command(
             key="--bead-diameter-um",
             expected="a diameter in um (or a parameters.json with bead_diameter)",
         )
+    # outside the physical range: InputError; the typical-range warning comes with the model's
+    bead_diameter_um = check_plausible(
+        "bead_diameter", bead_diameter_um, key="--bead-diameter-um", warn=False
+    )
     model = ChainModel(W_J_per_m, Cb_J_m, Cd_Pa, bead_diameter_um, n_beads, displacement)
     warns = plausibility_warnings(model)
     for w in warns:

@@ -183,7 +183,9 @@ def classify_shape(
     t = e / e2e if e2e > 0 else np.array([1.0, 0.0])
     rel = P - P[0]
     u = rel @ np.array([-t[1], t[0]])  # signed distance from the chord
-    tol = DEFLECTION_TOL_D * d if deflection_tolerance_um is None else float(deflection_tolerance_um)
+    tol = (
+        DEFLECTION_TOL_D * d if deflection_tolerance_um is None else float(deflection_tolerance_um)
+    )
     psi_tol = PSI_TOL_DEG if psi_tolerance_deg is None else float(psi_tolerance_deg)
     tangent = np.gradient(P, axis=0) if len(P) > 2 else np.diff(P, axis=0)
     theta = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))

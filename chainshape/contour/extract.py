@@ -64,6 +64,7 @@ from chainshape.contour.measure import chain_frame, measure_chain, orient_center
 from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
+from labframe.plausibility import check_plausible
 from labframe.records import atomic_write_bytes
 from microrheo.io import read_stack
 
@@ -792,13 +793,7 @@ def extract_chains(
             key="bead_diameter_um",
             expected="the bead diameter in um, e.g. calib's bead_diameter",
         )
-    d = float(bead_diameter_um)
-    if not 0.05 <= d <= 100:
-        raise InputError(
-            f"bead diameter {d:g} um is implausible",
-            key="bead_diameter_um",
-            expected="0.05 - 100 um",
-        )
+    d = check_plausible("bead_diameter", bead_diameter_um, key="bead_diameter_um")
     if int(min_beads) < 1:
         raise InputError("min_beads must be >= 1", key="min_beads", expected=">= 1")
     for name, value, low, high, unit in (

@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from labframe.errors import InputError
+from labframe.plausibility import check_plausible
 
 __all__ = [
     "ANSATZ_NAMES",
@@ -240,8 +241,11 @@ def plausibility_warnings(model: ChainModel) -> list[str]:
     C_d 1e-4-1e3 Pa (gels of G' ~ 0.1-2 Pa), C_b 1e-30-1e-15 J m.
     """
     out = []
+    # the bead diameter by the shared rule (labframe.plausibility: names the unit slip)
+    check_plausible(
+        "bead_diameter", model.bead_diameter_um, key="bead_diameter_um", notes=out, warn=False
+    )
     checks = [
-        ("bead_diameter_um", model.bead_diameter_um, 0.1, 20.0, "um"),
         ("W_J_per_m", model.W_J_per_m, 1e-16, 1e-6, "J/m"),
         ("Cd_Pa", model.Cd_Pa, 1e-4, 1e3, "Pa"),
         ("Cb_J_m", model.Cb_J_m, 1e-30, 1e-15, "J m"),

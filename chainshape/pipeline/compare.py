@@ -53,8 +53,8 @@ import numpy as np
 import pandas as pd
 
 from chainshape.curves import arclength, interp_along, kabsch_2d, rotation_2d
-from chainshape.shapes import classify_shape
 from chainshape.model import ChainModel, solve
+from chainshape.shapes import classify_shape
 from labframe.errors import InputError, PlausibilityWarning
 
 __all__ = [

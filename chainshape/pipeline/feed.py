@@ -40,6 +40,7 @@ from calib.diameter import bead_diameter_from_chains
 from chainshape.magnetics import W_from_moment, dipole_coupling_kT, power_law_rel_stderr
 from chainshape.sim.config import config_from_dict
 from labframe.errors import InputError, PlausibilityWarning, check_range
+from labframe.plausibility import check_plausible
 
 from .records import ChainTables, read_calibration, read_contour_output, read_moduli
 
@@ -309,6 +310,7 @@ def feed(
     B = field["value"]
     if B <= 0:
         raise InputError(f"field {B} mT", key="field_mT", expected="a field > 0 mT")
+    check_plausible("field", B, key="field_mT")
 
     # ---- bead diameter
     q = _checked_quantity(ps, "bead_diameter", ps_file) if ps is not None else None
@@ -334,7 +336,8 @@ def feed(
         )
         d_entry = _entry(v, se, u, src, si_default=True)
         si_used.append("bead_diameter_um")
-    d_um = d_entry["value"]
+    # the shared rule (labframe.plausibility), whichever source gave it
+    d_um = check_plausible("bead_diameter", d_entry["value"], key="bead_diameter_um")
     conversions.append({**d_entry, "quantity": "bead_diameter_um"})
 
     # ---- moment at the field

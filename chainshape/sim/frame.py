@@ -37,10 +37,9 @@ import h5py
 import numpy as np
 import pandas as pd
 
+from chainshape.shapes import classify_shape
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
-
-from chainshape.shapes import classify_shape
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import SimConfig

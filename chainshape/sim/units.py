@@ -33,6 +33,7 @@ import numpy as np
 from chainshape.magnetics import dipole_coupling_kT
 from labframe.constants import K_B_J_PER_K
 from labframe.errors import InputError, PlausibilityWarning
+from labframe.plausibility import check_plausible
 
 from .potentials import fene_energy
 from .system import build_system, compute_energy_forces
@@ -244,9 +245,9 @@ def apply_lab_units(cfg, lab: dict, *, file=None):
             key="bead_diameter_um",
             expected="a diameter in um, e.g. 1.48",
         )
-    d_um = float(lab["bead_diameter_um"])
-    if not 0.05 <= d_um <= 100:
-        raise InputError(f"{d_um} um", file=file, key="bead_diameter_um", expected="0.05 .. 100 um")
+    d_um = check_plausible(
+        "bead_diameter", lab["bead_diameter_um"], key="bead_diameter_um", file=file
+    )
     cfg.length_unit_um = 1.0
     cfg.lattice_constant = d_um / 3.0
     conv["lattice_constant"] = f"a = d / 3 = {cfg.lattice_constant:.6g} um = L"

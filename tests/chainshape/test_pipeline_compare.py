@@ -119,7 +119,9 @@ def buckled_simulation(tmp_path_factory):
         res = run_simulation(
             config, tmp_path_factory.mktemp("sim"), progress=False, make_plots=False
         )
-    assert res.chains["shape_class"].iloc[0] == "buckled", res.chains
+    # a deformed chain; the shared classifier (chainshape.shapes) calls its two-lobed shape
+    # s-shape, the simulator's old rule called every deformed chain buckled
+    assert res.chains["shape_class"].iloc[0] in ("buckled", "s-shape"), res.chains
     return res
 
 

@@ -31,7 +31,8 @@ def _beads_along(x, y, n_beads, *, centred=False):
     sk = np.arange(n_beads) * D
     if centred:
         sk = sk - sk[-1] / 2 + s[-1] / 2
-    assert sk[0] >= 0 and sk[-1] <= s[-1] + 1e-9
+    assert sk[0] >= 0
+    assert sk[-1] <= s[-1] + 1e-9
     return np.column_stack([np.interp(sk, s, x), np.interp(sk, s, y)])
 
 
@@ -131,7 +132,10 @@ def test_thresholds_are_relative_to_the_bead_diameter():
     t = np.linspace(0, 1, 401)
     for d in (0.4, 1.48, 4.5):
         x = 12 * d * t
-        for frac, cls in ((0.8 * DEFLECTION_TOL_D, "straight"), (1.3 * DEFLECTION_TOL_D, "buckled")):
+        for frac, cls in (
+            (0.8 * DEFLECTION_TOL_D, "straight"),
+            (1.3 * DEFLECTION_TOL_D, "buckled"),
+        ):
             y = frac * d * np.sin(np.pi * t)
             got = classify_shape(x, y, bead_diameter_um=d, field_angle_deg=90.0)
             assert got.shape_class == cls, (d, frac, got)
@@ -141,6 +145,7 @@ def test_thresholds_are_relative_to_the_bead_diameter():
 
 def test_measures_and_classes_are_documented_values():
     got = classify_shape(*FAMILY["s-shape"][0].T, bead_diameter_um=D, field_angle_deg=90.0)
-    assert got.n_lobes == 2 and str(got) == "s-shape"
+    assert got.n_lobes == 2
+    assert str(got) == "s-shape"
     assert set(got.as_dict()) >= {"psi_deg", "max_deflection_um", "n_lobes", "turning_deg"}
     assert set(SHAPE_CLASSES) == {"straight", "rotated", "buckled", "s-shape", "hairpin", "broken"}
