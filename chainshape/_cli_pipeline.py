@@ -316,9 +316,13 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from chainshape.pipeline.demo import run_demo
+    from chainshape.pipeline.demo import DemoInterrupted, run_demo
 
-    summary = run_demo(args.out, quick=args.quick, workers=args.workers)
+    try:
+        summary = run_demo(args.out, quick=args.quick, workers=args.workers)
+    except DemoInterrupted as exc:  # 130 for SIGINT, 143 for SIGTERM; summary.json written
+        print(f"chainshape demo: {exc}; summary in {args.out}/summary.json", file=sys.stderr)
+        return 128 + exc.signum
     return 0 if summary["ok"] else 1
 
 

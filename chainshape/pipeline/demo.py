@@ -19,7 +19,14 @@ Stages, each calling the owning package's public API (no re-implementation here)
 9. ``report`` -- ``chainshape report``, one HTML page.
 
 A stage whose inputs failed is ``skipped``; a stage that raises is ``failed`` with its error (and
-the demo returns ``ok = False``). ``summary.json`` lists all of them.
+the demo returns ``ok = False``). ``summary.json`` lists all of them (written after every stage,
+so the report stage and an interrupted demo have it too); the report shows the failed, skipped
+and missing stages in a box.
+
+SIGINT (Ctrl-C) or SIGTERM stops the demo: the running stage is recorded as ``interrupted``,
+the rest as ``not run (interrupted)``, ``summary.json`` is written and :class:`DemoInterrupted`
+is raised (``chainshape demo`` exits 130 or 143). A stage's own handler (the simulator's
+checkpointing one) or a command's exit 130/143 counts as the same interruption.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import signal
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -52,7 +61,47 @@ from .records import read_comparison, read_feed_output, read_model_fit
 from .render import render_state
 from .sweep import run_sweep
 
-__all__ = ["STAGES", "run_demo"]
+__all__ = ["STAGES", "DemoInterrupted", "run_demo"]
+
+
+class DemoInterrupted(KeyboardInterrupt):
+    """The demo was stopped by SIGINT or SIGTERM (``signum``); ``summary.json`` is written."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        self.signum = int(signum)
+        super().__init__(f"demo interrupted by {signal.Signals(self.signum).name}")
+
+
+class _StopOnSignals:
+    """SIGINT / SIGTERM -> remember the signal and raise :class:`DemoInterrupted` (main thread
+    only; the previous handlers come back on exit)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        self.signum = int(signum)
+        raise DemoInterrupted(signum)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+
+def _cli(argv: list[str]) -> int:
+    """``chainshape`` in process; its exit 130 / 143 (a signal it caught) stops the demo."""
+    rc = chainshape_main(argv)
+    if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):
+        raise DemoInterrupted(rc - 128)
+    return rc
 
 
 @dataclasses.dataclass(frozen=True)
@@ -367,7 +416,7 @@ def _stage_contours(ctx: dict) -> dict:
         "90",
     ]
     with _quiet():
-        rc = chainshape_main(argv)
+        rc = _cli(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape contour exited {rc}")
     ch = pd.read_csv(d / "chains.csv")
@@ -393,7 +442,7 @@ def _stage_feed(ctx: dict) -> dict:
         ctx["results"]["contours"]["dir"],
     ]
     with _quiet():
-        rc = chainshape_main(argv)
+        rc = _cli(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape feed exited {rc}")
     res = read_feed_output(d)
@@ -426,7 +475,7 @@ def _stage_model(ctx: dict) -> dict:
         "90",
     ]
     with _quiet():
-        rc = chainshape_main(argv)
+        rc = _cli(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape model fit exited {rc}")
     fit = read_model_fit(d)
@@ -472,7 +521,7 @@ def _stage_compare(ctx: dict) -> dict:
     if len(model_dirs) > 1:
         argv += ["--model", *map(str, model_dirs)]
     with _quiet():
-        rc = chainshape_main(argv)
+        rc = _cli(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape compare exited {rc}")
     res = read_comparison(d)
@@ -560,7 +609,7 @@ def _stage_report(ctx: dict) -> dict:
     d = ctx["out"] / "report"
     title = "chainshape demo: synthetic lab, whole pipeline"
     with _quiet():
-        rc = chainshape_main(["report", "-o", str(d), *map(str, inputs), "--title", title])
+        rc = _cli(["report", "-o", str(d), *map(str, inputs), "--title", title])
     if rc != 0:
         raise RuntimeError(f"chainshape report exited {rc}")
     path = d / "report.html"
@@ -675,57 +724,88 @@ def run_demo(
         "results": {},
         "progress": progress,
     }
-    records = []
+    records: list[dict] = []
     t_start = time.perf_counter()
     n = len(STAGES)
-    for i, stage in enumerate(STAGES, start=1):
-        head = f"[demo {i}/{n}] {stage.name}"
-        rec = {"stage": stage.name, "description": stage.description}
-        if stages is not None and stage.name not in stages:
-            rec.update(status="not requested")
-            records.append(rec)
-            continue
-        blocked = [s for s in stage.needs_stages if ctx["results"].get(s) is None]
-        if blocked:
-            rec.update(status="skipped", reason=f"needs the output of: {blocked}")
-            progress(f"{head}: skipped (needs {', '.join(blocked)})")
-        else:
+    interrupted: int | None = None
+
+    def write_summary(final: bool) -> dict:
+        summary = {
+            "ok": final
+            and interrupted is None
+            and all(r["status"] in ("done", "not requested") for r in records),
+            "complete": final,
+            "quick": quick,
+            "elapsed_s": time.perf_counter() - t_start,
+            "interrupted": None if interrupted is None else signal.Signals(interrupted).name,
+            "stages": records,
+        }
+        atomic_write_json(out / "summary.json", summary)
+        return summary
+
+    with _StopOnSignals() as stopper:
+        for i, stage in enumerate(STAGES, start=1):
+            head = f"[demo {i}/{n}] {stage.name}"
+            rec = {"stage": stage.name, "description": stage.description}
+            if interrupted is not None:
+                rec.update(status="not run (interrupted)")
+                records.append(rec)
+                continue
+            if stages is not None and stage.name not in stages:
+                rec.update(status="not requested")
+                records.append(rec)
+                continue
+            blocked = [s for s in stage.needs_stages if ctx["results"].get(s) is None]
+            if blocked:
+                rec.update(status="skipped", reason=f"needs the output of: {blocked}")
+                progress(f"{head}: skipped (needs {', '.join(blocked)})")
+                records.append(rec)
+                continue
             progress(f"{head}: {stage.description} ...")
+            write_summary(False)  # the report stage (and an interrupted demo) read it
             t0 = time.perf_counter()
             ctx["summary_so_far"] = records
             try:
-                outputs = stage.func(ctx)
-            except KeyboardInterrupt:
-                raise
+                try:
+                    outputs = stage.func(ctx)
+                finally:
+                    caught = stopper.signum  # a signal seen even if the stage swallowed it
+            except KeyboardInterrupt as exc:
+                # our handler's signal first: a command in between maps any interrupt to 130
+                interrupted = int(caught or getattr(exc, "signum", signal.SIGINT))
             except Exception as exc:
-                dt = time.perf_counter() - t0
-                log = out / "logs" / f"{stage.name}.log"
-                atomic_write_text(log, traceback.format_exc())
-                rec.update(
-                    status="failed",
-                    elapsed_s=dt,
-                    error=f"{type(exc).__name__}: {exc}",
-                    log=str(log),
-                )
-                progress(
-                    f"{head}: FAILED after {dt:.1f} s: {type(exc).__name__}: {exc} "
-                    f"(traceback in {log})"
-                )
+                if caught is not None:
+                    interrupted = caught
+                else:
+                    dt = time.perf_counter() - t0
+                    log = out / "logs" / f"{stage.name}.log"
+                    atomic_write_text(log, traceback.format_exc())
+                    rec.update(
+                        status="failed",
+                        elapsed_s=dt,
+                        error=f"{type(exc).__name__}: {exc}",
+                        log=str(log),
+                    )
+                    progress(
+                        f"{head}: FAILED after {dt:.1f} s: {type(exc).__name__}: {exc} "
+                        f"(traceback in {log})"
+                    )
             else:
-                dt = time.perf_counter() - t0
-                ctx["results"][stage.name] = outputs
-                rec.update(status="done", elapsed_s=dt, outputs=outputs)
-                headline = outputs.get("headline", "")
-                progress(f"{head}: done in {dt:.1f} s{': ' + headline if headline else ''}")
-        records.append(rec)
-    elapsed = time.perf_counter() - t_start
-    summary = {
-        "ok": all(r["status"] in ("done", "not requested") for r in records),
-        "quick": quick,
-        "elapsed_s": elapsed,
-        "stages": records,
-    }
-    atomic_write_json(out / "summary.json", summary)
+                if caught is not None:
+                    interrupted = caught
+                else:
+                    dt = time.perf_counter() - t0
+                    ctx["results"][stage.name] = outputs
+                    rec.update(status="done", elapsed_s=dt, outputs=outputs)
+                    headline = outputs.get("headline", "")
+                    progress(f"{head}: done in {dt:.1f} s{': ' + headline if headline else ''}")
+            if interrupted is not None:
+                name = signal.Signals(interrupted).name
+                rec.update(status="interrupted", elapsed_s=time.perf_counter() - t0, signal=name)
+                progress(f"{head}: INTERRUPTED by {name}; stopping the demo")
+            records.append(rec)
+    summary = write_summary(True)
+    elapsed = summary["elapsed_s"]
     write_record(
         out,
         "chainshape demo",
@@ -733,6 +813,7 @@ def run_demo(
         results={
             "ok": summary["ok"],
             "elapsed_s": elapsed,
+            "interrupted": summary["interrupted"],
             "stages": {r["stage"]: r["status"] for r in records},
         },
     )
@@ -747,4 +828,6 @@ def run_demo(
     report = ctx["results"].get("report", {}).get("report_html")
     if report:
         progress(f"[demo] report: {report}")
+    if interrupted is not None:
+        raise DemoInterrupted(interrupted)
     return summary
