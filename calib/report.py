@@ -10,8 +10,19 @@ from calib._io import RESERVED_RESULT_KEYS
 from calib.parameters import consistency_warnings, merge_parameters
 from labframe.errors import InputError
 from labframe.htmlreport import QuantityRow, Section, build_html
+from labframe.report_status import status_section
 
-__all__ = ["build_report", "step_quantities"]
+__all__ = ["EXPECTED_STEPS", "build_report", "step_quantities"]
+
+#: the steps of a full calibration (calib magnets is a design tool, not a measurement) and what
+#: each gives; the report lists the absent ones in its "missing" box
+EXPECTED_STEPS = {
+    "calib magnetization": "saturation magnetization and core moment (VSM)",
+    "calib magnetophoresis": "bead moment and density",
+    "calib percolation": "G0, c* and t of the gel",
+    "calib field": "centre field and homogeneity",
+    "calib diameter": "bead diameter",
+}
 
 
 def step_quantities(result: dict) -> dict[str, dict]:
@@ -118,6 +129,7 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
     warns_all: list[str] = []
     overview = Section("All calibrated quantities")
     page_warnings: list[str] = []
+    missing: list[str] = []  # the box of missing steps and sections
     for folder, res, rec in steps:
         folder = Path(folder)
         step = res["step"]
@@ -193,9 +205,16 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
             )
     except InputError as exc:
         overview.paragraphs.append(f"Moment at other fields not available: {exc.message}")
+        missing.append(f"bead moment m(B) at other fields: not available ({exc.message})")
+    given = {r["step"] for _, r, _ in steps}
+    missing[:0] = [
+        f"step '{name}': missing ({why})"
+        for name, why in EXPECTED_STEPS.items()
+        if name not in given
+    ]
     page = build_html(
         title,
-        [overview, *sections],
+        [status_section(missing), overview, *sections],
         provenance=prov,
         warnings=page_warnings,
         subtitle=f"{len(steps)} calibration step(s)",
@@ -204,4 +223,5 @@ def build_report(steps, *, title: str = "Calibration report") -> tuple[str, dict
         "quantities": all_q,
         "warnings": page_warnings + warns_all,
         "steps": [r["step"] for _, r, _ in steps],
+        "missing": missing,
     }

@@ -18,7 +18,9 @@ sweep                       ``members.csv`` + ``sweep.json`` (``chainshape sweep
 ==========================  ===================================================================
 
 The page (built with :mod:`labframe.htmlreport`, inline CSS and base64 figures, no network):
-calibration summary, gel modulus, the chain table, the side-by-side figures, the sweep's phase
+first a box of what is missing or failed (failed / skipped / interrupted stages of a
+``chainshape demo`` whose folder holds the inputs, and each section with no input folder), then
+the calibration summary, gel modulus, the chain table, the side-by-side figures, the sweep's phase
 diagram, and every parameter with its provenance (conversions of the feed, calibration
 quantities with their step and method, every input's record with SHA-256).
 """
@@ -34,6 +36,7 @@ import pandas as pd
 
 from labframe.errors import InputError
 from labframe.htmlreport import QuantityRow, Section
+from labframe.report_status import status_section
 
 from .records import (
     read_calibration,
@@ -143,7 +146,63 @@ def collect_inputs(input_dirs: Sequence[str | Path]) -> dict[str, list[Path]]:
                 expected="a folder of calib / microrheo run / chainshape "
                 "contour, feed, compare, sweep or sim run",
             )
+    found["demo"] = _demo_folders(input_dirs)
     return found
+
+
+def _demo_summary(folder: Path) -> dict | None:
+    s = _read_json(folder / "summary.json") if (folder / "summary.json").is_file() else None
+    if isinstance(s, dict) and isinstance(s.get("stages"), list):
+        if all(isinstance(r, dict) and "stage" in r for r in s["stages"]):
+            return s
+    return None
+
+
+def _demo_folders(input_dirs) -> list[Path]:
+    """``chainshape demo`` folders among the inputs or up to two levels above them (the demo's
+    report stage is given the stage folders, ``calibration/<step>/`` two levels down)."""
+    out: list[Path] = []
+    for d in input_dirs:
+        p = Path(d).resolve()
+        for q in (p, p.parent, p.parent.parent):
+            if q not in out and _demo_summary(q) is not None:
+                out.append(q)
+    return out
+
+
+#: section title -> (the input kinds that fill it, what to give), for the "missing" list
+_SECTION_INPUTS = {
+    "Calibration summary": (("parameters", "calib_step"), "calib step or parameters.json folder"),
+    "Gel modulus (passive microrheology)": (("microrheology",), "'microrheo run' folder"),
+    "Measured chains": (("chains",), "'chainshape contour' folder"),
+    "Images vs model vs simulation": (("comparison",), "'chainshape compare' folder"),
+    "Sweep: shape vs field and gel modulus": (("sweep",), "'chainshape sweep' folder"),
+    "Simulation": (("simulation",), "'chainshape sim run' folder"),
+    "Feed conversions": (("feed",), "'chainshape feed' folder"),
+    "Model fit": (("model_fit",), "'chainshape model fit' folder"),
+}
+
+
+def _status_section(found):
+    """The box of failed / skipped / interrupted demo stages and sections without input."""
+    items = []
+    for d in found.get("demo", []):
+        s = _demo_summary(d) or {}
+        for r in s.get("stages", []):
+            st = str(r.get("status", ""))
+            if st in ("done", "not requested"):
+                continue
+            why = r.get("error") or r.get("reason") or r.get("signal") or ""
+            log = f" (traceback in {r['log']})" if r.get("log") else ""
+            items.append(
+                f"demo stage {r['stage']}: {st.upper()}" + (f": {why}" if why else "") + log
+            )
+        if s.get("interrupted"):
+            items.append(f"demo {d} was interrupted by {s['interrupted']}")
+    for title, (kinds, what) in _SECTION_INPUTS.items():
+        if not any(found.get(k) for k in kinds):
+            items.append(f"section '{title}': missing (no {what} among the inputs)")
+    return status_section(items)
 
 
 # --------------------------------------------------------------------------- sections
@@ -525,6 +584,7 @@ def report_sections(found: dict[str, list[Path]]):
     """The page's sections and provenance rows for the collected folders."""
     prov: list[tuple[str, str]] = []
     sections = [
+        _status_section(found),
         _calibration_section(found, prov),
         _moduli_section(found),
         _chains_section(found),
