@@ -32,9 +32,14 @@ from scipy import optimize, stats
 from calib._io import read_table, require_columns
 from labframe.errors import InputError
 
-__all__ = ["PercolationFit", "fit_percolation", "read_percolation"]
+__all__ = ["MAX_EXTRAPOLATION_FACTOR", "PercolationFit", "fit_percolation", "read_percolation"]
 
 _N_GRID = 4000
+
+
+#: the largest ratio of a modulus to the fitted range (above its max or below its min) that
+#: :meth:`PercolationFit.invert` converts; further out it refuses
+MAX_EXTRAPOLATION_FACTOR = 10.0
 
 
 def read_percolation(path):
@@ -123,6 +128,41 @@ class PercolationFit:
         if G_storage_err_Pa is not None:
             var += (u / t * float(G_storage_err_Pa) / G) ** 2
         return c, math.sqrt(max(var, 0.0))
+
+    def invert(self, G_storage_Pa: float, G_storage_err_Pa: float | None = None) -> dict:
+        """:meth:`concentration_at` with its extrapolation flagged or refused.
+
+        A modulus outside the fitted range ``[min G', max G']`` gives ``extrapolated: True``
+        and ``extrapolation_factor_rel`` (how far outside, as a ratio of moduli, >= 1); beyond
+        :data:`MAX_EXTRAPOLATION_FACTOR` (one decade of G' beyond the data, where
+        ``c - c*`` moves by 10^(1/t), a factor 3.4 at t = 1.9) it is an InputError.
+
+        Returns
+        -------
+        dict
+            ``G_storage_Pa, G_storage_err_Pa, c_wt_percent, c_stderr_wt_percent,
+            extrapolated, extrapolation_factor_rel``.
+        """
+        G = float(G_storage_Pa)
+        c, se = self.concentration_at(G, G_storage_err_Pa)
+        lo, hi = float(np.min(self.G_storage_Pa)), float(np.max(self.G_storage_Pa))
+        factor = max(G / hi, lo / G, 1.0)
+        if factor > MAX_EXTRAPOLATION_FACTOR:
+            raise InputError(
+                f"G' = {G:g} Pa is {factor:.3g} x outside the fitted range {lo:.3g}-{hi:.3g} Pa "
+                f"(the law would give c = {c:.4g} wt%, an extrapolation)",
+                key="G_storage_Pa",
+                expected=f"a modulus within {MAX_EXTRAPOLATION_FACTOR:g} x of the fitted range "
+                f"({lo / MAX_EXTRAPOLATION_FACTOR:.3g}-{hi * MAX_EXTRAPOLATION_FACTOR:.3g} Pa)",
+            )
+        return {
+            "G_storage_Pa": G,
+            "G_storage_err_Pa": G_storage_err_Pa,
+            "c_wt_percent": c,
+            "c_stderr_wt_percent": se,
+            "extrapolated": bool(factor > 1.0),
+            "extrapolation_factor_rel": factor,
+        }
 
     def report(self) -> str:
         lo = self.ci95

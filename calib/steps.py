@@ -372,19 +372,13 @@ def run_percolation(
         )
     warns = list(f.warnings)
     for Gi, ei in zip(invert_G_storage_Pa, errs, strict=True):
-        ci, si = f.concentration_at(Gi, ei)
-        inv.append(
-            {
-                "G_storage_Pa": Gi,
-                "G_storage_err_Pa": ei,
-                "c_wt_percent": ci,
-                "c_stderr_wt_percent": si,
-            }
-        )
-        if not (G.min() <= Gi <= G.max()):
+        entry = f.invert(Gi, ei)  # InputError far outside the data
+        inv.append(entry)
+        if entry["extrapolated"]:
             warns.append(
                 f"G' = {Gi:g} Pa is outside the fitted range {G.min():.3g}-"
-                f"{G.max():.3g} Pa: its concentration is an extrapolation"
+                f"{G.max():.3g} Pa ({entry['extrapolation_factor_rel']:.3g} x): its concentration "
+                f"{entry['c_wt_percent']:.4g} wt% is an extrapolation"
             )
     names = ["ln_G0", "c_star", "t"]
     details = {

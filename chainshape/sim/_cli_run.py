@@ -8,6 +8,8 @@ from pathlib import Path
 
 from labframe.errors import InputError
 
+from .cost import parse_steps
+
 EXIT_SIM_FAILED = 3  #: the run had to stop (bond or angle past its limit, NaN)
 
 
@@ -76,10 +78,21 @@ def execute_run(args, **options) -> int:
     """
     # the simulator loads numba (seconds): imported when the command runs, not for --help
     from .config import load_config
+    from .cost import check_run_cost
     from .run import RunInterrupted, run_simulation
     from .system import SimulationError
 
     cfg = load_config(args.config)
+    # cost up front: --steps 0 and absurd requests stop here (exit 2), with the estimate
+    n_total = cfg.n_steps if args.steps is None else args.steps
+    if args.steps is not None or n_total > 0:  # a config's n_steps = 0 writes the initial state
+        est = check_run_cost(
+            int(n_total),
+            int(cfg.nx) * int(cfg.ny),
+            workers=max(1, int(args.mpi_ranks)) * max(1, int(args.omp_threads)),
+            key="--steps" if args.steps is not None else "n_steps",
+        )
+        print(f"chainshape sim: {est['line']}", file=sys.stderr)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     try:
         res = run_simulation(
@@ -129,9 +142,10 @@ def add_run_options(p) -> None:
     )
     p.add_argument(
         "--steps",
-        type=int,
+        type=parse_steps,
         default=None,
-        help="total number of steps (overrides n_steps in the config)",
+        help="total number of steps (overrides n_steps in the config; 1e6 is accepted); "
+        "the run's cost is estimated first and an absurd request refused",
     )
     p.add_argument(
         "--author",

@@ -113,9 +113,14 @@ class SimResult:
 
     def report(self) -> str:
         s = self.system
+        speed = (
+            f"{self.steps_per_s:.1f} steps/s"
+            if self.steps_done > 0 and math.isfinite(self.steps_per_s)
+            else "no steps run (n_steps = 0: the initial state only)"
+        )
         lines = [
             f"{s.nx} x {s.ny} mesh, {s.n_bodies} particles in {s.n_chains} chains, step "
-            f"{s.step} (t = {s.time:g} tau), {self.steps_per_s:.1f} steps/s"
+            f"{s.step} (t = {s.time:g} tau), {speed}"
         ]
         for _, r in self.chains.iterrows():
             lines.append(
