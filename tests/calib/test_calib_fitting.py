@@ -77,6 +77,39 @@ def _mgh09(x, b):
     return b[0] * (x**2 + x * b[1]) / (x**2 + x * b[2] + b[3])
 
 
+def _stop_bound(x, b_cert, rss_cert, ftol=1e-15):
+    """Largest relative parameter error the stopping rule allows, plus the certified values'
+    rounding to 11 digits (<= 5e-11 relative).
+
+    The fit stops when the relative RSS change is below ftol (fit_least_squares' default
+    1e-15); RSS(b) - RSS* = d^T (Js^T Js) d for a relative step d (Js = dr/d ln b), so
+    |d| <= sqrt(ftol RSS* / lambda_min(Js^T Js)).
+    """
+    x = np.asarray(x, float)
+    js = _exp_jac(x, b_cert) * b_cert
+    return math.sqrt(ftol * rss_cert / np.linalg.eigvalsh(js.T @ js).min()) + 5e-11
+
+
+def _stderr_bound(x, b_cert, rss_cert, dof, bound):
+    """Relative error of sd = sqrt(RSS / dof diag((J^T J)^-1)) that a parameter error of
+    relative size ``bound`` can cause (its largest singular value of d ln sd / d ln b, by
+    central differences of the analytic Jacobian), plus the 11-digit rounding."""
+    x = np.asarray(x, float)
+
+    def ln_sd(b):
+        J = _exp_jac(x, b)
+        return 0.5 * np.log(rss_cert / dof * np.diag(np.linalg.inv(J.T @ J)))
+
+    h = 1e-6
+    S = np.column_stack(
+        [
+            (ln_sd(b_cert * np.exp(h * e)) - ln_sd(b_cert * np.exp(-h * e))) / (2 * h)
+            for e in np.eye(len(b_cert))
+        ]
+    )
+    return np.linalg.norm(S, 2) * bound + 5e-11
+
+
 def _rel(a, b):
     return np.max(np.abs(np.asarray(a) - np.asarray(b)) / np.abs(np.asarray(b)))
 
@@ -86,16 +119,13 @@ def test_misra1a_certified_analytic_jacobian(start):
     r = fit_least_squares(_exp_model, MISRA1A_X, MISRA1A_Y, start, jac=_exp_jac)
     # certified: b1 = 2.3894212918E+02 (sd 2.7070075241E+00), b2 = 5.5015643181E-04
     # (sd 7.2668688436E-06), RSS 1.2455138894E-01, residual sd 1.0187876330E-01.
-    # How close b can get is set by the stopping rule, not by one machine: the fit stops when the
-    # relative RSS change is below ftol = 1e-15, and RSS(b) - RSS* = d^T (Js^T Js) d for a relative
-    # step d (Js = dr/dln b), so |d| <= sqrt(ftol RSS* / lambda_min(Js^T Js)) (~1.9e-9 here),
-    # plus the certified values' own rounding to 11 digits (<= 5e-11 relative).
+    # How close b can get is set by the stopping rule, not by one machine (see _stop_bound);
+    # the standard errors inherit that step through the Jacobian (see _stderr_bound).
     b_cert = np.array([2.3894212918e02, 5.5015643181e-04])
-    js = _exp_jac(np.asarray(MISRA1A_X, float), b_cert) * b_cert
-    bound = math.sqrt(1e-15 * 1.2455138894e-01 / np.linalg.eigvalsh(js.T @ js).min()) + 5e-11
+    bound = _stop_bound(MISRA1A_X, b_cert, 1.2455138894e-01)
     assert _rel(r.params, b_cert) < bound
-    # the standard errors come from the Jacobian at the optimum: to 1e-8
-    assert _rel(r.stderr, [2.7070075241e00, 7.2668688436e-06]) < 1e-8
+    sd_bound = _stderr_bound(MISRA1A_X, b_cert, 1.2455138894e-01, 12, bound)
+    assert _rel(r.stderr, [2.7070075241e00, 7.2668688436e-06]) < sd_bound
     assert r.rss == pytest.approx(1.2455138894e-01, rel=1e-10)
     assert r.residual_sd == pytest.approx(1.0187876330e-01, rel=1e-10)
     assert r.dof == 12
@@ -114,8 +144,13 @@ def test_boxbod_certified_second_start():
     r = fit_least_squares(_exp_model, BOXBOD_X, BOXBOD_Y, [100.0, 0.75], jac=_exp_jac)
     # certified b1 = 2.1380940889E+02 (sd 1.2354515176E+01), b2 = 5.4723748542E-01
     # (sd 1.0455993237E-01), RSS 1.1680088766E+03
-    assert _rel(r.params, [2.1380940889e02, 5.4723748542e-01]) < 1e-8
-    assert _rel(r.stderr, [1.2354515176e01, 1.0455993237e-01]) < 1e-7
+    # was < 1e-8: tighter than the stopping rule guarantees here (1.2e-8, see _stop_bound), so
+    # a platform whose LM path stops one iteration earlier could fail it
+    b_cert = np.array([2.1380940889e02, 5.4723748542e-01])
+    bound = _stop_bound(BOXBOD_X, b_cert, 1.1680088766e03)
+    assert _rel(r.params, b_cert) < bound
+    sd_bound = _stderr_bound(BOXBOD_X, b_cert, 1.1680088766e03, 4, bound)
+    assert _rel(r.stderr, [1.2354515176e01, 1.0455993237e-01]) < sd_bound
     assert r.rss == pytest.approx(1.1680088766e03, rel=1e-10)
 
 

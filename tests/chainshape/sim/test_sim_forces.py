@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -154,8 +156,12 @@ def test_fast_atan2_matches_libm():
     x = np.concatenate([rng.normal(size=100_000), [1.0, 0.0, 0.0, -1.0, 1.0, 3.0, -2.0]])
     out = np.empty_like(x)
     K.fast_atan2_array(y, x, out)
-    # polynomial of near-minimax error 4e-16 plus a few roundings: within 4 ulp of pi
-    np.testing.assert_allclose(out, np.arctan2(y, x), rtol=0, atol=2e-15)
+    # polynomial of near-minimax error 4e-16 plus a few roundings: within 4 ulp of pi of the
+    # C library's atan2 (correctly rounded to < 1 ulp). Not np.arctan2: numpy dispatches it to
+    # SIMD code (SVML on AVX-512 machines, up to 4 ulp) whose own error would eat the budget
+    # on some CPUs and not on others.
+    libm = np.array([math.atan2(a, b) for a, b in zip(y.tolist(), x.tolist(), strict=True)])
+    np.testing.assert_allclose(out, libm, rtol=0, atol=2e-15)
 
 
 def test_parallel_blocks_bit_identical_to_one_block(monkeypatch):
