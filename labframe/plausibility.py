@@ -25,12 +25,13 @@ sediment through a 1 Pa gel in seconds and are not imaged as chains); 1480 "um" 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import warnings
 from dataclasses import dataclass
 
-from labframe.errors import InputError, PlausibilityWarning
+from labframe.errors import InputError, PlausibilityWarning, check_range
 
 __all__ = ["RANGES", "QuantityRange", "check_plausible"]
 
@@ -149,26 +150,26 @@ def check_plausible(
     """
     r = RANGES[quantity]
     key = key or f"{quantity}_{r.unit.replace(' ', '_')}"
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(
-            f"not a number: {value!r}", file=file, key=key, expected=f"a number in {r.unit}"
-        ) from None
     lo, hi = r.physical
-    if not math.isfinite(v) or not lo <= v <= hi:
+    try:
+        v = check_range(key, value, lo, hi, r.unit, file=file)
+    except InputError as exc:
+        v = float("nan")
+        with contextlib.suppress(TypeError, ValueError):
+            v = float(value)
         hint = ""
-        if math.isfinite(v):
-            for unit, f in _ERROR_SLIPS.get(quantity, ()):
-                w = f(v) if callable(f) else v * f
-                if r.typical[0] <= w <= r.typical[1]:
-                    hint = f" (did you give {unit}? {v:g} {unit} = {w:.4g} {r.unit})"
+        for unit, f in _ERROR_SLIPS.get(quantity, ()) if math.isfinite(v) else ():
+            w = f(v) if callable(f) else v * f
+            if r.typical[0] <= w <= r.typical[1]:
+                hint = f" (did you give {unit}? {v:g} {unit} = {w:.4g} {r.unit})"
+        if exc.message.startswith("not a number"):
+            raise
         raise InputError(
             f"{r.what or quantity} {value!r} {r.unit} is outside the physical range{hint}",
             file=file,
             key=key,
-            expected=f"{lo:g} <= {key} <= {hi:g} {r.unit}",
-        )
+            expected=exc.expected,
+        ) from None
     tlo, thi = r.typical
     if not tlo <= v <= thi:
         slips = r.slips_low if v < tlo else r.slips_high

@@ -46,7 +46,8 @@ from scipy.special import gamma as gamma_fn
 
 from labframe import columns as C
 from labframe.constants import K_B_J_PER_K
-from labframe.errors import InputError, PlausibilityWarning, check_range
+from labframe.errors import InputError, PlausibilityWarning
+from labframe.plausibility import check_plausible
 from microrheo.msd import MSDResult
 
 __all__ = [
@@ -405,8 +406,10 @@ def gser_analysis(
         per_particle = pp_from_result
     if noise_floor_um2 is None:
         noise_floor_um2 = floor_from_result
-    radius = check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
-    temp = check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
+    # the shared rule (labframe.plausibility): error outside the physical range, a warning
+    # naming the likely unit slip outside the typical one
+    radius = check_plausible("bead_radius", bead_radius_um, key="bead_radius_um")
+    temp = check_plausible("temperature", temperature_K, key="temperature_K")
     if dims not in (1, 2, 3):
         raise InputError(f"{dims!r}", key="dims", expected="1, 2 or 3")
     if method not in METHODS:

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from labframe import columns as C
-from labframe.errors import InputError, check_range
+from labframe.errors import InputError
+from labframe.plausibility import check_plausible
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 from microrheo.gser import METHODS, gser_analysis
 from microrheo.io import open_frames
@@ -181,8 +182,9 @@ def run_microrheology(
     if method not in METHODS:
         raise InputError(f"{method!r}", key="method", expected=" or ".join(METHODS))
     # cheap parameter checks before the (slow) tracking
-    check_range("bead_radius_um", bead_radius_um, 0.005, 100.0, "um")
-    check_range("temperature_K", temperature_K, 200.0, 400.0, "K")
+    # the shared rule; the typical-range warning comes once, from the GSER step
+    check_plausible("bead_radius", bead_radius_um, key="bead_radius_um", warn=False)
+    check_plausible("temperature", temperature_K, key="temperature_K", warn=False)
     if dims not in (1, 2, 3):
         raise InputError(f"{dims!r}", key="dims", expected="1, 2 or 3")
     _check_msd_options(msd_kw, band_level)

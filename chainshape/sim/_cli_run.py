@@ -85,6 +85,7 @@ def execute_run(args, **options) -> int:
     cfg = load_config(args.config)
     # cost up front: --steps 0 and absurd requests stop here (exit 2), with the estimate
     n_total = cfg.n_steps if args.steps is None else args.steps
+    est = {"typical_s": 0.0}
     if args.steps is not None or n_total > 0:  # a config's n_steps = 0 writes the initial state
         est = check_run_cost(
             int(n_total),
@@ -92,8 +93,9 @@ def execute_run(args, **options) -> int:
             workers=max(1, int(args.mpi_ranks)) * max(1, int(args.omp_threads)),
             key="--steps" if args.steps is not None else "n_steps",
         )
-        print(f"chainshape sim: {est['line']}", file=sys.stderr)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
+    if n_total > 0 and est["typical_s"] > 60.0:  # a long run says so before it starts
+        print(f"chainshape sim: {est['line']}", file=sys.stderr)
     try:
         res = run_simulation(
             cfg,

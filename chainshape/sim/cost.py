@@ -78,7 +78,7 @@ def check_run_cost(n_steps: int, n_sites: int, *, workers: int = 1, key: str = "
     Returns
     -------
     dict
-        ``site_steps``, ``typical_s`` (at 1 M site-steps/s), ``fastest_s`` (the lower bound),
+        ``site_steps``, ``typical_s`` (at 1 million site-steps per second), ``fastest_s`` (the lower bound),
         ``line`` (one line for the console).
     """
     if n_steps < 1:
@@ -92,12 +92,12 @@ def check_run_cost(n_steps: int, n_sites: int, *, workers: int = 1, key: str = "
     fastest = work / (FASTEST_SITE_STEPS_PER_S * max(1, int(workers)))
     line = (
         f"{n_steps:g} steps x {n_sites} sites = {work:.3g} site-steps: about "
-        f"{_duration(typical)} at {TYPICAL_SITE_STEPS_PER_S / 1e6:g} M site-steps/s"
+        f"{_duration(typical)} at {TYPICAL_SITE_STEPS_PER_S / 1e6:g} million site-steps per second"
     )
     if fastest > MAX_RUN_S:
         raise InputError(
-            f"{line}; even at {FASTEST_SITE_STEPS_PER_S * max(1, int(workers)) / 1e6:g} M "
-            f"site-steps/s it would take {_duration(fastest)}",
+            f"{line}; even at {FASTEST_SITE_STEPS_PER_S * max(1, int(workers)) / 1e6:g} million "
+            f"site-steps per second it would take {_duration(fastest)}",
             key=key,
             expected=f"a run of under {_duration(MAX_RUN_S)} (split a longer one into "
             "--resume pieces)",

@@ -1,5 +1,5 @@
-"""Issue 11 point 9: huge or degenerate simulation requests are checked before running, and
-the percolation inversion flags (or refuses) extrapolations."""
+"""Issue 11 point 9: huge or degenerate simulation requests are checked before running (the
+percolation inversion's extrapolation check: tests/calib/test_percolation_extrapolation.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ import json
 
 import pytest
 
-from calib.cli import main as calib_main
-from calib.synthetic import percolation_table
 from chainshape.cli import main as cs_main
 from chainshape.sim.cost import FASTEST_SITE_STEPS_PER_S, MAX_RUN_S, check_run_cost
 from labframe.errors import InputError
@@ -43,12 +41,19 @@ def test_zero_or_negative_steps_is_an_error_not_nan(small_config, tmp_path, caps
     assert "nan" not in err
 
 
-def test_a_feasible_run_prints_its_estimate_and_runs(small_config, tmp_path, capsys):
+def test_a_feasible_run_runs_and_reports_no_nan(small_config, tmp_path, capsys):
     rc = cs_main(["sim", "run", str(small_config), "-o", str(tmp_path / "r"), "--no-plots"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert "10 steps x 315 sites" in cap.err
+    assert "site-steps" not in cap.err  # a 3 ms run says nothing about its cost
     assert "nan" not in cap.out
+
+
+def test_a_long_run_says_its_estimate_before_it_starts():
+    # 1e6 steps x 315 sites at 1e6 site-steps/s: 315 s, above the 60 s announcement threshold
+    est = check_run_cost(1_000_000, 315)
+    assert est["typical_s"] == pytest.approx(315.0)
+    assert est["line"].endswith("about 5 min at 1 million site-steps per second")
 
 
 def test_the_refusal_bound_is_the_fastest_rate():
@@ -56,42 +61,7 @@ def test_the_refusal_bound_is_the_fastest_rate():
     # exactly at the bound: allowed; 1 % above: refused
     n_ok = int(MAX_RUN_S * FASTEST_SITE_STEPS_PER_S / sites)
     assert check_run_cost(n_ok, sites)["fastest_s"] <= MAX_RUN_S
-    with pytest.raises(InputError, match="even at 50 M site-steps/s"):
+    with pytest.raises(InputError, match="even at 50 million site-steps per second"):
         check_run_cost(int(n_ok * 1.01), sites)
     # more workers raise the bound proportionally
     assert check_run_cost(int(n_ok * 1.01), sites, workers=2)["fastest_s"] < MAX_RUN_S
-
-
-@pytest.fixture
-def perc_file(tmp_path):
-    p = tmp_path / "perc.csv"
-    percolation_table(
-        G0_Pa=600,
-        c_star_wt_percent=2.74,
-        t=1.9,
-        c_wt_percent=[2.76, 2.78, 2.8, 2.85, 2.9, 3.0, 3.1, 3.25, 3.4, 3.6],
-        rel_noise=0.1,
-        seed=1,
-    ).to_csv(p, index=False)
-    return p
-
-
-def test_percolation_inversion_flags_and_refuses_extrapolation(perc_file, tmp_path, capsys):
-    # G' of the table spans ~0.4-500 Pa
-    out = tmp_path / "in"
-    assert calib_main(["percolation", str(perc_file), "-o", str(out), "--invert-G-storage-Pa",
-                       "50", "1500"]) == 0  # fmt: skip
-    inv = json.loads((out / "result.json").read_text())["details"]["inverse"]
-    assert inv[0]["extrapolated"] is False
-    assert inv[0]["extrapolation_factor_rel"] == 1.0
-    assert inv[1]["extrapolated"] is True
-    assert 1.0 < inv[1]["extrapolation_factor_rel"] < 10.0
-    res = json.loads((out / "result.json").read_text())
-    assert any("extrapolation" in w for w in res["warnings"])
-    # 1e6 Pa: three decades beyond the data (the issue's 2693 wt%): refused, nothing written
-    bad = tmp_path / "bad"
-    rc = calib_main(["percolation", str(perc_file), "-o", str(bad), "--invert-G-storage-Pa", "1e6"])
-    err = capsys.readouterr().err
-    assert rc == 2
-    assert "outside the fitted range" in err
-    assert not bad.exists()
