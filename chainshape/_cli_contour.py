@@ -88,7 +88,7 @@ def register(subparsers) -> None:
         "--straight-tolerance-um",
         type=float,
         default=None,
-        help="deflection below which a chain is straight, um (default 0.25 x the bead "
+        help="deflection below which a chain is straight, um (default 0.15 x the bead "
         "diameter, the shared threshold of chainshape.shapes)",
     )
     p.add_argument(

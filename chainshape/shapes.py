@@ -31,8 +31,10 @@ Classes (first rule that applies)
     ``turning_deg > HAIRPIN_TURNING_DEG`` (120) and end-to-end under ``HAIRPIN_END_TO_END``
     (0.5) x the length.
 ``straight`` / ``rotated``
-    ``max_deflection_um <= DEFLECTION_TOL_D * d`` (0.25 d: the chord error of a bead centre
-    localised to a quarter diameter) and ``|psi|`` under / at least ``PSI_TOL_DEG`` (2 deg).
+    ``max_deflection_um <= DEFLECTION_TOL_D * d`` (0.15 d = 0.22 um at d = 1.48 um: just
+    above the 0.2 um the contour extractor used for chains under 20 um, whose straight test
+    chains it separates from their first buckles; the simulator's d / 2 let a visibly bent
+    chain of 0.17 d pass as straight) and ``|psi|`` under / at least ``PSI_TOL_DEG`` (2 deg).
 ``s-shape``
     Two lobes (the odd shape of the minimal model, y = S x + M x^3).
 ``buckled``
@@ -61,7 +63,7 @@ __all__ = [
 ]
 
 SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin", "broken")
-DEFLECTION_TOL_D = 0.25  #: straight below this deflection, in bead diameters
+DEFLECTION_TOL_D = 0.15  #: straight below this deflection, in bead diameters
 PSI_TOL_DEG = 2.0  #: straight below this |psi|, degrees
 GAP_TOL_D = 0.2  #: a bead-to-bead surface gap above this (in d) breaks the chain
 HAIRPIN_TURNING_DEG = 120.0  #: hairpin: the tangent turns by more than this

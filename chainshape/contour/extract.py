@@ -754,7 +754,7 @@ def extract_chains(
     min_beads : int
         Objects with fewer beads are rejected as single beads / debris.
     straight_tolerance_um : float, optional
-        Deflection below which a chain counts as straight; default 0.25 d, the threshold of
+        Deflection below which a chain counts as straight; default 0.15 d, the threshold of
         :mod:`chainshape.shapes` that the simulator's tables, compare and sweep use too.
     psi_tolerance_deg : float, optional
         |psi| below which a straight chain is ``straight`` rather than ``rotated`` (default 2,

@@ -227,7 +227,7 @@ def measure_chain(
 
     The class is :func:`chainshape.shapes.classify_shape` of the centre line in the frame's xy
     plane; ``straight_tolerance_um`` / ``psi_tolerance_deg`` override its shared thresholds
-    (default: 0.25 d and 2 deg, the same as for simulated chains).
+    (default: 0.15 d and 2 deg, the same as for simulated chains).
 
     Returns
     -------

@@ -861,7 +861,9 @@ def plot_fit(
 
 #: shape classes of chains.csv whose psi feeds the psi(L) fit, and those fitted by contour
 STRAIGHT_CLASSES = frozenset({"straight", "rotated"})
-BUCKLED_CLASSES = frozenset({"buckled"})
+#: deformed chains for the contour fit: the two-lobed s-shape is the minimal model's own
+#: equilibrium shape (chainshape.shapes classes)
+BUCKLED_CLASSES = frozenset({"buckled", "s-shape"})
 
 
 def chain_summary(

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from labframe.errors import InputError
 
-from .cost import parse_steps
+from .cost import check_run_cost, parse_steps
 
 EXIT_SIM_FAILED = 3  #: the run had to stop (bond or angle past its limit, NaN)
 
@@ -78,7 +78,6 @@ def execute_run(args, **options) -> int:
     """
     # the simulator loads numba (seconds): imported when the command runs, not for --help
     from .config import load_config
-    from .cost import check_run_cost
     from .run import RunInterrupted, run_simulation
     from .system import SimulationError
 

@@ -36,7 +36,6 @@ LOCAL_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {
     ("chainshape._cli_contour", "chainshape.contour.overlay"): _CLI_LAZY,
     ("chainshape._cli_model", "chainshape.magnetics"): _CLI_LAZY,
     ("chainshape._cli_model", "chainshape.model"): _CLI_LAZY,
-    ("chainshape._cli_model", "chainshape.model.energy"): _CLI_LAZY,
     ("chainshape._cli_model", "chainshape.model.fit"): _CLI_LAZY,
     ("chainshape._cli_pipeline", "chainshape.pipeline.compare"): _CLI_LAZY,
     ("chainshape._cli_pipeline", "chainshape.pipeline.demo"): _CLI_LAZY,

@@ -2,7 +2,7 @@
 tables, compare and sweep.
 
 The same bead-centre coordinates go through every path; each must give the expected class
-(an analytic shape whose class is unambiguous: its deflection is far from the 0.25 d
+(an analytic shape whose class is unambiguous: its deflection is far from the 0.15 d
 threshold, its |psi| far from 2 deg) and all paths the same class, at several field angles.
 """
 
@@ -43,7 +43,7 @@ def _family():
     out["straight"] = (_beads_along(t, 0 * t, 12), "straight")
     a = math.radians(20.0)
     out["rotated"] = (_beads_along(t * math.cos(a), t * math.sin(a), 12), "rotated")
-    # C bend with a peak deflection of ~0.35 d: above the 0.25 d threshold. The old simulator
+    # C bend with a peak deflection of ~0.35 d: above the 0.15 d threshold. The old simulator
     # rule (deflection > d / 2) called it straight, the old contour rule (> 0.2 um) buckled.
     L = 11 * D
     out["slight bend"] = (_beads_along(t, 0.35 * D * np.sin(np.pi * t / L), 12), "buckled")
