@@ -542,3 +542,54 @@ def _chain_energy_grad(z, b, c, displacement, w):
     grad[-1] = total_u
     e = e_m + e_b + e_d
     return e, grad, {"magn": e_m, "bend": e_b, "displ": e_d, "total": e}
+
+
+def _ym_matrix(n: int, w: np.ndarray) -> np.ndarray:
+    """``A`` with segment-midpoint heights ``ym = yc + A @ sin(theta)`` (lengths in d)."""
+    return np.tri(n, n, -1) + 0.5 * np.eye(n) - w[None, :]
+
+
+def _chain_energy_hess(z, b, c, displacement, w, A=None):
+    """Analytic Hessian ``(n + 1, n + 1)`` of :func:`_chain_energy_grad`'s energy in ``z``.
+
+    Returns ``(hess, grad_b, grad_c)``: the Hessian and the derivatives of the gradient with
+    respect to ``log b`` and ``log c`` (for implicit-function derivatives of the equilibrium).
+    """
+    th, yc = z[:-1], z[-1]
+    n = th.size
+    if A is None:
+        A = _ym_matrix(n, w)
+    ct, st = np.cos(th), np.sin(th)
+    ym = yc + A @ st
+    if displacement == "paper":
+        g = 1.0 / ct**2
+        g1 = 2.0 * st / ct**3
+        g2 = (2.0 * ct**2 + 6.0 * st**2) / ct**4
+    else:
+        g = np.ones_like(ct)
+        g1 = np.zeros_like(ct)
+        g2 = np.zeros_like(ct)
+    J = np.empty((n, n + 1))  # d ym_k / d z_l
+    J[:, :n] = A * ct[None, :]
+    J[:, n] = 1.0
+    H = 2.0 * c * (J.T * g) @ J
+    diag = -2.0 * np.cos(2.0 * th) - 2.0 * c * st * (A.T @ (g * ym)) + c * g2 * ym**2
+    C = 2.0 * c * (g1 * ym)[:, None] * J  # cross terms d g_k/d theta_k x d ym_k / d z_l
+    H[:n, :] += C
+    H[:, :n] += C.T
+    idx = np.arange(n)
+    H[idx, idx] += diag
+    # bending: b sum (theta_{i+1} - theta_i)^2
+    H[idx, idx] += 2.0 * b * np.r_[1.0, np.full(n - 2, 2.0), 1.0]
+    H[idx[:-1], idx[1:]] -= 2.0 * b
+    H[idx[1:], idx[:-1]] -= 2.0 * b
+    # d grad / d log b and d log c
+    dth = np.diff(th)
+    gb = np.zeros(n + 1)
+    gb[: n - 1] -= 2.0 * b * dth
+    gb[1:n] += 2.0 * b * dth
+    u = 2.0 * c * ym * g
+    gc = np.empty(n + 1)
+    gc[:n] = c * ym**2 * g1 + ct * (A.T @ u)
+    gc[n] = u.sum()
+    return H, gb, gc

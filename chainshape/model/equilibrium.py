@@ -20,7 +20,9 @@ from .energy import (
     ChainModel,
     _centre_weights,
     _chain_energy_grad,
+    _chain_energy_hess,
     _graph_densities,
+    _ym_matrix,
     chain_energy,
     chain_positions,
     straight_chain_psi_rad,
@@ -236,6 +238,79 @@ def _solve_discrete(model: ChainModel, n_starts, seed, theta0, maxiter, n_hops=0
         best.success,
         th,
     )
+
+
+def _newton_discrete(z0, b, c, displacement, w, A=None, *, gtol=1e-10, maxiter=200):
+    """Local minimum of the discrete chain energy by Newton steps with the analytic Hessian.
+
+    Modified Newton: the Hessian's eigenvalues are replaced by ``max(|lambda|, delta)`` (so a
+    step never climbs, and it leaves a saddle along negative curvature), with a backtracking
+    (Armijo) line search that also rejects steps where the paper's displacement weight
+    ``1/cos^2`` diverges. Meant for warm starts (a neighbouring parameter value's minimum):
+    then it converges quadratically in a few steps.
+
+    Returns
+    -------
+    z : (n + 1,) ndarray
+        ``(theta, yc)`` at the minimum.
+    e : float
+        Its energy (units of W d).
+    hess : (n + 1, n + 1) ndarray
+        The Hessian there; ``grad_b``, ``grad_c`` its parameter derivatives (see
+        :func:`chainshape.model.energy._chain_energy_hess`).
+    converged : bool
+        ``max |grad| < gtol`` with a positive definite Hessian.
+    """
+    n = z0.size - 1
+    if A is None:
+        A = _ym_matrix(n, w)
+    paper = displacement == "paper"
+    z = np.asarray(z0, dtype=float).copy()
+    if paper:
+        z[:n] = np.clip(z[:n], -_THETA_MAX + 1e-3, _THETA_MAX - 1e-3)
+    e, g, _ = _chain_energy_grad(z, b, c, displacement, w)
+    converged = False
+    for _ in range(maxiter):
+        H, gb, gc = _chain_energy_hess(z, b, c, displacement, w, A)
+        lam, V = np.linalg.eigh(H)
+        if np.max(np.abs(g)) < gtol and lam[0] > 0:
+            converged = True
+            break
+        lam_abs = np.maximum(np.abs(lam), 1e-8 * max(1.0, float(np.abs(lam).max())))
+        step = -V @ ((V.T @ g) / lam_abs)
+        if lam[0] < 0:  # leave a saddle along the most negative curvature, downhill
+            v = V[:, 0] if float(g @ V[:, 0]) <= 0 else -V[:, 0]
+            step = step + 0.1 * v
+        big = float(np.max(np.abs(step)))
+        if big > 0.5:  # at most 0.5 rad per step: the quadratic model is local
+            step *= 0.5 / big
+        gmax = float(np.max(np.abs(g)))
+        if lam[0] > 0 and gmax < 1e-5:
+            # the quadratic region: a full Newton step, judged by the gradient (the energy's
+            # change, ~ g^2 / lambda, falls below its rounding here)
+            zt = z + step
+            et, gt, _ = _chain_energy_grad(zt, b, c, displacement, w)
+            if float(np.max(np.abs(gt))) < gmax:
+                z, e, g = zt, et, gt
+                continue
+            converged = gmax < 1e-7  # at the rounding level of the gradient
+            break
+        slope = float(g @ step)
+        t = 1.0
+        while t > 1e-12:
+            zt = z + t * step
+            if not paper or np.max(np.abs(zt[:n])) < _THETA_MAX:
+                et, gt, _ = _chain_energy_grad(zt, b, c, displacement, w)
+                if et <= e + 1e-4 * t * slope:
+                    break
+            t *= 0.5
+        else:  # no descent possible at machine precision: at the minimum
+            converged = bool(np.max(np.abs(g)) < 1e3 * gtol and lam[0] > 0)
+            break
+        z, e, g = zt, et, gt
+    else:
+        H, gb, gc = _chain_energy_hess(z, b, c, displacement, w, A)
+    return z, float(e), H, gb, gc, converged
 
 
 # ansatz families in scaled coordinates: x = h xi, y = h f(xi), h = n/2 (lengths in d)

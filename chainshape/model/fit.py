@@ -32,12 +32,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy import optimize
+from threadpoolctl import threadpool_limits
 
 from chainshape.curves import interp_along, kabsch_2d, rotation_2d
 from labframe.errors import InputError, check_finite_columns
 
-from .energy import ChainModel, chain_positions, straight_chain_psi_rad
-from .equilibrium import solve
+from .energy import (
+    ChainModel,
+    _centre_weights,
+    _ym_matrix,
+    chain_positions,
+    straight_chain_psi_rad,
+)
+from .equilibrium import _newton_discrete, solve
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -353,26 +360,37 @@ def prepare_chain(
     return _Chain(None, nodes, int(n_beads), d_eff, span, th, frame)
 
 
-def _align(P: np.ndarray, Q: np.ndarray, rotate: bool, frame: np.ndarray):
-    """Best rigid placement of model nodes Q onto data nodes P; returns (placed Q, residual)."""
+def _variant(Q: np.ndarray, rotate: bool, k: int) -> np.ndarray:
+    """Model symmetry variant ``k`` of nodes Q (mirror images and reversed traversal)."""
+    signs = ((1, 1), (1, -1)) if rotate else ((1, 1), (1, -1), (-1, 1), (-1, -1))
+    # with rotation, (-x, -y) is a rotation by pi and (-x, y) equals (x, -y) rotated
+    Qv = Q * np.array(signs[k // 2])
+    return Qv[::-1] if k % 2 else Qv
+
+
+def _place(P: np.ndarray, Qv: np.ndarray, rotate: bool, frame: np.ndarray) -> np.ndarray:
+    if rotate:
+        R, t, _ = kabsch_2d(P, Qv)
+        return Qv @ R.T + t
+    return (Qv - Qv.mean(axis=0)) @ frame + P.mean(axis=0)  # chain frame -> image, centroids
+
+
+def _align_variant(P: np.ndarray, Q: np.ndarray, rotate: bool, frame: np.ndarray):
+    """Best rigid placement of model nodes Q onto data nodes P: (placed Q, residual, variant)."""
     best = None
-    variants = []
-    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-        if rotate and sx == -1:
-            continue  # (-x, -y) is a rotation by pi; (-x, y) equals (x, -y) rotated
-        Qv = Q * np.array([sx, sy])
-        variants += [Qv, Qv[::-1]]
-    for Qv in variants:
-        if rotate:
-            R, t, _ = kabsch_2d(P, Qv)
-            placed = Qv @ R.T + t
-        else:  # chain frame -> image, centroids matched
-            placed = (Qv - Qv.mean(axis=0)) @ frame + P.mean(axis=0)
+    for k in range(4 if rotate else 8):
+        placed = _place(P, _variant(Q, rotate, k), rotate, frame)
         r = (P - placed).ravel()
         ss = float(r @ r)
         if best is None or ss < best[2]:
-            best = (placed, r, ss)
-    return best[0], best[1]
+            best = (placed, r, ss, k)
+    return best[0], best[1], best[3]
+
+
+def _align(P: np.ndarray, Q: np.ndarray, rotate: bool, frame: np.ndarray):
+    """Best rigid placement of model nodes Q onto data nodes P; returns (placed Q, residual)."""
+    placed, r, _ = _align_variant(P, Q, rotate, frame)
+    return placed, r
 
 
 @dataclass(frozen=True)
@@ -399,6 +417,15 @@ class ContourFit:
     n_evaluations : int
     success : bool
     warnings : tuple of str
+    Cb_over_W_stderr_white_um2, Cd_over_W_stderr_white_per_um2 : float or None
+        The white-noise least-squares errors (lower bounds; the headline stderrs are these
+        times ``sqrt(residual_correlation_time)``).
+    residual_correlation_time : float
+        Integrated autocorrelation time of the residuals along the contours (>= 1).
+    Cb_determined, Cd_determined : bool
+        False when the data do not determine the parameter (see :func:`fit_contours`); a
+        fixed C_d/W counts as not determined by this fit.
+    method, displacement : str
     """
 
     Cb_over_W_um2: float
@@ -414,6 +441,13 @@ class ContourFit:
     n_evaluations: int
     success: bool
     warnings: tuple = field(default=())
+    Cb_over_W_stderr_white_um2: float | None = None
+    Cd_over_W_stderr_white_per_um2: float | None = None
+    residual_correlation_time: float = 1.0
+    Cb_determined: bool = True
+    Cd_determined: bool = True
+    method: str = "fast"
+    displacement: str = "paper"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -428,10 +462,20 @@ class ContourFit:
             "n_evaluations": self.n_evaluations,
             "success": self.success,
             "warnings": list(self.warnings),
+            "Cb_over_W_stderr_white_um2": self.Cb_over_W_stderr_white_um2,
+            "Cd_over_W_stderr_white_per_um2": self.Cd_over_W_stderr_white_per_um2,
+            "residual_correlation_time": self.residual_correlation_time,
+            "determined": {"Cb_over_W": self.Cb_determined, "Cd_over_W": self.Cd_determined},
+            "method": self.method,
+            "displacement": self.displacement,
         }
 
     def report(self) -> str:
-        def fmt(v, s, unit):
+        def fmt(v, s, unit, determined=True):
+            if not determined:
+                return "not determined by the data" + (
+                    "" if s is None else f" (best fit {v:.3g} +- {s:.2g} {unit})"
+                )
             return (
                 f"{v:.4g} {unit} (uncertainty not estimated)"
                 if s is None
@@ -441,12 +485,18 @@ class ContourFit:
         lines = [
             f"contour fit of {len(self.per_chain)} buckled chain(s), RMS residual "
             f"{self.rms_residual_um:.3g} um:",
-            f"  C_b/W = {fmt(self.Cb_over_W_um2, self.Cb_over_W_stderr_um2, 'um^2')}",
+            "  C_b/W = "
+            + fmt(self.Cb_over_W_um2, self.Cb_over_W_stderr_um2, "um^2", self.Cb_determined),
             "  C_d/W = "
             + (
                 f"{self.Cd_over_W_per_um2:.4g} 1/um^2 (fixed)"
                 if self.Cd_fixed
-                else fmt(self.Cd_over_W_per_um2, self.Cd_over_W_stderr_per_um2, "1/um^2")
+                else fmt(
+                    self.Cd_over_W_per_um2,
+                    self.Cd_over_W_stderr_per_um2,
+                    "1/um^2",
+                    self.Cd_determined,
+                )
             ),
         ]
         if self.correlation is not None:
@@ -490,6 +540,9 @@ def _contour_groups(contours: pd.DataFrame, file=None) -> dict:
 
 
 _N_REFINE = 3  # grid points refined by least squares in fit_contours
+#: "fast": Newton with the analytic Hessian, warm starts and implicit-function derivatives;
+#: "reference": L-BFGS-B minimisations with finite differences through them (the original path)
+FIT_METHODS = ("fast", "reference")
 
 
 def fit_contours(
@@ -503,6 +556,7 @@ def fit_contours(
     span: str = "auto",
     lengths_um: dict | None = None,
     displacement: str = "paper",
+    method: str = "fast",
     file=None,
 ) -> ContourFit:
     """Fit ``C_b / W`` and ``C_d / W`` to buckled contours with the discrete chain model.
@@ -530,11 +584,62 @@ def fit_contours(
         ``n d`` from chains.csv), else ``"tips"``.
     lengths_um : dict chain -> float, optional
         Chain lengths ``n d`` (um) for ``span="auto"``.
+    displacement : {"paper", "arclength"}
+        The model's displacement form (see :class:`ChainModel`).
+    method : {"fast", "reference"}
+        ``"fast"``: equilibria by Newton steps with the analytic Hessian, warm-started from the
+        neighbouring parameter value's shape, and the least-squares Jacobian from the
+        implicit-function derivatives of the equilibrium shape. ``"reference"``: L-BFGS-B
+        minimisations and finite differences through re-minimisations (slower; kept to check
+        the fast path, ``benchmarks/bench_model_fit.py``).
+
+    Notes
+    -----
+    Uncertainties: ``s^2 (J^T J)^-1`` of the log-parameters with ``s^2`` the residual variance
+    (degrees of freedom less the 2 or 3 of each chain's rigid placement), multiplied by the
+    residuals' integrated autocorrelation time along the contours
+    (:func:`residual_correlation_time`): neighbouring residuals of a smoothed contour or of a
+    smooth misfit are correlated, and the white-noise errors (``*_white``) are then too small.
+    A parameter is flagged not determined (``Cb_determined``/``Cd_determined`` false, and a
+    warning) when its relative standard error exceeds ``UNDETERMINED_REL_STDERR``, when the
+    two log-parameters correlate beyond ``UNDETERMINED_CORRELATION``, or when ``J^T J`` is
+    (near) singular.
 
     Returns
     -------
     ContourFit
     """
+    # one BLAS thread: the minimisations' small dense algebra only oversubscribes the cores
+    with threadpool_limits(limits=1):
+        return _fit_contours(
+            contours,
+            n_beads=n_beads,
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=field_angle_deg,
+            Cd_over_W_per_um2=Cd_over_W_per_um2,
+            initial=initial,
+            span=span,
+            lengths_um=lengths_um,
+            displacement=displacement,
+            method=method,
+            file=file,
+        )
+
+
+def _fit_contours(
+    contours: pd.DataFrame,
+    *,
+    n_beads: dict | None = None,
+    bead_diameter_um: float | None = None,
+    field_angle_deg: float | None = None,
+    Cd_over_W_per_um2: float | None = None,
+    initial: tuple[float, float] | None = None,
+    span: str = "auto",
+    lengths_um: dict | None = None,
+    displacement: str = "paper",
+    method: str = "fast",
+    file=None,
+) -> ContourFit:
     groups = _contour_groups(contours, file=file)
     chains: list[_Chain] = []
     warns: list[str] = []
@@ -576,35 +681,35 @@ def fit_contours(
             )
         chains.append(ch)
     rotate = field_angle_deg is None
+    if method not in FIT_METHODS:
+        raise InputError(f"unknown method {method!r}", key="method", expected=" or ".join(FIT_METHODS))
     fix_cd = Cd_over_W_per_um2 is not None
     n_eval = [0]
+    make_eval = _fast_evaluator if method == "fast" else _reference_evaluator
+    evaluate = make_eval(chains, rotate, displacement)
 
     def shapes(logp):
         cb = math.exp(logp[0])
         cd = Cd_over_W_per_um2 if fix_cd else math.exp(logp[1])
-        out = []
-        for ch in chains:
-            model = ChainModel.dimensionless(
-                cb / ch.d_um**2,
-                cd * ch.d_um**2,
-                ch.n_beads,
-                bead_diameter_um=ch.d_um,
-                displacement=displacement,
-            )
-            starts = [ch.theta_data] + ([ch.last_theta] if ch.last_theta is not None else [])
-            sol = solve(model, theta0=starts, n_starts=len(starts), n_hops=0)
-            ch.last_theta = sol.theta_rad
-            Q = (
-                np.column_stack(chain_positions(sol.theta_rad, sol.parameters["yc_um"] / ch.d_um))
-                * ch.d_um
-            )
-            placed, r = _align(ch.data, ch.model_points(Q), rotate, ch.frame)
-            out.append((placed, r, sol))
         n_eval[0] += 1
-        return out
+        return evaluate(cb, cd)
 
-    def resid(logp):
-        return np.concatenate([r for _, r, _ in shapes(logp)])
+    cache: dict = {}
+
+    def full(p):
+        key = np.asarray(p, dtype=float).tobytes()
+        if key not in cache:
+            cache.clear()
+            logp = np.array([p[0], 0.0]) if fix_cd else np.asarray(p, dtype=float)
+            cache[key] = shapes(logp)
+        return cache[key]
+
+    def resid(p):
+        return np.concatenate([x[1] for x in full(p)])
+
+    def jac(p):
+        J = np.concatenate([x[3] for x in full(p)])
+        return J[:, :1] if fix_cd else J
 
     if initial is not None:
         if len(initial) != 2 or not all(math.isfinite(v) and v > 0 for v in initial):
@@ -624,7 +729,7 @@ def fit_contours(
         for g in grid:
             for ch in chains:
                 ch.last_theta = None
-            r = resid(g)
+            r = resid(g[:1] if fix_cd else g)
             costs.append(float(r @ r))
         # refine the best few grid points: the lowest grid cost alone can sit in the basin of a
         # distant local minimum (a noise-free 26-bead model contour was missed by 3 um RMS)
@@ -636,16 +741,11 @@ def fit_contours(
     def refine(start):
         for ch in chains:
             ch.last_theta = None
+        cache.clear()
         x0 = start[:1] if fix_cd else start
+        kw = {"diff_step": 1e-3} if method == "reference" else {"jac": jac}
         out = optimize.least_squares(
-            (lambda p: resid(np.array([p[0], 0.0]))) if fix_cd else resid,
-            x0,
-            method="trf",
-            diff_step=1e-3,
-            x_scale=1.0,
-            xtol=1e-8,
-            ftol=1e-10,
-            max_nfev=200,
+            resid, x0, method="trf", x_scale=1.0, xtol=1e-8, ftol=1e-10, max_nfev=200, **kw
         )
         return out, 2.0 * float(out.cost)
 
@@ -657,30 +757,21 @@ def fit_contours(
             best_thetas = [ch.last_theta for ch in chains]
     for ch, th in zip(chains, best_thetas, strict=True):
         ch.last_theta = th  # the final shapes follow the branch the best refinement ended on
-    pbest = np.array([res.x[0], 0.0]) if fix_cd else res.x
-    final = shapes(pbest)
+    pbest = res.x
+    cache.clear()
+    final = full(pbest)
+    J = res.jac if method == "reference" else jac(pbest)
     r = np.concatenate([x[1] for x in final])
-    n_res = r.size
-    n_par = 1 if fix_cd else 2
-    ssr = float(r @ r)
-    s2 = ssr / max(n_res - n_par, 1)
-    J = res.jac
     cb = math.exp(pbest[0])
     cd = Cd_over_W_per_um2 if fix_cd else math.exp(pbest[1])
-    s_cb = s_cd = corr = None
-    try:
-        cov = s2 * np.linalg.inv(J.T @ J)
-        if np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0):
-            s_cb = cb * math.sqrt(cov[0, 0])
-            if not fix_cd:
-                s_cd = cd * math.sqrt(cov[1, 1])
-                corr = float(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]))
-    except np.linalg.LinAlgError:
-        pass
-    if s_cb is None:
-        warns.append("the Jacobian is singular: uncertainties could not be estimated")
+    unc = _uncertainties(
+        J, [x[1] for x in final], cb, cd, fix_cd, n_align=3 if rotate else 2
+    )
+    warns += unc.pop("warnings")
+    ssr = float(r @ r)
+    n_res = r.size
     rows, mc, dn = [], [], []
-    for ch, (placed, rr, sol) in zip(chains, final, strict=True):
+    for ch, (placed, rr, sol, _) in zip(chains, final, strict=True):
         s = np.arange(len(ch.data)) * ch.d_um + (0.0 if ch.span == "tips" else 0.5 * ch.d_um)
         rows.append(
             {
@@ -689,8 +780,8 @@ def fit_contours(
                 "bead_length_um": ch.d_um,
                 "span": ch.span,
                 "rms_residual_um": float(np.sqrt(np.mean(rr**2) * 2)),
-                "model_psi_deg": sol.psi_deg,
-                "model_energy_over_W_um": sol.energy_J / sol.model.W_J_per_m * 1e6,
+                "model_psi_deg": sol["psi_deg"],
+                "model_energy_over_W_um": sol["energy_over_W_um"],
             }
         )
         mc.append(
@@ -709,10 +800,7 @@ def fit_contours(
         )
     return ContourFit(
         Cb_over_W_um2=cb,
-        Cb_over_W_stderr_um2=s_cb,
         Cd_over_W_per_um2=cd,
-        Cd_over_W_stderr_per_um2=s_cd,
-        correlation=corr,
         Cd_fixed=fix_cd,
         rms_residual_um=float(math.sqrt(ssr / (n_res / 2))),
         per_chain=pd.DataFrame(rows),
@@ -721,7 +809,196 @@ def fit_contours(
         n_evaluations=n_eval[0],
         success=bool(res.success),
         warnings=tuple(warns),
+        method=method,
+        displacement=displacement,
+        **unc,
     )
+
+
+#: relative standard error of C_b/W or C_d/W beyond which the data do not determine it
+UNDETERMINED_REL_STDERR = 1.0
+#: |correlation| of the two log-parameters beyond which only a combination is determined
+UNDETERMINED_CORRELATION = 0.99
+#: condition number of J^T J beyond which the fit's normal matrix counts as singular
+_COND_MAX = 1e12
+
+
+def residual_correlation_time(residuals) -> float:
+    """Integrated autocorrelation time ``tau = 1 + 2 sum_l rho_l`` of residuals along contours.
+
+    ``residuals``: one ``(2 m,)`` array per chain (x, y interleaved at the m nodes). The
+    autocorrelation ``rho_l`` is pooled over chains and both coordinates; the sum runs over the
+    initial positive sequence (up to lag ``m / 4``). ``tau`` is the variance inflation of a
+    mean of correlated residuals: the data hold about ``n / tau`` independent points. >= 1.
+    """
+    series = []
+    for r in residuals:
+        rr = np.asarray(r, dtype=float).reshape(-1, 2)
+        series += [rr[:, 0], rr[:, 1]]
+    m = min(len(x) for x in series)
+    den = sum(float(x @ x) for x in series)
+    if den <= 0 or m < 4:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, max(1, m // 4) + 1):
+        rho = sum(float(x[lag:] @ x[:-lag]) for x in series) / den
+        if rho <= 0:
+            break
+        tau += 2.0 * rho
+    return max(tau, 1.0)
+
+
+def _uncertainties(J, residuals, cb, cd, fix_cd, *, n_align) -> dict:
+    """Standard errors (white-noise and correlation-corrected), correlation, determinedness."""
+    r = np.concatenate(residuals)
+    n_par = 1 if fix_cd else 2
+    dof = r.size - n_par - n_align * len(residuals)  # the rigid placement absorbs n_align
+    s2 = float(r @ r) / max(dof, 1)
+    tau = residual_correlation_time(residuals)
+    warns = []
+    out = {
+        "Cb_over_W_stderr_um2": None,
+        "Cd_over_W_stderr_per_um2": None,
+        "Cb_over_W_stderr_white_um2": None,
+        "Cd_over_W_stderr_white_per_um2": None,
+        "correlation": None,
+        "residual_correlation_time": tau,
+        "Cb_determined": False,
+        "Cd_determined": not fix_cd and False,
+    }
+    JtJ = J.T @ J
+    sing = JtJ.size == 0 or not np.all(np.isfinite(JtJ))
+    if not sing:
+        ev = np.linalg.eigvalsh(JtJ)
+        sing = ev[0] <= ev[-1] / _COND_MAX
+    if sing:
+        warns.append(
+            "the fit's Jacobian is (near) singular: the contours do not determine "
+            + ("C_b/W" if fix_cd else "C_b/W and C_d/W")
+            + "; no uncertainties"
+        )
+        return {**out, "warnings": warns}
+    cov = s2 * np.linalg.inv(JtJ)  # of the log-parameters
+    rel = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    out["Cb_over_W_stderr_white_um2"] = cb * rel[0]
+    out["Cb_over_W_stderr_um2"] = cb * rel[0] * math.sqrt(tau)
+    det = [rel[0] * math.sqrt(tau) <= UNDETERMINED_REL_STDERR]
+    if not fix_cd:
+        out["Cd_over_W_stderr_white_per_um2"] = cd * rel[1]
+        out["Cd_over_W_stderr_per_um2"] = cd * rel[1] * math.sqrt(tau)
+        corr = float(cov[0, 1] / (rel[0] * rel[1])) if rel[0] * rel[1] > 0 else math.nan
+        out["correlation"] = corr
+        det.append(rel[1] * math.sqrt(tau) <= UNDETERMINED_REL_STDERR)
+        if not abs(corr) <= UNDETERMINED_CORRELATION:
+            det = [False, False]
+            warns.append(
+                f"log C_b/W and log C_d/W are correlated with r = {corr:.4f}: the contours "
+                "determine only a combination of them"
+            )
+    names = ("C_b/W", "C_d/W")
+    vals = (cb, cd)
+    for i, ok in enumerate(det):
+        if not ok and rel[i] * math.sqrt(tau) > UNDETERMINED_REL_STDERR:
+            warns.append(
+                f"{names[i]} = {vals[i]:.3g} has a relative standard error of "
+                f"{rel[i] * math.sqrt(tau):.3g}: not determined by the data"
+            )
+    out["Cb_determined"] = bool(det[0])
+    out["Cd_determined"] = bool(det[1]) if not fix_cd else False
+    return {**out, "warnings": warns}
+
+
+def _chain_arrays(ch):
+    if getattr(ch, "_arrays", None) is None:
+        n = ch.n_beads
+        w = _centre_weights(n)
+        ch._arrays = (w, _ym_matrix(n, w), np.tri(n + 1, n, -1) - w[None, :])
+    return ch._arrays
+
+
+def _fast_evaluator(chains, rotate, displacement):
+    """Shapes, residuals and residual Jacobians of all chains at (C_b/W, C_d/W) by warm-started
+    Newton minimisation and implicit-function derivatives of the equilibrium."""
+
+    def evaluate(cb, cd):
+        out = []
+        for ch in chains:
+            d = ch.d_um
+            b, c = cb / d**2, cd * d**2
+            w, A, Bn = _chain_arrays(ch)
+            starts = [np.concatenate([ch.theta_data, [0.0]])]
+            if ch.last_theta is not None:
+                starts.append(ch.last_theta)
+            best = None
+            for z0 in starts:
+                sol = _newton_discrete(z0, b, c, displacement, w, A)
+                if best is None or sol[1] < best[1]:
+                    best = sol
+            z, e, H, gb, gc, _ = best
+            ch.last_theta = z
+            th, yc = z[:-1], z[-1]
+            x, y = chain_positions(th, yc)
+            Q = np.column_stack([x, y]) * d
+            # implicit function theorem: H dz/dlogp = -d(grad)/dlogp at the equilibrium
+            try:
+                dz = -np.linalg.solve(H, np.column_stack([gb, gc]))
+            except np.linalg.LinAlgError:
+                dz = np.full((z.size, 2), np.nan)
+            ct, st = np.cos(th), np.sin(th)
+            dQ = np.stack(
+                [Bn @ (-st[:, None] * dz[:-1]), Bn @ (ct[:, None] * dz[:-1]) + dz[-1]], axis=1
+            ) * d  # (n + 1, 2, 2): node, coordinate, parameter
+            pts = ch.model_points(Q)
+            dpts = dQ if ch.span == "tips" else 0.5 * (dQ[1:] + dQ[:-1])
+            placed, r, k = _align_variant(ch.data, pts, rotate, ch.frame)
+            # the rigid placement is re-optimised for the displaced shape (central difference
+            # along the exact tangent of the model shape; the placement is smooth in it)
+            h = 1e-4 * max(1.0, float(np.abs(pts).max()))
+            J = np.empty((r.size, 2))
+            for j in range(2):
+                plus = _place(ch.data, _variant(pts + h * dpts[:, :, j], rotate, k), rotate, ch.frame)
+                minus = _place(ch.data, _variant(pts - h * dpts[:, :, j], rotate, k), rotate, ch.frame)
+                J[:, j] = -(plus - minus).ravel() / (2 * h)
+            info = {
+                "psi_deg": math.degrees(math.atan2(y[-1] - y[0], x[-1] - x[0])),
+                "energy_over_W_um": e * d,
+            }
+            out.append((placed, r, info, J))
+        return out
+
+    return evaluate
+
+
+def _reference_evaluator(chains, rotate, displacement):
+    """Today's path: L-BFGS-B minimisations (:func:`solve`); the Jacobian by finite
+    differences through full re-minimisations (in :func:`scipy.optimize.least_squares`)."""
+
+    def evaluate(cb, cd):
+        out = []
+        for ch in chains:
+            model = ChainModel.dimensionless(
+                cb / ch.d_um**2,
+                cd * ch.d_um**2,
+                ch.n_beads,
+                bead_diameter_um=ch.d_um,
+                displacement=displacement,
+            )
+            starts = [ch.theta_data] + ([ch.last_theta] if ch.last_theta is not None else [])
+            sol = solve(model, theta0=starts, n_starts=len(starts), n_hops=0)
+            ch.last_theta = sol.theta_rad
+            Q = (
+                np.column_stack(chain_positions(sol.theta_rad, sol.parameters["yc_um"] / ch.d_um))
+                * ch.d_um
+            )
+            placed, r = _align(ch.data, ch.model_points(Q), rotate, ch.frame)
+            info = {
+                "psi_deg": sol.psi_deg,
+                "energy_over_W_um": sol.energy_J / sol.model.W_J_per_m * 1e6,
+            }
+            out.append((placed, r, info, None))
+        return out
+
+    return evaluate
 
 
 def synthetic_buckled_contours(
