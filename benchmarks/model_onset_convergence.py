@@ -8,7 +8,8 @@ Prints
    (W^2 = 4 C_b C_d) and the SI's S20 value (W^2 = 16 C_b C_d);
 2. the interior amplitude of the ansatz-free minimiser vs W^2 / (16 C_b C_d) for N = 50, 100,
    200 and the onset extrapolated from A^2 ~ (r - r*) above it;
-3. the (S18) integrations of Fig. S10 (corrected and as printed);
+3. the (S18) integrations of Fig. S10 (corrected, corrected with the length multiplier of the
+   inextensible chain, and as printed);
 4. the speed of the ansatz-free solver with the analytic gradient against the same L-BFGS-B
    with scipy's finite-difference gradient (the named peer), same starts, same machine.
 """
@@ -82,14 +83,23 @@ def minimiser_scan(fig_dir):
 
 def fig_s10(fig_dir):
     print("3. (S18) from the centre, Fig. S10 cases (W = 1, C_b = 1/(4 pi^2), W^2/16CbCd = 1.9)")
+    variants = {
+        "corrected": {"corrected": True},
+        "inextensible": {"corrected": True, "inextensible": True},
+        "as printed": {"corrected": False},
+    }
+    titles = {
+        "corrected": "(S18) corrected (SI: no length multiplier)",
+        "inextensible": "corrected + length multiplier (inextensible)",
+        "as printed": "(S18) as printed (y'^3)",
+    }
     out = {}
-    for corrected in (True, False):
-        cases = O.figure_s10_cases(corrected=corrected)
-        out[corrected] = cases
-        tag = "corrected" if corrected else "as printed"
+    for tag, kw in variants.items():
+        cases = O.figure_s10_cases(**kw)
+        out[tag] = cases
         for k, c in cases.items():
             print(
-                f"   {tag:10s} ({k}) y'(0) = {c.slope0:8.4f}, y'''(0) = {c.third0:9.3f}, "
+                f"   {tag:12s} ({k}) y'(0) = {c.slope0:8.4f}, y'''(0) = {c.third0:9.3f}, "
                 f"x_end = {c.x_end:.3f}, {'diverges' if c.diverged else 'bounded '}, "
                 f"{c.extrema_x.size} extrema"
             )
@@ -99,13 +109,13 @@ def fig_s10(fig_dir):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
-        for ax, corrected in zip(axes, (True, False), strict=True):
-            for k, c in out[corrected].items():
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), sharey=True)
+        for ax, tag in zip(axes, variants, strict=True):
+            for k, c in out[tag].items():
                 ax.plot(c.x, c.y, label=f"({k}) y({c.x_peak})={c.y_peak}")
             ax.set_ylim(-0.6, 0.6)
             ax.set_xlabel("x")
-            ax.set_title("(S18) corrected" if corrected else "(S18) as printed (y'^3)", fontsize=9)
+            ax.set_title(titles[tag], fontsize=9)
         axes[0].set_ylabel("y")
         axes[0].legend(fontsize=7)
         fig.tight_layout()

@@ -55,6 +55,7 @@ __all__ = [
     "PsiFit",
     "chain_summary",
     "fit_contours",
+    "fit_each_chain",
     "fit_psi_vs_length",
     "plot_fit",
     "prepare_chain",
@@ -1001,6 +1002,18 @@ def _reference_evaluator(chains, rotate, displacement):
     return evaluate
 
 
+def _noise_along(s: np.ndarray, corr_um: float, rng) -> np.ndarray:
+    """(len(s), 2) unit-SD Gaussian noise, correlated along arclength ``s`` over ``corr_um``."""
+    if corr_um <= 0:
+        return rng.standard_normal((s.size, 2))
+    ds = float(np.median(np.diff(s)))
+    half = int(math.ceil(4 * corr_um / ds))
+    ker = np.exp(-0.5 * (np.arange(-half, half + 1) * ds / corr_um) ** 2)
+    ker /= math.sqrt(float(ker @ ker))  # unit variance of the smoothed white noise
+    white = rng.standard_normal((s.size + 2 * half, 2))
+    return np.column_stack([np.convolve(white[:, k], ker, mode="valid") for k in range(2)])
+
+
 def synthetic_buckled_contours(
     Cb_over_W_um2: float,
     Cd_over_W_per_um2: float,
@@ -1011,12 +1024,15 @@ def synthetic_buckled_contours(
     points_per_bead: int = 3,
     rotate: bool = True,
     seed: int = 0,
+    noise_correlation_um: float = 0.0,
 ) -> pd.DataFrame:
     """Model equilibrium shapes as a contours.csv table, randomly placed, plus noise.
 
     Each chain is solved with :func:`chainshape.model.solve`, resampled at ``points_per_bead``
     points per bead, rotated by a random angle (if ``rotate``) and shifted, and Gaussian noise of
-    SD ``noise_um`` is added to x and y.
+    SD ``noise_um`` is added to x and y. ``noise_correlation_um`` > 0: the noise is correlated
+    along the contour (white noise smoothed with a Gaussian of that SD in arclength, rescaled
+    to SD ``noise_um``), as a contour extractor's smoothing makes it.
     """
     rng = np.random.default_rng(seed)
     d = float(bead_diameter_um)
@@ -1031,11 +1047,151 @@ def synthetic_buckled_contours(
         y = np.interp(s, sol.s_um, sol.y_um)
         phi = rng.uniform(0, 2 * np.pi) if rotate else 0.0
         xy = np.column_stack([x, y]) @ rotation_2d(phi).T + rng.uniform(0, 100, 2)
-        xy = xy + noise_um * rng.standard_normal(xy.shape)
+        xy = xy + noise_um * _noise_along(s, noise_correlation_um, rng)
         frames.append(
             pd.DataFrame({"chain": i, "s_um": s, "x_um": xy[:, 0], "y_um": xy[:, 1], "z_um": 0.0})
         )
     return pd.concat(frames, ignore_index=True)
+
+
+# --------------------------------------------------------------------------- many chains
+
+#: columns of :func:`fit_each_chain`'s table (units in the names)
+EACH_COLUMNS = (
+    "chain",
+    "n_beads",
+    "bead_length_um",
+    "span",
+    "Cb_over_W_um2",
+    "Cb_over_W_stderr_um2",
+    "Cb_over_W_stderr_white_um2",
+    "Cb_over_W_determined",
+    "Cd_over_W_per_um2",
+    "Cd_over_W_stderr_per_um2",
+    "Cd_over_W_stderr_white_per_um2",
+    "Cd_over_W_determined",
+    "correlation_log",
+    "residual_correlation_time",
+    "rms_residual_um",
+    "model_psi_deg",
+    "n_evaluations",
+    "success",
+    "fit_time_s",
+    "warnings",
+)
+
+
+def _fit_one(job):
+    """Worker: fit one chain; returns (table row, ContourFit or None, error message or None)."""
+    import time
+
+    cid, sub, kwargs = job
+    t0 = time.perf_counter()
+    try:
+        fit = fit_contours(sub, **kwargs)
+    except (InputError, ValueError, np.linalg.LinAlgError) as exc:
+        row = dict.fromkeys(EACH_COLUMNS)
+        row.update(chain=cid, success=False, warnings=f"fit failed: {exc}")
+        row["fit_time_s"] = time.perf_counter() - t0
+        return row, None
+    pc = fit.per_chain.iloc[0]
+    row = {
+        "chain": cid,
+        "n_beads": int(pc["n_beads"]),
+        "bead_length_um": float(pc["bead_length_um"]),
+        "span": pc["span"],
+        "Cb_over_W_um2": fit.Cb_over_W_um2,
+        "Cb_over_W_stderr_um2": fit.Cb_over_W_stderr_um2,
+        "Cb_over_W_stderr_white_um2": fit.Cb_over_W_stderr_white_um2,
+        "Cb_over_W_determined": fit.Cb_determined,
+        "Cd_over_W_per_um2": fit.Cd_over_W_per_um2,
+        "Cd_over_W_stderr_per_um2": fit.Cd_over_W_stderr_per_um2,
+        "Cd_over_W_stderr_white_per_um2": fit.Cd_over_W_stderr_white_per_um2,
+        "Cd_over_W_determined": fit.Cd_determined,
+        "correlation_log": fit.correlation,
+        "residual_correlation_time": fit.residual_correlation_time,
+        "rms_residual_um": float(pc["rms_residual_um"]),
+        "model_psi_deg": float(pc["model_psi_deg"]),
+        "n_evaluations": fit.n_evaluations,
+        "success": fit.success,
+        "fit_time_s": time.perf_counter() - t0,
+        "warnings": "; ".join(fit.warnings),
+    }
+    return row, fit
+
+
+def default_workers(n_chains: int) -> int:
+    """``min(usable cores, n_chains)``, at least 1."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, int(n_chains)))
+
+
+def fit_each_chain(
+    contours: pd.DataFrame,
+    *,
+    n_beads: dict | None = None,
+    workers: int | None = None,
+    progress=None,
+    **kwargs,
+) -> tuple[pd.DataFrame, dict]:
+    """Fit ``C_b / W`` and ``C_d / W`` to every chain of ``contours`` separately.
+
+    Parameters
+    ----------
+    contours : DataFrame
+        ``chain, s_um, x_um, y_um[, z_um]`` with any number of chains.
+    n_beads : dict chain -> int, optional
+    workers : int, optional
+        Processes fitting chains in parallel (each with one BLAS thread); default
+        :func:`default_workers`. 1 fits in this process.
+    progress : callable(done, total, elapsed_s), optional
+        Called after each chain.
+    **kwargs
+        Passed to :func:`fit_contours` (``bead_diameter_um, field_angle_deg,
+        Cd_over_W_per_um2, span, lengths_um, displacement, method``).
+
+    Returns
+    -------
+    table : DataFrame
+        One row per chain, columns :data:`EACH_COLUMNS` (a failed chain has NaN values,
+        ``success`` false and the reason in ``warnings``).
+    fits : dict chain -> ContourFit
+        The chains that were fitted.
+    """
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    groups = _contour_groups(contours, file=kwargs.get("file"))
+    jobs = []
+    for cid in groups:
+        kw = dict(kwargs)
+        if n_beads is not None and cid in n_beads:
+            kw["n_beads"] = {cid: n_beads[cid]}
+        jobs.append((cid, contours[contours["chain"] == cid], kw))
+    n_work = default_workers(len(jobs)) if workers is None else int(workers)
+    if n_work < 1:
+        raise InputError(f"workers = {workers!r}", key="workers", expected="an integer >= 1")
+    t0 = time.perf_counter()
+    results = []
+    if n_work == 1 or len(jobs) == 1:
+        for k, job in enumerate(jobs):
+            results.append(_fit_one(job))
+            if progress is not None:
+                progress(k + 1, len(jobs), time.perf_counter() - t0)
+    else:
+        with ProcessPoolExecutor(max_workers=n_work) as pool:
+            for k, res in enumerate(pool.map(_fit_one, jobs, chunksize=1)):
+                results.append(res)
+                if progress is not None:
+                    progress(k + 1, len(jobs), time.perf_counter() - t0)
+    table = pd.DataFrame([r for r, _ in results], columns=list(EACH_COLUMNS))
+    fits = {r["chain"]: f for r, f in results if f is not None}
+    return table, fits
 
 
 # --------------------------------------------------------------------------- plot

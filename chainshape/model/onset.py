@@ -378,19 +378,25 @@ class S18Solution:
     diverged: bool
     extrema_x: np.ndarray
     corrected: bool
+    inextensible: bool = False
 
 
-def _s18_rhs(W, Cb, Cd, corrected):
+def _s18_rhs(W, Cb, Cd, corrected, inextensible=False):
     def rhs(_x, u):
         y, y1, y2, y3 = u
+        g = 1 + y1**2
         # S18 = g^-4.5 [rest + 2 Cb g^2 y4] = 0  ->  y4 = -rest / (2 Cb g^2)
         rest = (
             functional_derivative(
                 y, y1, y2, y3, 0.0, W=W, Cb=Cb, Cd=Cd, s18_as_printed=not corrected
             )["S18"]
-            * (1 + y1**2) ** 4.5
+            * g**4.5
         )
-        return [y1, y2, y3, -rest / (2.0 * Cb * (1 + y1**2) ** 2)]
+        if inextensible:
+            # the length constraint -W int dx sqrt(1 + y'^2) (multiplier -W, fixed by the
+            # free ends): its Euler-Lagrange derivative W y'' g^-1.5, times g^4.5
+            rest = rest + W * y2 * g**3
+        return [y1, y2, y3, -rest / (2.0 * Cb * g**2)]
 
     return rhs
 
@@ -407,8 +413,15 @@ def integrate_s18(
     slope_limit: float = 50.0,
     n_points: int = 2001,
     guess: tuple[float, float] | None = None,
+    inextensible: bool = False,
 ) -> S18Solution:
     """Integrate (S18) from x = 0 with ``y(0) = y''(0) = 0``, ``y(x_peak) = y_peak``, ``y'(x_peak) = 0``.
+
+    ``inextensible=False``: the SI's (S18) (corrected for its typo unless ``corrected=False``),
+    the Euler-Lagrange equation of the graph functional without the length constraint.
+    ``inextensible=True``: with the length multiplier, i.e. the term ``W y'' (1 + y'^2)^(-3/2)``
+    added (the multiplier is ``-W`` for free ends, module docstring); linearised it reads
+    ``2 W y'' + 2 C_b y^(4) + 2 C_d y = 0``, the inextensible onset ``W^2 = 4 C_b C_d``.
 
     Shooting (``scipy.optimize.root``) on ``y'(0)`` and ``y'''(0)``, starting from the linear
     guess ``y = y_peak sin(pi x / (2 x_peak))`` unless ``guess`` is given. Units: any consistent
@@ -424,7 +437,7 @@ def integrate_s18(
     Cd = _check_param("Cd", Cd, "energy/length^3", allow_zero=True)
     x_peak = _check_param("x_peak", x_peak, "length")
     x_max = _check_param("x_max", x_max, "length")
-    rhs = _s18_rhs(W, Cb, Cd, corrected)
+    rhs = _s18_rhs(W, Cb, Cd, corrected, inextensible)
     rtol, atol = 1e-11, 1e-13
 
     def steep(_x, u):
@@ -488,6 +501,7 @@ def integrate_s18(
         diverged=bool(sol.t_events[0].size > 0),
         extrema_x=np.asarray(sol.t_events[1]),
         corrected=corrected,
+        inextensible=inextensible,
     )
 
 
@@ -502,6 +516,7 @@ def figure_s10_cases(
     *,
     x_max: float = 3.0,
     corrected: bool = True,
+    inextensible: bool = False,
 ) -> dict[str, S18Solution]:
     """The four Fig. S10 integrations (the SI gives no coefficients; defaults are assumptions).
 
@@ -512,10 +527,16 @@ def figure_s10_cases(
     turn vertical (``|y'| > 50``) lies between the first maxima 0.2 and 0.205 of cases (b) and
     (a): then (b) and (d) oscillate, (a) and (c) diverge, the qualitative sensitivity the SI
     describes. Ratios 1.6-2.0 move that boundary between first maxima 0.19 and 0.21.
+
+    ``inextensible=True``: the same cases with the length multiplier (the physical,
+    inextensible chain; :func:`integrate_s18`), to show beside the SI's curves.
     """
     if Cd is None:
         Cd = W**2 / (16 * Cb) / 1.9
     return {
-        label: integrate_s18(W, Cb, Cd, x_peak=xp, y_peak=yp, x_max=x_max, corrected=corrected)
+        label: integrate_s18(
+            W, Cb, Cd, x_peak=xp, y_peak=yp, x_max=x_max, corrected=corrected,
+            inextensible=inextensible,
+        )  # fmt: skip
         for label, xp, yp in FIG_S10_CASES
     }
