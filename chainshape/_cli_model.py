@@ -34,20 +34,33 @@ def _cmd_fit(args) -> int:
         fix_Cd_from_psi=args.fix_Cd_from_psi,
         span=args.span,
         frame=args.frame,
+        dipole_sum=args.dipole_sum,
+        workers=args.workers,
+        progress=True,
     )
     for key in ("_psi_fit", "_contour_fit"):
         if res[key] is not None:
             print(res[key].report(), file=sys.stderr)
-    if res["Cd_Pa"] is not None:
-        print(
-            f"C_d = {res['Cd_Pa']:.4g} Pa"
-            + (f", C_b = {res['Cb_J_m']:.4g} J m" if res["Cb_J_m"] is not None else ""),
-            file=sys.stderr,
-        )
+    det = res["determined"]
+    parts = []
+    for key, name, unit, flag in (
+        ("Cd_Pa", "C_d", "Pa", "Cd_over_W"),
+        ("Cb_J_m", "C_b", "J m", "Cb_over_W"),
+    ):
+        if res[key] is not None:
+            s = res[key.replace("_", "_stderr_", 1)]
+            parts.append(
+                f"{name} = {res[key]:.4g}" + ("" if s is None else f" +- {s:.2g}") + f" {unit}"
+                if det.get(flag, True)
+                else f"{name}: not determined by the data"
+            )
+    if parts:
+        print(", ".join(parts) + f" (W with dipole sum {res['dipole_sum']!r})", file=sys.stderr)
     for w in res["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     print(
         f"wrote {args.out}/result.json, fit_chains.csv, "
+        + ("fits.csv, " if res["_contour_fit"] is not None else "")
         + ("model_contours.csv, " if res["_contour_fit"] is not None else "")
         + "fit.png, record.json",
         file=sys.stderr,
@@ -70,6 +83,7 @@ def _cmd_solve(args) -> int:
         n_hops=args.n_hops,
         seed=args.seed,
         displacement=args.displacement,
+        dipole_sum=args.dipole_sum,
     )
     print(sol.report(), file=sys.stderr)
     return 0
@@ -148,6 +162,9 @@ def fit_command(
     fix_Cd_from_psi: bool = False,
     span: str = "auto",
     frame: int | None = None,
+    dipole_sum: str = "nearest",
+    workers: int | None = None,
+    progress: bool = False,
 ) -> dict:
     """``chainshape model fit``: fit C_b/W and C_d/W; write result.json, fit_chains.csv,
     model_contours.csv, fit.png and record.json into ``out_dir`` (nothing on bad input).
@@ -155,13 +172,31 @@ def fit_command(
     Straight chains (``shape_class`` straight/rotated) feed the psi(L) fit, buckled ones the
     contour fit. With ``parameters`` and ``field_mT``, W is computed and C_b (J m), C_d (Pa)
     are reported with propagated errors. Headline ``Cd_over_W_per_um2``: the contour fit's
-    unless it was fixed from psi or absent, then the psi fit's.
+    unless it was fixed from psi, absent or not determined by the contours, then the psi fit's.
+
+    Buckled chains are also fitted one by one (``workers`` processes, default
+    ``min(cores, chains)``; a progress line with ETA on stderr with ``progress``): one row per
+    chain in fits.csv. With several buckled chains the joint fit (the headline) starts from the
+    median of the per-chain estimates. ``dipole_sum`` ("nearest", the SI's, or "all") chooses
+    W's lattice sum (:func:`chainshape.magnetics.W_from_moment`) and is recorded.
     """
     # the science is imported when a command runs, so that `chainshape --help` stays fast
     from chainshape.magnetics import W_from_parameters
     from chainshape.model import fit_contours, fit_psi_vs_length, linear_onset, plot_fit
     from chainshape.model.energy import _check_param
-    from chainshape.model.fit import BUCKLED_CLASSES, STRAIGHT_CLASSES, chain_summary
+    from chainshape.magnetics import DIPOLE_SUMS
+    from chainshape.model.fit import (
+        BUCKLED_CLASSES,
+        STRAIGHT_CLASSES,
+        chain_summary,
+        each_row,
+        fit_each_chain,
+    )
+
+    if dipole_sum not in DIPOLE_SUMS:
+        raise InputError(f"{dipole_sum!r}", key="--dipole-sum", expected=" or ".join(DIPOLE_SUMS))
+    if workers is not None and int(workers) < 1:
+        raise InputError(f"{workers!r}", key="--workers", expected="an integer >= 1")
 
     contours = _read_csv(
         contours_path,
@@ -219,7 +254,9 @@ def fit_command(
                 key="--field-mT",
                 expected="the applied field in mT",
             )
-        w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
+        w_info = W_from_parameters(
+            parameters, field_mT, bead_diameter_um=bead_diameter_um, dipole_sum=dipole_sum
+        )
         bead_diameter_um = w_info["bead_diameter_um"]
         inputs["parameters"] = parameters
     elif field_mT is not None:
@@ -279,16 +316,34 @@ def fit_command(
         fixed = psi_fit.Cd_over_W_per_um2 if (fix_Cd_from_psi and psi_fit) else None
         if fix_Cd_from_psi and psi_fit is None:
             warns.append("--fix-Cd-from-psi ignored: no psi(L) fit")
-        contour_fit = fit_contours(
-            sub,
-            n_beads={r.chain: int(r.n_beads) for r in buckled.itertuples()},
-            bead_diameter_um=bead_diameter_um,
-            field_angle_deg=field_angle_deg,
-            Cd_over_W_per_um2=fixed,
-            span=span,
-            lengths_um={r.chain: float(r.length_um) for r in buckled.itertuples()},
-            file=contours_path,
-        )
+        fit_kw = {
+            "n_beads": {r.chain: int(r.n_beads) for r in buckled.itertuples()},
+            "bead_diameter_um": bead_diameter_um,
+            "field_angle_deg": field_angle_deg,
+            "Cd_over_W_per_um2": fixed,
+            "span": span,
+            "lengths_um": {r.chain: float(r.length_um) for r in buckled.itertuples()},
+        }
+        initial = None
+        if len(buckled) > 1:
+            kw = {k: v for k, v in fit_kw.items() if k != "n_beads"}
+            each, _ = fit_each_chain(
+                sub,
+                n_beads=fit_kw["n_beads"],
+                workers=workers,
+                progress=_progress_line if progress else None,
+                file=contours_path,
+                **kw,
+            )
+            ok = each[each["Cb_over_W_determined"].astype(bool)]
+            if len(ok):
+                initial = (
+                    float(np.exp(np.median(np.log(ok["Cb_over_W_um2"].astype(float))))),
+                    float(np.exp(np.median(np.log(ok["Cd_over_W_per_um2"].astype(float))))),
+                )
+        contour_fit = fit_contours(sub, initial=initial, file=contours_path, **fit_kw)
+        if len(buckled) == 1:
+            each = pd.DataFrame([each_row(buckled["chain"].iloc[0], contour_fit)])
         warns += list(contour_fit.warnings)
     if psi_fit is None and contour_fit is None:
         raise InputError(
@@ -298,7 +353,11 @@ def fit_command(
             expected="buckled chains, or >= 3 straight chains with psi_deg",
         )
     # headline ratios
-    if contour_fit is not None and not contour_fit.Cd_fixed:
+    cd_from_contours = contour_fit is not None and not contour_fit.Cd_fixed
+    if cd_from_contours and not contour_fit.Cd_determined and psi_fit is not None:
+        cd_from_contours = False
+        warns.append("the contours do not determine C_d/W: the headline C_d/W is the psi(L) fit's")
+    if cd_from_contours:
         cdw, s_cdw, cd_src = (
             contour_fit.Cd_over_W_per_um2,
             contour_fit.Cd_over_W_stderr_per_um2,
@@ -310,7 +369,7 @@ def fit_command(
             psi_fit.Cd_over_W_stderr_per_um2,
             "psi(L) fit",
         )
-    if psi_fit is not None and contour_fit is not None and not contour_fit.Cd_fixed:
+    if psi_fit is not None and cd_from_contours:
         a, sa = contour_fit.Cd_over_W_per_um2, contour_fit.Cd_over_W_stderr_per_um2
         b, sb = psi_fit.Cd_over_W_per_um2, psi_fit.Cd_over_W_stderr_per_um2
         if a > 0 and b > 0 and sa and sb and math.isfinite(sa) and math.isfinite(sb):
@@ -347,6 +406,15 @@ def fit_command(
         "Cd_Pa": None,
         "Cd_stderr_Pa": None,
         "bead_diameter_um": bead_diameter_um,
+        "dipole_sum": dipole_sum,
+        "determined": {
+            "Cb_over_W": None if contour_fit is None else contour_fit.Cb_determined,
+            "Cd_over_W": (
+                contour_fit.Cd_determined
+                if cd_from_contours
+                else (psi_fit.Cd_over_W_stderr_per_um2 is not None)
+            ),
+        },
     }
     if w_info is not None:
         W, sW = w_info["W_J_per_m"], w_info["W_stderr_J_per_m"]
@@ -364,6 +432,16 @@ def fit_command(
         result["Cd_Pa"], result["Cd_stderr_Pa"] = combine(cdw, s_cdw, 1e12)  # 1/um^2 -> 1/m^2
         if result["Cd_Pa"] is not None and not 1e-4 <= result["Cd_Pa"] <= 1e3:
             warns.append(f"C_d = {result['Cd_Pa']:.3g} Pa is far from the moduli of these gels")
+        if contour_fit is not None:
+            for col, per, scale in (
+                ("Cb_over_W_um2", "Cb_J_m", 1e-12),
+                ("Cd_over_W_per_um2", "Cd_Pa", 1e12),
+            ):
+                v = each[col].astype(float)
+                e = each[col.replace("_over_W_", "_over_W_stderr_")].astype(float)
+                each[per] = v * W * scale
+                rel2 = (e / v) ** 2 + ((sW / W) ** 2 if sW is not None else math.nan)
+                each[per.replace("_", "_stderr_", 1)] = each[per] * np.sqrt(rel2)
         if result["Cb_J_m"] is not None and result["Cd_Pa"] is not None:
             lo = linear_onset(W, result["Cb_J_m"], result["Cd_Pa"], constraint="inextensible")
             result["onset_ratio_inextensible"] = lo.ratio
@@ -402,6 +480,7 @@ def fit_command(
         atomic_write_csv(stage / "fit_chains.csv", table)
         if contour_fit is not None:
             atomic_write_csv(stage / "model_contours.csv", contour_fit.model_contours)
+            atomic_write_csv(stage / "fits.csv", each)
         save_figure(plot_fit(psi_fit=psi_fit, contour_fit=contour_fit), stage / "fit.png")
         params = {
             "field_mT": field_mT,
@@ -411,6 +490,8 @@ def fit_command(
             "fix_Cd_from_psi": fix_Cd_from_psi,
             "span": span,
             "frame": frame,
+            "dipole_sum": dipole_sum,
+            "workers": workers,
         }
         write_record(
             stage,
@@ -443,16 +524,23 @@ def solve_command(
     n_hops: int = 10,
     seed: int = 0,
     displacement: str = "paper",
+    dipole_sum: str = "nearest",
 ):
     """``chainshape model solve``: write ``result.json``, ``shape.csv`` and ``record.json``.
 
-    W is given directly or computed from ``parameters`` (calib parameters.json) at ``field_mT``.
+    W is given directly or computed from ``parameters`` (calib parameters.json) at ``field_mT``
+    with the lattice sum ``dipole_sum`` ("nearest" as the SI, or "all"; recorded; with a W
+    given directly it is recorded as "given W").
     Nothing is written when an input is bad (InputError).
     """
     # the science is imported when a command runs, so that `chainshape --help` stays fast
     from chainshape.magnetics import W_from_parameters
     from chainshape.model import ChainModel, linear_onset, plausibility_warnings, solve
 
+    from chainshape.magnetics import DIPOLE_SUMS
+
+    if dipole_sum not in DIPOLE_SUMS:
+        raise InputError(f"{dipole_sum!r}", key="--dipole-sum", expected=" or ".join(DIPOLE_SUMS))
     inputs = {}
     w_info = None
     if W_J_per_m is None:
@@ -462,7 +550,9 @@ def solve_command(
                 key="--W-J-per-m",
                 expected="--W-J-per-m, or --parameters with --field-mT",
             )
-        w_info = W_from_parameters(parameters, field_mT, bead_diameter_um=bead_diameter_um)
+        w_info = W_from_parameters(
+            parameters, field_mT, bead_diameter_um=bead_diameter_um, dipole_sum=dipole_sum
+        )
         W_J_per_m = w_info["W_J_per_m"]
         bead_diameter_um = w_info["bead_diameter_um"]
         inputs["parameters"] = parameters
@@ -501,6 +591,7 @@ def solve_command(
         "converged": sol.converged,
         **model.to_dict(),
         "W_from_parameters": w_info,
+        "dipole_sum": dipole_sum if w_info is not None else "given W",
         "linear_onset": onset,
         "energy_convention": "E_magn = W int ds cos^2(theta) (constant -W L dropped); "
         "y from the undeformed chain axis",
@@ -516,6 +607,7 @@ def solve_command(
             "n_starts": n_starts,
             "seed": seed,
             "field_mT": field_mT,
+            "dipole_sum": dipole_sum if w_info is not None else "given W",
         }
         write_record(
             stage,
@@ -528,6 +620,34 @@ def solve_command(
             warnings_list=warns,
         )
     return sol
+
+
+def _dipole_sum_argument(p) -> None:
+    p.add_argument(
+        "--dipole-sum",
+        dest="dipole_sum",
+        choices=("nearest", "all"),
+        default="nearest",
+        help="W from nearest-neighbour dipoles (the SI's, default) or the whole lattice sum "
+        "(x zeta(3) = 1.202); recorded in the result",
+    )
+
+
+_PROGRESS = {"last": 0.0}
+
+
+def _progress_line(done: int, total: int, elapsed_s: float) -> None:
+    """``model fit: k/n chains, t s, ETA e s`` on stderr (a rewritten line on a terminal)."""
+    tty = sys.stderr.isatty()
+    if done == 1:
+        _PROGRESS["last"] = 0.0
+    if not tty and done < total and elapsed_s - _PROGRESS["last"] < 5.0:
+        return
+    _PROGRESS["last"] = elapsed_s
+    eta = elapsed_s / done * (total - done)
+    line = f"model fit: {done}/{total} chains, {elapsed_s:.0f} s, ETA {eta:.0f} s"
+    end = "\n" if (done == total or not tty) else ""
+    print(("\r" if tty else "") + line, end=end, file=sys.stderr, flush=True)
 
 
 def register(subparsers) -> None:
@@ -600,6 +720,13 @@ def register(subparsers) -> None:
         help="contours run tip to tip (n d) or between outer bead centres "
         "((n-1) d); auto: from chains.csv length_um",
     )
+    _dipole_sum_argument(p)
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="processes fitting the buckled chains one by one in parallel "
+        "(default: min(cores, chains))",
+    )
     p.set_defaults(func=_cmd_fit)
 
     q = grp.add_parser(
@@ -659,6 +786,9 @@ def register(subparsers) -> None:
         "--displacement",
         choices=("paper", "arclength"),
         default="paper",
-        help="paper: C_d int dx y^2 (1+y'^2)^(3/2); arclength: C_d int ds y^2",
+        help="paper: C_d int dx y^2 (1+y'^2)^(3/2); arclength: C_d int ds y^2 (regular at "
+        "overhangs, but its rigid rotation is all-or-nothing, psi = 0 or 90 deg: it cannot "
+        "produce the SI's psi(L) of Fig. S9)",
     )
+    _dipole_sum_argument(q)
     q.set_defaults(func=_cmd_solve)

@@ -19,7 +19,10 @@ inextensible: its contour length stays ``L = n_beads d``.
 The arclength form of ``E_displ`` diverges where the tangent turns perpendicular to the chain axis
 (``cos(theta) -> 0``): the paper's functional gives an overhang or a hairpin infinite energy.
 ``ChainModel(displacement="arclength")`` offers the regular alternative ``C_d int ds y^2``
-(beyond the paper; identical to second order in the deflection).
+(beyond the paper; identical to second order in the deflection). Its rigid rotation is
+all-or-nothing: a straight chain rotated by psi has ``E = W L cos^2 psi + C_d L^3 sin^2 psi / 12``,
+linear in ``sin^2 psi``, so psi is 0 or 90 degrees (e.g. 90 for N = 10 and 20 beads where the paper's
+form gives 52 and 30 degrees): it cannot produce the SI's psi(L) (Fig. S9).
 
 Three ways to get a shape (:func:`chainshape.model.solve`):
 
@@ -135,7 +138,9 @@ class ChainModel:
     n_beads : int
         Number of beads, >= 2.
     displacement : {"paper", "arclength"}
-        ``"paper"``: ``C_d int dx y^2 (1 + y'^2)^(3/2)``; ``"arclength"``: ``C_d int ds y^2``.
+        ``"paper"``: ``C_d int dx y^2 (1 + y'^2)^(3/2)``; ``"arclength"``: ``C_d int ds y^2``
+        (its straight-chain rotation is all-or-nothing, psi = 0 or 90 deg: it cannot produce
+        the SI's psi(L) of Fig. S9; module docstring).
 
     Raises
     ------

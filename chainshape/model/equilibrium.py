@@ -98,7 +98,8 @@ class ModelSolution:
         lines = [
             f"chain model solution (ansatz={self.ansatz}, {m.n_beads} beads of {m.bead_diameter_um:g} um)",
             f"  W = {m.W_J_per_m:.4g} J/m, C_b = {m.Cb_J_m:.4g} J m, C_d = {m.Cd_Pa:.4g} Pa "
-            f"(b = {m.b:.4g}, c = {m.c:.4g}, W^2/16CbCd = {m.onset_ratio:.4g})",
+            f"(b = {m.b:.4g}, c = {m.c:.4g})",
+            "  onset ratios: " + _onset_ratios_text(m),
             f"  energy = {self.energy_J:.6g} J  (magn {self.terms['E_magn_J']:.4g}, bend "
             f"{self.terms['E_bend_J']:.4g}, displ {self.terms['E_displ_J']:.4g})",
             f"  psi = {self.psi_deg:.3f} deg, max |y| = {self.max_deflection_um:.4g} um",
@@ -107,6 +108,18 @@ class ModelSolution:
         ]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _onset_ratios_text(m: ChainModel) -> str:
+    """The inextensible onset ratio (the default criterion), the free-end one and the SI's."""
+    if m.Cb_J_m * m.Cd_Pa == 0:
+        return "undefined (C_b C_d = 0)"
+    r = m.W_J_per_m**2 / (m.Cb_J_m * m.Cd_Pa)
+    return (
+        f"W^2/(4 C_b C_d) = {r / 4:.4g} (inextensible chain: interior undulates above 1), "
+        f"W^2/(C_b C_d) = {r:.4g} (free ends deflect near 1), "
+        f"W^2/(16 C_b C_d) = {r / 16:.4g} (SI's S20)"
+    )
 
 
 def _psi_of(x, y) -> float:

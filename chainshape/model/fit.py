@@ -55,6 +55,7 @@ __all__ = [
     "PsiFit",
     "chain_summary",
     "fit_contours",
+    "each_row",
     "fit_each_chain",
     "fit_psi_vs_length",
     "plot_fit",
@@ -716,6 +717,7 @@ def _fit_contours(
         if len(initial) != 2 or not all(math.isfinite(v) and v > 0 for v in initial):
             raise InputError(f"{initial!r}", key="initial", expected="two positive numbers")
         p0 = np.log(np.asarray(initial, dtype=float))
+        base = p0
     if initial is None:
         # linear wavenumber guess: one wavelength over the median chain length
         Lm = float(np.median([ch.n_beads * ch.d_um for ch in chains]))
@@ -739,6 +741,11 @@ def _fit_contours(
     else:
         candidates = [p0]
 
+    # search range: a factor exp(_SEARCH_HALF_WIDTH) around the start (an unbounded parameter
+    # would otherwise run off to where the chain's Hessian is singular to rounding)
+    lo = (base - _SEARCH_HALF_WIDTH)[: 1 if fix_cd else 2]
+    hi = (base + _SEARCH_HALF_WIDTH)[: 1 if fix_cd else 2]
+
     def refine(start):
         for ch in chains:
             ch.last_theta = None
@@ -746,7 +753,15 @@ def _fit_contours(
         x0 = start[:1] if fix_cd else start
         kw = {"diff_step": 1e-3} if method == "reference" else {"jac": jac}
         out = optimize.least_squares(
-            resid, x0, method="trf", x_scale=1.0, xtol=1e-8, ftol=1e-10, max_nfev=200, **kw
+            resid,
+            np.clip(x0, lo + 1e-9, hi - 1e-9),
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=1.0,
+            xtol=1e-8,
+            ftol=1e-10,
+            max_nfev=200,
+            **kw,
         )
         return out, 2.0 * float(out.cost)
 
@@ -769,6 +784,35 @@ def _fit_contours(
         J, [x[1] for x in final], cb, cd, fix_cd, n_align=3 if rotate else 2
     )
     warns += unc.pop("warnings")
+    # a Jacobian error is local: also ask whether the data bound each parameter at all, i.e.
+    # whether moving it by a factor _BOUND_FACTOR either way (the other one kept) raises the
+    # cost by the 68 % likelihood-ratio step (chi^2 + 1, residual variance inflated by tau)
+    s2_eff = unc.pop("_s2") * unc["residual_correlation_time"]
+    names = ("C_b/W", "C_d/W")
+    for i in range(1 if fix_cd else 2):
+        key = "Cb_determined" if i == 0 else "Cd_determined"
+        if min(pbest[i] - lo[i], hi[i] - pbest[i]) < 1e-3:
+            warns.append(
+                f"{names[i]} ran to the edge of the search range (a factor "
+                f"{math.exp(_SEARCH_HALF_WIDTH):.3g} from the start): not determined by the data"
+            )
+            unc[key] = False
+            continue
+        for sign, side in ((1.0, "above"), (-1.0, "below")):
+            p_try = np.array(pbest, dtype=float)
+            p_try[i] += sign * math.log(_BOUND_FACTOR)
+            cache.clear()
+            rt = resid(p_try)
+            if float(rt @ rt) - float(r @ r) < s2_eff:
+                if unc[key]:
+                    warns.append(
+                        f"{names[i]}: the contours do not bound it from {side} (a factor "
+                        f"{_BOUND_FACTOR:g} changes the misfit by less than one standard "
+                        "error): not determined by the data"
+                    )
+                unc[key] = False
+                break
+    cache.clear()
     ssr = float(r @ r)
     n_res = r.size
     rows, mc, dn = [], [], []
@@ -820,6 +864,10 @@ def _fit_contours(
 UNDETERMINED_REL_STDERR = 1.0
 #: |correlation| of the two log-parameters beyond which only a combination is determined
 UNDETERMINED_CORRELATION = 0.99
+#: factor by which a parameter is moved to check that the data bound it (fit_contours)
+_BOUND_FACTOR = 100.0
+#: half width (natural log) of the parameter search range around the start
+_SEARCH_HALF_WIDTH = 8.0
 #: condition number of J^T J beyond which the fit's normal matrix counts as singular
 _COND_MAX = 1e12
 
@@ -865,7 +913,8 @@ def _uncertainties(J, residuals, cb, cd, fix_cd, *, n_align) -> dict:
         "correlation": None,
         "residual_correlation_time": tau,
         "Cb_determined": False,
-        "Cd_determined": not fix_cd and False,
+        "Cd_determined": False,
+        "_s2": s2,
     }
     JtJ = J.T @ J
     sing = JtJ.size == 0 or not np.all(np.isfinite(JtJ))
@@ -873,10 +922,33 @@ def _uncertainties(J, residuals, cb, cd, fix_cd, *, n_align) -> dict:
         ev = np.linalg.eigvalsh(JtJ)
         sing = ev[0] <= ev[-1] / _COND_MAX
     if sing:
+        names = ("C_b/W", "C_d/W")[: JtJ.shape[0]]
+        if JtJ.size and np.all(np.isfinite(JtJ)):
+            # the null direction names the undetermined parameter(s); a parameter outside it
+            # keeps its error conditional on the other
+            v = np.linalg.eigh(JtJ)[1][:, 0]
+            bad = [abs(x) > 0.1 for x in v]
+        else:
+            bad = [True] * len(names)
+        vals = (cb, cd)
+        for i, name in enumerate(names):
+            if not bad[i] and JtJ[i, i] > 0:
+                rel_i = math.sqrt(s2 / JtJ[i, i])
+                key = ("Cb_over_W_stderr", "Cd_over_W_stderr")[i]
+                unit = ("_um2", "_per_um2")[i]
+                out[key + "_white" + unit] = vals[i] * rel_i
+                out[key + unit] = vals[i] * rel_i * math.sqrt(tau)
+                out[("Cb_determined", "Cd_determined")[i]] = (
+                    rel_i * math.sqrt(tau) <= UNDETERMINED_REL_STDERR
+                )
         warns.append(
             "the fit's Jacobian is (near) singular: the contours do not determine "
-            + ("C_b/W" if fix_cd else "C_b/W and C_d/W")
-            + "; no uncertainties"
+            + " and ".join(n for n, b in zip(names, bad, strict=True) if b)
+            + (
+                ""
+                if all(bad)
+                else " (the other parameter's error is conditional on it)"
+            )
         )
         return {**out, "warnings": warns}
     cov = s2 * np.linalg.inv(JtJ)  # of the log-parameters
@@ -1094,8 +1166,13 @@ def _fit_one(job):
         row.update(chain=cid, success=False, warnings=f"fit failed: {exc}")
         row["fit_time_s"] = time.perf_counter() - t0
         return row, None
+    return each_row(cid, fit, time.perf_counter() - t0), fit
+
+
+def each_row(cid, fit: ContourFit, fit_time_s: float = math.nan) -> dict:
+    """The :data:`EACH_COLUMNS` row of a one-chain :class:`ContourFit`."""
     pc = fit.per_chain.iloc[0]
-    row = {
+    return {
         "chain": cid,
         "n_beads": int(pc["n_beads"]),
         "bead_length_um": float(pc["bead_length_um"]),
@@ -1114,10 +1191,9 @@ def _fit_one(job):
         "model_psi_deg": float(pc["model_psi_deg"]),
         "n_evaluations": fit.n_evaluations,
         "success": fit.success,
-        "fit_time_s": time.perf_counter() - t0,
+        "fit_time_s": fit_time_s,
         "warnings": "; ".join(fit.warnings),
     }
-    return row, fit
 
 
 def default_workers(n_chains: int) -> int:
@@ -1195,6 +1271,14 @@ def fit_each_chain(
 
 
 # --------------------------------------------------------------------------- plot
+
+
+def _title_value(fit: ContourFit) -> str:
+    v, e = fit.Cb_over_W_um2, fit.Cb_over_W_stderr_um2
+    val = f"{v:.3g}" + ("" if e is None else f" $\\pm$ {e:.2g}") + " um$^2$"
+    if not fit.Cb_determined:
+        return f"C_b/W not determined by the data ({val})"
+    return f"C_b/W = {val}"
 
 
 def plot_fit(
@@ -1280,10 +1364,7 @@ def plot_fit(
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_ylabel("across the chain axis (um), chains offset")
         ax.set_xlabel("along the chain axis (um)")
-        ax.set_title(
-            f"buckled chains: data (dots) vs model; C_b/W = {contour_fit.Cb_over_W_um2:.3g} um$^2$",
-            fontsize=9,
-        )
+        ax.set_title(f"buckled chains: data (dots) vs model; {_title_value(contour_fit)}", fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
