@@ -181,10 +181,9 @@ def fit_command(
     W's lattice sum (:func:`chainshape.magnetics.W_from_moment`) and is recorded.
     """
     # the science is imported when a command runs, so that `chainshape --help` stays fast
-    from chainshape.magnetics import W_from_parameters
+    from chainshape.magnetics import DIPOLE_SUMS, W_from_parameters
     from chainshape.model import fit_contours, fit_psi_vs_length, linear_onset, plot_fit
     from chainshape.model.energy import _check_param
-    from chainshape.magnetics import DIPOLE_SUMS
     from chainshape.model.fit import (
         BUCKLED_CLASSES,
         STRAIGHT_CLASSES,
@@ -534,10 +533,8 @@ def solve_command(
     Nothing is written when an input is bad (InputError).
     """
     # the science is imported when a command runs, so that `chainshape --help` stays fast
-    from chainshape.magnetics import W_from_parameters
+    from chainshape.magnetics import DIPOLE_SUMS, W_from_parameters
     from chainshape.model import ChainModel, linear_onset, plausibility_warnings, solve
-
-    from chainshape.magnetics import DIPOLE_SUMS
 
     if dipole_sum not in DIPOLE_SUMS:
         raise InputError(f"{dipole_sum!r}", key="--dipole-sum", expected=" or ".join(DIPOLE_SUMS))

@@ -25,6 +25,7 @@ lower bound.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -547,6 +548,20 @@ _N_REFINE = 3  # grid points refined by least squares in fit_contours
 FIT_METHODS = ("fast", "reference")
 
 
+def _one_blas_thread(func):
+    """Run ``func`` with one BLAS thread: the minimisations' small dense algebra only
+    oversubscribes the cores (a loaded machine made a fit 10x slower); parallelism is across
+    chains (:func:`fit_each_chain`)."""
+
+    @functools.wraps(func)
+    def wrapped(*args, **kwargs):
+        with threadpool_limits(limits=1):
+            return func(*args, **kwargs)
+
+    return wrapped
+
+
+@_one_blas_thread
 def fit_contours(
     contours: pd.DataFrame,
     *,
@@ -604,44 +619,16 @@ def fit_contours(
     smooth misfit are correlated, and the white-noise errors (``*_white``) are then too small.
     A parameter is flagged not determined (``Cb_determined``/``Cd_determined`` false, and a
     warning) when its relative standard error exceeds ``UNDETERMINED_REL_STDERR``, when the
-    two log-parameters correlate beyond ``UNDETERMINED_CORRELATION``, or when ``J^T J`` is
-    (near) singular.
+    two log-parameters correlate beyond ``UNDETERMINED_CORRELATION``, when ``J^T J`` is
+    (near) singular, when the estimate ran to the edge of the search range (a factor
+    ``exp(_SEARCH_HALF_WIDTH)`` from the start), or when moving it by a factor
+    ``_BOUND_FACTOR`` either way raises the misfit by less than one (correlation-inflated)
+    residual variance, i.e. the data do not bound it on that side.
 
     Returns
     -------
     ContourFit
     """
-    # one BLAS thread: the minimisations' small dense algebra only oversubscribes the cores
-    with threadpool_limits(limits=1):
-        return _fit_contours(
-            contours,
-            n_beads=n_beads,
-            bead_diameter_um=bead_diameter_um,
-            field_angle_deg=field_angle_deg,
-            Cd_over_W_per_um2=Cd_over_W_per_um2,
-            initial=initial,
-            span=span,
-            lengths_um=lengths_um,
-            displacement=displacement,
-            method=method,
-            file=file,
-        )
-
-
-def _fit_contours(
-    contours: pd.DataFrame,
-    *,
-    n_beads: dict | None = None,
-    bead_diameter_um: float | None = None,
-    field_angle_deg: float | None = None,
-    Cd_over_W_per_um2: float | None = None,
-    initial: tuple[float, float] | None = None,
-    span: str = "auto",
-    lengths_um: dict | None = None,
-    displacement: str = "paper",
-    method: str = "fast",
-    file=None,
-) -> ContourFit:
     groups = _contour_groups(contours, file=file)
     chains: list[_Chain] = []
     warns: list[str] = []
@@ -684,7 +671,9 @@ def _fit_contours(
         chains.append(ch)
     rotate = field_angle_deg is None
     if method not in FIT_METHODS:
-        raise InputError(f"unknown method {method!r}", key="method", expected=" or ".join(FIT_METHODS))
+        raise InputError(
+            f"unknown method {method!r}", key="method", expected=" or ".join(FIT_METHODS)
+        )
     fix_cd = Cd_over_W_per_um2 is not None
     n_eval = [0]
     make_eval = _fast_evaluator if method == "fast" else _reference_evaluator
@@ -780,9 +769,7 @@ def _fit_contours(
     r = np.concatenate([x[1] for x in final])
     cb = math.exp(pbest[0])
     cd = Cd_over_W_per_um2 if fix_cd else math.exp(pbest[1])
-    unc = _uncertainties(
-        J, [x[1] for x in final], cb, cd, fix_cd, n_align=3 if rotate else 2
-    )
+    unc = _uncertainties(J, [x[1] for x in final], cb, cd, fix_cd, n_align=3 if rotate else 2)
     warns += unc.pop("warnings")
     # a Jacobian error is local: also ask whether the data bound each parameter at all, i.e.
     # whether moving it by a factor _BOUND_FACTOR either way (the other one kept) raises the
@@ -931,7 +918,7 @@ def _uncertainties(J, residuals, cb, cd, fix_cd, *, n_align) -> dict:
         else:
             bad = [True] * len(names)
         vals = (cb, cd)
-        for i, name in enumerate(names):
+        for i in range(len(names)):
             if not bad[i] and JtJ[i, i] > 0:
                 rel_i = math.sqrt(s2 / JtJ[i, i])
                 key = ("Cb_over_W_stderr", "Cd_over_W_stderr")[i]
@@ -944,11 +931,7 @@ def _uncertainties(J, residuals, cb, cd, fix_cd, *, n_align) -> dict:
         warns.append(
             "the fit's Jacobian is (near) singular: the contours do not determine "
             + " and ".join(n for n, b in zip(names, bad, strict=True) if b)
-            + (
-                ""
-                if all(bad)
-                else " (the other parameter's error is conditional on it)"
-            )
+            + ("" if all(bad) else " (the other parameter's error is conditional on it)")
         )
         return {**out, "warnings": warns}
     cov = s2 * np.linalg.inv(JtJ)  # of the log-parameters
@@ -1018,9 +1001,12 @@ def _fast_evaluator(chains, rotate, displacement):
             except np.linalg.LinAlgError:
                 dz = np.full((z.size, 2), np.nan)
             ct, st = np.cos(th), np.sin(th)
-            dQ = np.stack(
-                [Bn @ (-st[:, None] * dz[:-1]), Bn @ (ct[:, None] * dz[:-1]) + dz[-1]], axis=1
-            ) * d  # (n + 1, 2, 2): node, coordinate, parameter
+            dQ = (
+                np.stack(
+                    [Bn @ (-st[:, None] * dz[:-1]), Bn @ (ct[:, None] * dz[:-1]) + dz[-1]], axis=1
+                )
+                * d
+            )  # (n + 1, 2, 2): node, coordinate, parameter
             pts = ch.model_points(Q)
             dpts = dQ if ch.span == "tips" else 0.5 * (dQ[1:] + dQ[:-1])
             placed, r, k = _align_variant(ch.data, pts, rotate, ch.frame)
@@ -1029,8 +1015,12 @@ def _fast_evaluator(chains, rotate, displacement):
             h = 1e-4 * max(1.0, float(np.abs(pts).max()))
             J = np.empty((r.size, 2))
             for j in range(2):
-                plus = _place(ch.data, _variant(pts + h * dpts[:, :, j], rotate, k), rotate, ch.frame)
-                minus = _place(ch.data, _variant(pts - h * dpts[:, :, j], rotate, k), rotate, ch.frame)
+                plus = _place(
+                    ch.data, _variant(pts + h * dpts[:, :, j], rotate, k), rotate, ch.frame
+                )
+                minus = _place(
+                    ch.data, _variant(pts - h * dpts[:, :, j], rotate, k), rotate, ch.frame
+                )
                 J[:, j] = -(plus - minus).ravel() / (2 * h)
             info = {
                 "psi_deg": math.degrees(math.atan2(y[-1] - y[0], x[-1] - x[0])),
@@ -1364,7 +1354,9 @@ def plot_fit(
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_ylabel("across the chain axis (um), chains offset")
         ax.set_xlabel("along the chain axis (um)")
-        ax.set_title(f"buckled chains: data (dots) vs model; {_title_value(contour_fit)}", fontsize=9)
+        ax.set_title(
+            f"buckled chains: data (dots) vs model; {_title_value(contour_fit)}", fontsize=9
+        )
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -535,7 +535,13 @@ def figure_s10_cases(
         Cd = W**2 / (16 * Cb) / 1.9
     return {
         label: integrate_s18(
-            W, Cb, Cd, x_peak=xp, y_peak=yp, x_max=x_max, corrected=corrected,
+            W,
+            Cb,
+            Cd,
+            x_peak=xp,
+            y_peak=yp,
+            x_max=x_max,
+            corrected=corrected,
             inextensible=inextensible,
         )  # fmt: skip
         for label, xp, yp in FIG_S10_CASES

@@ -51,7 +51,7 @@ def test_hessian_and_parameter_derivatives_match_differences_of_the_analytic_gra
     np.testing.assert_allclose(gc, gcn, atol=1e-7)
 
 
-@pytest.mark.parametrize("b, c, n", [(2.0, 0.3, 30), (5.0, 0.05, 24), (1.0, 0.5, 20)])
+@pytest.mark.parametrize(("b", "c", "n"), [(2.0, 0.3, 30), (5.0, 0.05, 24), (1.0, 0.5, 20)])
 def test_newton_reaches_the_lbfgsb_minimum_and_its_implicit_derivative(b, c, n):
     sol = solve(ChainModel.dimensionless(b, c, n), n_starts=4, n_hops=0)
     z_ref = np.concatenate([sol.theta_rad, [sol.parameters["yc_um"]]])
@@ -90,8 +90,10 @@ def test_fast_fit_equals_the_reference_within_a_small_fraction_of_the_stderr():
         (fast.Cd_over_W_per_um2, ref.Cd_over_W_per_um2, ref.Cd_over_W_stderr_per_um2),
     ):
         assert abs(a - b) < 0.05 * s
-    assert fast.Cb_determined and fast.Cd_determined
-    assert fast.method == "fast" and ref.method == "reference"
+    assert fast.Cb_determined
+    assert fast.Cd_determined
+    assert fast.method == "fast"
+    assert ref.method == "reference"
     with pytest.raises(Exception, match="method"):
         F.fit_contours(df, bead_diameter_um=D_UM, method="newton")
 
@@ -132,9 +134,7 @@ def test_coverage_of_the_corrected_errors_on_correlated_noise():
     cov = {
         kind: (
             np.mean(err_b <= table[f"Cb_over_W_stderr{kind}_um2"] / table["Cb_over_W_um2"]),
-            np.mean(
-                err_d <= table[f"Cd_over_W_stderr{kind}_per_um2"] / table["Cd_over_W_per_um2"]
-            ),
+            np.mean(err_d <= table[f"Cd_over_W_stderr{kind}_per_um2"] / table["Cd_over_W_per_um2"]),
         )
         for kind in ("", "_white")
     }
@@ -185,7 +185,8 @@ def test_cli_fits_many_chains_one_row_each_with_progress(tmp_path, capsys):
     )  # fmt: skip
     assert rc == 0
     err = capsys.readouterr().err
-    assert "3/3 chains" in err and "ETA" in err
+    assert "3/3 chains" in err
+    assert "ETA" in err
     fits = pd.read_csv(out / "fits.csv")
     assert list(fits["chain"]) == [0, 1, 2]
     assert {"Cb_over_W_um2", "Cd_over_W_stderr_per_um2", "Cb_over_W_determined"} <= set(fits)
