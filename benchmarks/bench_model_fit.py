@@ -17,7 +17,7 @@ contour over one bead) and prints the fraction of 68 % intervals (estimate +- st
 log-parameters) that cover the truth, for the white-noise errors and for the correlation-
 corrected ones, with the binomial standard error sqrt(0.68 * 0.32 / N).
 
-Run: ``python benchmarks/bench_model_fit.py`` (``--n-chains 12``, ``--coverage 100``,
+Run: ``python benchmarks/bench_model_fit.py`` (``--n-chains 12``, ``--coverage 100 [--correlation-um 0]``,
 ``--skip-reference``).
 """
 
@@ -127,9 +127,15 @@ def main() -> None:
     ap.add_argument("--n-chains", type=int, default=12)
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--coverage", type=int, default=0, help="seeds for the coverage study")
+    ap.add_argument(
+        "--correlation-um",
+        type=float,
+        default=1.0,
+        help="correlation length of the coverage study's noise along the contour, um (0: white)",
+    )
     args = ap.parse_args()
     if args.coverage:
-        coverage(args.coverage)
+        coverage(args.coverage, args.correlation_um)
     else:
         speed(args.n_chains, args.skip_reference)
 

@@ -439,7 +439,7 @@ def fit_command(
                 v = each[col].astype(float)
                 e = each[col.replace("_over_W_", "_over_W_stderr_")].astype(float)
                 each[per] = v * W * scale
-                rel2 = (e / v) ** 2 + ((sW / W) ** 2 if sW is not None else math.nan)
+                rel2 = (e / v) ** 2 + ((sW / W) ** 2 if sW is not None else 0.0)
                 each[per.replace("_", "_stderr_", 1)] = each[per] * np.sqrt(rel2)
         if result["Cb_J_m"] is not None and result["Cd_Pa"] is not None:
             lo = linear_onset(W, result["Cb_J_m"], result["Cd_Pa"], constraint="inextensible")
