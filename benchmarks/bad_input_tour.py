@@ -1,7 +1,7 @@
 """Print the bad-input tour of tests/test_bad_input_tour.py as a markdown table (issue 11 note).
 
 Usage: ``python benchmarks/bad_input_tour.py`` from the repository root. Each case runs in a
-fresh temporary folder; the table lists the command, the bad input, the exit code and the error
+fresh temporary folder (written TMP in the messages); the table lists the command, the bad input, the exit code and the error
 line (or the last stderr line, marked, where the case is a known defect).
 """
 
@@ -53,6 +53,7 @@ def main() -> int:
                     rc, line, stderr, _new = tour.run_case(case, Path(tmp), cap)
                 except Exception as exc:  # a defect of the tour's own kind: show it, go on
                     rc, line, stderr = "exception", "", f"{type(exc).__name__}: {exc}"
+            stderr, line = stderr.replace(tmp, "TMP"), line.replace(tmp, "TMP")
         lines = [s for s in stderr.splitlines() if s.strip()]
         message = line or ("(no error line) " + (lines[-1] if lines else "(no stderr)"))
         if case.xfail:
