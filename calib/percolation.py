@@ -376,6 +376,15 @@ def fit_percolation(
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
 
+    if t_lo <= 0.0:
+        raise InputError(
+            f"G' does not rise with concentration: t = {t1:.3g}, its 95 % interval "
+            f"{t_lo:.3g} .. {t_hi:.3g} includes 0, so the data hold no power law to fit",
+            file=file,
+            key="G_storage_Pa",
+            expected="moduli that grow with c above the threshold (a series spanning c*)",
+        )
+
     # --- warnings
     if k == 0:
         warns.append(

@@ -183,6 +183,9 @@ class Section:
         Zoomable plots (MSD, moduli...), drawn from data inside the page.
     synthetic : bool
         The section shows synthetic (generated) data: marked so on the page.
+    alerts : list of str
+        Shown in a highlighted box inside the section itself (e.g. the stages that are missing
+        or failed), not folded into the page's warning list.
     """
 
     title: str
@@ -193,6 +196,7 @@ class Section:
     warnings: list[str] = field(default_factory=list)
     plots: list[InteractivePlot] = field(default_factory=list)
     synthetic: bool = False
+    alerts: list[str] = field(default_factory=list)
 
 
 _CSS = """
@@ -378,6 +382,8 @@ def _section_html(sec: Section, idx: int, warn_index=None) -> str:
             f'<div class="warnref" role="note">&#9888; {len(nums)} warning(s) for this '
             f"section, listed at the top of the page: {refs}</div>"
         )
+    if sec.alerts:
+        out.append(_warn_box(f"{len(sec.alerts)} missing or failed", sec.alerts, level="h3"))
     for p in sec.paragraphs:
         out.append(f"<p>{_esc(p)}</p>")
     if sec.quantities:

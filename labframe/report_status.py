@@ -2,8 +2,8 @@
 
 A report built from the folders at hand must say what is absent -- a stage that failed, was
 skipped or interrupted, a section with no input -- instead of rendering without it. The block
-is a :class:`~labframe.htmlreport.Section` whose items are its warnings, so the page shows them
-in the highlighted box of the section and again in the page's top box.
+is a :class:`~labframe.htmlreport.Section` whose items are its alerts, shown in a highlighted
+box inside the section.
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ def status_section(items: Sequence[str], *, complete_note: str = "") -> Section:
     reader can tell "nothing is missing" from "the check was not made".
     """
     sec = Section(STATUS_TITLE)
-    sec.warnings = [str(i) for i in items]
-    if not sec.warnings:
+    sec.alerts = [str(i) for i in items]
+    if not sec.alerts:
         sec.paragraphs.append(complete_note or "Nothing is missing: every section has its input.")
     else:
         sec.paragraphs.append(
-            f"{len(sec.warnings)} stage(s) or section(s) are missing or failed; the page "
+            f"{len(sec.alerts)} stage(s) or section(s) are missing or failed; the page "
             "shows only what the inputs hold."
         )
     return sec

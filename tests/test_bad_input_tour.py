@@ -755,12 +755,11 @@ CASES: list[Case] = [
         C,
         ("percolation", "{t}/g.csv", *OUT),
         "flat G' (c* undeterminable)",
-        "c*",
+        "does not rise with concentration",
         text(
             "g.csv",
             "c_wt_percent,G_storage_Pa\n" + "".join(f"{c},1.0\n" for c in (1, 2, 3, 4, 5, 6)),
         ),
-        xfail="exit 0: a flat G'(c) gives t = 0 and a c* with only a warning",
     ),
     Case(
         "perc-negative-G",
