@@ -205,6 +205,15 @@ def _atan2_branchless(y, x):
     return math.copysign(r, y)
 
 
+@njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
+def _area_force(ux, uy, wx, wy, area_c, area0):
+    """Force on the vertex s of the triangle (s, s + u, s + w) from the area term,
+    ``-p dA/dr_s`` with ``p = area_c (A - area0)``, ``A = (u x w) / 2``,
+    ``dA/dr_s = (u_y - w_y, w_x - u_x) / 2``."""
+    p = area_c * (0.5 * (ux * wy - uy * wx) - area0)
+    return -0.5 * p * (uy - wy), -0.5 * p * (wx - ux)
+
+
 # neighbour (column, row) steps per direction k for even / odd rows (see mesh.py)
 _DI = np.array([[1, 0, -1, -1, -1, 0], [1, 1, 0, -1, 0, 1]], dtype=np.int64)
 _DJ = np.array([0, 1, 1, 0, -1, -1], dtype=np.int64)
@@ -526,6 +535,8 @@ def step_mesh(
     err_code,
     err_site,
     err_val,
+    area_K,
+    area0,
 ):
     """One fused mesh step: per block of rows, pass 1 (:func:`_row_coeffs`) into a rolling
     3-row buffer, then the gather and the Langevin update of each interior site (x -> x_new,
@@ -537,7 +548,13 @@ def step_mesh(
     The gather for site s: ``F = sum_k g_k e_k + A_k (e_ky, -e_kx) / r_k^2`` with
     ``e_k = r_s - r_{n_k}``, ``A_k = c[n, k' - 1] - c[n, k'] + c[s, k - 1] - c[s, k]``,
     ``k' = (k + 3) % 6`` (the four angles containing the bond s - n_k).
+
+    With ``area_K > 0`` the area term adds ``-p_k dA_k/dr_s``, ``p_k = area_K (A_k - area0) /
+    area0``, for the six triangles ``(s, n_k, n_{k+1})`` (:func:`_area_force`); with
+    ``area_K == 0`` (the SI) that loop is skipped.
     """
+    area_on = area_K > 0.0
+    area_c = area_K / area0 if area_on else 0.0
     n_int = ny - 2
     nblocks = (n_int + block_rows - 1) // block_rows
     for blk in prange(nblocks):
@@ -709,6 +726,24 @@ def step_mesh(
                 fy += g * ey - a * ex
                 frx[ii] = fx
                 fry[ii] = fy
+            if area_on:
+                for ii in range(n2):
+                    ax, ay = _area_force(u0x[ii], u0y[ii], u1x[ii], u1y[ii], area_c, area0)
+                    bx, by = _area_force(u1x[ii], u1y[ii], u2x[ii], u2y[ii], area_c, area0)
+                    ax += bx
+                    ay += by
+                    bx, by = _area_force(u2x[ii], u2y[ii], u3x[ii], u3y[ii], area_c, area0)
+                    ax += bx
+                    ay += by
+                    bx, by = _area_force(u3x[ii], u3y[ii], u4x[ii], u4y[ii], area_c, area0)
+                    ax += bx
+                    ay += by
+                    bx, by = _area_force(u4x[ii], u4y[ii], u5x[ii], u5y[ii], area_c, area0)
+                    ax += bx
+                    ay += by
+                    bx, by = _area_force(u5x[ii], u5y[ii], u0x[ii], u0y[ii], area_c, area0)
+                    frx[ii] += ax + bx
+                    fry[ii] += ay + by
             stc = site_type[b1 : b1 + n2]
             vc = v[b1 : b1 + n2]
             vn = v_new[b1 : b1 + n2]
@@ -808,11 +843,12 @@ def step_bodies(
 ):
     """Advance the rigid bodies one step; write their virtual sites into x_new; return body KE."""
     nb = bpos.shape[0]
+    nv = body_sites.shape[1]
     for b in range(nb):
         fx = 0.0
         fy = 0.0
         tq = 0.0
-        for m in range(7):
+        for m in range(nv):
             s = body_sites[b, m]
             sx = f_virtual[s, 0]
             sy = f_virtual[s, 1]
@@ -842,7 +878,7 @@ def step_bodies(
         bphi[b] += dt * bomega[b]
         cs = math.cos(bphi[b])
         sn = math.sin(bphi[b])
-        for m in range(7):
+        for m in range(nv):
             s = body_sites[b, m]
             ox = body_offsets[b, m, 0]
             oy = body_offsets[b, m, 1]
@@ -904,6 +940,8 @@ def run_steps(
     err_val,
     ke_rows,
     ke_out,
+    area_K,
+    area0,
 ):
     """Advance ``n_steps`` steps. Positions (velocities) alternate between xa and xb (v and
     vb); xa and v hold step0. On an error the step is abandoned before any state is changed.
@@ -960,6 +998,8 @@ def run_steps(
             err_code,
             err_site,
             err_val,
+            area_K,
+            area0,
         )
         bad = False
         for j in range(err_code.shape[0]):
@@ -1027,13 +1067,18 @@ def mesh_energy(
     ainvh,
     analytic,
     e_rows,
+    area_K,
+    area0,
 ):
-    """Bond and angle energy per row, e_rows (ny, 2); inf where past a limit."""
+    """Bond, angle and area energy per row, e_rows (ny, 3); inf where past a limit. Each
+    triangle's area energy is shared by its three vertices (a third each)."""
     nt = btab_e.shape[1]
     na = atab_e.shape[0]
+    area_c = area_K / (6.0 * area0) if area0 > 0.0 else 0.0
     for j in prange(ny):
         eb = 0.0
         ea = 0.0
+        et = 0.0
         for i in range(nx):
             s = j * nx + i
             for k in range(6):
@@ -1062,7 +1107,11 @@ def mesh_energy(
                 if nb1 >= 0:
                     wx = x[nb1, 0] - x[s, 0]
                     wy = x[nb1, 1] - x[s, 1]
-                    th = fast_atan2(ux * wy - uy * wx, ux * wx + uy * wy)
+                    cr = ux * wy - uy * wx
+                    if area_K > 0.0:
+                        da = 0.5 * cr - area0
+                        et += area_c * da * da
+                    th = fast_atan2(cr, ux * wx + uy * wy)
                     ea += _fene_energy(
                         th,
                         aparams[0],
@@ -1077,6 +1126,7 @@ def mesh_energy(
                     )
         e_rows[j, 0] = eb
         e_rows[j, 1] = ea
+        e_rows[j, 2] = et
 
 
 @njit(cache=True, parallel=True)

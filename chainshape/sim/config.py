@@ -5,13 +5,15 @@ units, see :mod:`chainshape.sim.units`), or, with ``"units": "lab"``, lab quanti
 converted (the conversion is stored in ``SimConfig.conversion`` and written into every output):
 
 ``bead_diameter_um``
-    Sets the lattice constant a = d / 3 (length unit: 1 um).
+    Sets the lattice constant a = d / ``sites_per_diameter`` (3, the SI's a = d / 3, unless
+    set; length unit: 1 um).
 ``temperature_K``
     Sets the energy unit kT.
 ``gel_shear_modulus_Pa`` (optional)
     Scales bond and angle stiffness so that the measured 2D shear modulus of the mesh, per
-    ``thickness_um`` of thickness, equals it (the measurement is a simulated shear,
-    :func:`chainshape.sim.units.measure_shear_modulus`).
+    ``thickness_um`` of thickness (or ``thickness_over_diameter`` bead diameters: the
+    sheet-thickness mapping G_2D = G' h of a 3D gel onto the 2D mesh), equals it (the
+    measurement is a simulated shear, :func:`chainshape.sim.units.measure_shear_modulus`).
 ``moment_Am2`` or ``parameters_json`` + ``field_mT``
     Bead moment at the field; the dipole coupling is mu0 m^2 / (4 pi d^3 kT).
 ``chains``
@@ -19,6 +21,27 @@ converted (the conversion is stored in ``SimConfig.conversion`` and written into
     the mesh centre).
 
 Unknown keys are an error (a typo must not silently fall back to a default).
+
+Model knobs beyond the SI (all off by default: the defaults are the SI's model exactly; every
+one is recorded in the outputs with the rest of the config):
+
+``wca_epsilon_over_U0``
+    WCA energy scale as a multiple of the full-field dipole coupling U0 (replaces
+    ``wca_epsilon``): a hard core that beats the dipole pull (head-to-tail overlap ~ U0 /
+    (12 eps) for small overlaps).
+``sites_per_diameter``
+    Mesh resolution n: the bead diameter is d = n a (the SI: n = 3). A bead's rigid body is
+    the mesh sites within its area (centre distance < d / 2): 7 for n = 3, 13 for n = 4, 19
+    for n = 5, 31 for n = 6. The bonds and angles keep their K; the angle term's share of the
+    shear modulus grows as 1 / a^2 (set ``angle_K`` proportional to a^2 to keep it).
+``stiff_layer_shells``
+    Extent of the stiff boundary layer in bond shells around a particle: 1 (the SI) is the
+    bonds with an end in the particle; s > 1 adds the bonds with an end within s - 1 bonds of
+    the particle.
+``area_K``
+    Per-triangle area term ``(K_A / 2) (A - A0)^2 / A0`` (E / L^2) on every mesh triangle; adds
+    exactly K_A to the 2D area modulus and nothing to the shear modulus (LAMMPS cannot express
+    it: the export refuses a config with it).
 """
 
 from __future__ import annotations
@@ -85,6 +108,11 @@ class SimConfig:
     table_points: int = 100_000
     potential_form: str = "table"  #: "table" (the paper's) or "analytic"
     wca_epsilon: float = 1000.0  #: E
+    #: knob: WCA eps = wca_epsilon_over_U0 * dipole_coupling (None: wca_epsilon, the SI)
+    wca_epsilon_over_U0: float | None = None
+    sites_per_diameter: int = 3  #: knob: d = n a (the SI: 3)
+    stiff_layer_shells: int = 1  #: knob: bond shells of the stiff layer (the SI: 1)
+    area_K: float = 0.0  #: knob: per-triangle (K_A / 2)(A - A0)^2 / A0, E/L^2 (the SI: 0)
     dipole_coupling: float = 0.0  #: mu0 m^2 / (4 pi d^3), E
     field_angle_deg: float = 90.0  #: field direction, counter-clockwise from +x
     #: time dependence of the field: list of {"step": int, "angle_deg": float, "strength": float}
@@ -115,8 +143,36 @@ class SimConfig:
 
     @property
     def bead_diameter(self) -> float:
-        """d = 3 a, L."""
-        return 3.0 * self.lattice_constant
+        """d = n a (n = ``sites_per_diameter``, 3 in the SI), L."""
+        return self.sites_per_diameter * self.lattice_constant
+
+    @property
+    def effective_wca_epsilon(self) -> float:
+        """WCA energy scale used (E): ``wca_epsilon`` or ``wca_epsilon_over_U0 * U0``."""
+        if self.wca_epsilon_over_U0 is None:
+            return float(self.wca_epsilon)
+        return float(self.wca_epsilon_over_U0) * float(self.dipole_coupling)
+
+    def knobs(self) -> dict[str, Any]:
+        """The model knobs beyond the SI (module docstring) and whether each departs from it."""
+        k = {
+            "wca_epsilon_over_U0": self.wca_epsilon_over_U0,
+            "wca_epsilon_effective_E": self.effective_wca_epsilon,
+            "sites_per_diameter": self.sites_per_diameter,
+            "stiff_layer_shells": self.stiff_layer_shells,
+            "area_K_E_per_L2": self.area_K,
+        }
+        k["departs_from_SI"] = sorted(
+            name
+            for name, on in (
+                ("wca_epsilon_over_U0", self.wca_epsilon_over_U0 is not None),
+                ("sites_per_diameter", self.sites_per_diameter != 3),
+                ("stiff_layer_shells", self.stiff_layer_shells != 1),
+                ("area_K", self.area_K != 0.0),
+            )
+            if on
+        )
+        return k
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -150,10 +206,31 @@ class SimConfig:
         ):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, name, "> 0")
-        for name in ("kT", "gamma", "wca_epsilon", "dipole_coupling", "angle_K"):
+        for name in ("kT", "gamma", "wca_epsilon", "dipole_coupling", "angle_K", "area_K"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, name, ">= 0")
         need(self.boundary_layer in ("stiff", "soft"), "boundary_layer", "'stiff' or 'soft'")
+        need(
+            isinstance(self.sites_per_diameter, int) and 2 <= self.sites_per_diameter <= 12,
+            "sites_per_diameter",
+            "an integer 2 .. 12 (the SI: 3)",
+        )
+        need(
+            isinstance(self.stiff_layer_shells, int) and 1 <= self.stiff_layer_shells <= 6,
+            "stiff_layer_shells",
+            "an integer 1 .. 6 (the SI: 1)",
+        )
+        r = self.wca_epsilon_over_U0
+        need(
+            r is None or (isinstance(r, (int, float)) and math.isfinite(r) and r > 0),
+            "wca_epsilon_over_U0",
+            "null (the SI's wca_epsilon) or > 0",
+        )
+        need(
+            r is None or self.dipole_coupling > 0,
+            "wca_epsilon_over_U0",
+            "a dipole_coupling > 0 to scale with (or null)",
+        )
         need(
             self.potential_form in ("table", "analytic"), "potential_form", "'table' or 'analytic'"
         )
@@ -215,6 +292,7 @@ _LAB_KEYS = {
     "bead_diameter_um",
     "gel_shear_modulus_Pa",
     "thickness_um",
+    "thickness_over_diameter",
     "moment_Am2",
     "parameters_json",
     "field_mT",

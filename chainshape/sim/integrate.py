@@ -90,7 +90,7 @@ class Workspace:
             err_val=np.zeros(s.ny),
             ke_rows=np.zeros(s.ny),
             ke_out=np.zeros(1),
-            e_rows=np.zeros((s.ny, 2)),
+            e_rows=np.zeros((s.ny, 3)),
             offsets=np.stack([OFFSETS_EVEN(s.nx), OFFSETS_ODD(s.nx)]),
             block_rows=_block_rows(s),
             btab_f=np.ascontiguousarray(np.stack([t0.force, t1.force])),
@@ -298,6 +298,8 @@ def _run(s, ws, n_steps, u0, ang):
         ws.err_val,
         ws.ke_rows,
         ws.ke_out,
+        s.area_K,
+        s.area0,
     )
 
 
@@ -362,7 +364,8 @@ def kinetic_energy(s: System) -> float:
 
 
 def energies(s: System, *, engine: str = "numba", workspace: Workspace | None = None) -> dict:
-    """Potential energy per term (E): ``bond``, ``angle``, ``dipole``, ``wca``."""
+    """Potential energy per term (E): ``bond``, ``angle``, ``dipole``, ``wca`` (and ``area``
+    when the area term is on)."""
     if engine == "python":
         return dict(compute_energy_forces(s).energies)
     ws = workspace or Workspace.for_system(s)
@@ -382,6 +385,8 @@ def energies(s: System, *, engine: str = "numba", workspace: Workspace | None = 
         1.0 / s.angle_table.h,
         s.potential_form == "analytic",
         ws.e_rows,
+        s.area_K,
+        s.area0,
     )
     bf = np.zeros((s.n_bodies, 2))
     e_dd, e_wca = K.body_pair_forces(
@@ -393,12 +398,15 @@ def energies(s: System, *, engine: str = "numba", workspace: Workspace | None = 
         s.wca_sigma,
         bf,
     )
-    return {
+    out = {
         "bond": float(ws.e_rows[:, 0].sum()),
         "angle": float(ws.e_rows[:, 1].sum()),
         "dipole": float(e_dd),
         "wca": float(e_wca),
     }
+    if s.area_K > 0.0:
+        out["area"] = float(ws.e_rows[:, 2].sum())
+    return out
 
 
 def check_time_step(s: System) -> dict:

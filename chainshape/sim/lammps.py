@@ -749,7 +749,22 @@ def write_lammps_files(
     input_name: str = "in.chainshape",
     thermostat: bool = True,
 ) -> LammpsExport:
-    """Write data file, body file, tables and input deck of ``system`` into ``directory``."""
+    """Write data file, body file, tables and input deck of ``system`` into ``directory``.
+
+    Raises
+    ------
+    InputError
+        A model knob LAMMPS cannot express: the per-triangle area term (``area_K > 0``; no
+        standard LAMMPS style is a three-body area potential). The other knobs are expressed:
+        larger rigid bodies (``sites_per_diameter``), stiff-layer shells (bond types) and the
+        WCA eps relative to U0 (its value).
+    """
+    if system.area_K > 0.0:
+        raise InputError(
+            f"area_K = {system.area_K:g}: the per-triangle area term has no LAMMPS equivalent",
+            key="area_K",
+            expected="area_K = 0 for --engine lammps / export-lammps (or the native engine)",
+        )
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     files = {

@@ -20,6 +20,7 @@ from labframe.errors import InputError
 __all__ = [
     "OFFSETS_EVEN",
     "OFFSETS_ODD",
+    "body_lattice_offsets",
     "body_site_indices",
     "build_mesh",
     "chain_centres_from_contours",
@@ -93,9 +94,54 @@ def snap_to_site(xy, nx: int, ny: int, a: float) -> int:
     return best
 
 
-def body_site_indices(centre: int, neighbors: np.ndarray) -> np.ndarray:
-    """The 7 sites of a particle centred on ``centre``: the centre first, then directions 0..5."""
-    return np.concatenate([[centre], neighbors[centre]]).astype(np.int64)
+def body_lattice_offsets(sites_per_diameter: int = 3) -> np.ndarray:
+    """Lattice steps of the mesh sites inside a particle of diameter d = n a centred on a site.
+
+    The sites strictly within d / 2 of the centre (the SI: "the seven mesh sites within its
+    area" for n = 3), ordered by distance, then by angle counter-clockwise from +x (so that
+    for n = 3 the order is the centre, then directions 0..5).
+
+    Returns
+    -------
+    (n_v, 2) float64 ndarray
+        ``(dx, dy)`` in units of a (relative to the centre site).
+    """
+    n = int(sites_per_diameter)
+    r2max = (0.5 * n) ** 2 * (1.0 - 1e-9)
+    out = []
+    for dj in range(-n, n + 1):
+        for di in range(-n, n + 1):
+            # a lattice vector: di e0 + dj e60
+            dx, dy = di + 0.5 * dj, SQRT3_2 * dj
+            if dx * dx + dy * dy < r2max:
+                out.append(
+                    (round(dx * dx + dy * dy, 9), math.atan2(dy, dx) % (2 * math.pi), dx, dy)
+                )
+    out.sort()
+    return np.array([(o[2], o[3]) for o in out], dtype=np.float64)
+
+
+def body_site_indices(
+    centre: int, neighbors: np.ndarray, nx: int | None = None, sites_per_diameter: int = 3
+) -> np.ndarray:
+    """The sites of a particle centred on ``centre`` (order of :func:`body_lattice_offsets`).
+
+    For the SI's n = 3 these are the centre and its 6 neighbours (directions 0..5, ``nx`` not
+    needed). Entries are -1 where a site would be outside the mesh.
+    """
+    if sites_per_diameter == 3:
+        return np.concatenate([[centre], neighbors[centre]]).astype(np.int64)
+    if nx is None:
+        raise ValueError("nx is needed for sites_per_diameter != 3")
+    ny = neighbors.shape[0] // nx
+    j0, i0 = divmod(int(centre), nx)
+    off = body_lattice_offsets(sites_per_diameter)
+    dj = np.rint(off[:, 1] / SQRT3_2).astype(np.int64)
+    j = j0 + dj
+    x = (i0 + 0.5 * (j0 % 2)) + off[:, 0]  # column coordinate in units of a
+    i = np.rint(x - 0.5 * (j % 2)).astype(np.int64)
+    ok = (j >= 0) & (j < ny) & (i >= 0) & (i < nx)
+    return np.where(ok, j * nx + i, -1).astype(np.int64)
 
 
 def chain_centres_from_contours(path: str | Path, *, bead_diameter_um: float) -> list[np.ndarray]:

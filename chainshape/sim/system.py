@@ -16,6 +16,7 @@ from labframe.errors import InputError
 
 from .config import SimConfig
 from .mesh import (
+    body_lattice_offsets,
     body_site_indices,
     build_mesh,
     chain_centres_from_contours,
@@ -42,6 +43,8 @@ __all__ = [
     "System",
     "build_system",
     "compute_energy_forces",
+    "mesh_triangles",
+    "site_energies",
     "update_virtual_sites",
 ]
 
@@ -76,8 +79,10 @@ class System:
     ----------------
     The mesh has ``n_sites = nx * ny`` sites, site ``s = j * nx + i`` in row ``j``, column ``i``
     (layout and neighbour directions in :mod:`chainshape.sim.mesh`). Every magnetic particle is a
-    rigid body (2 translational + 1 rotational degree of freedom) made of the 7 mesh sites inside
-    it: its centre site and the centre's 6 neighbours. These are *virtual sites*: their
+    rigid body (2 translational + 1 rotational degree of freedom) made of the mesh sites inside
+    it (centre distance < d / 2): for the SI's d = 3 a the 7 sites of its centre site and the
+    centre's 6 neighbours (``sites_per_diameter`` n: 13, 19, 31 for n = 4, 5, 6; see
+    :func:`chainshape.sim.mesh.body_lattice_offsets`). These are *virtual sites*: their
     positions follow from the body's position and orientation,
     ``r_v = R_b + rot(phi_b) @ body_offsets[b, v]``, and the forces on them are transferred to
     the body's force and torque. The body's position is its centre site's position; its mass and
@@ -88,7 +93,7 @@ class System:
     nx, ny : int
         Mesh size (sites along x and y).
     lattice_constant : float, L
-        a; the bead diameter is d = 3 a.
+        a; the bead diameter is d = n a (n = 3 in the SI).
     positions : (n_sites, 2) float64, L
         All site positions, free, fixed and virtual.
     velocities : (n_sites, 2) float64, L/tau
@@ -110,7 +115,8 @@ class System:
         Every nearest-neighbour pair once (directions 0, 1, 2 of the first site).
     bond_kind : (n_bonds,) int8
         0 bulk (S22 with ``bond_params[0]``), 1 stiff boundary layer (``bond_params[1]``): a
-        bond with at least one virtual end when ``boundary_layer == "stiff"``.
+        bond with at least one virtual end when ``boundary_layer == "stiff"`` (with
+        ``stiff_layer_shells`` s > 1: at least one end within s - 1 bonds of a virtual site).
     bond_internal : (n_bonds,) bool
         Both ends in the same body: the length stays a, so force and energy are zero (to
         rounding); they may be left out by other engines.
@@ -120,9 +126,10 @@ class System:
         ``r_a - r_v`` to ``r_b - r_v`` (counter-clockwise positive, pi/3 unstrained).
     angle_internal : (n_angles,) bool
         All three sites in one body (theta stays pi/3: no force, no energy).
-    body_sites : (n_bodies, 7) int64
-        Sites of each body, centre site first, then its neighbours in directions 0..5.
-    body_offsets : (n_bodies, 7, 2) float64, L
+    body_sites : (n_bodies, n_v) int64
+        Sites of each body, centre site first (then, for n_v = 7, its neighbours in directions
+        0..5; in general the order of :func:`~chainshape.sim.mesh.body_lattice_offsets`).
+    body_offsets : (n_bodies, n_v, 2) float64, L
         Site positions relative to the centre at orientation 0 (the unstrained lattice).
     body_positions : (n_bodies, 2) float64, L
         Centres of the particles (= centre site positions).
@@ -144,6 +151,7 @@ class System:
     angle_table : Table
         Between theta_min and theta_max.
     wca_epsilon : float, E
+        The effective value (``wca_epsilon`` or ``wca_epsilon_over_U0`` x U0).
     wca_sigma : float, L
         ``d / 2^(1/6)``, so that the WCA cut-off r_c = 2^(1/6) sigma = d.
     bead_diameter : float, L
@@ -165,6 +173,12 @@ class System:
         "stiff" or "soft".
     length_unit_um : float
         The length unit L in um.
+    area_K : float, E / L^2
+        Per-triangle area term ``(area_K / 2) (A - A0)^2 / A0`` (0: off, the SI).
+    area0 : float, L^2
+        Unstrained triangle area A0 = sqrt(3) a^2 / 4.
+    triangles : (n_triangles, 3) int64
+        Every mesh triangle once, counter-clockwise (positive signed area when unstrained).
     extra : dict
         ``extra["field_strength"]``: the current factor of ``dipole_coupling`` (field
         schedule); the effective coupling is ``dipole_coupling * field_strength``.
@@ -213,6 +227,9 @@ class System:
     step: int = 0
     boundary_layer: str = "stiff"
     length_unit_um: float = 1.0
+    area_K: float = 0.0
+    area0: float = 0.0
+    triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
     extra: dict = field(default_factory=dict)
 
     @property
@@ -272,13 +289,73 @@ def update_virtual_sites(
     return pos
 
 
+def mesh_triangles(neighbors: np.ndarray) -> np.ndarray:
+    """Every triangle of the mesh once: ``(s, n_0(s), n_1(s))`` and ``(s, n_1(s), n_2(s))``
+    for each site s with those neighbours (counter-clockwise), (n_triangles, 3) int64."""
+    s = np.arange(neighbors.shape[0], dtype=np.int64)
+    out = []
+    for k in (0, 1):
+        t = np.column_stack([s, neighbors[:, k], neighbors[:, k + 1]])
+        out.append(t[(t >= 0).all(axis=1)])
+    return np.concatenate(out).astype(np.int64)
+
+
+def _triangle_areas(pos: np.ndarray, tri: np.ndarray):
+    """Signed areas (L^2) and the edge vectors u = r_q - r_p, w = r_r - r_p of triangles."""
+    u = pos[tri[:, 1]] - pos[tri[:, 0]]
+    w = pos[tri[:, 2]] - pos[tri[:, 0]]
+    return 0.5 * (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]), u, w
+
+
+def area_energy_forces(system: System, pos: np.ndarray, forces: np.ndarray | None = None):
+    """Area term ``sum_T (K_A / 2) (A_T - A0)^2 / A0`` (E); adds its forces to ``forces``.
+
+    Returns the per-triangle energies, (n_triangles,) E.
+    """
+    tri = system.triangles
+    area, u, w = _triangle_areas(pos, tri)
+    e = 0.5 * system.area_K * (area - system.area0) ** 2 / system.area0
+    if forces is not None:
+        p = system.area_K * (area - system.area0) / system.area0  # dE/dA
+        # dA/dr_q = (w_y, -w_x) / 2, dA/dr_r = (-u_y, u_x) / 2, dA/dr_p = -(sum)
+        gq = 0.5 * np.column_stack([w[:, 1], -w[:, 0]])
+        gr = 0.5 * np.column_stack([-u[:, 1], u[:, 0]])
+        np.add.at(forces, tri[:, 1], -p[:, None] * gq)
+        np.add.at(forces, tri[:, 2], -p[:, None] * gr)
+        np.add.at(forces, tri[:, 0], p[:, None] * (gq + gr))
+    return e
+
+
+def site_energies(system: System, pos: np.ndarray) -> np.ndarray:
+    """Mesh energy (E) attributed to each site: half of each bond, the angles at their vertex,
+    a third of each triangle's area term; analytic potentials. (n_sites,) ndarray."""
+    e = np.zeros(system.n_sites)
+    b = system.bonds
+    r = np.hypot(*(pos[b[:, 0]] - pos[b[:, 1]]).T)
+    for kind in (0, 1):
+        sel = system.bond_kind == kind
+        eb = fene_energy(r[sel], system.bond_fene(kind))
+        np.add.at(e, b[sel, 0], 0.5 * eb)
+        np.add.at(e, b[sel, 1], 0.5 * eb)
+    ang = system.angles
+    u = pos[ang[:, 0]] - pos[ang[:, 1]]
+    w = pos[ang[:, 2]] - pos[ang[:, 1]]
+    th = np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], np.sum(u * w, axis=1))
+    np.add.at(e, ang[:, 1], fene_energy(th, system.angle_fene()))
+    if system.area_K > 0.0:
+        et = area_energy_forces(system, pos) / 3.0
+        for c in range(3):
+            np.add.at(e, system.triangles[:, c], et)
+    return e
+
+
 # --------------------------------------------------------------------------- construction
 
 
 def _chain_centres(config: SimConfig, a: float) -> list[np.ndarray]:
     """Bead centres of all chains in mesh coordinates (L), before snapping."""
     centre = mesh_centre(config.nx, config.ny, a)
-    d = 3.0 * a
+    d = config.sites_per_diameter * a
     out = []
     for c in config.chains:
         th = math.radians(c.angle_deg)
@@ -308,12 +385,13 @@ def build_system(config: SimConfig) -> System:
     n = nx * ny
     site_type = np.where(fixed, FIXED, FREE).astype(np.int8)
     site_body = np.full(n, -1, dtype=np.int64)
-    d = 3.0 * a
+    n_d = config.sites_per_diameter
+    d = n_d * a
     sigma = d / 2.0 ** (1.0 / 6.0)
     src = config.source or "config"
 
     bodies, chain_of, bead_of, centres = [], [], [], []
-    min_dist = 3.0 * a * (1.0 - 1e-9)  # the closest lattice distance >= sigma is 3 a = d
+    min_dist = d * (1.0 - 1e-9)  # the closest lattice distance >= sigma is n a = d
     for ci, pts in enumerate(_chain_centres(config, a)):
         for bi, p in enumerate(pts):
             s0 = snap_to_site(p, nx, ny, a)
@@ -334,7 +412,7 @@ def build_system(config: SimConfig) -> System:
             for s in cand:
                 if np.hypot(*(pos[s] - p)) > 1.01 * a:
                     break
-                sites = body_site_indices(s, neighbors)
+                sites = body_site_indices(s, neighbors, nx, n_d)
                 if (sites < 0).any() or fixed[sites].any():
                     continue
                 if (site_body[sites] >= 0).any() or (
@@ -344,7 +422,7 @@ def build_system(config: SimConfig) -> System:
                     reason = (
                         f"overlaps body {other} (chain {chain_of[other]} bead "
                         f"{bead_of[other]}): no mesh site within a of it is at least "
-                        "d = 3 a from the other beads"
+                        f"d = {n_d} a from the other beads"
                     )
                     continue
                 chosen = sites
@@ -354,7 +432,7 @@ def build_system(config: SimConfig) -> System:
                     f"chain {ci} bead {bi} at ({p[0]:.3f}, {p[1]:.3f}) L {reason}",
                     file=src,
                     key="chains",
-                    expected=f"beads at least d = 3 a apart and 2 a inside the {nx} x {ny} mesh",
+                    expected=f"beads at least d = {n_d} a apart and inside the {nx} x {ny} mesh",
                 )
             site_body[chosen] = len(bodies)
             site_type[chosen] = VIRTUAL
@@ -363,9 +441,10 @@ def build_system(config: SimConfig) -> System:
             chain_of.append(ci)
             bead_of.append(bi)
     nb = len(bodies)
-    body_sites = np.array(bodies, dtype=np.int64).reshape(nb, 7)
+    n_v = len(body_lattice_offsets(n_d))
+    body_sites = np.array(bodies, dtype=np.int64).reshape(nb, n_v)
     body_positions = pos[body_sites[:, 0]].copy() if nb else np.zeros((0, 2))
-    body_offsets = (pos[body_sites] - body_positions[:, None, :]) if nb else np.zeros((0, 7, 2))
+    body_offsets = (pos[body_sites] - body_positions[:, None, :]) if nb else np.zeros((0, n_v, 2))
     if nb > 1:
         dr = body_positions[:, None, :] - body_positions[None, :, :]
         dist = np.hypot(dr[..., 0], dr[..., 1]) + np.eye(nb) * 1e300
@@ -376,14 +455,17 @@ def build_system(config: SimConfig) -> System:
                 f"{sigma:.4f} L",
                 file=src,
                 key="chains",
-                expected="beads at least sigma apart (d = 3 a in a chain)",
+                expected=f"beads at least sigma apart (d = {n_d} a in a chain)",
             )
 
     stiff = config.boundary_layer == "stiff"
     virt = site_type == VIRTUAL
     nb_valid = neighbors >= 0
     nbr = np.where(nb_valid, neighbors, 0)
-    kind = np.where(stiff & (virt[:, None] | virt[nbr]), 1, 0)
+    near = virt.copy()  # sites within stiff_layer_shells - 1 bonds of a particle
+    for _ in range(config.stiff_layer_shells - 1):
+        near = near | (near[nbr] & nb_valid).any(axis=1)
+    kind = np.where(stiff & (near[:, None] | near[nbr]), 1, 0)
     dir_kind = np.where(nb_valid, kind, -1).astype(np.int8)
 
     # bond list: directions 0, 1, 2 of each site
@@ -405,6 +487,7 @@ def build_system(config: SimConfig) -> System:
     angles = np.column_stack([ea[keep], v_idx[keep], eb[keep]]).astype(np.int64)
     sb = site_body[angles]
     angle_internal = (sb[:, 0] >= 0) & (sb[:, 0] == sb[:, 1]) & (sb[:, 1] == sb[:, 2])
+    triangles = mesh_triangles(neighbors)
 
     bond_params = np.array(
         [
@@ -451,7 +534,7 @@ def build_system(config: SimConfig) -> System:
         potential_form=config.potential_form,
         bond_tables=tables,
         angle_table=angle_table,
-        wca_epsilon=float(config.wca_epsilon),
+        wca_epsilon=config.effective_wca_epsilon,
         wca_sigma=float(sigma),
         bead_diameter=float(d),
         dipole_coupling=float(config.dipole_coupling),
@@ -465,6 +548,9 @@ def build_system(config: SimConfig) -> System:
         seed=int(config.seed),
         boundary_layer=config.boundary_layer,
         length_unit_um=float(config.length_unit_um),
+        area_K=float(config.area_K),
+        area0=math.sqrt(3.0) / 4.0 * a * a,
+        triangles=triangles,
         extra={"field_strength": strength},
     )
 
@@ -504,7 +590,8 @@ class EnergyForces:
     Attributes
     ----------
     energies : dict of str -> float, E
-        ``bond``, ``angle``, ``dipole``, ``wca`` (inf where a bond or angle is past its limit).
+        ``bond``, ``angle``, ``dipole``, ``wca`` (inf where a bond or angle is past its limit),
+        and ``area`` when the area term is on.
     site_forces : (n_sites, 2) ndarray, E/L
         Mesh forces (bonds + angles) on every site, virtual and fixed included.
     body_forces : (n_bodies, 2) ndarray, E/L
@@ -607,6 +694,8 @@ def compute_energy_forces(
     np.add.at(forces, ia, fa_)
     np.add.at(forces, ib, fb_)
     np.add.at(forces, iv, -(fa_ + fb_))
+    if system.area_K > 0.0:
+        energies["area"] = float(np.sum(area_energy_forces(system, pos, forces)))
 
     # bodies: dipole + WCA + transfer
     nb = system.n_bodies

@@ -20,7 +20,6 @@ Mapping to lab units (computed, not assumed):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -141,74 +140,26 @@ def measure_shear_modulus(
     thickness_um : float, optional
         Sheet thickness for the conversion to Pa; default one length unit.
     """
-    from scipy.optimize import minimize
+    from .moduli import _central, _test_system, relax_free_sites
+    from .system import site_energies
 
-    from .system import build_system, compute_energy_forces
-
-    if nx < 9 or ny < 9:
-        raise InputError(f"mesh {nx} x {ny} too small", key="nx", expected="nx, ny >= 9")
     if not 1e-5 <= abs(strain) <= 0.05:
         raise InputError(f"strain {strain}", key="strain", expected="1e-5 <= strain <= 0.05")
-    cfg = dataclasses.replace(
-        config,
-        nx=nx,
-        ny=ny,
-        chains=[],
-        chains_file=None,
-        potential_form="analytic",
-        dipole_coupling=0.0,
-    )
-    s = build_system(cfg)
+    s = _test_system(config, nx, ny)
     ref = s.positions.copy()
     yc = 0.5 * (ref[:, 1].min() + ref[:, 1].max())
-    free = ~s.fixed
-    j, i = np.divmod(np.arange(s.n_sites), nx)
-    centre = (i >= 2) & (i < nx - 2) & (j >= 2) & (j < ny - 2)
+    j = np.arange(s.n_sites) // nx
+    centre = _central(s, nx, ny)
     a = s.lattice_constant
     area_per_site = math.sqrt(3.0) / 2.0 * a * a
-
-    def site_energy(pos):
-        from .potentials import fene_energy
-
-        e = np.zeros(s.n_sites)
-        b = s.bonds
-        r = np.hypot(*(pos[b[:, 0]] - pos[b[:, 1]]).T)
-        for kind in (0, 1):
-            sel = s.bond_kind == kind
-            eb = fene_energy(r[sel], s.bond_fene(kind))
-            np.add.at(e, b[sel, 0], 0.5 * eb)
-            np.add.at(e, b[sel, 1], 0.5 * eb)
-        ang = s.angles
-        u = pos[ang[:, 0]] - pos[ang[:, 1]]
-        w = pos[ang[:, 2]] - pos[ang[:, 1]]
-        th = np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], np.sum(u * w, axis=1))
-        np.add.at(e, ang[:, 1], fene_energy(th, s.angle_fene()))
-        return e
-
     dens, stress, resid = [], [], 0.0
     top = np.flatnonzero(j == ny - 1)
     for gam in (strain, -strain):
         pos0 = ref.copy()
         pos0[:, 0] += gam * (ref[:, 1] - yc)
-
-        def fun(z, pos0=pos0):
-            p = pos0.copy()
-            p[free] = z.reshape(-1, 2)
-            ef = compute_energy_forces(s, p, form="analytic")
-            return ef.energies["bond"] + ef.energies["angle"], -ef.site_forces[free].ravel()
-
-        res = minimize(
-            fun,
-            pos0[free].ravel(),
-            jac=True,
-            method="L-BFGS-B",
-            options={"maxiter": 2000, "gtol": 1e-10, "ftol": 1e-15},
-        )
-        p = pos0.copy()
-        p[free] = res.x.reshape(-1, 2)
-        ef = compute_energy_forces(s, p, form="analytic")
-        resid = max(resid, float(np.abs(ef.site_forces[free]).max()))
-        dens.append(site_energy(p)[centre].sum() / (centre.sum() * area_per_site))
+        p, ef, r = relax_free_sites(s, pos0)
+        resid = max(resid, r)
+        dens.append(site_energies(s, p)[centre].sum() / (centre.sum() * area_per_site))
         # force the mesh exerts on the top row = -(force needed to hold it); sigma_xy = F_x / L
         fx_top = -ef.site_forces[top, 0].sum()
         stress.append(fx_top / ((nx - 1) * a) / gam)
@@ -250,8 +201,9 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
     if not 0.05 <= d_um <= 100:
         raise InputError(f"{d_um} um", file=file, key="bead_diameter_um", expected="0.05 .. 100 um")
     cfg.length_unit_um = 1.0
-    cfg.lattice_constant = d_um / 3.0
-    conv["lattice_constant"] = f"a = d / 3 = {cfg.lattice_constant:.6g} um = L"
+    n_d = cfg.sites_per_diameter
+    cfg.lattice_constant = d_um / n_d
+    conv["lattice_constant"] = f"a = d / {n_d} = {cfg.lattice_constant:.6g} um = L"
     T = cfg.temperature_K
     if "moment_Am2" in lab and "parameters_json" in lab:
         raise InputError(
@@ -316,7 +268,24 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
             "strength = (m(B) / m(B_ref))^2 with m(B) from the calibrated magnetization curve, "
             f"B_ref = {lab['field_mT']} mT: {new_sched}"
         )
-    thick = float(lab.get("thickness_um", 1.0))
+    if "thickness_um" in lab and "thickness_over_diameter" in lab:
+        raise InputError(
+            "give thickness_um or thickness_over_diameter, not both",
+            file=file,
+            key="thickness_over_diameter",
+        )
+    if "thickness_over_diameter" in lab:
+        thick = float(lab["thickness_over_diameter"]) * d_um
+        if not thick > 0:
+            raise InputError(
+                f"{lab['thickness_over_diameter']}",
+                file=file,
+                key="thickness_over_diameter",
+                expected="> 0 (sheet thickness h in bead diameters)",
+            )
+    else:
+        thick = float(lab.get("thickness_um", 1.0))
+    conv["sheet_thickness_um"] = thick
     if "gel_shear_modulus_Pa" in lab:
         target = float(lab["gel_shear_modulus_Pa"])
         if not target > 0:
@@ -334,14 +303,17 @@ def apply_lab_units(cfg, lab: dict, chains_raw, *, file=None):
         cfg.bond_K *= scale
         cfg.angle_K *= scale
         cfg.stiff_K *= scale
+        cfg.area_K *= scale
         conv["shear_modulus"] = {
             "target_Pa": target,
             "thickness_um": thick,
             "measured_before_scaling_Pa": base.G_Pa,
             "measured_before_scaling_G2D_E_per_L2": base.G2D_E_per_L2,
             "stiffness_scale": scale,
-            "how": "bond_K, angle_K and stiff_K multiplied by target / measured (the modulus is "
-            "linear in them at small strain); measured by a simulated simple shear",
+            "mapping": "G_2D = G' h (h = the sheet thickness)",
+            "how": "bond_K, angle_K, stiff_K and area_K multiplied by target / measured (the "
+            "moduli are linear in them at small strain, so the Poisson ratio is kept); measured "
+            "by a simulated simple shear",
         }
     cfg.chains = _chains_from(chains_raw, lab=True, scale=1.0, file=file)
     cfg.conversion = conv
