@@ -1,4 +1,5 @@
-"""``chainshape sim run | shear-modulus | check | examples`` (``export-lammps`` is in _cli_lammps)."""
+"""``chainshape sim run | moduli (alias shear-modulus) | check | examples`` (``export-lammps`` is
+in _cli_lammps)."""
 
 from __future__ import annotations
 
@@ -73,6 +74,49 @@ def _cmd_shear(args) -> int:
             results=dataclasses.asdict(res),
         )
         atomic_write_json(stage / "record.json", rec)
+    return 0
+
+
+def _cmd_moduli(args) -> int:
+    from .config import SimConfig, load_config
+    from .moduli import measure_moduli
+    from .units import measure_shear_modulus
+
+    cfg = load_config(args.config) if args.config else SimConfig()
+    m = measure_moduli(cfg, nx=args.nx, ny=args.ny, strain=args.strain)
+    sh = measure_shear_modulus(
+        cfg, nx=args.nx, ny=args.ny, strain=args.strain, thickness_um=args.thickness_um
+    )
+    print(m.report())
+    print(sh.report())
+    command = f"chainshape sim {getattr(args, 'sim_command', None) or 'moduli'}"
+    params = {
+        "nx": args.nx,
+        "ny": args.ny,
+        "strain": args.strain,
+        "thickness_um": sh.thickness_um,
+        "bond_K": cfg.bond_K,
+        "angle_K": cfg.angle_K,
+        "area_K": cfg.area_K,
+        "lattice_constant": cfg.lattice_constant,
+        "length_unit_um": cfg.length_unit_um,
+        "temperature_K": cfg.temperature_K,
+        "model_knobs": cfg.knobs(),
+    }
+    results = {
+        **m.record(),
+        "shear_modulus_Pa_per_thickness": {
+            "value": sh.G_Pa,
+            "unit": f"Pa (G = G_2D / h, h = {sh.thickness_um:g} um)",
+        },
+        # the shear test's own fields (as `shear-modulus` wrote them before `moduli`)
+        **dataclasses.asdict(sh),
+    }
+    with staged_output(args.out) as stage:
+        inputs = {"config": args.config} if args.config else {}
+        rec = build_record(command, inputs=inputs, parameters=params, results=results)
+        atomic_write_json(stage / "record.json", rec)
+        atomic_write_json(stage / "result.json", results)
     return 0
 
 
@@ -184,29 +228,35 @@ def register(subparsers) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip mesh.png / energies.png")
     p.set_defaults(func=_cmd_run)
 
-    p = group.add_parser(
-        "shear-modulus",
-        help="measure the mesh's 2D shear modulus by a simulated small shear",
-        description="Apply a small simple shear to a mesh with fixed, affinely displaced "
-        "boundary, relax, and report G_2D (kT / L^2) and G in Pa per THICKNESS_UM of sheet.",
-    )
-    p.add_argument(
-        "config",
-        nargs="?",
-        default=None,
-        help="JSON config (its potentials and lattice constant); default the paper's",
-    )
-    p.add_argument("-o", "--out", required=True, help="output folder (record.json)")
-    p.add_argument("--nx", type=int, default=21, help="mesh sites along x (default 21)")
-    p.add_argument("--ny", type=int, default=21, help="mesh sites along y (default 21)")
-    p.add_argument("--strain", type=float, default=1e-3, help="shear strain (default 1e-3)")
-    p.add_argument(
-        "--thickness-um",
-        type=float,
-        default=None,
-        help="sheet thickness in um for the conversion to Pa (default 1 length unit)",
-    )
-    p.set_defaults(func=_cmd_shear)
+    for name, aliases in (("moduli", ["shear-modulus"]),):
+        p = group.add_parser(
+            name,
+            aliases=aliases,
+            help="measure the mesh's 2D shear and area moduli and Poisson ratio",
+            description="Apply a small simple shear and a small isotropic dilation to a bulk "
+            "mesh of the config (its potentials, lattice constant and knobs) with fixed, "
+            "affinely displaced boundary, relax, and report the 2D shear modulus G, the 2D "
+            "area modulus K (kT / L^2) and the Poisson ratio nu = (K - G) / (K + G), with the "
+            "affine (analytic) values beside them, and G in Pa per THICKNESS_UM of sheet. "
+            "Writes result.json and record.json. (shear-modulus: the same command.)",
+        )
+        p.add_argument(
+            "config",
+            nargs="?",
+            default=None,
+            help="JSON config (its potentials, lattice constant, knobs); default the paper's",
+        )
+        p.add_argument("-o", "--out", required=True, help="output folder (result.json)")
+        p.add_argument("--nx", type=int, default=21, help="mesh sites along x (default 21)")
+        p.add_argument("--ny", type=int, default=21, help="mesh sites along y (default 21)")
+        p.add_argument("--strain", type=float, default=1e-3, help="strain (default 1e-3)")
+        p.add_argument(
+            "--thickness-um",
+            type=float,
+            default=None,
+            help="sheet thickness in um for the conversion to Pa (default 1 length unit)",
+        )
+        p.set_defaults(func=_cmd_moduli)
 
     p = group.add_parser(
         "check",

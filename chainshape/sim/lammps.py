@@ -1118,6 +1118,7 @@ def read_lammps_energies(path, system: System, config) -> list[dict]:
                 "E_angle": ea,
                 "E_dipole": ed,
                 "E_wca": ew,
+                "E_area": 0.0,
                 "E_kinetic": ek,
                 "E_total": eb + ea + ed + ew + ek,
                 "temperature_kT": 2.0 * ek / n_dof if n_dof else math.nan,

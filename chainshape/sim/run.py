@@ -4,7 +4,7 @@ Outputs in ``out_dir`` (published together when the run succeeds):
 
 ``trajectory.h5``   H5MD frames (:mod:`.h5md`) at step 0, every ``trajectory_every`` and the end
 ``final_state.h5``  H5MD, the last frame with velocities
-``energies.csv``    ``step, time_tau, E_bond, E_angle, E_dipole, E_wca, E_kinetic, E_total,
+``energies.csv``    ``step, time_tau, E_bond, E_angle, E_dipole, E_wca, E_area, E_kinetic, E_total,
                     temperature_kT, field_angle_deg, field_strength`` (energies in E = kT)
 ``contours.csv``    ``chain, s_um, x_um, y_um, z_um`` (bead centres, z = 0) as ``chainshape contour``
 ``chains.csv``      one row per chain (see :func:`chain_tables`)
@@ -41,7 +41,15 @@ from .integrate import Workspace, advance, check_time_step, energies
 from .system import FREE, SimulationError, System, build_system, field_at_step
 from .units import unit_system
 
-__all__ = ["ENERGY_COLUMNS", "SimResult", "chain_tables", "prepare_run", "run_simulation"]
+__all__ = [
+    "DRIFT_THRESHOLD",
+    "ENERGY_COLUMNS",
+    "SimResult",
+    "chain_tables",
+    "energy_drift",
+    "prepare_run",
+    "run_simulation",
+]
 
 ENERGY_COLUMNS = [
     "step",
@@ -50,6 +58,7 @@ ENERGY_COLUMNS = [
     "E_angle",
     "E_dipole",
     "E_wca",
+    "E_area",
     "E_kinetic",
     "E_total",
     "temperature_kT",
@@ -296,6 +305,15 @@ def finish_run(
     save_checkpoint(ckpt_path, system, config_dict=cfg_dict, extra={"energy_rows": energy_rows})
     energies_df = pd.DataFrame(energy_rows, columns=ENERGY_COLUMNS)
     contours, chains = chain_tables(system)
+    from .moduli import measure_moduli
+    from .regime import chain_integrity
+
+    physics = {
+        "mesh_moduli": measure_moduli(config).record(),
+        "model_knobs": config.knobs(),
+        "energy_drift_last20": energy_drift(energies_df),
+        "chain_integrity": chain_integrity(system) if system.n_bodies else None,
+    }
     with staged_output(out) as stage:
         os.replace(traj_path, stage / "trajectory.h5")
         with H5MDWriter(stage / "final_state.h5", system, cfg_dict, unit_system(config)) as w:
@@ -319,6 +337,7 @@ def finish_run(
             parameters={**cfg_dict, **parameters},
             results={
                 **(results or {}),
+                **physics,
                 "unit_system": unit_system(config),
                 "conversion": config.conversion,
                 "time_step_check": time_step_check,
@@ -342,6 +361,50 @@ def finish_run(
         steps_per_s=rate,
         warnings=warn_list,
     )
+
+
+#: converged: the total energy changes by less than this fraction of its magnitude over the
+#: last 20 % of the run (linear fit); thermal noise of N_dof kT is far below it for U0 >> kT
+DRIFT_THRESHOLD = 2e-3
+
+
+def energy_drift(energies_df: pd.DataFrame, *, fraction: float = 0.2) -> dict:
+    """Energy drift over the last ``fraction`` of a run (the convergence criterion).
+
+    A straight line fitted to ``E_total`` (E, the rows with a kinetic energy) against
+    ``time_tau`` over the last 20 % of the steps; the drift is its slope relative to the mean
+    |E_total| (per tau) and times the window (relative change over the window).
+
+    Returns
+    -------
+    dict
+        ``window_steps`` ([first, last]), ``window_tau``, ``n_rows``, ``relative_per_tau``,
+        ``relative_over_window``, ``threshold_relative_over_window`` (:data:`DRIFT_THRESHOLD`),
+        ``converged`` (None where fewer than 3 rows fall in the window).
+    """
+    df = energies_df.dropna(subset=["E_total"])
+    out = {"threshold_relative_over_window": DRIFT_THRESHOLD, "fraction": fraction}
+    if df.empty:
+        return {**out, "n_rows": 0, "converged": None}
+    s0, s1 = float(df["step"].min()), float(df["step"].max())
+    w = df[df["step"] >= s1 - fraction * (s1 - s0)]
+    out.update(n_rows=int(len(w)), window_steps=[int(w["step"].min()), int(w["step"].max())])
+    if len(w) < 3:
+        return {**out, "converged": None}
+    t = w["time_tau"].to_numpy(float)
+    e = w["E_total"].to_numpy(float)
+    slope = float(np.polyfit(t - t.mean(), e, 1)[0])
+    scale = float(np.abs(e).mean()) or 1.0
+    span = float(t.max() - t.min())
+    rel = abs(slope) * span / scale
+    out.update(
+        window_tau=span,
+        slope_E_per_tau=slope,
+        relative_per_tau=slope / scale,
+        relative_over_window=rel,
+        converged=bool(rel < DRIFT_THRESHOLD),
+    )
+    return out
 
 
 def print_progress(step, total, start_step, t_start, n_sites, *, engine=""):
@@ -566,6 +629,7 @@ def run_simulation(
                         "E_angle": epot["angle"],
                         "E_dipole": epot["dipole"],
                         "E_wca": epot["wca"],
+                        "E_area": epot.get("area", 0.0),
                         "E_kinetic": ke,
                         "E_total": e_tot,
                         "temperature_kT": 2.0 * ke / n_dof if n_dof else math.nan,
@@ -607,6 +671,7 @@ def run_simulation(
                 "E_angle": epot["angle"],
                 "E_dipole": epot["dipole"],
                 "E_wca": epot["wca"],
+                "E_area": epot.get("area", 0.0),
                 "E_kinetic": math.nan,
                 "E_total": math.nan,
                 "temperature_kT": math.nan,
