@@ -160,11 +160,11 @@ def holding_limit(knobs, *, layer, lo, hi, iterations, **kw):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--nx", type=int, default=91)
-    ap.add_argument("--ny", type=int, default=51)
+    ap.add_argument("--nx", type=int, default=61)
+    ap.add_argument("--ny", type=int, default=41)
     ap.add_argument("--beads", type=int, default=8)
-    ap.add_argument("--ramp", type=int, default=30000)
-    ap.add_argument("--hold", type=int, default=6000)
+    ap.add_argument("--ramp", type=int, default=20000)
+    ap.add_argument("--hold", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--lo", type=float, default=2.0e3)
     ap.add_argument("--hi", type=float, default=3.8e4)

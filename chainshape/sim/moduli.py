@@ -78,8 +78,8 @@ def _test_system(config, nx: int, ny: int):
 
 
 def relax_free_sites(system, pos0: np.ndarray):
-    """Relax the free sites of ``system`` from ``pos0`` (fixed sites stay) to mechanical
-    equilibrium of the mesh energy (L-BFGS, analytic potentials).
+    """Relax the free sites of ``system`` from ``pos0`` (fixed and virtual sites stay) to
+    mechanical equilibrium of the mesh energy (L-BFGS, analytic potentials).
 
     Returns
     -------
@@ -91,9 +91,9 @@ def relax_free_sites(system, pos0: np.ndarray):
     """
     from scipy.optimize import minimize
 
-    from .system import compute_energy_forces
+    from .system import FREE, compute_energy_forces
 
-    free = ~system.fixed
+    free = system.site_type == FREE
 
     def fun(z):
         p = pos0.copy()

@@ -84,7 +84,8 @@ def test_rigid_body_is_the_sites_within_the_bead(n, count):
     off = body_lattice_offsets(n)
     assert len(off) == count
     r = np.hypot(off[:, 0], off[:, 1])
-    assert r.max() < n / 2 and r[0] == 0.0
+    assert r.max() < n / 2
+    assert r[0] == 0.0
     # completeness: every lattice site strictly inside d / 2 is in the list
     i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1))
     x, y = i + 0.5 * j, j * math.sqrt(3) / 2

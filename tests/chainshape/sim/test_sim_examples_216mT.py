@@ -1,0 +1,68 @@
+"""The bundled experiment at 216.4 mT (issue 10, point 4) at a reduced step count: it runs to
+the end with its chain buckled, in one piece, not folded, overlaps < 5 %, moduli recorded.
+The full-length run is ``benchmarks/bench_paper_216mT.py``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from chainshape.magnetics import dipole_coupling_kT
+from chainshape.sim._cli import example_configs
+from chainshape.sim.config import load_config
+from chainshape.sim.run import run_simulation
+
+#: reduced run: the field ramp of the example compressed to RAMP steps, then HOLD steps
+RAMP, HOLD = 10_000, 4_000
+
+
+def _example(name):
+    (path,) = [p for p in example_configs() if p.name == name]
+    return load_config(path)
+
+
+def test_example_is_the_lab_experiment():
+    cfg = _example("paper_216mT_small.json")
+    lab = cfg.conversion["lab_inputs"]
+    # SI 2.2 / 2.6: m = 4/3 pi R^3 rho M, R = 0.74 um, rho = 1700 kg/m^3, M = 20 A m^2/kg
+    m = 4.0 / 3.0 * 3.141592653589793 * 0.74e-6**3 * 1700.0 * 20.0
+    assert lab["moment_Am2"] == pytest.approx(m, rel=1e-3)
+    assert lab["moment_Am2"] >= 4.5e-14
+    assert cfg.dipole_coupling == pytest.approx(dipole_coupling_kT(m, 1.48, 300.0), rel=1e-3)
+    assert cfg.bead_diameter == pytest.approx(1.48)
+    assert cfg.boundary_layer == "stiff"
+    assert cfg.nx >= 121
+    assert cfg.ny >= 71
+    assert cfg.chains[0].n_beads >= 12
+    assert cfg.field_angle_deg == 90.0  # across the chain
+    soft = _example("paper_216mT_soft_small.json")
+    assert soft.boundary_layer == "soft"
+    assert soft.dipole_coupling == cfg.dipole_coupling
+
+
+@pytest.mark.slow
+def test_example_216mT_reduced_run_holds_a_buckled_chain(tmp_path):
+    cfg = _example("paper_216mT_small.json")
+    cfg = dataclasses.replace(
+        cfg,
+        n_steps=RAMP + HOLD,
+        field_schedule=[{"step": 0, "strength": 0.0}, {"step": RAMP, "strength": 1.0}],
+        trajectory_every=0,
+        checkpoint_every=0,
+    )
+    res = run_simulation(cfg, tmp_path / "run", progress=False, make_plots=False)
+    assert res.system.step == RAMP + HOLD  # ran to the end: no bond or angle past its limit
+    rec = json.loads((tmp_path / "run" / "record.json").read_text())["results"]
+    ci = rec["chain_integrity"]
+    assert ci["shape_class"] == "buckled"
+    assert ci["n_pieces"] == 1
+    assert not ci["folded"]
+    assert ci["max_overlap"] < 0.05
+    assert rec["mesh_moduli"]["poisson_ratio_2D"]["value"] > 0.5  # the area term is on
+    assert rec["model_knobs"]["departs_from_SI"] == [
+        "area_K",
+        "stiff_layer_shells",
+        "wca_epsilon_over_U0",
+    ]
