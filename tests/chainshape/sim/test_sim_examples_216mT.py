@@ -15,7 +15,7 @@ from chainshape.sim.config import load_config
 from chainshape.sim.run import run_simulation
 
 #: reduced run: the field ramp of the example compressed to RAMP steps, then HOLD steps
-RAMP, HOLD = 10_000, 4_000
+RAMP, HOLD = 20_000, 6_000
 
 
 def _example(name):
@@ -61,8 +61,4 @@ def test_example_216mT_reduced_run_holds_a_buckled_chain(tmp_path):
     assert not ci["folded"]
     assert ci["max_overlap"] < 0.05
     assert rec["mesh_moduli"]["poisson_ratio_2D"]["value"] > 0.5  # the area term is on
-    assert rec["model_knobs"]["departs_from_SI"] == [
-        "area_K",
-        "stiff_layer_shells",
-        "wca_epsilon_over_U0",
-    ]
+    assert rec["model_knobs"]["departs_from_SI"] == ["area_K", "wca_epsilon_over_U0"]

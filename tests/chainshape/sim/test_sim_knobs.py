@@ -273,3 +273,40 @@ def test_lammps_export_expresses_resolution_and_shells_but_refuses_area(tmp_path
     with pytest.raises(InputError, match="area_K"):
         write_lammps_files(s_area, tmp_path / "area")
     assert not (tmp_path / "area" / "in.chainshape").exists()
+
+
+@pytest.fixture(scope="module")
+def lammps_module():
+    from chainshape.sim import lammps as L
+
+    try:
+        return L.load_lammps()
+    except L.LammpsUnavailableError as exc:
+        pytest.skip(f"LAMMPS cross-check needs the lammps module: {exc}")
+
+
+def test_lammps_matches_reference_with_expressible_knobs(lammps_module):
+    from chainshape.sim import lammps as L
+
+    s = _system(
+        5,
+        {
+            "sites_per_diameter": 4,
+            "lattice_constant": 1.48 / 4,
+            "stiff_layer_shells": 2,
+            "wca_epsilon_over_U0": 2.0,
+            "table_points": 10_000,
+        },
+        form="table",
+    )
+    ef = compute_energy_forces(s)
+    ev = L.evaluate_lammps(s)
+    for term in ("bond", "angle", "dipole", "wca"):
+        # both sum the same linear interpolations of the same tables: summation order only
+        assert ev.energies[term] == pytest.approx(ef.energies[term], rel=1e-6, abs=1e-9), term
+    ref = L.reference_atom_forces(s, ef)
+    scale = np.abs(ref).max()
+    np.testing.assert_allclose(ev.atom_forces, ref, rtol=1e-6, atol=1e-6 * scale)
+    np.testing.assert_allclose(
+        ev.body_torques, ef.body_torques, rtol=1e-6, atol=1e-6 * np.abs(ef.body_torques).max()
+    )

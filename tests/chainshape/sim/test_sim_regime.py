@@ -139,7 +139,7 @@ def test_example_216mT_is_within_the_map():
 
     (path,) = [p for p in example_configs() if p.name == "paper_216mT_small.json"]
     a = assess_config(load_config(path))
-    assert a.groups["U0_over_G2D_d2"] == pytest.approx(10.4, rel=0.02)
+    assert a.groups["U0_over_G2D_d2"] == pytest.approx(8.12, rel=0.02)
     assert a.holds is True
     assert a.verdict == "experiment"
 
