@@ -16,6 +16,7 @@ from .checkpoint import save_checkpoint
 from .config import SimConfig
 from .frame import (
     CHECKPOINT,
+    DRIFT_THRESHOLD,
     ENERGY_COLUMNS,
     PARTIAL_TRAJ,
     RunInterrupted,
@@ -24,6 +25,7 @@ from .frame import (
     _Interrupt,
     _n_dof,
     chain_tables,
+    energy_drift,
     finish_run,
     prepare_run,
     print_progress,
@@ -37,10 +39,12 @@ from .system import SimulationError, field_at_step
 
 __all__ = [
     "CHECKPOINT",
+    "DRIFT_THRESHOLD",
     "ENERGY_COLUMNS",
     "RunInterrupted",
     "SimResult",
     "chain_tables",
+    "energy_drift",
     "prepare_run",
     "run_simulation",
 ]
@@ -216,6 +220,7 @@ def run_simulation(
                         "E_angle": epot["angle"],
                         "E_dipole": epot["dipole"],
                         "E_wca": epot["wca"],
+                        "E_area": epot.get("area", 0.0),
                         "E_kinetic": ke,
                         "E_total": e_tot,
                         "temperature_kT": 2.0 * ke / n_dof if n_dof else math.nan,
@@ -257,6 +262,7 @@ def run_simulation(
                 "E_angle": epot["angle"],
                 "E_dipole": epot["dipole"],
                 "E_wca": epot["wca"],
+                "E_area": epot.get("area", 0.0),
                 "E_kinetic": math.nan,
                 "E_total": math.nan,
                 "temperature_kT": math.nan,
