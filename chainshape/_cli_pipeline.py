@@ -55,13 +55,16 @@ def feed_command(
     allow_si_defaults=False,
     thickness_um=None,
     field_angle_deg=90.0,
+    model_fit=None,
+    knobs=None,
 ):
     """``chainshape feed``: run :func:`chainshape.pipeline.feed.feed` and write its outputs.
 
     Writes ``model_input.json``, ``sim_config.json`` (a lab-unit config for ``chainshape sim
     run``), ``sim_conversion.json`` (what the simulator derived from it, and how),
     ``conversions.json`` + ``conversions.csv`` (every conversion, its formula and source; SI
-    defaults marked) and ``record.json``.
+    defaults marked), ``regime.json`` (the dimensionless groups of experiment and simulation
+    and the verdict, :mod:`chainshape.pipeline.regime`) and ``record.json``.
     """
     # the feed is imported when the command runs, so that `chainshape --help` stays fast
     from chainshape.pipeline.feed import feed
@@ -77,6 +80,8 @@ def feed_command(
             allow_si_defaults=allow_si_defaults,
             thickness_um=thickness_um,
             field_angle_deg=field_angle_deg,
+            model_fit=model_fit,
+            knobs=knobs,
         )
     for w in caught:
         if not issubclass(w.category, PlausibilityWarning):
@@ -89,6 +94,8 @@ def feed_command(
             {k: v for k, v in res.sim_config.items() if k != "config"},
         )
         atomic_write_json(stage / "conversions.json", res.conversions)
+        regime = res.sim_config["regime"]
+        atomic_write_json(stage / "regime.json", regime)
         rows = [
             {
                 k: c.get(k)
@@ -107,8 +114,14 @@ def feed_command(
                 "allow_si_defaults": allow_si_defaults,
                 "thickness_um": thickness_um,
                 "field_angle_deg": field_angle_deg,
+                "knobs": knobs,
             },
             results={
+                "regime": {
+                    k: regime[k]
+                    for k in ("verdict", "groups", "experiment_groups", "kept", "not_kept")
+                }
+                | {"knob_choice": regime["knob_choice"]},
                 "W_J_per_m": res.model_input["W_J_per_m"]["value"],
                 "dipole_strength_kT": next(
                     c["value"] for c in res.conversions if c["quantity"] == "dipole_strength_kT"
@@ -209,6 +222,9 @@ def compare_command(
 
 
 def _cmd_feed(args) -> int:
+    # imported when the command runs (it pulls the simulator), so `chainshape --help` stays fast
+    from chainshape.pipeline.regime import regime_line
+
     res = feed_command(
         args.out,
         calibration=args.calibration,
@@ -219,8 +235,11 @@ def _cmd_feed(args) -> int:
         allow_si_defaults=args.allow_si_defaults,
         thickness_um=args.thickness_um,
         field_angle_deg=args.field_angle_deg,
+        model_fit=args.model_fit,
+        knobs=args.knobs,
     )
     print(res.report(), file=sys.stderr)
+    print(regime_line(res.sim_config["regime"]), file=sys.stderr)
     print(
         f"feed: wrote {Path(args.out) / 'model_input.json'} and "
         f"{Path(args.out) / 'sim_config.json'}",
@@ -374,6 +393,20 @@ def register(subparsers) -> None:
         default=90.0,
         help="field direction in the images, degrees from +x (default 90); the simulated "
         "chains start perpendicular to it",
+    )
+    p.add_argument(
+        "--model-fit",
+        default=None,
+        help="chainshape model fit output folder: the experiment's C_b, C_d for the "
+        "minimal-model groups of regime.json (default: unknown)",
+    )
+    p.add_argument(
+        "--knobs",
+        choices=["holding-map"],
+        default=None,
+        help="choose the simulator's model knobs (WCA eps / U0, area term, ...) from the "
+        "holding map for the experiment's U0 / (G_2D d^2); recorded in regime.json "
+        "(default: the SI's model)",
     )
     p.set_defaults(func=_cmd_feed)
 

@@ -38,10 +38,12 @@ import numpy as np
 
 from calib.diameter import bead_diameter_from_chains
 from chainshape.magnetics import W_from_moment, dipole_coupling_kT, power_law_rel_stderr
-from chainshape.sim.config import config_from_dict
+from chainshape.sim.config import SimConfig, config_from_dict
+from chainshape.sim.units import affine_shear_modulus
 from labframe.errors import InputError, PlausibilityWarning, check_range
 
 from .records import ChainTables, read_calibration, read_contour_output, read_moduli
+from .regime import KNOB_KEYS, G2D_kT_per_um2, choose_knobs, feed_regime, read_model_fit
 
 __all__ = [
     "SI_DEFAULTS",
@@ -233,6 +235,9 @@ def feed(
     sim_base: dict | None = None,
     thickness_um: float | None = None,
     field_angle_deg: float = 90.0,
+    model_fit=None,
+    knobs: str | None = None,
+    assess: bool = True,
 ) -> FeedResult:
     """Collect the lab's numbers into a model input and a simulator config.
 
@@ -262,6 +267,17 @@ def feed(
     field_angle_deg : float
         Field direction in the image, degrees from +x (the simulated chains start
         perpendicular to it).
+    model_fit : path, optional
+        ``chainshape model fit`` output folder: C_b and C_d of the experiment for the
+        minimal-model groups of the regime assessment (without it they are "unknown").
+    knobs : {None, "holding-map"}
+        None: the simulator's model knobs are those of ``sim_base`` (default the SI's).
+        "holding-map": choose them from the holding map for the experiment's
+        U0 / (G_2D d^2) (:func:`chainshape.pipeline.regime.choose_knobs`); the choice is
+        recorded in ``regime.knob_choice``. ``sim_base`` must not set them then.
+    assess : bool
+        Assess the regime (``sim_config["regime"]``: measures the mesh moduli on a small
+        mesh, ~1 s); a sweep's points skip it.
 
     Returns
     -------
@@ -555,8 +571,37 @@ def feed(
             + ", ".join(f"{k}={v!r}" for k, v in samples.items())
         )
 
+    # ---- model knobs (recorded when chosen here)
+    knob_choice = None
+    if knobs not in (None, "holding-map"):
+        raise InputError(f"knobs={knobs!r}", key="knobs", expected="None or 'holding-map'")
+    if knobs == "holding-map":
+        base0 = dict(sim_base or {})
+        if set_knobs := [k for k in KNOB_KEYS if k in base0]:
+            raise InputError(
+                f"the simulator config sets {', '.join(set_knobs)} and knobs='holding-map' "
+                "was asked for",
+                key="knobs",
+                expected="one of the two",
+            )
+        h_um = _sheet_thickness_um(base0, thickness_um, d_um)
+        ratio = lam / (G2D_kT_per_um2(G_entry["value"], h_um, T_entry["value"]) * d_um**2)
+        dflt = SimConfig()
+        knob_choice = choose_knobs(
+            layer=base0.get("boundary_layer", dflt.boundary_layer),
+            U0_over_G2D_d2=ratio,
+            # the SI's mesh at a = d / 3 before the G' scaling (all map entries are at n = 3)
+            mesh_shear_modulus_E_per_L2=affine_shear_modulus(
+                float(base0.get("bond_K", dflt.bond_K)),
+                float(base0.get("angle_K", dflt.angle_K)),
+                d_um / 3.0,
+            ),
+        )
+        knob_choice["sheet_thickness_um"] = h_um
+        sim_base = {**base0, **knob_choice["knobs"]}
+
     # ---- simulator mapping
-    sim_config, sim_conv = _sim_mapping(
+    sim_config, sim_conv, sim = _sim_mapping(
         G_entry=G_entry,
         moment_entry=moment,
         lam_entry=lam_entry,
@@ -570,6 +615,28 @@ def feed(
         moment_at_field=None if ps is None else ps.moment_at_field,
     )
     conversions.extend(sim_conv)
+    fit = None
+    if model_fit is not None:
+        fit = read_model_fit(model_fit, W_J_per_m=W)
+        inputs["model_fit"] = {"file": fit["file"], "sha256": fit["sha256"]}
+    regime = (
+        None
+        if not assess
+        else feed_regime(
+            sim,
+            dipole_coupling_kT=lam,
+            G_Pa=G_entry["value"],
+            bead_diameter_um=d_um,
+            temperature_K=T_entry["value"],
+            W_J_per_m=W,
+            experiment_length_um=(
+                float(np.mean([c["length_um"] for c in chain_rows])) if chain_rows else None
+            ),
+            model_fit=fit,
+            knob_choice=knob_choice,
+        )
+    )
+    sim_config["regime"] = regime
 
     if si_used:
         warn_list.append(
@@ -815,7 +882,16 @@ def _sim_mapping(
             "field_mT": field_entry,
         },
     }
-    return out, conv
+    return out, conv, sim
+
+
+def _sheet_thickness_um(base: dict, thickness_um, d_um: float) -> float:
+    """The sheet thickness h (um) the simulator will use (as chainshape.sim.units does)."""
+    if thickness_um is not None:
+        return float(thickness_um)
+    if "thickness_over_diameter" in base:
+        return float(base["thickness_over_diameter"]) * d_um
+    return float(base.get("thickness_um", 1.0))
 
 
 def _schedule_strengths(schedule, moment_ref_Am2: float, moment_at_field):
@@ -892,6 +968,7 @@ def sim_overrides_for(
             allow_si_defaults=allow_si_defaults,
             require_chains=False,
             sim_base=base,
+            assess=False,
             field_angle_deg=float(base.get("field_angle_deg", 90.0)),
         )
     return res.sim_config["config"], res.conversions
