@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -40,8 +41,11 @@ import pandas as pd
 from calib import steps
 from calib import synthetic as cs
 from chainshape.cli import main as chainshape_main
-from chainshape.sim.config import config_from_dict
+from chainshape.magnetics import W_from_moment, dipole_coupling_kT
+from chainshape.model.fit import BUCKLED_CLASSES, STRAIGHT_CLASSES
+from chainshape.sim.config import SimConfig, config_from_dict
 from chainshape.sim.run import run_simulation
+from chainshape.sim.units import affine_shear_modulus
 from labframe.constants import K_B_J_PER_K
 from labframe.errors import PlausibilityWarning
 from labframe.records import atomic_write_csv, atomic_write_json, atomic_write_text, write_record
@@ -49,6 +53,7 @@ from microrheo.pipeline import run_microrheology
 from microrheo.synthetic import make_synthetic_video
 
 from .records import read_comparison, read_feed_output, read_model_fit
+from .regime import G2D_kT_per_um2, choose_knobs, feed_regime
 from .render import render_state
 from .sweep import run_sweep
 
@@ -68,9 +73,10 @@ class Stage:
 # earlier stages returned) and returns a dict of its outputs (paths as str, small numbers).
 
 
-#: The synthetic lab of the demo: what the generators are told (the "truth").
+#: The synthetic lab of the demo: what the generators are told (the "truth"), at the SI's
+#: conditions (216.4 mT, G' = 0.78 Pa, d = 1.48 um; issue 10 point 5).
 DEMO_TRUTH = {
-    "gel_G_storage_Pa": 0.6,
+    "gel_G_storage_Pa": 0.78,
     "gel_viscosity_Pa_s": 0.02,
     "probe_radius_um": 0.75,
     "temperature_K": 295.0,
@@ -81,11 +87,36 @@ DEMO_TRUTH = {
     "magnetophoresis_field_mT": 32.7,
     "magnetophoresis_gradient_T_per_m": 36.3,
     "magnetophoresis_viscosity_Pa_s": 0.61,
-    "experiment_field_mT": 8.0,
+    "experiment_field_mT": 216.4,
     "c_star_wt_percent": 2.74,
     "percolation_G0_Pa": 600.0,
     "percolation_t": 1.9,
 }
+
+#: the sheet-thickness mapping G_2D = G' h of the 3D gel onto the 2D mesh (a declared model
+#: choice, as the bundled example paper_216mT_small.json): h = 5 d
+DEMO_SHEET_THICKNESS_OVER_D = 5.0
+
+
+def demo_knobs() -> dict:
+    """The model knobs the holding map asks for at the demo's truths (the feed's own rule,
+    :func:`chainshape.pipeline.regime.choose_knobs`), with the numbers that led there."""
+    t = DEMO_TRUTH
+    d = t["bead_diameter_um"]
+    u0 = dipole_coupling_kT(_moment_true_Am2(t["experiment_field_mT"]), d, t["temperature_K"])
+    h = DEMO_SHEET_THICKNESS_OVER_D * d
+    g2d = G2D_kT_per_um2(t["gel_G_storage_Pa"], h, t["temperature_K"])
+    dflt = SimConfig()
+    choice = choose_knobs(
+        layer="stiff",
+        U0_over_G2D_d2=u0 / (g2d * d * d),
+        mesh_shear_modulus_E_per_L2=affine_shear_modulus(dflt.bond_K, dflt.angle_K, d / 3.0),
+    )
+    if choice["entry"] is None:
+        raise RuntimeError(
+            f"no holding-map entry holds the demo's U0 / (G_2D d^2) = {u0 / (g2d * d * d):.3g}"
+        )
+    return {**choice, "U0_kT": u0, "sheet_thickness_um": h, "G2D_kT_per_um2": g2d}
 
 
 def _moment_true_Am2(field_mT: float) -> float:
@@ -268,25 +299,34 @@ def _stage_calibration(ctx: dict) -> dict:
 
 
 def _demo_chains(quick: bool) -> list[dict]:
-    if quick:
-        return [{"n_beads": 12, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}]
-    return [
-        {"n_beads": 12, "x_um": -1.5, "y_um": -5.0, "angle_deg": 0.0},
-        {"n_beads": 16, "x_um": 1.5, "y_um": 5.0, "angle_deg": 0.0},
-    ]
+    # one 8-bead chain on 61 x 41 in both modes: the holding map's own setting (measured to
+    # hold at 216 mT). 12 beads also hold but buckle into an S (two lobes), which the model
+    # fit does not take; 8 beads bend into one lobe
+    return [{"n_beads": 8, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}]
+
+
+#: field ramp and hold (steps) of the demo's runs. At 216 mT the chain holds only when the field
+#: comes up slowly (on 61 x 41 with one 12-bead chain a 2500- or 9000-step ramp crushes a bond at
+#: the chain end; 20000 + 5000 steps, as the holding map's runs, end buckled, intact, drift 1e-3,
+#: ~15 s on an idle core): both the full demo and --quick run the experiment itself (a reduced
+#: copy at the SI mesh's limit, U0 / (G_2D d^2) = 1.21, stays straight in 5000 steps)
+SIM_RAMP_HOLD = {True: (20000, 5000), False: (20000, 5000)}
 
 
 def _sim_base(quick: bool, chains: list[dict] | None = None) -> dict:
-    """Simulator settings of the demo (lab-unit keys are filled by the feed)."""
+    """Simulator settings of the demo (lab-unit keys and model knobs are added by the caller)."""
+    ramp, hold = SIM_RAMP_HOLD[bool(quick)]
     base = {
         "nx": 61 if quick else 71,
         "ny": 41 if quick else 61,
-        "n_steps": 5000 if quick else 8000,
-        "dt": 0.001,
+        "n_steps": ramp + hold,
+        # the WCA core at eps = 2 U0 (the holding map's knob) needs omega dt < 0.5 (as the
+        # bundled paper_216mT_small.json)
+        "dt": 8.5e-4,
         "field_angle_deg": 90.0,
         "field_schedule": [
             {"step": 0, "angle_deg": 90.0, "strength": 0.0},
-            {"step": 2500 if quick else 4000, "angle_deg": 90.0, "strength": 1.0},
+            {"step": ramp, "angle_deg": 90.0, "strength": 1.0},
         ],
         "energy_every": 500,
         "progress_every_s": 1e9,
@@ -311,6 +351,7 @@ def _stage_simulation(ctx: dict) -> dict:
     field, gel modulus, temperature); the simulator converts it itself.
     """
     t = DEMO_TRUTH
+    choice = demo_knobs()
     cfg = _sim_base(ctx["quick"], _demo_chains(ctx["quick"]))
     cfg.update(
         {
@@ -319,10 +360,34 @@ def _stage_simulation(ctx: dict) -> dict:
             "temperature_K": t["temperature_K"],
             "moment_Am2": _moment_true_Am2(t["experiment_field_mT"]),
             "gel_shear_modulus_Pa": t["gel_G_storage_Pa"],
+            "thickness_over_diameter": DEMO_SHEET_THICKNESS_OVER_D,
+            **choice["knobs"],
         }
     )
     d = ctx["out"] / "simulation"
     atomic_write_json(d / "experiment_config.json", cfg)
+    atomic_write_json(d / "knob_choice.json", choice)
+    with _quiet():
+        config = config_from_dict({**cfg, "seed": 11})
+    # said before the run: the simulation against the generated experiment and the map
+    m_true = _moment_true_Am2(t["experiment_field_mT"])
+    reg = feed_regime(
+        config,
+        dipole_coupling_kT=choice["U0_kT"],
+        G_Pa=t["gel_G_storage_Pa"],
+        bead_diameter_um=t["bead_diameter_um"],
+        temperature_K=t["temperature_K"],
+        W_J_per_m=W_from_moment(m_true, t["bead_diameter_um"]),
+        experiment_length_um=None,
+        knob_choice=choice,
+    )
+    atomic_write_json(d / "regime.json", reg)
+    ctx["progress"](
+        f"[demo] simulation regime: {reg['verdict']} (U0 / (G_2D d^2) = "
+        f"{reg['groups']['U0_over_G2D_d2']:.3g}, experiment "
+        f"{reg['experiment_groups']['U0_over_G2D_d2']:.3g}, holding-map limit "
+        f"{reg['holding_limit_U0_over_G2D_d2']:.3g})"
+    )
     res = _run_sim(cfg, d / "experiment", seed=11)
     classes = ", ".join(res.chains["shape_class"].astype(str))
     ctx["_experiment_system"] = res.system
@@ -331,8 +396,12 @@ def _stage_simulation(ctx: dict) -> dict:
         "config": str(d / "experiment_config.json"),
         "shape_classes": classes,
         "steps_per_s": res.steps_per_s,
+        "regime_verdict": reg["verdict"],
+        "U0_over_G2D_d2": reg["groups"]["U0_over_G2D_d2"],
+        "knobs_entry": choice["entry"],
         "headline": f"{len(res.chains)} chain(s): {classes} "
-        f"({res.steps_done} steps, {res.steps_per_s:.0f} steps/s)",
+        f"({res.steps_done} steps, {res.steps_per_s:.0f} steps/s); regime {reg['verdict']}"
+        + f", knobs {choice['entry']!r} from the holding map",
     }
 
 
@@ -391,18 +460,30 @@ def _stage_feed(ctx: dict) -> dict:
         ctx["results"]["microrheology"]["dir"],
         "--chains",
         ctx["results"]["contours"]["dir"],
+        # the demo's sheet-thickness mapping, and the knobs the holding map asks for
+        "--thickness-um",
+        str(DEMO_SHEET_THICKNESS_OVER_D * DEMO_TRUTH["bead_diameter_um"]),
+        "--knobs",
+        "holding-map",
     ]
+    if (ctx["results"].get("model") or {}).get("dir"):
+        argv += ["--model-fit", ctx["results"]["model"]["dir"]]
     with _quiet():
         rc = chainshape_main(argv)
     if rc != 0:
         raise RuntimeError(f"chainshape feed exited {rc}")
     res = read_feed_output(d)
     lam = next(c for c in res.conversions if c["quantity"] == "dipole_strength_kT")
+    reg = json.loads((d / "regime.json").read_text())
     return {
         "dir": str(d),
         "W_J_per_m": res.W_J_per_m,
         "dipole_strength_kT": lam["value"],
-        "headline": f"W = {res.W_J_per_m:.3g} J/m, dipole strength {lam['value']:.3g} kT",
+        "regime_verdict": reg["verdict"],
+        "regime_groups": reg["groups"],
+        "regime_experiment_groups": reg["experiment_groups"],
+        "headline": f"W = {res.W_J_per_m:.3g} J/m, dipole strength {lam['value']:.3g} kT; "
+        f"regime of its config: {reg['verdict']}",
     }
 
 
@@ -410,6 +491,19 @@ def _stage_model(ctx: dict) -> dict:
     cdir = Path(ctx["results"]["contours"]["dir"])
     cal = ctx["results"]["calibration"]
     d = ctx["out"] / "model"
+    classes = pd.read_csv(cdir / "chains.csv")["shape_class"].astype(str)
+    n_buckled = int(classes.isin(BUCKLED_CLASSES).sum())
+    if n_buckled == 0 and int(classes.isin(STRAIGHT_CLASSES).sum()) < 3:
+        # at 216 mT the chain bends past the minimal model's single-lobe family (an S or a
+        # hairpin): C_b, C_d stay unknown, said here, in the feed's regime.json and the report
+        return {
+            "dir": None,
+            "fitted": False,
+            "headline": "nothing the minimal model fits (extracted shapes: "
+            + ", ".join(classes)
+            + f"; the fit takes {sorted(BUCKLED_CLASSES)} or >= 3 straight chains): C_b, C_d "
+            "unknown",
+        }
     argv = [
         "model",
         "fit",
@@ -447,13 +541,10 @@ def _stage_compare(ctx: dict) -> dict:
     # measured modulus), run as 'chainshape sim run' would
     cfg = dict(read_feed_output(fdir).sim_config)
     cfg.update({k: v for k, v in _sim_base(ctx["quick"]).items() if k not in ("nx", "ny")})
-    if ctx["quick"]:  # a shorter prediction run (the comparison still has all its parts)
-        cfg["n_steps"] = 3000
-        cfg["field_schedule"][1]["step"] = 1500
     sim_dir = ctx["out"] / "simulation" / "prediction"
     _run_sim(cfg, sim_dir, seed=12)
     model_dirs = [fdir]
-    if ctx["results"].get("model"):
+    if (ctx["results"].get("model") or {}).get("dir"):
         model_dirs.append(Path(ctx["results"]["model"]["dir"]))
     d = ctx["out"] / "compare"
     argv = [
@@ -492,12 +583,16 @@ def _stage_sweep(ctx: dict) -> dict:
     cal = ctx["results"].get("calibration")
     base = _sim_base(True, [{"n_beads": 12, "x_um": 0.0, "y_um": 0.0, "angle_deg": 0.0}])
     base["temperature_K"] = t["temperature_K"]
+    base["thickness_over_diameter"] = DEMO_SHEET_THICKNESS_OVER_D
+    base["dt"] = 1e-3
     base["n_steps"] = 2000 if ctx["quick"] else 8000
     base["field_schedule"][1]["step"] = 1000 if ctx["quick"] else 4000
+    # the sweep stays at low fields (U0 / (G_2D d^2) < 0.1, the SI's model holds them): the
+    # 216 mT point needs the holding map's knobs and a 20000-step ramp per member
     vary = (
         {"field_mT": [4.0, 8.0]}
         if ctx["quick"]
-        else {"field_mT": [4.0, 8.0], "G_storage_Pa": [0.6, 1.2]}
+        else {"field_mT": [4.0, 8.0], "G_storage_Pa": [0.78, 1.56]}
     )
     if ctx["quick"]:
         base["gel_shear_modulus_Pa"] = t["gel_G_storage_Pa"]
@@ -541,11 +636,60 @@ def _stage_sweep(ctx: dict) -> dict:
     }
 
 
+def _regime_summary(ctx: dict) -> dict:
+    """What the demo simulated against its generated experiment, in one statement."""
+    sim = ctx["results"].get("simulation")
+    if sim is None:
+        return {"statement": "no simulation ran", "verdict": None}
+    t = DEMO_TRUTH
+    exp = (
+        f"the generated experiment is {t['experiment_field_mT']} mT, G' = "
+        f"{t['gel_G_storage_Pa']} Pa, d = {t['bead_diameter_um']} um"
+    )
+    txt = (
+        f"{sim['regime_verdict'].upper()}: {exp}; simulated at U0 / (G_2D d^2) = "
+        f"{sim['U0_over_G2D_d2']:.3g} with the holding map's knobs {sim['knobs_entry']!r} "
+        f"(sheet thickness h = {DEMO_SHEET_THICKNESS_OVER_D:g} d)"
+    )
+    if sim["regime_verdict"] != "experiment":
+        txt += "; see simulation/regime.json for the groups not kept"
+    return {"statement": txt, "verdict": sim["regime_verdict"]}
+
+
+def _write_truth(out: Path, ctx: dict) -> Path:
+    """synthetic_truth.json: the generators' values under the report's row names and units."""
+    t = DEMO_TRUTH
+    q = {
+        "plateau G'": (t["gel_G_storage_Pa"], "Pa"),
+        "bead_diameter": (t["bead_diameter_um"], "um"),
+        "density": (t["density_kg_per_m3"], "kg/m^3"),
+        "saturation_magnetization": (t["Ms_Am2_per_kg"], "A m^2/kg"),
+        "langevin_core_moment": (t["langevin_core_moment_Am2"], "A m^2"),
+        "moment_mean": (_moment_true_Am2(t["magnetophoresis_field_mT"]), "A m^2"),
+        "moment_field": (t["magnetophoresis_field_mT"], "mT"),
+        "center_field": (t["experiment_field_mT"], "mT"),
+        "c_star": (t["c_star_wt_percent"], "wt%"),
+        "G0": (t["percolation_G0_Pa"], "Pa"),
+        "t": (t["percolation_t"], "1"),
+    }
+    d = out / "truth"
+    atomic_write_json(
+        d / "synthetic_truth.json",
+        {
+            "schema": "softgel-toolkit/synthetic-truth/1",
+            "what": "the values chainshape demo generated its synthetic data with",
+            "quantities": {k: {"value": v, "unit": u} for k, (v, u) in q.items()},
+            "simulation_regime": _regime_summary(ctx),
+        },
+    )
+    return d
+
+
 def _stage_report(ctx: dict) -> dict:
     inputs = []
     for name in ("calibration", "microrheology", "contours", "feed", "model", "compare", "sweep"):
         r = ctx["results"].get(name)
-        if r is None:
+        if r is None or r.get("dir") is None:
             continue
         if name == "calibration":
             inputs.append(r["dir"])
@@ -555,10 +699,15 @@ def _stage_report(ctx: dict) -> dict:
     sim = ctx["results"].get("simulation")
     if sim is not None:
         inputs.append(sim["dir"])
+        inputs.append(str(Path(sim["dir"]).parent))  # regime.json of the simulation
     if not inputs:
         raise RuntimeError("no stage produced anything to report")
     d = ctx["out"] / "report"
-    title = "chainshape demo: synthetic lab, whole pipeline"
+    inputs.append(str(_write_truth(ctx["out"], ctx)))
+    title = (
+        f"chainshape demo: synthetic lab at {DEMO_TRUTH['experiment_field_mT']} mT, "
+        f"G' = {DEMO_TRUTH['gel_G_storage_Pa']} Pa, whole pipeline"
+    )
     with _quiet():
         rc = chainshape_main(["report", "-o", str(d), *map(str, inputs), "--title", title])
     if rc != 0:
@@ -603,16 +752,16 @@ STAGES: tuple[Stage, ...] = (
         "confocal stack -> chains.csv, contours.csv",
     ),
     Stage(
-        "feed",
-        _stage_feed,
-        ("calibration", "microrheology", "contours"),
-        "parameters + G' + chains -> model input and simulator config",
-    ),
-    Stage(
         "model",
         _stage_model,
         ("contours",),
         "fit C_b/W and C_d/W of the minimal model to the extracted contours",
+    ),
+    Stage(
+        "feed",
+        _stage_feed,
+        ("calibration", "microrheology", "contours"),
+        "parameters + G' + chains -> model input and simulator config",
     ),
     Stage(
         "compare",
@@ -723,6 +872,8 @@ def run_demo(
         "ok": all(r["status"] in ("done", "not requested") for r in records),
         "quick": quick,
         "elapsed_s": elapsed,
+        "truth": dict(DEMO_TRUTH),
+        "simulation_regime": _regime_summary(ctx),
         "stages": records,
     }
     atomic_write_json(out / "summary.json", summary)
@@ -739,6 +890,7 @@ def run_demo(
     counts: dict[str, int] = {}
     for r in records:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
+    progress(f"[demo] {summary['simulation_regime']['statement']}")
     progress(
         f"[demo] finished in {elapsed:.1f} s: "
         + ", ".join(f"{v} {k}" for k, v in counts.items())

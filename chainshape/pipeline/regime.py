@@ -92,28 +92,35 @@ def choose_knobs(
     U0_over_G2D_d2: float,
     mesh_shear_modulus_E_per_L2: float,
     holding_map: dict | None = None,
+    margin: float | None = None,
 ) -> dict:
     """The holding-map entry with the smallest measured limit that still holds the ratio.
 
     The mildest departure from the SI's model that the map says holds a buckled chain at the
-    experiment's U0 / (G_2D d^2). The map's area term is kept relative to the shear modulus
+    experiment's U0 / (G_2D d^2) times ``margin`` (default the map's bisection resolution,
+    ~1.2: the map's limits are known to one bisection step, measured on its own chain and mesh,
+    not the config's). The map's area term is kept relative to the shear modulus
     (K_A / G_2D, as :func:`chainshape.sim.regime.holding_limit` matches it): ``area_K`` =
     K_A(map) x ``mesh_shear_modulus_E_per_L2`` (this config's mesh before the G' scaling) /
     G_2D(map). Returns ``{"rule", "entry", "knobs", "limit", ...}``;
     ``entry`` is None (and ``knobs`` empty) where no entry of the layer holds it.
     """
     hm = load_holding_map() if holding_map is None else holding_map
+    if margin is None:
+        margin = float(hm.get("how", {}).get("resolution_factor", 1.0))
     cands = [
         e
         for e in hm["entries"]
         if e["layer"] == layer
         and e["U0_max_over_G2D_d2"] is not None
-        and e["U0_max_over_G2D_d2"] >= U0_over_G2D_d2
+        and e["U0_max_over_G2D_d2"] >= margin * U0_over_G2D_d2
     ]
     out = {
         "chosen_by": "chainshape feed (knobs='holding-map')",
         "rule": "the holding-map entry of this layer with the smallest U0_max / (G_2D d^2) "
-        "that is >= the experiment's (the mildest departure from the SI's model that holds)",
+        "that is >= margin x the experiment's (the mildest departure from the SI's model that "
+        "holds, with one bisection step of the map to spare)",
+        "margin": margin,
         "experiment_U0_over_G2D_d2": U0_over_G2D_d2,
         "layer": layer,
     }

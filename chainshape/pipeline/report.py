@@ -25,6 +25,7 @@ quantities with their step and method, every input's record with SHA-256).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Sequence
@@ -58,7 +59,11 @@ _KINDS = (
     "model_fit",
     "comparison",
     "sweep",
+    "truth",
+    "regime",
 )
+#: a folder with this file holds the truths synthetic data were generated with (chainshape demo)
+TRUTH_FILE = "synthetic_truth.json"
 
 
 def _read_json(p: Path):
@@ -104,6 +109,10 @@ def classify_folder(folder: str | Path) -> list[str]:
         kinds.append("comparison")
     if (f / "members.csv").is_file() and (f / "sweep.json").is_file():
         kinds.append("sweep")
+    if (f / TRUTH_FILE).is_file():
+        kinds.append("truth")
+    if (f / "regime.json").is_file():
+        kinds.append("regime")
     return kinds
 
 
@@ -521,8 +530,63 @@ def _record_provenance(found, prov):
             )
 
 
+def _regime_section(found):
+    """The feed's regime verdict (regime.json): the groups of experiment and simulation."""
+    sec = Section("Regime: the simulation against the experiment")
+    for p in found["regime"]:
+        reg = _read_json(p / "regime.json")
+        if not isinstance(reg, dict):
+            continue
+        sec.paragraphs.append(
+            f"{p.name}/regime.json: the simulation is: {reg['verdict'].upper()} "
+            f"({reg['layer']} layer)."
+        )
+        sec.paragraphs += list(reg.get("reasons", []))
+        kc = reg.get("knob_choice")
+        if kc:
+            sec.paragraphs.append(
+                f"Model knobs chosen by the feed from the holding map: entry {kc['entry']!r}, "
+                f"{kc['knobs']} ({kc['rule']})."
+            )
+        rows = []
+        for k, v in reg["groups"].items():
+            e = reg["experiment_groups"].get(k)
+            mark = "kept" if k in reg["kept"] else ("NOT kept" if k in reg["not_kept"] else "")
+            rows.append(
+                [
+                    k,
+                    _fmt_float(v) if v is not None else "unknown",
+                    _fmt_float(e) if e is not None else "unknown",
+                    mark,
+                ]
+            )
+        sec.tables.append(("dimensionless groups", ["group", "simulation", "experiment", ""], rows))
+    return sec
+
+
+def _apply_truths(found, sections) -> None:
+    """Mark the sections synthetic and put the generated truths beside matching rows."""
+    truths: dict = {}
+    for p in found["truth"]:
+        t = _read_json(p / TRUTH_FILE) or {}
+        truths.update(t.get("quantities", {}))
+    if not found["truth"]:
+        return
+    for sec in sections:
+        sec.synthetic = True
+        for i, q in enumerate(sec.quantities):
+            t = truths.get(q.name)
+            if t is not None and t.get("unit") == q.unit and q.value is not None:
+                sec.quantities[i] = dataclasses.replace(q, truth=float(t["value"]))
+
+
 def report_sections(found: dict[str, list[Path]]):
-    """The page's sections and provenance rows for the collected folders."""
+    """The page's sections and provenance rows for the collected folders.
+
+    A folder with ``synthetic_truth.json`` (``{"quantities": {name: {"value", "unit"}}}``, as
+    ``chainshape demo`` writes) marks every section as synthetic and gives the rows of those
+    names and units their generated truth.
+    """
     prov: list[tuple[str, str]] = []
     sections = [
         _calibration_section(found, prov),
@@ -531,8 +595,11 @@ def report_sections(found: dict[str, list[Path]]):
         _comparison_section(found),
         _sweep_section(found),
     ]
+    if found["regime"]:
+        sections.insert(4, _regime_section(found))
     if found["simulation"]:
         sections.append(_simulation_section(found))
     sections.append(_parameters_section(found, prov))
     _record_provenance(found, prov)
+    _apply_truths(found, sections)
     return sections, prov

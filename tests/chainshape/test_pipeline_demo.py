@@ -10,6 +10,7 @@ import json
 import pandas as pd
 import pytest
 
+from chainshape.pipeline import demo
 from chainshape.pipeline.demo import DEMO_TRUTH, STAGES, _moment_true_Am2
 from labframe.cli import run_cli
 
@@ -33,7 +34,7 @@ def test_quick_demo_runs_every_stage_and_recovers_the_truth(tmp_path, capsys):
     for s in STAGES:
         assert f"] {s.name}: done in" in err
     res = {s["stage"]: s.get("outputs", {}) for s in summary["stages"]}
-    # the microrheology recovers the generated gel: 0.6 Pa within 15 % (its own tests pin the
+    # the microrheology recovers the generated gel: 0.78 Pa within 15 % (its own tests pin the
     # accuracy; 15 % is several standard errors here)
     G = res["microrheology"]["G_storage_Pa"]
     assert G == pytest.approx(DEMO_TRUTH["gel_G_storage_Pa"], rel=0.15)
@@ -44,9 +45,15 @@ def test_quick_demo_runs_every_stage_and_recovers_the_truth(tmp_path, capsys):
     chains = pd.read_csv(out / "contours" / "chains.csv")
     sim_chains = pd.read_csv(out / "simulation" / "experiment" / "chains.csv")
     assert sorted(chains["n_beads"]) == sorted(sim_chains["n_beads"])
-    # the comparison has the three kinds of shape for every chain
+    # the comparison has the measured and the simulated shape of every chain; the model's only
+    # where the minimal model could be fitted (at 216 mT the 8-bead chain bends into a hairpin,
+    # outside the fit's single-lobe family: the model stage says so and C_b, C_d are unknown)
     comp = pd.read_csv(out / "compare" / "comparison.csv")
-    assert {"measured", "model_none", "model_cubic", "simulation"} <= set(comp["source"])
+    assert {"measured", "simulation"} <= set(comp["source"])
+    if res["model"].get("fitted", True):
+        assert {"model_none", "model_cubic"} <= set(comp["source"])
+    else:
+        assert "nothing the minimal model fits" in res["model"]["headline"]
     # the feed marks nothing as an SI default: every input was generated and measured
     mi = json.loads((out / "feed" / "model_input.json").read_text())
     assert mi["si_defaults"] == []
@@ -60,6 +67,42 @@ def test_quick_demo_runs_every_stage_and_recovers_the_truth(tmp_path, capsys):
     ):
         assert title in page
     assert len(pd.read_csv(out / "sweep" / "members.csv")) == 2
+    # the simulation is the 216.4 mT experiment (the holding map's knobs), said before it ran
+    reg = summary["simulation_regime"]
+    assert reg["verdict"] == "experiment"
+    assert "simulation regime: experiment" in err
+    sim_reg = json.loads((out / "simulation" / "regime.json").read_text())
+    assert sim_reg["not_kept"] == []
+    assert sim_reg["knob_choice"]["entry"] == "eps2_area6000"
+    # and the chain held: one piece, buckled (chains.csv of the run)
+    assert set(sim_chains["shape_class"]) == {"buckled"}
+    # the feed's own config (recovered values, knobs from the holding map) is in reach
+    feed_reg = json.loads((out / "feed" / "regime.json").read_text())
+    assert feed_reg["knob_choice"]["entry"] == "eps2_area6000"
+    assert feed_reg["verdict"] in ("experiment", "reduced copy")
+    # the report shows the truths beside the recovered values and the verdict
+    for text in ("SYNTHETIC DATA", "generated truth", "Regime", "EXPERIMENT"):
+        assert text in page, text
+
+
+def test_demo_truths_are_the_si_conditions_and_the_map_knobs_follow_by_hand():
+    # SI: 216.4 mT, G' = 0.78 Pa, d = 1.48 um
+    assert DEMO_TRUTH["experiment_field_mT"] == 216.4
+    assert DEMO_TRUTH["gel_G_storage_Pa"] == 0.78
+    assert DEMO_TRUTH["bead_diameter_um"] == 1.48
+    choice = demo.demo_knobs()
+    # m(216.4 mT): x = 2e-19 * 0.2164 / (1.380649e-23 * 295) = 10.6259, L(x) = coth x - 1/x =
+    #   0.905890; m = (4/3) pi (0.74e-6)^3 * 1700 * 20 * 0.905890 = 5.22805e-14 A m^2;
+    #   U0 = 1e-7 m^2 / (d^3 kT) = 1e-7 * 2.73325e-27 / (3.241792e-18 * 4.072915e-21) = 20700.9
+    assert choice["U0_kT"] == pytest.approx(20700.9, rel=1e-5)
+    # h = 5 d = 7.4 um: G_2D = 0.78 * 7.4e-6 / 4.072915e-21 * 1e-12 = 1417.17 kT/um^2;
+    #   U0 / (G_2D d^2) = 20700.9 / (1417.17 * 2.1904) = 6.6687
+    assert choice["experiment_U0_over_G2D_d2"] == pytest.approx(6.6687, rel=1e-4)
+    # with the map's margin 1.2020: 8.016; the stiff limits are 1.21, 2.11, 3.66, 6.36, 7.64,
+    # 11.05: eps2_area6000 (WCA eps = 2 U0, K_A = 6000 kT/um^2 on the SI mesh), the bundled
+    # paper_216mT_small.json's knobs
+    assert choice["entry"] == "eps2_area6000"
+    assert choice["knobs"]["wca_epsilon_over_U0"] == 2.0
 
 
 def test_demo_skips_what_a_failed_stage_blocks(tmp_path, monkeypatch):

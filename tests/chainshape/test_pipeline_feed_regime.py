@@ -47,7 +47,8 @@ def test_out_of_reach_with_the_si_model_at_1_um_sheet(lab, tmp_path):
     assert e["U0_over_eps_WCA"] == 0.0
     # no C_b, C_d without a model fit
     for k in ("W2_over_Cb_Cd", "W_L2_over_Cb", "Cd_L4_over_Cb"):
-        assert e[k] is None and s[k] is None
+        assert e[k] is None
+        assert s[k] is None
     # the SI's stiff-layer mesh holds U0 / (G_2D d^2) <= 1.21 (holding map entry "si")
     assert r["holding_map_entry"]["name"] == "si"
     assert r["holds"] is False
@@ -74,7 +75,8 @@ def test_in_reach_with_knobs_from_the_holding_map_and_model_fit_groups(lab, tmp_
     assert kc["entry"] == "eps2_shells2_area2000"
     assert kc["experiment_U0_over_G2D_d2"] == pytest.approx(RATIO_H1 / 20, rel=REL)
     cfg = res.sim_config["config"]
-    assert cfg["wca_epsilon_over_U0"] == 2.0 and cfg["stiff_layer_shells"] == 2
+    assert cfg["wca_epsilon_over_U0"] == 2.0
+    assert cfg["stiff_layer_shells"] == 2
     # K_A kept relative to G_2D: 2000 x G_aff(a = 0.5) / 1086.994 with
     #   G_aff = sqrt(3)/4 * 45 + 9 / (2 sqrt 3) * 100 / 0.25 = 1058.716 -> K_A = 1947.97
     assert cfg["area_K"] == pytest.approx(2000.0 * 1058.716057 / 1086.9939156663943, rel=1e-6)
