@@ -18,6 +18,12 @@ and computes, writing every conversion with its formula, inputs and source:
 * the simulator's mesh constants from the gel modulus, through the simulator's own measured
   mesh shear modulus (:mod:`chainshape.sim.units`, not re-derived here).
 
+Before anything runs, :func:`chainshape.pipeline.regime.feed_regime` compares the dimensionless
+groups of the experiment and of the simulator config with the holding map
+(``sim_config["regime"]``; ``chainshape feed`` writes it to ``regime.json``): the simulation is
+the experiment, a reduced copy (which groups are kept) or out of reach. With
+``knobs="holding-map"`` the model knobs are chosen from the map, and that choice is recorded.
+
 Missing inputs raise :class:`~labframe.errors.InputError` naming them. With
 ``allow_si_defaults=True`` the SI's values fill the gaps and every such value is marked
 ``"si_default": true`` in all outputs.
