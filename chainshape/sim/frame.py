@@ -8,7 +8,7 @@ Outputs of a run in ``out_dir`` (published together by :func:`finish_run`):
 
 ``trajectory.h5``   H5MD frames (:mod:`.h5md`) at step 0, every ``trajectory_every`` and the end
 ``final_state.h5``  H5MD, the last frame with velocities
-``energies.csv``    ``step, time_tau, E_bond, E_angle, E_dipole, E_wca, E_kinetic, E_total,
+``energies.csv``    ``step, time_tau, E_bond, E_angle, E_dipole, E_wca, E_area, E_kinetic, E_total,
                     temperature_kT, field_angle_deg, field_strength`` (energies in E = kT)
 ``contours.csv``    ``chain, s_um, x_um, y_um, z_um`` (bead centres, z = 0) as ``chainshape contour``
 ``chains.csv``      one row per chain (see :func:`chain_tables`)
@@ -37,7 +37,6 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from chainshape.shapes import classify_shape
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.records import atomic_write_csv, atomic_write_json, staged_output, write_record
 
@@ -45,16 +44,21 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .config import SimConfig
 from .h5md import H5MDWriter
 from .integrate import check_time_step
+from .moduli import measure_moduli
+from .regime import chain_integrity
+from .shapes import chain_tables
 from .system import FREE, SimulationError, System, build_system
 from .units import unit_system
 
 __all__ = [
     "CHECKPOINT",
+    "DRIFT_THRESHOLD",
     "ENERGY_COLUMNS",
     "PARTIAL_TRAJ",
     "RunInterrupted",
     "SimResult",
     "chain_tables",
+    "energy_drift",
     "existing_run",
     "finish_run",
     "prepare_run",
@@ -71,6 +75,7 @@ ENERGY_COLUMNS = [
     "E_angle",
     "E_dipole",
     "E_wca",
+    "E_area",
     "E_kinetic",
     "E_total",
     "temperature_kT",
@@ -129,86 +134,6 @@ class SimResult:
                 f"{int(r.n_pieces)} piece(s)"
             )
         return "\n".join(lines)
-
-
-def chain_tables(
-    system: System, *, field_angle_deg: float = 90.0
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Contours (bead centres in um) and the per-chain table of a system.
-
-    chains.csv columns: ``chain, n_beads, length_um`` (n d), ``end_to_end_um``, ``psi_deg``
-    (direction of the end-to-end vector from the undeformed axis, perpendicular to
-    ``field_angle_deg``; default 90: from +x, the chains' initial direction in the paper's
-    geometry; folded into (-90, 90]),
-    ``max_deflection_um`` (largest distance of a bead centre from the end-to-end line),
-    ``wavelength_um`` (2 x the mean distance between sign changes of the deflection along the
-    chain; NaN when it does not change sign inside the chain), ``max_gap_um`` (largest
-    surface-to-surface gap between consecutive beads), ``n_pieces`` (pieces separated by gaps >
-    0.2 d), ``shape_class`` (:func:`chainshape.shapes.classify_shape`, the classifier of the
-    contour extractor, compare and sweep: broken, hairpin, straight, rotated, s-shape, buckled).
-    """
-    L = system.length_unit_um
-    d_um = system.bead_diameter * L
-    crow, rows = [], []
-    for c in range(system.n_chains):
-        idx = np.flatnonzero(system.body_chain == c)
-        idx = idx[np.argsort(system.body_bead[idx])]
-        xy = system.body_positions[idx] * L
-        seg = np.hypot(*np.diff(xy, axis=0).T) if len(xy) > 1 else np.zeros(0)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        for k in range(len(xy)):
-            crow.append((c, s[k], xy[k, 0], xy[k, 1], 0.0))
-        if len(xy) < 2:  # a lone bead: nothing to classify but a straight "chain"
-            xy = np.vstack([xy, xy + [d_um, 0.0]])
-        cls = classify_shape(
-            xy[:, 0], xy[:, 1], bead_diameter_um=d_um, field_angle_deg=field_angle_deg
-        )
-        le, shape = cls.end_to_end_um, cls.shape_class
-        wavelength = _sign_change_wavelength(xy, le, d_um)
-        rows.append(
-            {
-                "chain": c,
-                "n_beads": len(idx),
-                "length_um": len(idx) * d_um,
-                "end_to_end_um": le,
-                "psi_deg": cls.psi_deg,
-                "max_deflection_um": cls.max_deflection_um,
-                "wavelength_um": wavelength,
-                "max_gap_um": cls.max_gap_um if len(idx) > 1 else 0.0,
-                "n_pieces": cls.n_pieces,
-                "shape_class": shape,
-            }
-        )
-    contours = pd.DataFrame(crow, columns=["chain", "s_um", "x_um", "y_um", "z_um"])
-    chains = pd.DataFrame(
-        rows,
-        columns=[
-            "chain",
-            "n_beads",
-            "length_um",
-            "end_to_end_um",
-            "psi_deg",
-            "max_deflection_um",
-            "wavelength_um",
-            "max_gap_um",
-            "n_pieces",
-            "shape_class",
-        ],
-    )
-    return contours, chains
-
-
-def _sign_change_wavelength(xy: np.ndarray, le: float, d_um: float) -> float:
-    """2 x the mean distance between sign changes of the deflection from the end-to-end line
-    (signs counted where |deflection| > 0.05 d); NaN without a sign change inside the chain."""
-    if le <= 0:
-        return math.nan
-    t = (xy[-1] - xy[0]) / le
-    dev = (xy - xy[0]) @ np.array([-t[1], t[0]])
-    sgn = np.sign(dev[1:-1])
-    sgn = sgn[np.abs(dev[1:-1]) > 0.05 * d_um]
-    changes = np.flatnonzero(np.diff(sgn) != 0)
-    return 2.0 * le / (len(changes) + 1) if len(changes) else math.nan
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -352,6 +277,12 @@ def finish_run(
     save_checkpoint(ckpt_path, system, config_dict=cfg_dict, extra={"energy_rows": energy_rows})
     energies_df = pd.DataFrame(energy_rows, columns=ENERGY_COLUMNS)
     contours, chains = chain_tables(system)
+    physics = {
+        "mesh_moduli": measure_moduli(config).record(),
+        "model_knobs": config.knobs(),
+        "energy_drift_last20": energy_drift(energies_df),
+        "chain_integrity": chain_integrity(system) if system.n_bodies else None,
+    }
     with staged_output(out) as stage:
         os.replace(traj_path, stage / "trajectory.h5")
         with H5MDWriter(
@@ -375,6 +306,7 @@ def finish_run(
             parameters={**cfg_dict, **parameters},
             results={
                 **(results or {}),
+                **physics,
                 "unit_system": unit_system(config),
                 "conversion": config.conversion,
                 "time_step_check": time_step_check,
@@ -399,6 +331,50 @@ def finish_run(
         steps_per_s=rate,
         warnings=warn_list,
     )
+
+
+#: converged: the total energy changes by less than this fraction of its magnitude over the
+#: last 20 % of the run (linear fit); thermal noise of N_dof kT is far below it for U0 >> kT
+DRIFT_THRESHOLD = 2e-3
+
+
+def energy_drift(energies_df: pd.DataFrame, *, fraction: float = 0.2) -> dict:
+    """Energy drift over the last ``fraction`` of a run (the convergence criterion).
+
+    A straight line fitted to ``E_total`` (E, the rows with a kinetic energy) against
+    ``time_tau`` over the last 20 % of the steps; the drift is its slope relative to the mean
+    |E_total| (per tau) and times the window (relative change over the window).
+
+    Returns
+    -------
+    dict
+        ``window_steps`` ([first, last]), ``window_tau``, ``n_rows``, ``relative_per_tau``,
+        ``relative_over_window``, ``threshold_relative_over_window`` (:data:`DRIFT_THRESHOLD`),
+        ``converged`` (None where fewer than 3 rows fall in the window).
+    """
+    df = energies_df.dropna(subset=["E_total"])
+    out = {"threshold_relative_over_window": DRIFT_THRESHOLD, "fraction": fraction}
+    if df.empty:
+        return {**out, "n_rows": 0, "converged": None}
+    s0, s1 = float(df["step"].min()), float(df["step"].max())
+    w = df[df["step"] >= s1 - fraction * (s1 - s0)]
+    out.update(n_rows=int(len(w)), window_steps=[int(w["step"].min()), int(w["step"].max())])
+    if len(w) < 3:
+        return {**out, "converged": None}
+    t = w["time_tau"].to_numpy(float)
+    e = w["E_total"].to_numpy(float)
+    slope = float(np.polyfit(t - t.mean(), e, 1)[0])
+    scale = float(np.abs(e).mean()) or 1.0
+    span = float(t.max() - t.min())
+    rel = abs(slope) * span / scale
+    out.update(
+        window_tau=span,
+        slope_E_per_tau=slope,
+        relative_per_tau=slope / scale,
+        relative_over_window=rel,
+        converged=bool(rel < DRIFT_THRESHOLD),
+    )
+    return out
 
 
 def print_progress(step, total, start_step, t_start, n_sites, *, engine=""):

@@ -917,7 +917,22 @@ def write_lammps_files(
     thermostat: bool = True,
     seed: int | None = None,
 ) -> LammpsExport:
-    """Write data file, body file, tables and input deck of ``system`` into ``directory``."""
+    """Write data file, body file, tables and input deck of ``system`` into ``directory``.
+
+    Raises
+    ------
+    InputError
+        A model knob LAMMPS cannot express: the per-triangle area term (``area_K > 0``; no
+        standard LAMMPS style is a three-body area potential). The other knobs are expressed:
+        larger rigid bodies (``sites_per_diameter``), stiff-layer shells (bond types) and the
+        WCA eps relative to U0 (its value).
+    """
+    if system.area_K > 0.0:
+        raise InputError(
+            f"area_K = {system.area_K:g}: the per-triangle area term has no LAMMPS equivalent",
+            key="area_K",
+            expected="area_K = 0 for --engine lammps / export-lammps (or the native engine)",
+        )
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     files = {
@@ -1248,6 +1263,7 @@ def read_lammps_energies(path, system: System, config) -> list[dict]:
                 "E_angle": ea,
                 "E_dipole": ed,
                 "E_wca": ew,
+                "E_area": 0.0,
                 "E_kinetic": ek,
                 "E_total": eb + ea + ed + ew + ek,
                 "temperature_kT": 2.0 * ek / n_dof if n_dof else math.nan,

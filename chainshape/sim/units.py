@@ -35,8 +35,7 @@ from labframe.constants import K_B_J_PER_K
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.plausibility import check_plausible
 
-from .potentials import fene_energy
-from .system import build_system, compute_energy_forces
+from .system import FREE, build_system, compute_energy_forces, site_energies
 
 __all__ = [
     "ShearModulusResult",
@@ -117,6 +116,64 @@ class ShearModulusResult:
         )
 
 
+def _test_system(config, nx: int, ny: int):
+    if nx < 9 or ny < 9:
+        raise InputError(f"mesh {nx} x {ny} too small", key="nx", expected="nx, ny >= 9")
+    cfg = dataclasses.replace(
+        config,
+        nx=nx,
+        ny=ny,
+        chains=[],
+        chains_file=None,
+        potential_form="analytic",
+        dipole_coupling=0.0,
+        wca_epsilon_over_U0=None,
+    )
+    return build_system(cfg)
+
+
+def relax_free_sites(system, pos0: np.ndarray):
+    """Relax the free sites of ``system`` from ``pos0`` (fixed and virtual sites stay) to
+    mechanical equilibrium of the mesh energy (L-BFGS, analytic potentials).
+
+    Returns
+    -------
+    positions : (n_sites, 2) ndarray, L
+    energy_forces : EnergyForces
+        At the relaxed positions.
+    residual : float, E/L
+        Largest force left on a free site.
+    """
+    # scipy.optimize takes ~0.5 s to import and only the shear/area tests need it
+    from scipy.optimize import minimize
+
+    free = system.site_type == FREE
+
+    def fun(z):
+        p = pos0.copy()
+        p[free] = z.reshape(-1, 2)
+        ef = compute_energy_forces(system, p, form="analytic")
+        e = ef.energies["bond"] + ef.energies["angle"] + ef.energies.get("area", 0.0)
+        return e, -ef.site_forces[free].ravel()
+
+    res = minimize(
+        fun,
+        pos0[free].ravel(),
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": 2000, "gtol": 1e-10, "ftol": 1e-15},
+    )
+    p = pos0.copy()
+    p[free] = res.x.reshape(-1, 2)
+    ef = compute_energy_forces(system, p, form="analytic")
+    return p, ef, float(np.abs(ef.site_forces[free]).max())
+
+
+def _central(system, nx: int, ny: int) -> np.ndarray:
+    j, i = np.divmod(np.arange(system.n_sites), nx)
+    return (i >= 2) & (i < nx - 2) & (j >= 2) & (j < ny - 2)
+
+
 def measure_shear_modulus(
     config, *, nx: int = 21, ny: int = 21, strain: float = 1e-3, thickness_um: float | None = None
 ) -> ShearModulusResult:
@@ -140,71 +197,23 @@ def measure_shear_modulus(
     thickness_um : float, optional
         Sheet thickness for the conversion to Pa; default one length unit.
     """
-    # scipy.optimize takes ~0.5 s to import and only this measurement needs it
-    from scipy.optimize import minimize
-
-    if nx < 9 or ny < 9:
-        raise InputError(f"mesh {nx} x {ny} too small", key="nx", expected="nx, ny >= 9")
     if not 1e-5 <= abs(strain) <= 0.05:
         raise InputError(f"strain {strain}", key="strain", expected="1e-5 <= strain <= 0.05")
-    cfg = dataclasses.replace(
-        config,
-        nx=nx,
-        ny=ny,
-        chains=[],
-        chains_file=None,
-        potential_form="analytic",
-        dipole_coupling=0.0,
-    )
-    s = build_system(cfg)
+    s = _test_system(config, nx, ny)
     ref = s.positions.copy()
     yc = 0.5 * (ref[:, 1].min() + ref[:, 1].max())
-    free = ~s.fixed
-    j, i = np.divmod(np.arange(s.n_sites), nx)
-    centre = (i >= 2) & (i < nx - 2) & (j >= 2) & (j < ny - 2)
+    j = np.arange(s.n_sites) // nx
+    centre = _central(s, nx, ny)
     a = s.lattice_constant
     area_per_site = math.sqrt(3.0) / 2.0 * a * a
-
-    def site_energy(pos):
-        e = np.zeros(s.n_sites)
-        b = s.bonds
-        r = np.hypot(*(pos[b[:, 0]] - pos[b[:, 1]]).T)
-        for kind in (0, 1):
-            sel = s.bond_kind == kind
-            eb = fene_energy(r[sel], s.bond_fene(kind))
-            np.add.at(e, b[sel, 0], 0.5 * eb)
-            np.add.at(e, b[sel, 1], 0.5 * eb)
-        ang = s.angles
-        u = pos[ang[:, 0]] - pos[ang[:, 1]]
-        w = pos[ang[:, 2]] - pos[ang[:, 1]]
-        th = np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], np.sum(u * w, axis=1))
-        np.add.at(e, ang[:, 1], fene_energy(th, s.angle_fene()))
-        return e
-
     dens, stress, resid = [], [], 0.0
     top = np.flatnonzero(j == ny - 1)
     for gam in (strain, -strain):
         pos0 = ref.copy()
         pos0[:, 0] += gam * (ref[:, 1] - yc)
-
-        def fun(z, pos0=pos0):
-            p = pos0.copy()
-            p[free] = z.reshape(-1, 2)
-            ef = compute_energy_forces(s, p, form="analytic")
-            return ef.energies["bond"] + ef.energies["angle"], -ef.site_forces[free].ravel()
-
-        res = minimize(
-            fun,
-            pos0[free].ravel(),
-            jac=True,
-            method="L-BFGS-B",
-            options={"maxiter": 2000, "gtol": 1e-10, "ftol": 1e-15},
-        )
-        p = pos0.copy()
-        p[free] = res.x.reshape(-1, 2)
-        ef = compute_energy_forces(s, p, form="analytic")
-        resid = max(resid, float(np.abs(ef.site_forces[free]).max()))
-        dens.append(site_energy(p)[centre].sum() / (centre.sum() * area_per_site))
+        p, ef, r = relax_free_sites(s, pos0)
+        resid = max(resid, r)
+        dens.append(site_energies(s, p)[centre].sum() / (centre.sum() * area_per_site))
         # force the mesh exerts on the top row = -(force needed to hold it); sigma_xy = F_x / L
         fx_top = -ef.site_forces[top, 0].sum()
         stress.append(fx_top / ((nx - 1) * a) / gam)
@@ -249,8 +258,9 @@ def apply_lab_units(cfg, lab: dict, *, file=None):
         "bead_diameter", lab["bead_diameter_um"], key="bead_diameter_um", file=file
     )
     cfg.length_unit_um = 1.0
-    cfg.lattice_constant = d_um / 3.0
-    conv["lattice_constant"] = f"a = d / 3 = {cfg.lattice_constant:.6g} um = L"
+    n_d = cfg.sites_per_diameter
+    cfg.lattice_constant = d_um / n_d
+    conv["lattice_constant"] = f"a = d / {n_d} = {cfg.lattice_constant:.6g} um = L"
     T = cfg.temperature_K
     moment = None
     if "moment_Am2" in lab:
@@ -299,7 +309,24 @@ def apply_lab_units(cfg, lab: dict, *, file=None):
         conv["field_schedule"] = (
             f"strength = (m / m_ref)^2, m_ref = moment_Am2 = {moment:.6g} A m^2: {new_sched}"
         )
-    thick = float(lab.get("thickness_um", 1.0))
+    if "thickness_um" in lab and "thickness_over_diameter" in lab:
+        raise InputError(
+            "give thickness_um or thickness_over_diameter, not both",
+            file=file,
+            key="thickness_over_diameter",
+        )
+    if "thickness_over_diameter" in lab:
+        thick = float(lab["thickness_over_diameter"]) * d_um
+        if not thick > 0:
+            raise InputError(
+                f"{lab['thickness_over_diameter']}",
+                file=file,
+                key="thickness_over_diameter",
+                expected="> 0 (sheet thickness h in bead diameters)",
+            )
+    else:
+        thick = float(lab.get("thickness_um", 1.0))
+    conv["sheet_thickness_um"] = thick
     if "gel_shear_modulus_Pa" in lab:
         target = float(lab["gel_shear_modulus_Pa"])
         if not target > 0:
@@ -317,14 +344,17 @@ def apply_lab_units(cfg, lab: dict, *, file=None):
         cfg.bond_K *= scale
         cfg.angle_K *= scale
         cfg.stiff_K *= scale
+        cfg.area_K *= scale
         conv["shear_modulus"] = {
             "target_Pa": target,
             "thickness_um": thick,
             "measured_before_scaling_Pa": base.G_Pa,
             "measured_before_scaling_G2D_E_per_L2": base.G2D_E_per_L2,
             "stiffness_scale": scale,
-            "how": "bond_K, angle_K and stiff_K multiplied by target / measured (the modulus is "
-            "linear in them at small strain); measured by a simulated simple shear",
+            "mapping": "G_2D = G' h (h = the sheet thickness)",
+            "how": "bond_K, angle_K, stiff_K and area_K multiplied by target / measured (the "
+            "moduli are linear in them at small strain, so the Poisson ratio is kept); measured "
+            "by a simulated simple shear",
         }
     cfg.conversion = conv
     return cfg
