@@ -28,11 +28,8 @@ Classes (first rule that applies)
 ``broken``
     ``n_pieces > 1``: a gap between consecutive beads over ``GAP_TOL_D`` = 0.2 d.
 ``hairpin``
-    ``turning_deg > HAIRPIN_TURNING_DEG`` (120) and the chain folded onto itself: two points
-    at least ``HAIRPIN_ALONG_D`` (3) d apart along the chain lie within ``HAIRPIN_CONTACT_D``
-    (1.5) d of each other (arms in contact). A deep U whose arms stay apart is ``buckled``.
-    (Without the points, as in :func:`chainshape.contour.measure.classify`, the fallback is
-    end-to-end under ``HAIRPIN_END_TO_END`` (0.5) x the length.)
+    ``turning_deg > HAIRPIN_TURNING_DEG`` (120) and end-to-end under ``HAIRPIN_END_TO_END``
+    (0.5) x the length.
 ``straight`` / ``rotated``
     ``max_deflection_um <= DEFLECTION_TOL_D * d`` (0.15 d = 0.22 um at d = 1.48 um: just
     above the 0.2 um the contour extractor used for chains under 20 um, whose straight test
@@ -56,8 +53,6 @@ from labframe.errors import InputError
 __all__ = [
     "DEFLECTION_TOL_D",
     "GAP_TOL_D",
-    "HAIRPIN_ALONG_D",
-    "HAIRPIN_CONTACT_D",
     "HAIRPIN_END_TO_END",
     "HAIRPIN_TURNING_DEG",
     "PSI_TOL_DEG",
@@ -72,8 +67,6 @@ DEFLECTION_TOL_D = 0.15  #: straight below this deflection, in bead diameters
 PSI_TOL_DEG = 2.0  #: straight below this |psi|, degrees
 GAP_TOL_D = 0.2  #: a bead-to-bead surface gap above this (in d) breaks the chain
 HAIRPIN_TURNING_DEG = 120.0  #: hairpin: the tangent turns by more than this
-HAIRPIN_ALONG_D = 3.0  #: hairpin: points this many d apart along the chain ...
-HAIRPIN_CONTACT_D = 1.5  #: ... closer than this many d in space: the arms touch
 HAIRPIN_END_TO_END = 0.5  #: hairpin: end-to-end under this fraction of the length
 
 
@@ -126,18 +119,11 @@ def decide(
     n_pieces: int,
     deflection_tolerance_um: float,
     psi_tolerance_deg: float = PSI_TOL_DEG,
-    folded: bool | None = None,
 ) -> str:
-    """The class from the measures, by the rules of the module docstring.
-
-    ``folded``: whether the chain touches itself (see ``hairpin``); None when the points are
-    not at hand (then the end-to-end fallback decides).
-    """
+    """The class from the measures, by the rules of the module docstring."""
     if n_pieces > 1:
         return "broken"
-    if folded is None:
-        folded = end_to_end_um < HAIRPIN_END_TO_END * length_um
-    if turning_deg > HAIRPIN_TURNING_DEG and folded:
+    if turning_deg > HAIRPIN_TURNING_DEG and end_to_end_um < HAIRPIN_END_TO_END * length_um:
         return "hairpin"
     if max_deflection_um <= deflection_tolerance_um:
         return "straight" if abs(psi_deg) < psi_tolerance_deg else "rotated"
@@ -217,12 +203,8 @@ def classify_shape(
         n_pieces=n_pieces,
         deflection_tolerance_um=tol,
     )
-    s_along = np.concatenate([[0.0], np.cumsum(seg)])
-    far = np.abs(s_along[:, None] - s_along[None, :]) >= HAIRPIN_ALONG_D * d
-    dist = np.hypot(*(P[:, None, :] - P[None, :, :]).transpose(2, 0, 1))
-    folded = bool(np.any(far & (dist < HAIRPIN_CONTACT_D * d)))
     return ShapeClass(
-        shape_class=decide(**measures, psi_tolerance_deg=psi_tol, folded=folded),
+        shape_class=decide(**measures, psi_tolerance_deg=psi_tol),
         max_gap_um=float(gaps.max()),
         **measures,
     )

@@ -24,14 +24,6 @@ from chainshape.sim.frame import chain_tables
 D = 1.48  # bead diameter, um
 
 
-def _u_chain(radius_um: float) -> np.ndarray:
-    th = np.linspace(-np.pi / 2, np.pi / 2, 4001)
-    arm = np.linspace(12.0, 0.0, 4001)[:-1]
-    hx = np.concatenate([-arm, radius_um * np.cos(th), -arm[::-1]])
-    hy = np.concatenate([-radius_um + 0 * arm, radius_um * np.sin(th), radius_um + 0 * arm])
-    return _beads_along(hx, hy, 18)
-
-
 def _beads_along(x, y, n_beads, *, centred=False):
     """Bead centres spaced by d in arc length along a dense curve (x, y), from its start or
     centred on its arc-length middle."""
@@ -60,10 +52,12 @@ def _family():
     # simulator rule called it buckled)
     xc = np.linspace(-8.0, 8.0, 40001)
     out["s-shape"] = (_beads_along(xc, 0.1 * xc + 0.01 * xc**3, 13, centred=True), "s-shape")
-    # hairpin: a chain folded onto itself, two arms joined by a semicircle of radius 0.8 um
-    # (arms 1.6 um ~ 1.1 d apart: in contact); a deep U with its arms 2.7 d apart is buckled
-    out["hairpin"] = (_u_chain(0.8), "hairpin")
-    out["deep-u"] = (_u_chain(2.0), "buckled")
+    # hairpin: two 6-bead arms joined by a semicircle of radius 2 um
+    th = np.linspace(-np.pi / 2, np.pi / 2, 4001)
+    arm = np.linspace(10.0, 0.0, 4001)[:-1]
+    hx = np.concatenate([-arm, 2.0 * np.cos(th), -arm[::-1]])
+    hy = np.concatenate([-2.0 + 0 * arm, 2.0 * np.sin(th), 2.0 + 0 * arm])
+    out["hairpin"] = (_beads_along(hx, hy, 18), "hairpin")
     # broken: a gap of 0.5 d (> 0.2 d) between beads 5 and 6 of a straight chain
     b = np.column_stack([np.arange(12) * D, np.zeros(12)])
     b[6:, 0] += 0.5 * D
