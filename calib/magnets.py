@@ -741,12 +741,9 @@ def analyze_magnets(
 
 
 def _new_ax(ax, figsize):
-    from matplotlib.figure import Figure  # matplotlib is slow to import; only plots need it
+    from labframe.figures import new_axes  # matplotlib (~0.5 s to import) only when plotting
 
-    if ax is not None:
-        return ax.figure, ax
-    fig = Figure(figsize=figsize)
-    return fig, fig.add_subplot(1, 1, 1)
+    return new_axes(ax, figsize=figsize)
 
 
 def _footprint_mm(m: Magnet) -> np.ndarray | None:

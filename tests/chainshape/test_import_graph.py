@@ -60,6 +60,7 @@ LOCAL_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {
     ("microrheo.pipeline", "microrheo.plots"): _MATPLOTLIB,
     ("microrheo.report", "microrheo.plots"): _MATPLOTLIB,
     ("calib.diameter", "labframe.figures"): _MATPLOTLIB,
+    ("calib.magnets", "labframe.figures"): _MATPLOTLIB,
     ("calib.field", "labframe.figures"): _MATPLOTLIB,
     ("calib.magnetization", "labframe.figures"): _MATPLOTLIB,
     ("calib.magnetophoresis", "labframe.figures"): _MATPLOTLIB,
