@@ -174,6 +174,14 @@ def add_track_arguments(parser) -> None:
         metavar="F",
         help="shrink factor of the adaptive search (default 0.95)",
     )
+    lnk.add_argument(
+        "--link-engine",
+        choices=("auto", "fast", "trackpy"),
+        default="auto",
+        help="link engine: 'fast' = our numba linker giving trackpy's trajectories (no "
+        "adaptive search), 'trackpy' = trackpy.link_iter; default 'auto': fast, trackpy with "
+        "--adaptive-stop-um",
+    )
     flt = parser.add_argument_group("filters and drift")
     flt.add_argument(
         "--min-length",
@@ -281,6 +289,7 @@ def track_kwargs(args) -> dict:
         drift_correction={"on": True, "off": False}.get(args.drift_correction, "auto"),
         processes=args.processes,
         engine=args.engine,
+        link_engine=args.link_engine,
         min_trajectories=args.min_trajectories,
         verbose=args.verbose,
     )

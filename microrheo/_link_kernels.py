@@ -54,7 +54,7 @@ def candidate_links(src, dst, bound2, max_neighbors):
         Squared search bound: a link needs ``d2 < bound2``, ``d2`` the squared distance
         summed over the axes in order.
     max_neighbors : int
-        At most this many sources per destination (the nearest).
+        At most this many sources per destination: the first by (distance, source index).
 
     Returns
     -------
@@ -126,7 +126,8 @@ def candidate_links(src, dst, bound2, max_neighbors):
                         if not d2 < bound2:
                             continue
                         if n_best == max_neighbors:
-                            if not d2 < best_d2[n_best - 1]:
+                            w = n_best - 1
+                            if not (d2 < best_d2[w] or (d2 == best_d2[w] and j < best_j[w])):
                                 continue
                             n_best -= 1  # the farthest kept one gives way
                         # insertion, nearest first (equal distances: lower source index first)

@@ -55,6 +55,7 @@ TRACK_OPTION_DEFAULTS: dict[str, Any] = {
     "drift_correction": "auto",
     "processes": 2,
     "engine": "auto",
+    "link_engine": "auto",
     "min_trajectories": 1,
     "verbose": False,
 }

@@ -1,4 +1,4 @@
-"""Tracking step: locate beads (trackpy's locate), link, filter, compute and remove drift.
+"""Tracking step: locate beads (trackpy's locate), link (trackpy's linker), filter, remove drift.
 
 The steps follow the trackpy walkthrough (Crocker & Grier 1996, doi:10.1006/jcis.1996.0217):
 
@@ -7,9 +7,11 @@ The steps follow the trackpy walkthrough (Crocker & Grier 1996, doi:10.1006/jcis
    features, in threads that read their frames themselves) for 2D frames with one diameter, and
    trackpy's own ``locate`` in worker processes for the rest (3D, anisotropic diameters);
    ``processes=2`` uses both cores either way;
-2. :func:`link_features` - trackpy's linker (``link_iter``), search range in um, memory, and
-   trackpy's adaptive search (``adaptive_stop``/``adaptive_step``) for dense regions. In
-   :func:`track` linking runs in the main process *while* the workers locate later frames;
+2. :func:`link_features` - trackpy's Crocker-Grier linker (``link_iter``), search range in um,
+   memory, and trackpy's adaptive search (``adaptive_stop``/``adaptive_step``) for dense
+   regions. Link engine ``"auto"`` (default) runs our numba linker (:mod:`microrheo._link_fast`,
+   the same trajectory ids) without adaptive search and trackpy's ``link_iter`` with it. In
+   :func:`track` linking runs in the calling thread *while* the workers locate later frames;
 3. :func:`filter_stubs` (trajectories with fewer than ``min_length`` located points are dropped)
    and :func:`filter_appearance` (features with ``mass > min_mass``, ``size < max_size_px``,
    ``ecc < max_ecc`` are kept - a row filter, as in the walkthrough);
@@ -200,6 +202,8 @@ def _locate_kwargs(diameter, minmass, invert, separation, percentile, engine="tr
 
 #: ``engine`` values of :func:`locate_features` and :func:`track`
 LOCATE_ENGINES = ("auto", "fast", "trackpy")
+#: ``link_engine`` values of :func:`link_features` and :func:`track`
+LINK_ENGINES = ("auto", "fast", "trackpy")
 
 
 def _frames_dtype(frames) -> np.dtype:
@@ -232,6 +236,30 @@ def _resolve_engine(engine, ndim, dtype, diameter, separation) -> tuple[str, str
             expected="engine 'auto' or 'trackpy' for these frames",
         )
     return "trackpy", why
+
+
+def _resolve_link_engine(link_engine, adaptive: bool) -> tuple[str, str | None]:
+    """("fast" or "trackpy", why "auto" fell back to trackpy or None) for a link call.
+
+    ``"auto"`` takes our linker (:mod:`microrheo._link_fast`, trackpy's trajectory ids) unless
+    the adaptive search is asked for, which only trackpy's linker does; ``"fast"`` refuses the
+    adaptive search; ``"trackpy"`` always uses ``trackpy.link_iter``.
+    """
+    if link_engine not in LINK_ENGINES:
+        raise InputError(
+            f"{link_engine!r}", key="link_engine", expected=" or ".join(LINK_ENGINES)
+        )
+    if link_engine == "trackpy":
+        return "trackpy", None
+    if not adaptive:
+        return "fast", None
+    if link_engine == "fast":
+        raise InputError(
+            "the fast link engine has no adaptive search",
+            key="link_engine",
+            expected="link engine 'auto' or 'trackpy' with --adaptive-stop-um",
+        )
+    return "trackpy", "the adaptive search (adaptive_stop_um)"
 
 
 # --------------------------------------------------------------------------- locating
@@ -625,10 +653,22 @@ def _linking_log(verbose: bool):
 
 
 class _StreamLinker:
-    """Feed trackpy's linker one frame at a time (so linking overlaps locating)."""
+    """Feed a linker one frame at a time (so linking overlaps locating).
+
+    ``engine`` "fast" is our linker (:class:`~microrheo._link_fast.FastLinker`), "trackpy"
+    trackpy's ``link_iter`` (resolved by :func:`_resolve_link_engine`).
+    """
 
     def __init__(
-        self, *, search_range, memory, adaptive_stop, adaptive_step, pos_columns, verbose=False
+        self,
+        *,
+        search_range,
+        memory,
+        adaptive_stop,
+        adaptive_step,
+        pos_columns,
+        verbose=False,
+        engine="trackpy",
     ):
         self.kw = {"memory": int(memory)}
         if adaptive_stop is not None:
@@ -636,17 +676,14 @@ class _StreamLinker:
         self.search_range = search_range
         self.pos_columns = pos_columns
         self.verbose = bool(verbose)
+        self.engine = engine
 
     def run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
         with _linking_log(self.verbose):
             return self._run(frame_dfs)
 
     def _run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
-        import trackpy  # ~1 s to import (numba, pims): only when locating or linking
-        from trackpy.linking import SubnetOversizeException
-
         kept: list[pd.DataFrame] = []
-        ids: list = []
         ndim = len(self.pos_columns)
         expected = [0]
 
@@ -660,22 +697,50 @@ class _StreamLinker:
                 expected[0] = t + 1
                 yield t, f[self.pos_columns].to_numpy(dtype=np.float64)
 
-        try:
-            with _quiet_trackpy():
-                for _t, frame_ids in trackpy.link_iter(coords(), self.search_range, **self.kw):
-                    ids.extend(frame_ids)
-        except SubnetOversizeException as exc:
-            raise InputError(
-                f"linking failed: too many candidate links in a dense region ({exc})",
-                key="search_range_um",
-                expected="a smaller search range, or --adaptive-stop-um for adaptive search",
-            ) from None
+        link = self._link_fast if self.engine == "fast" else self._link_trackpy
+        ids = link(coords())
         out = _concat(kept)
         if len(out):
-            out[C.PARTICLE] = np.asarray(ids, dtype=np.int64)
+            out[C.PARTICLE] = ids
         else:
             out[C.PARTICLE] = pd.Series(dtype=np.int64)
         return out
+
+    @staticmethod
+    def _oversize(detail) -> InputError:
+        return InputError(
+            f"linking failed: too many candidate links in a dense region ({detail})",
+            key="search_range_um",
+            expected="a smaller search range, or --adaptive-stop-um for adaptive search",
+        )
+
+    def _link_trackpy(self, coords) -> np.ndarray:
+        import trackpy  # ~1 s to import (numba, pims): only when locating or linking
+        from trackpy.linking import SubnetOversizeException
+
+        ids: list = []
+        try:
+            with _quiet_trackpy():
+                for _t, frame_ids in trackpy.link_iter(coords, self.search_range, **self.kw):
+                    ids.extend(frame_ids)
+        except SubnetOversizeException as exc:
+            raise self._oversize(exc) from None
+        return np.asarray(ids, dtype=np.int64)
+
+    def _link_fast(self, coords) -> np.ndarray:
+        from microrheo._link_fast import FastLinker, SubnetOversize
+
+        linker = FastLinker(self.search_range, len(self.pos_columns), self.kw["memory"])
+        log = logging.getLogger("trackpy.linking")
+        ids: list[np.ndarray] = []
+        try:
+            for t, pos in coords:
+                ids.append(linker.link(pos))
+                if t and self.verbose:  # trackpy's per-frame line
+                    log.info("Frame %d: %d trajectories present.", t, len(pos))
+        except SubnetOversize as exc:
+            raise self._oversize(exc) from None
+        return np.concatenate(ids) if ids else np.empty(0, np.int64)
 
 
 def link_features(
@@ -688,6 +753,7 @@ def link_features(
     adaptive_stop_um: float | None = None,
     adaptive_step: float = 0.95,
     verbose: bool = False,
+    link_engine: str = "auto",
 ) -> pd.DataFrame:
     """Link located features into trajectories (trackpy's Crocker-Grier linker).
 
@@ -710,6 +776,11 @@ def link_features(
         Factor by which the search range shrinks at each adaptive retry.
     verbose : bool
         Let trackpy log every linked frame (off by default; the logging level is restored).
+    link_engine : {"auto", "fast", "trackpy"}
+        ``"fast"``: our numba linker (:mod:`microrheo._link_fast`), which gives trackpy's
+        trajectory ids (tests/microrheo/test_link_fast.py checks it); no adaptive search.
+        ``"trackpy"``: ``trackpy.link_iter``. ``"auto"`` (default): fast, unless
+        ``adaptive_stop_um`` is given.
 
     Returns
     -------
@@ -730,6 +801,7 @@ def link_features(
         adaptive_step,
         pos,
         verbose=verbose,
+        link_engine=link_engine,
     )
     if len(f) == 0:
         out = f.copy()
@@ -751,7 +823,9 @@ def _make_linker(
     adaptive_step,
     pos,
     verbose=False,
+    link_engine="auto",
 ):
+    engine, _ = _resolve_link_engine(link_engine, adaptive_stop_um is not None)
     ndim = len(pos)
     search = _search_px(search_range_um, pixel_size_um, z_step_um, ndim)
     stop = None
@@ -769,6 +843,7 @@ def _make_linker(
         adaptive_step=adaptive_step,
         pos_columns=pos,
         verbose=verbose,
+        engine=engine,
     )
 
 
@@ -1023,6 +1098,7 @@ def track(
     checkpoint_dir=None,
     verbose: bool = False,
     engine: str = "auto",
+    link_engine: str = "auto",
 ) -> TrackingResult:
     """Locate, link, filter and drift-correct probe beads.
 
@@ -1090,6 +1166,10 @@ def track(
         Locate engine (see :func:`locate_features`): ``"auto"`` (default) uses the fused numba
         path, which gives trackpy's features, where it applies and trackpy elsewhere;
         ``parameters["locate_engine"]`` says which ran.
+    link_engine : {"auto", "fast", "trackpy"}
+        Link engine (see :func:`link_features`): ``"auto"`` (default) uses our numba linker,
+        which gives trackpy's trajectory ids, except with the adaptive search (trackpy's
+        linker); ``parameters["link_engine"]`` says which ran.
 
     Returns
     -------
@@ -1222,6 +1302,9 @@ def track(
     percentile = check_range("percentile", percentile, 0, 100, "%")
     if engine not in LOCATE_ENGINES:
         raise InputError(f"{engine!r}", key="engine", expected=" or ".join(LOCATE_ENGINES))
+    link_resolved, link_fallback = _resolve_link_engine(link_engine, adaptive_stop_um is not None)
+    if link_fallback is not None:
+        choices.append(f"link engine trackpy (auto): the fast linker has no {link_fallback}")
 
     if ndim == 3:
         pos = [C.Z_PX, C.Y_PX, C.X_PX]
@@ -1236,6 +1319,7 @@ def track(
         adaptive_step,
         pos,
         verbose=verbose,
+        link_engine=link_engine,
     )
     params: dict[str, Any] = {
         "pixel_size_um": pixel_size_um,
@@ -1247,6 +1331,7 @@ def track(
         "memory_frames": memory,
         "adaptive_stop_um": adaptive_stop_um,
         "adaptive_step": adaptive_step if adaptive_stop_um is not None else None,
+        "link_engine": link_resolved,
         "min_length_frames": min_length,
         "min_mass": min_mass,
         "max_size_px": max_size_px,
@@ -1319,6 +1404,7 @@ def track(
             adaptive_stop_um=adaptive_stop_um,
             adaptive_step=adaptive_step,
             verbose=verbose,
+            link_engine=link_engine,
         )
     if not min_length_given:
         f_all = linked[C.FRAME].to_numpy() if len(linked) else np.zeros(1)
