@@ -11,11 +11,16 @@ the same ``P`` cores (default: all of them):
 * peer, at its best: ``trackpy.batch(frames, 11, minmass=20, invert=True, processes=P,
   engine='numba')`` then ``trackpy.link(f, 5, memory=3)``;
 * peer, one process (for reference): the same with ``processes=1``;
-* ours: ``microrheo.track.track`` with the walkthrough parameters and its default engine
-  (``"auto"``: the fused numba locate path, ``P`` threads, linking in the calling thread while
-  they locate), then the stub/appearance filters and drift, which the peer rows do not do;
-* ours with ``engine="trackpy"`` (trackpy's locate in ``P`` worker processes, linking
-  overlapped): the engine before the fused path, for reference.
+* ours: ``microrheo.track.track`` with the walkthrough parameters and its default engines
+  (``"auto"``: the fused numba locate path in ``P`` threads, and our numba linker, which gives
+  trackpy's trajectory ids, in the calling thread while they locate), then the stub/appearance
+  filters and drift, which the peer rows do not do;
+* ours with ``engine="trackpy"`` (trackpy's locate in ``P`` worker processes, our linker
+  overlapped): the locate engine before the fused path, for reference.
+
+Then linking alone, one thread, on the same located features (all frames): our linker
+(``link_features``, ``link_engine="fast"``) against ``trackpy.link(f, 5, memory=3)``, with a
+check that the trajectory ids are identical.
 
 Everything is warmed up first (numba compiles once). Each row is timed ``R`` times and its best
 (minimum) wall time is kept: on a shared machine the minimum is the least disturbed run. The
@@ -121,12 +126,47 @@ def run_ours(seq, processes: int, engine: str, min_length: int = 25) -> tuple[in
         processes=processes,
         engine=engine,
     )
-    ENGINES_RUN.add((engine, res.parameters["locate_engine"]))
+    ENGINES_RUN.add((engine, res.parameters["locate_engine"], res.parameters["link_engine"]))
     return res.counts["n_features"], res.counts["n_raw_trajectories"]
 
 
-#: (engine asked, engine that ran) of every ``run_ours`` call
+#: (locate engine asked, locate engine that ran, link engine that ran) of every ``run_ours`` call
 ENGINES_RUN: set = set()
+
+
+def link_row(frames, repeat: int) -> bool:
+    """Link only, one thread, the same features: our linker vs ``trackpy.link`` (interleaved)."""
+    import pandas as pd
+    import trackpy as tp
+
+    from microrheo._locate_fast import FastLocator
+    from microrheo.track import link_features
+
+    fast = FastLocator(DIAMETER_PX, frames[0].dtype, minmass=MINMASS, invert=True)
+    parts = []
+    for i, frame in enumerate(frames):
+        f = fast(frame)
+        f["frame"] = i
+        parts.append(f)
+    feats = pd.concat(parts, ignore_index=True)
+    best_ours = best_tp = float("inf")
+    for rep in range(repeat + 1):  # the first pass warms up (numba compiles), untimed
+        t0 = time.perf_counter()
+        ours = link_features(
+            feats, search_range_um=SEARCH_PX, pixel_size_um=1.0, memory=MEMORY, link_engine="fast"
+        )
+        t1 = time.perf_counter()
+        ref = tp.link(feats, SEARCH_PX, memory=MEMORY)
+        t2 = time.perf_counter()
+        if rep:
+            best_ours, best_tp = min(best_ours, t1 - t0), min(best_tp, t2 - t1)
+    same = np.array_equal(ours["particle"].to_numpy(), ref["particle"].to_numpy())
+    print(
+        f"link only, 1 thread, {len(feats)} features in {len(frames)} frames: our linker "
+        f"{best_ours:.3f} s, trackpy.link {best_tp:.2f} s: {best_tp / best_ours:.1f}x; "
+        f"trajectory ids {'identical' if same else 'DIFFER'}"
+    )
+    return same
 
 
 def locate_rows(frames, repeat: int) -> None:
@@ -229,11 +269,15 @@ def main(argv=None) -> int:
         f"speed ratio, ours (default) vs trackpy at its best: "
         f"{best['peer_best'] / best['ours']:.2f}x (target >= 2x)"
     )
+    same_links = link_row(frames, args.repeat)
     if args.locate_only:
         locate_rows(frames[: args.locate_only], args.repeat)
-    print("engines (asked, ran): " + ", ".join(f"{a} -> {r}" for a, r in sorted(ENGINES_RUN)))
+    print(
+        "engines (locate asked -> ran, link ran): "
+        + ", ".join(f"{a} -> {r}, {k}" for a, r, k in sorted(ENGINES_RUN))
+    )
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in load_end)} (1, 5, 15 min)")
-    return 0 if same else 1
+    return 0 if same and same_links else 1
 
 
 if __name__ == "__main__":

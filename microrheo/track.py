@@ -679,32 +679,49 @@ class _StreamLinker:
         self.engine = engine
 
     def run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
-        with _linking_log(self.verbose):
-            return self._run(frame_dfs)
-
-    def _run(self, frame_dfs: Iterator[pd.DataFrame]) -> pd.DataFrame:
+        """Link per-frame tables (frame order); their concatenation with ``particle`` added."""
         kept: list[pd.DataFrame] = []
-        ndim = len(self.pos_columns)
-        expected = [0]
 
-        def coords():
+        def positions():
             for f in frame_dfs:
-                t = int(f[C.FRAME].iloc[0]) if len(f) else expected[0]
-                while expected[0] < t:  # frames with no feature at all
-                    yield expected[0], np.empty((0, ndim))
-                    expected[0] += 1
                 kept.append(f)
-                expected[0] = t + 1
-                yield t, f[self.pos_columns].to_numpy(dtype=np.float64)
+                yield (int(f[C.FRAME].to_numpy()[0]) if len(f) else None), self._positions(f)
 
-        link = self._link_fast if self.engine == "fast" else self._link_trackpy
-        ids = link(coords())
+        ids = self.link_positions(positions())
         out = _concat(kept)
         if len(out):
             out[C.PARTICLE] = ids
         else:
             out[C.PARTICLE] = pd.Series(dtype=np.int64)
         return out
+
+    def _positions(self, f: pd.DataFrame) -> np.ndarray:
+        """``(n, ndim)`` float64 positions (column by column: cheaper than a sub-table)."""
+        if not len(f):
+            return np.empty((0, len(self.pos_columns)))
+        return np.column_stack([f[c].to_numpy(dtype=np.float64) for c in self.pos_columns])
+
+    def link_positions(self, frames) -> np.ndarray:
+        """Trajectory ids (int64, concatenated) of positions given frame by frame.
+
+        ``frames`` yields ``(frame number or None for an empty frame, (n, ndim) positions)`` in
+        frame order; frame numbers skipped are linked as empty frames (they count for memory).
+        """
+        ndim = len(self.pos_columns)
+
+        def coords():
+            expected = 0
+            for t, pos in frames:
+                t = expected if t is None else t
+                while expected < t:  # frames with no feature at all
+                    yield expected, np.empty((0, ndim))
+                    expected += 1
+                expected = t + 1
+                yield t, pos
+
+        with _linking_log(self.verbose):
+            link = self._link_fast if self.engine == "fast" else self._link_trackpy
+            return link(coords())
 
     @staticmethod
     def _oversize(detail) -> InputError:
@@ -811,7 +828,11 @@ def link_features(
     bounds = np.flatnonzero(np.diff(frames)) + 1
     starts = np.concatenate([[0], bounds])
     stops = np.concatenate([bounds, [len(f)]])
-    return linker.run(f.iloc[a:b] for a, b in zip(starts, stops, strict=True))
+    xyz = linker._positions(f)
+    f[C.PARTICLE] = linker.link_positions(
+        (int(frames[a]), xyz[a:b]) for a, b in zip(starts, stops, strict=True)
+    )
+    return f
 
 
 def _make_linker(
