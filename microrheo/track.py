@@ -1,4 +1,4 @@
-"""Tracking step: locate beads (trackpy's locate), link (trackpy's linker), filter, remove drift.
+"""Tracking step: locate and link beads (trackpy's methods), filter, compute and remove drift.
 
 The steps follow the trackpy walkthrough (Crocker & Grier 1996, doi:10.1006/jcis.1996.0217):
 
@@ -749,14 +749,24 @@ class _StreamLinker:
 
         linker = FastLinker(self.search_range, len(self.pos_columns), self.kw["memory"])
         log = logging.getLogger("trackpy.linking")
+        levels = {n: logging.getLogger(n).level for n in ("trackpy", "trackpy.linking")}
+        if self.verbose:
+            # trackpy's per-frame lines, through trackpy's own log handler (its first import
+            # sets its logger's level: both levels are restored below)
+            import trackpy  # noqa: F401
+
+            log.setLevel(logging.INFO)
         ids: list[np.ndarray] = []
         try:
-            for t, pos in coords:
+            for k, (t, pos) in enumerate(coords):
                 ids.append(linker.link(pos))
-                if t and self.verbose:  # trackpy's per-frame line
+                if k and self.verbose:  # trackpy's line for every frame after the first
                     log.info("Frame %d: %d trajectories present.", t, len(pos))
         except SubnetOversize as exc:
             raise self._oversize(exc) from None
+        finally:
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
         return np.concatenate(ids) if ids else np.empty(0, np.int64)
 
 
