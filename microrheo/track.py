@@ -246,9 +246,7 @@ def _resolve_link_engine(link_engine, adaptive: bool) -> tuple[str, str | None]:
     adaptive search; ``"trackpy"`` always uses ``trackpy.link_iter``.
     """
     if link_engine not in LINK_ENGINES:
-        raise InputError(
-            f"{link_engine!r}", key="link_engine", expected=" or ".join(LINK_ENGINES)
-        )
+        raise InputError(f"{link_engine!r}", key="link_engine", expected=" or ".join(LINK_ENGINES))
     if link_engine == "trackpy":
         return "trackpy", None
     if not adaptive:

@@ -164,7 +164,9 @@ def test_random_dense_cases(seed):
         frames = []
         for _ in range(int(rng.integers(2, 8))):
             seen = base[rng.random(len(base)) > 0.2]
-            f = np.concatenate([seen + rng.normal(0, 1.0, seen.shape), rng.uniform(0, 20, (3, ndim))])
+            f = np.concatenate(
+                [seen + rng.normal(0, 1.0, seen.shape), rng.uniform(0, 20, (3, ndim))]
+            )
             frames.append(rng.permutation(f))
             base = base + rng.normal(0, 0.5, base.shape)
         sr = 2.5 if ndim == 2 or rng.random() < 0.5 else (1.5, 2.5, 2.5)

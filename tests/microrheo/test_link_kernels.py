@@ -44,31 +44,25 @@ def ref_assign(cands, n_dest, last_wins):
     cost; True: as trackpy's numba linker, for each choice of all sources but the last, the
     last source's first feasible candidate, and the last such assignment of least cost.
     """
-    n = len(cands)
     best, best_sum = None, np.inf
 
-    def feasible(choice):
-        used = [c for c in choice if c >= 0]
-        return len(used) == len(set(used))
+    def choices(sources):
+        """(destinations, cost summed left to right) of every feasible choice, in order."""
+        for ks in itertools.product(*[range(len(c)) for c in sources]):
+            choice = [sources[a][k][0] for a, k in enumerate(ks)]
+            used = [c for c in choice if c >= 0]
+            if len(used) == len(set(used)):
+                s = 0.0
+                for a, k in enumerate(ks):
+                    s += sources[a][k][1]
+                yield choice, s
 
     if not last_wins:
-        for ks in itertools.product(*[range(len(c)) for c in cands]):
-            choice = [cands[a][k][0] for a, k in enumerate(ks)]
-            if not feasible(choice):
-                continue
-            s = 0.0
-            for a, k in enumerate(ks):
-                s += cands[a][k][1]
+        for choice, s in choices(cands):
             if s < best_sum:
                 best, best_sum = choice, s
         return best, best_sum
-    for ks in itertools.product(*[range(len(c)) for c in cands[:-1]]):
-        prefix = [cands[a][k][0] for a, k in enumerate(ks)]
-        if not feasible(prefix):
-            continue
-        s = 0.0
-        for a, k in enumerate(ks):
-            s += cands[a][k][1]
+    for prefix, s in choices(cands[:-1]):
         for c, cost in cands[-1]:
             if c < 0 or c not in prefix:
                 if s + cost <= best_sum:
@@ -116,9 +110,7 @@ def ref_link_step(src, src_ids, dst, bound2, null_cost, next_id):
                 c.sort(key=lambda t: t[1])  # stable: destination order for equal distances
                 cands.append([(b, d * d) for b, d in c] + [(-1, null_cost)])
             small = len(dsts) == 1 or len(srcs) == 1 or (len(dsts) <= 3 and len(srcs) <= 3)
-            if not small and (
-                len(srcs) > MAX_SUBNET_SIZE or max(map(len, cands)) > MAX_CANDIDATES
-            ):
+            if not small and (len(srcs) > MAX_SUBNET_SIZE or max(map(len, cands)) > MAX_CANDIDATES):
                 raise OverflowError
             order = sorted(range(len(srcs)), key=lambda a: len(cands[a])) if small else None
             if small:
@@ -193,7 +185,8 @@ def test_candidate_links_equal_brute_force(ndim):
         ref = ref_candidates(src, dst, bound2, MAX_NEIGHBORS)
         assert start[-1] == sum(map(len, ref))
         for i in range(nd):
-            got = list(zip(link_src[start[i] : start[i + 1]], link_dist[start[i] : start[i + 1]]))
+            sl = slice(start[i], start[i + 1])
+            got = list(zip(link_src[sl], link_dist[sl], strict=True))
             assert got == ref[i], (case, i)
 
 
@@ -280,13 +273,16 @@ def test_oversize_subnetworks_are_refused():
     src[:, 1:] = rng.uniform(0, 1, (40, 2))
     dst = src + rng.normal(0, 0.05, src.shape) * [0, 1, 1]
     out = K.link_step(src, np.arange(40), dst, 4.0, 4.0, 40, MAX_NEIGHBORS, 30, 9)
-    assert out[3] == K.OVERSIZE_SUBNET and out[4] > 30
+    assert out[3] == K.OVERSIZE_SUBNET
+    assert out[4] > 30
     # 10 sources, 10 destinations all within range: each source has 10 > 8 candidates
     out = K.link_step(src[:10], np.arange(10), dst[:10], 4.0, 4.0, 10, MAX_NEIGHBORS, 30, 9)
-    assert out[3] == K.OVERSIZE_CANDIDATES and out[4] == 11
+    assert out[3] == K.OVERSIZE_CANDIDATES
+    assert out[4] == 11
     # three of them: a small subnetwork, solved whatever its candidates
     out = K.link_step(src[:3], np.arange(3), dst[:3], 4.0, 4.0, 3, MAX_NEIGHBORS, 30, 9)
-    assert out[3] == K.OK and sorted(out[0]) == [0, 1, 2]
+    assert out[3] == K.OK
+    assert sorted(out[0]) == [0, 1, 2]
 
 
 @pytest.mark.parametrize("memory", [0, 1, 3])
