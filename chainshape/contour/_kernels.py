@@ -633,3 +633,208 @@ def lsq_cubic_spline(x, y, t, q, out):
                 s += N[a] * coef[span - 3 + a, d]
             out[i, d] = s
     return True
+
+
+# --------------------------------------------------------------------------- fused refinement
+
+
+@njit(cache=True, nogil=True)
+def _arclength(p, out):
+    """Cumulative chord length of the polyline ``p`` (n, 3) into ``out`` (n,), from 0."""
+    out[0] = 0.0
+    for i in range(1, p.shape[0]):
+        dx = p[i, 0] - p[i - 1, 0]
+        dy = p[i, 1] - p[i - 1, 1]
+        dz = p[i, 2] - p[i - 1, 2]
+        out[i] = out[i - 1] + np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, nogil=True)
+def _linspace(a, b, n, out):
+    """NumPy's ``linspace(a, b, n)`` (n >= 2) into ``out``: a + i * step, the last exactly b."""
+    step = (b - a) / (n - 1)
+    for i in range(n):
+        out[i] = i * step + a
+    out[n - 1] = b
+
+
+@njit(cache=True, nogil=True)
+def _resample_step(poly, step):
+    """``centerline._resample(poly, step)`` (points only): ``round(L / step) + 1`` points evenly
+    spaced in chord length from the first to the last vertex, linearly interpolated."""
+    n = poly.shape[0]
+    s = np.empty(n)
+    _arclength(poly, s)
+    total = s[n - 1]
+    m = max(int(np.rint(total / step)), 1) + 1
+    q = np.empty(m)
+    _linspace(0.0, total, m, q)
+    out = np.empty((m, 3))
+    j = 0
+    for i in range(m):
+        x = q[i]
+        # as np.interp: clamp at the ends, else the segment with s[j] <= x < s[j + 1]
+        if x <= s[0]:
+            for c in range(3):
+                out[i, c] = poly[0, c]
+            continue
+        if x >= s[n - 1]:
+            for c in range(3):
+                out[i, c] = poly[n - 1, c]
+            continue
+        while j < n - 2 and s[j + 1] <= x:
+            j += 1
+        while j > 0 and s[j] > x:
+            j -= 1
+        h = s[j + 1] - s[j]
+        for c in range(3):
+            slope = (poly[j + 1, c] - poly[j, c]) / h
+            out[i, c] = slope * (x - s[j]) + poly[j, c]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _lsq_dense(pts, knot_um, dense_um):
+    """``centerline._lsq_curve(pts, knot_um, "numba")`` for 4 or more distinct points: the
+    least-squares cubic B-spline (one interior knot per ``knot_um``) sampled every ~``dense_um``.
+
+    Returns (ok, dense); ok is False where the kernel declines (fewer than 4 distinct points,
+    or the normal equations are singular): the caller falls back to SciPy.
+    """
+    n0 = pts.shape[0]
+    u0 = np.empty(n0)
+    _arclength(pts, u0)
+    keep = np.empty(n0, dtype=np.bool_)
+    keep[0] = True
+    m = 1
+    for i in range(1, n0):
+        keep[i] = u0[i] - u0[i - 1] > 1e-9
+        if keep[i]:
+            m += 1
+    if m < 4:
+        return False, np.empty((0, 3))
+    # the kept points keep their arc lengths along the whole polyline (as _lsq_curve)
+    p = np.empty((m, 3))
+    u = np.empty(m)
+    r = 0
+    for i in range(n0):
+        if keep[i]:
+            for c in range(3):
+                p[r, c] = pts[i, c]
+            u[r] = u0[i]
+            r += 1
+    total = u[m - 1]
+    n_int = max(int(np.floor(total / knot_um)) - 1, 0)
+    n_int = min(n_int, max(m - 4, 0))
+    t = np.empty(n_int + 8)
+    for i in range(4):
+        t[i] = 0.0
+        t[n_int + 4 + i] = total
+    if n_int > 0:
+        grid = np.empty(n_int + 2)
+        _linspace(0.0, total, n_int + 2, grid)
+        for i in range(n_int):
+            t[4 + i] = grid[i + 1]
+    nq = max(int(total / dense_um), 2) + 1
+    q = np.empty(nq)
+    _linspace(0.0, total, nq, q)
+    dense = np.empty((nq, 3))
+    ok = lsq_cubic_spline(u, p, t, q, dense)
+    return ok, dense
+
+
+@njit(cache=True, nogil=True)
+def refine_ridge(
+    img, origin_vox, voxel_um, poly, n_iter, knot_um, step_um, dense_um, u, v, W, lim, is2d
+):
+    """The ridge refinement of ``centerline._refine_points`` in one call.
+
+    Each iteration: the least-squares cubic spline through the points (sampled every
+    ``dense_um``), resampled every ``step_um``; tangents (central differences); normals (the
+    in-plane normal t x ez, or t x ey for steep tangents, and t x n1); the normal-plane moments
+    of :func:`ridge_moments`; each point moved to its cross-section centroid, clipped to
+    ``lim``.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32
+    origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
+    poly : (n, 3) float64, the start curve (x, y, z) um
+    n_iter : int
+    knot_um, step_um, dense_um : float, knot spacing, point spacing, dense sampling, um
+    u, v, W : the normal-plane stencil (:func:`ridge_moments`)
+    lim : float, largest shift per iteration, um
+    is2d : bool, no shift along the second normal
+
+    Returns
+    -------
+    ok : bool
+        False where a spline fit declines (fewer than 4 distinct points, singular normal
+        equations): the caller runs the reference instead.
+    pts : (m, 3) float64, the refined points
+    dense : (p, 3) float64, the spline through them, every ~``dense_um``
+    """
+    pts = _resample_step(poly, step_um)
+    mom = np.empty((1, 3))
+    for _ in range(n_iter):
+        if pts.shape[0] >= 4:
+            ok, dense = _lsq_dense(pts, knot_um, dense_um)
+            if not ok:
+                return False, pts, pts
+        else:
+            dense = pts
+        P = _resample_step(dense, step_um)
+        m = P.shape[0]
+        n1 = np.empty((m, 3))
+        n2 = np.empty((m, 3))
+        for i in range(m):
+            a = i + 1 if i + 1 < m else m - 1
+            b = i - 1 if i > 0 else 0
+            f = 0.5 if (i > 0 and i + 1 < m) else 1.0
+            tx = (P[a, 0] - P[b, 0]) * f
+            ty = (P[a, 1] - P[b, 1]) * f
+            tz = (P[a, 2] - P[b, 2]) * f
+            nt = np.sqrt(tx * tx + ty * ty + tz * tz)
+            if nt > 0:
+                tx /= nt
+                ty /= nt
+                tz /= nt
+            ax, ay, az = ty, -tx, 0.0
+            if np.sqrt(ax * ax + ay * ay) < 0.2:
+                # t x ey
+                ax, ay, az = -tz, 0.0, tx
+            na = np.sqrt(ax * ax + ay * ay + az * az)
+            ax /= na
+            ay /= na
+            az /= na
+            n1[i, 0] = ax
+            n1[i, 1] = ay
+            n1[i, 2] = az
+            if is2d:
+                n2[i, 0] = 0.0
+                n2[i, 1] = 0.0
+                n2[i, 2] = 0.0
+            else:
+                n2[i, 0] = ty * az - tz * ay
+                n2[i, 1] = tz * ax - tx * az
+                n2[i, 2] = tx * ay - ty * ax
+        if mom.shape[0] != m:
+            mom = np.empty((m, 3))
+        ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, mom)
+        new = np.empty((m, 3))
+        for i in range(m):
+            den = mom[i, 0]
+            du = mom[i, 1] / den if den > 0 else 0.0
+            dv = mom[i, 2] / den if den > 0 else 0.0
+            du = min(max(du, -lim), lim)
+            dv = min(max(dv, -lim), lim)
+            for c in range(3):
+                new[i, c] = P[i, c] + du * n1[i, c] + dv * n2[i, c]
+        pts = new
+    if pts.shape[0] >= 4:
+        ok, dense = _lsq_dense(pts, knot_um, dense_um)
+        if not ok:
+            return False, pts, pts
+    else:
+        dense = pts.copy()
+    return True, pts, dense

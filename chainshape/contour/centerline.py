@@ -456,8 +456,31 @@ def _refine_points(
     crop: _Crop, poly: np.ndarray, d: float, n_iter: int, knot_um: float, engine: str = "python"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean-shift the points of ``poly`` onto the cross-section centroids; returns
-    (refined points, final dense spline)."""
+    (refined points, final dense spline).
+
+    ``engine="numba"``: all iterations in one kernel (:func:`_kernels.refine_ridge`, the same
+    steps to rounding); this loop (the reference) where the kernel declines a spline fit."""
     u, v, W = _stencil(d, crop.is2d)
+    if engine == "numba":
+        from chainshape.contour._kernels import refine_ridge
+
+        ok, pts, dense = refine_ridge(
+            np.ascontiguousarray(crop.img, dtype=np.float32),
+            crop.origin_vox.astype(np.float64),
+            crop.voxel_um.astype(np.float64),
+            np.ascontiguousarray(poly[:, :3], dtype=np.float64),
+            int(n_iter),
+            float(knot_um),
+            _REFINE_STEP_UM,
+            _DENSE_UM,
+            u,
+            v,
+            W,
+            0.4 * d,
+            bool(crop.is2d),
+        )
+        if ok:
+            return pts, dense
     pts, _ = _resample(poly, _REFINE_STEP_UM)
     for _ in range(n_iter):
         dense = _lsq_curve(pts, knot_um, engine) if pts.shape[0] >= 4 else pts
