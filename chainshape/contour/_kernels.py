@@ -787,37 +787,7 @@ def refine_ridge(
         m = P.shape[0]
         n1 = np.empty((m, 3))
         n2 = np.empty((m, 3))
-        for i in range(m):
-            a = i + 1 if i + 1 < m else m - 1
-            b = i - 1 if i > 0 else 0
-            f = 0.5 if (i > 0 and i + 1 < m) else 1.0
-            tx = (P[a, 0] - P[b, 0]) * f
-            ty = (P[a, 1] - P[b, 1]) * f
-            tz = (P[a, 2] - P[b, 2]) * f
-            nt = np.sqrt(tx * tx + ty * ty + tz * tz)
-            if nt > 0:
-                tx /= nt
-                ty /= nt
-                tz /= nt
-            ax, ay, az = ty, -tx, 0.0
-            if np.sqrt(ax * ax + ay * ay) < 0.2:
-                # t x ey
-                ax, ay, az = -tz, 0.0, tx
-            na = np.sqrt(ax * ax + ay * ay + az * az)
-            ax /= na
-            ay /= na
-            az /= na
-            n1[i, 0] = ax
-            n1[i, 1] = ay
-            n1[i, 2] = az
-            if is2d:
-                n2[i, 0] = 0.0
-                n2[i, 1] = 0.0
-                n2[i, 2] = 0.0
-            else:
-                n2[i, 0] = ty * az - tz * ay
-                n2[i, 1] = tz * ax - tx * az
-                n2[i, 2] = tx * ay - ty * ax
+        _tangent_normals(P, is2d, n1, n2)
         if mom.shape[0] != m:
             mom = np.empty((m, 3))
         ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, mom)
@@ -838,3 +808,193 @@ def refine_ridge(
     else:
         dense = pts.copy()
     return True, pts, dense
+
+
+@njit(cache=True, nogil=True)
+def _tangent_normals(P, is2d, n1, n2):
+    """Unit tangents (NumPy's ``gradient``: central differences, one-sided at the ends) and
+    the normals of ``centerline._normals``: n1 = t x ez (t x ey where that is short), n2 =
+    t x n1 (zero with ``is2d``). P : (m, 3), m >= 2; n1, n2 : (m, 3), written."""
+    m = P.shape[0]
+    for i in range(m):
+        a = i + 1 if i + 1 < m else m - 1
+        b = i - 1 if i > 0 else 0
+        f = 0.5 if (i > 0 and i + 1 < m) else 1.0
+        tx = (P[a, 0] - P[b, 0]) * f
+        ty = (P[a, 1] - P[b, 1]) * f
+        tz = (P[a, 2] - P[b, 2]) * f
+        nt = np.sqrt(tx * tx + ty * ty + tz * tz)
+        if nt > 0:
+            tx /= nt
+            ty /= nt
+            tz /= nt
+        ax, ay, az = ty, -tx, 0.0
+        if np.sqrt(ax * ax + ay * ay) < 0.2:
+            ax, ay, az = -tz, 0.0, tx  # t x ey
+        na = np.sqrt(ax * ax + ay * ay + az * az)
+        ax /= na
+        ay /= na
+        az /= na
+        n1[i, 0] = ax
+        n1[i, 1] = ay
+        n1[i, 2] = az
+        if is2d:
+            n2[i, 0] = 0.0
+            n2[i, 1] = 0.0
+            n2[i, 2] = 0.0
+        else:
+            n2[i, 0] = ty * az - tz * ay
+            n2[i, 1] = tz * ax - tx * az
+            n2[i, 2] = tx * ay - ty * ax
+
+
+@njit(cache=True, nogil=True)
+def _sample32(img, origin_vox, voxel_um, x, y, z):
+    """``_Crop.sample`` of one point (x, y, z) um: trilinear, zero outside, rounded to float32
+    as SciPy's ``map_coordinates`` returns it for a float32 image."""
+    return np.float32(
+        _trilinear(
+            img,
+            z / voxel_um[0] - origin_vox[0],
+            y / voxel_um[1] - origin_vox[1],
+            x / voxel_um[2] - origin_vox[2],
+        )
+    )
+
+
+@njit(cache=True, nogil=True)
+def _crossing(prof, q, iref):
+    """Arc length of the outermost half-maximum crossing of ``prof`` (at ``q``) of ``iref``
+    (float32 arithmetic, as NumPy's on the float32 profile)."""
+    half = np.float32(0.5) * iref
+    j = -1
+    for i in range(prof.size):
+        if prof[i] >= half:
+            j = i
+    if j < 0:
+        return np.nan  # the caller's s_end
+    if j + 1 >= q.size:
+        return q[j]
+    p0 = prof[j]
+    p1 = prof[j + 1]
+    f = 0.0 if p0 == p1 else (p0 - half) / (p0 - p1)
+    return q[j] + f * (q[j + 1] - q[j])
+
+
+@njit(cache=True, nogil=True)
+def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
+    """The tip search of ``centerline._find_tip`` along a curve.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the lightly smoothed crop
+    origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
+    s : (n,) float64, arc length of the vertices of ``poly``
+    poly : (n, 3) float64, the extended curve (x, y, z) um
+    q : (k,) float64, the arc lengths sampled (clipped to the curve)
+    s_end : float, end of the fitted part, um
+    outward : int, +1 or -1
+    d : float, bead diameter, um
+
+    Returns
+    -------
+    float, the tip's arc length on ``poly``, um
+    """
+    k = q.size
+    n = s.size
+    prof = np.empty(k, dtype=np.float32)
+    j = 0
+    for i in range(k):
+        x = q[i]
+        if x <= s[0]:
+            px, py, pz = poly[0, 0], poly[0, 1], poly[0, 2]
+        elif x >= s[n - 1]:
+            px, py, pz = poly[n - 1, 0], poly[n - 1, 1], poly[n - 1, 2]
+        else:
+            # binary search (q runs either way): s[j] <= x < s[j + 1]
+            lo = 0
+            hi = n - 1
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if s[mid] <= x:
+                    lo = mid
+                else:
+                    hi = mid
+            j = lo
+            h = s[j + 1] - s[j]
+            t = x - s[j]
+            px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]
+            py = (poly[j + 1, 1] - poly[j, 1]) / h * t + poly[j, 1]
+            pz = (poly[j + 1, 2] - poly[j, 2]) / h * t + poly[j, 2]
+        prof[i] = _sample32(img, origin_vox, voxel_um, px, py, pz)
+    # the brightest sample within d/2 outside the end (all samples when none)
+    iref = -np.inf
+    for i in range(k):
+        if outward * (q[i] - s_end) <= 0.5 * d and prof[i] > iref:
+            iref = prof[i]
+    if iref == -np.inf:
+        for i in range(k):
+            iref = max(iref, prof[i])
+    tip = _crossing(prof, q, np.float32(iref))
+    if np.isnan(tip):
+        tip = s_end
+    # again with the brightest sample within 0.4 d inside that tip
+    iref2 = -np.inf
+    for i in range(k):
+        r = outward * (q[i] - tip)
+        if r <= 0 and r >= -0.4 * d and prof[i] > iref2:
+            iref2 = prof[i]
+    if iref2 != -np.inf:
+        tip2 = _crossing(prof, q, np.float32(iref2))
+        tip = s_end if np.isnan(tip2) else tip2
+    return tip
+
+
+@njit(cache=True, nogil=True)
+def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
+    """Per point of ``dense`` resampled every ``step_um``: the half width at half maximum
+    across the chain along the in-plane normal, sampled at offsets ``u`` (um), as
+    ``centerline._lateral_half_width`` (NaN where the profile does not fall below half its
+    maximum on both sides; an empty array for fewer than 3 points).
+
+    img : (nz, ny, nx) float32, the lightly smoothed crop; dense : (n, 3) float64 um.
+    """
+    P = _resample_step(dense, step_um)
+    m = P.shape[0]
+    if m < 3:
+        return np.empty(0)
+    n1 = np.empty((m, 3))
+    n2 = np.empty((m, 3))
+    _tangent_normals(P, is2d, n1, n2)
+    nu = u.size
+    prof = np.empty(nu, dtype=np.float32)
+    out = np.empty(m)
+    for p in range(m):
+        pmax = np.float32(-np.inf)
+        for a in range(nu):
+            prof[a] = _sample32(
+                img,
+                origin_vox,
+                voxel_um,
+                P[p, 0] + u[a] * n1[p, 0],
+                P[p, 1] + u[a] * n1[p, 1],
+                P[p, 2] + u[a] * n1[p, 2],
+            )
+            pmax = max(pmax, prof[a])
+        half = np.float32(0.5) * pmax
+        i = -1
+        j = -1
+        for a in range(nu):
+            if prof[a] >= half:
+                if i < 0:
+                    i = a
+                j = a
+        if i <= 0 or j < 0 or j >= nu - 1:
+            out[p] = np.nan
+            continue
+        fl = (half - prof[i - 1]) / (prof[i] - prof[i - 1])
+        fr = (prof[j] - half) / (prof[j] - prof[j + 1])
+        left = u[i - 1] + fl * (u[i] - u[i - 1])
+        right = u[j] + fr * (u[j + 1] - u[j])
+        out[p] = 0.5 * (right - left)
+    return out

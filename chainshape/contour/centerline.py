@@ -123,6 +123,10 @@ class _Crop:
     origin_vox: np.ndarray  # (z, y, x) of crop[0, 0, 0]
     voxel_um: np.ndarray  # (z, y, x)
     is2d: bool
+    # distance (um) to the object's surface in its bounding box, whose first voxel is
+    # distance_origin_vox (z, y, x) of the stack (from the segmentation; None: computed here)
+    distance_um: np.ndarray | None = None
+    distance_origin_vox: np.ndarray | None = None
 
     def to_vox(self, xyz: np.ndarray) -> np.ndarray:
         """(..., 3) um (x, y, z) -> (3, ...) crop voxel coordinates (z, y, x)."""
@@ -259,7 +263,13 @@ def _initial_path(crop: _Crop, engine: str = "python") -> np.ndarray:
     lo = np.array([i[0] for i in nz_idx])
     mask = crop.mask[tuple(slice(i[0], i[-1] + 1) for i in nz_idx)]
     origin = crop.origin_vox + lo
-    if crop.is2d:
+    if (
+        crop.distance_um is not None
+        and crop.distance_um.shape == mask.shape
+        and np.array_equal(crop.distance_origin_vox, origin)
+    ):
+        dt = crop.distance_um  # the same transform of the same mask, from the segmentation
+    elif crop.is2d:
         dt2 = ndi.distance_transform_edt(np.pad(mask[0], 1), sampling=v[1:])[1:-1, 1:-1]
         dt = dt2[None]
     else:
@@ -500,11 +510,39 @@ def _refine_points(
     return pts, dense
 
 
-def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: float) -> float:
-    """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1)."""
-    s = arclength(poly_ext)
+def _find_tip(
+    crop: _Crop,
+    poly_ext: np.ndarray,
+    s_end: float,
+    outward: int,
+    d: float,
+    engine: str = "python",
+    s: np.ndarray | None = None,
+) -> float:
+    """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1).
+
+    ``s``: the arc length of ``poly_ext`` when known; ``engine="numba"``: the search by the
+    kernel :func:`_kernels.find_tip` (this function is its reference)."""
+    if s is None:
+        s = arclength(poly_ext)
     q = np.arange(s_end - outward * 1.0 * d, s_end + outward * 1.5 * d, outward * 0.02)
     q = np.clip(q, 0, s[-1])
+    if engine == "numba":
+        from chainshape.contour._kernels import find_tip
+
+        return float(
+            find_tip(
+                np.ascontiguousarray(crop.smooth, dtype=np.float32),
+                crop.origin_vox.astype(np.float64),
+                crop.voxel_um.astype(np.float64),
+                s,
+                np.ascontiguousarray(poly_ext[:, :3], dtype=np.float64),
+                q,
+                float(s_end),
+                int(outward),
+                float(d),
+            )
+        )
     pts = interp_along(s, poly_ext[:, :3], q)
     prof = crop.sample(pts, "smooth")
     rel = outward * (q - s_end)
@@ -529,15 +567,32 @@ def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: 
     return float(tip)
 
 
-def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float) -> float:
+def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = "python") -> float:
     """Half width at half maximum of the chain across its axis (in-plane normal), at the
-    widest places (the bead centres): 80th percentile along the chain, um."""
+    widest places (the bead centres): 80th percentile along the chain, um.
+
+    ``engine="numba"``: the profiles by the kernel :func:`_kernels.lateral_half_widths`
+    (this function is its reference)."""
+    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+    if engine == "numba":
+        from chainshape.contour._kernels import lateral_half_widths
+
+        w = lateral_half_widths(
+            np.ascontiguousarray(crop.smooth, dtype=np.float32),
+            crop.origin_vox.astype(np.float64),
+            crop.voxel_um.astype(np.float64),
+            np.ascontiguousarray(dense[:, :3], dtype=np.float64),
+            _REFINE_STEP_UM,
+            u,
+            bool(crop.is2d),
+        )
+        w = w[np.isfinite(w)]
+        return float(np.percentile(w, 80)) if w.size else float("nan")
     P, _ = _resample(dense, _REFINE_STEP_UM)
     if P.shape[0] < 3:
         return float("nan")
     T = _tangents(P)
     n1, _ = _normals(T, crop.is2d)
-    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
     X = P[:, None, :] + u[None, :, None] * n1[:, None, :]
     prof = crop.sample(X, "smooth")
     # per row: the first and last sample at or above half the row's maximum
@@ -588,20 +643,20 @@ def ridge_centerline(
         ext = _end_extension(dense, d, 2.0 * d)
         se = arclength(ext)
         s_a, s_b = 2.0 * d, se[-1] - 2.0 * d  # ends of the fitted part in ext
-        tip_a = _find_tip(crop, ext, s_a, -1, d)
-        tip_b = _find_tip(crop, ext, s_b, +1, d)
+        tip_a = _find_tip(crop, ext, s_a, -1, d, engine, se)
+        tip_b = _find_tip(crop, ext, s_b, +1, d, engine, se)
         if tip_b - tip_a < 0.9 * d:
             raise ValueError("tips closer than one bead diameter")
         seg, _ = _resample(ext, _REFINE_STEP_UM, tip_a + 0.3 * d, tip_b - 0.3 * d)
         pts, dense = _refine_points(crop, seg, d, 2, knot, engine)
     ext = _end_extension(dense, d, 2.0 * d)
     se = arclength(ext)
-    tip_a = _find_tip(crop, ext, 2.0 * d, -1, d)
-    tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d)
+    tip_a = _find_tip(crop, ext, 2.0 * d, -1, d, engine, se)
+    tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d, engine, se)
     # the half maximum lies inside the bead surface by an amount set by the PSF and the bead
     # curvature; the same offset shows in the lateral half width of the chain at the bead
     # centres, so the lateral half width calibrates the tips (beads are spheres)
-    half_w = _lateral_half_width(crop, dense, d)
+    half_w = _lateral_half_width(crop, dense, d, engine)
     corr = float(np.clip(0.5 * d - half_w, -0.25 * d, 0.25 * d)) if np.isfinite(half_w) else 0.0
     notes.append(f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)")
     tip_a, tip_b = max(tip_a - corr, 0.0), min(tip_b + corr, se[-1])
@@ -707,10 +762,14 @@ def locate_beads(
         # numba kernels: imported (and compiled) only when the numba engine runs
         from chainshape.contour._kernels import bead_mean_shift
 
+        # only offsets that can fall inside the taper radius: the window's centre is within
+        # half a voxel of the bead centre, the others weigh exactly 0 (the same sums)
+        gap = np.maximum(np.abs(off[:, 1:]) - 0.5, 0.0) * v[1:]
+        near = np.sqrt((gap**2).sum(axis=1)) < TAPER_OUT * d
         bead_mean_shift(
             img.astype(np.float32),
             pad.astype(np.int64),
-            off.astype(np.int64),
+            np.ascontiguousarray(off[near], dtype=np.int64),
             v.astype(np.float64),
             d,
             sl,

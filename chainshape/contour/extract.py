@@ -342,6 +342,8 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
         np.array([s.start for s in bb]),
         np.asarray(voxel, dtype=float),
         is2d,
+        seg.distance_um.get(obj.label),
+        np.array([s.start for s in obj.bbox]),
     )
 
 

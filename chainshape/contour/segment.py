@@ -129,6 +129,10 @@ class Segmentation:
     saturated_fraction: float
     warnings: list[str] = field(default_factory=list)
     engine: str = "auto"
+    #: label -> (z, y, x) distance (um) of each voxel of the candidate's bounding box to the
+    #: object's surface (0 outside it), as measured for ``thickness_um``; the ridge route's
+    #: initial path reuses it
+    distance_um: dict = field(default_factory=dict, repr=False)
 
     @cached_property
     def labels(self) -> np.ndarray:
@@ -493,6 +497,7 @@ def segment(
     bead_volume = np.pi / 6 * d**3
     vox_vol = vz * vy * vx
     candidates: list[ObjectInfo] = []
+    distances: dict = {}
     rej_rows = []
     for lab, bb in enumerate(objs, start=1):
         if bb is None:
@@ -524,6 +529,7 @@ def segment(
         else:
             dt = ndi.distance_transform_edt(np.pad(sub, 1), sampling=samp)
         thickness = 2 * float(dt.max())
+        dt = dt[1:-1, 1:-1][None] if data.shape[0] == 1 else dt[1:-1, 1:-1, 1:-1]
         volume = nvox * vox_vol if data.shape[0] > 1 else nvox * vy * vx * d
         info = ObjectInfo(
             lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape)
@@ -537,6 +543,7 @@ def segment(
             reason = "aggregate: thicker than one bead"
         if reason is None:
             candidates.append(info)
+            distances[lab] = dt
         else:
             rej_rows.append(
                 dict(
@@ -572,4 +579,5 @@ def segment(
         sat_frac,
         warns,
         engine,
+        distances,
     )
