@@ -336,6 +336,26 @@ def _trilinear(img, z, y, x):
 
 
 @njit(cache=True, nogil=True)
+def _trilinear_fast(img, zz, yy, xx):
+    """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
+    (the same interpolation, summed in another order: equal to rounding)."""
+    nz, ny, nx = img.shape
+    k0 = int(np.floor(zz))
+    j0 = int(np.floor(yy))
+    i0 = int(np.floor(xx))
+    if 0 <= k0 < nz - 1 and 0 <= j0 < ny - 1 and 0 <= i0 < nx - 1:
+        fz = zz - k0
+        fy = yy - j0
+        fx = xx - i0
+        c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
+        c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
+        c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
+        c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
+        return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
+    return _trilinear(img, zz, yy, xx)
+
+
+@njit(cache=True, nogil=True)
 def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     """Weighted intensity moments in the normal plane of each curve point.
 
@@ -369,24 +389,7 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
                 zz = z0 + u[a] * az + v[b] * bz
                 yy = y0 + u[a] * ay + v[b] * by
                 xx = x0 + u[a] * ax + v[b] * bx
-                k0 = int(np.floor(zz))
-                j0 = int(np.floor(yy))
-                i0 = int(np.floor(xx))
-                if 0 <= k0 < nz - 1 and 0 <= j0 < ny - 1 and 0 <= i0 < nx - 1:
-                    # all 8 neighbours inside: the same sum as _trilinear, without its checks
-                    fz = zz - k0
-                    fy = yy - j0
-                    fx = xx - i0
-                    c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
-                    c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
-                    c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
-                    c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
-                    f = (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (
-                        c10 * (1.0 - fy) + c11 * fy
-                    ) * fz
-                else:
-                    f = _trilinear(img, zz, yy, xx)
-                wf = w * f
+                wf = w * _trilinear_fast(img, zz, yy, xx)
                 den += wf
                 su += wf * u[a]
                 sv += wf * v[b]
@@ -853,7 +856,7 @@ def _sample32(img, origin_vox, voxel_um, x, y, z):
     """``_Crop.sample`` of one point (x, y, z) um: trilinear, zero outside, rounded to float32
     as SciPy's ``map_coordinates`` returns it for a float32 image."""
     return np.float32(
-        _trilinear(
+        _trilinear_fast(
             img,
             z / voxel_um[0] - origin_vox[0],
             y / voxel_um[1] - origin_vox[1],
@@ -970,15 +973,15 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
     prof = np.empty(nu, dtype=np.float32)
     out = np.empty(m)
     for p in range(m):
+        # voxel coordinates of P + u n1, as in ridge_moments (equal to rounding)
+        z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
+        y0 = P[p, 1] / voxel_um[1] - origin_vox[1]
+        x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
+        az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         pmax = np.float32(-np.inf)
         for a in range(nu):
-            prof[a] = _sample32(
-                img,
-                origin_vox,
-                voxel_um,
-                P[p, 0] + u[a] * n1[p, 0],
-                P[p, 1] + u[a] * n1[p, 1],
-                P[p, 2] + u[a] * n1[p, 2],
+            prof[a] = np.float32(
+                _trilinear_fast(img, z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax)
             )
             pmax = max(pmax, prof[a])
         half = np.float32(0.5) * pmax
@@ -998,3 +1001,75 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         right = u[j] + fr * (u[j + 1] - u[j])
         out[p] = 0.5 * (right - left)
     return out
+
+
+@njit(cache=True, nogil=True)
+def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
+    """Fraction of the voxels of ``mask`` farther than ``r`` from every vertex of ``line``.
+
+    Parameters
+    ----------
+    mask : (nz, ny, nx) bool
+    origin_vox : (3,) float64, voxel index (z, y, x) of mask[0, 0, 0]
+    voxel_um : (3,) float64, (z, y, x) um
+    line : (k, 3) float64, vertices (x, y, z) um
+    r : float, um
+    stride : int, every stride-th mask voxel in raster order is tested (1: all)
+    z_flat : float, the z (um) given to every voxel when finite (2D), else NaN
+
+    Returns
+    -------
+    float, the far fraction of the tested voxels (0 for none)
+
+    Notes
+    -----
+    The distance to the nearest vertex, as a k-d tree query gives it; the search starts at the
+    vertex nearest to the previous voxel and stops at the first vertex within ``r``.
+    """
+    nz, ny, nx = mask.shape
+    k = line.shape[0]
+    r2 = r * r
+    n_tested = 0
+    n_far = 0
+    idx = 0
+    j_prev = 0
+    for a in range(nz):
+        for b in range(ny):
+            for c in range(nx):
+                if not mask[a, b, c]:
+                    continue
+                take = idx % stride == 0
+                idx += 1
+                if not take:
+                    continue
+                n_tested += 1
+                x = (c + origin_vox[2]) * voxel_um[2]
+                y = (b + origin_vox[1]) * voxel_um[1]
+                z = z_flat if np.isfinite(z_flat) else (a + origin_vox[0]) * voxel_um[0]
+                best = np.inf
+                j_best = j_prev
+                near = False
+                # outward from the previous nearest vertex, both ways
+                for step in range(k):
+                    for sgn in (1, -1):
+                        if step == 0 and sgn == -1:
+                            continue
+                        j = j_prev + sgn * step
+                        if j < 0 or j >= k:
+                            continue
+                        dx = x - line[j, 0]
+                        dy = y - line[j, 1]
+                        dz = z - line[j, 2]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 < best:
+                            best = d2
+                            j_best = j
+                        if np.sqrt(d2) <= r:
+                            near = True
+                            break
+                    if near:
+                        break
+                j_prev = j_best
+                if not near:
+                    n_far += 1
+    return n_far / n_tested if n_tested > 0 else 0.0

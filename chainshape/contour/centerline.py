@@ -36,7 +36,6 @@ from scipy.interpolate import make_interp_spline, make_lsq_spline
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
-from skimage.feature import peak_local_max
 
 from chainshape.curves import arclength, interp_along
 from labframe.errors import InputError
@@ -719,6 +718,34 @@ def _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c) -> n
     return c
 
 
+def _masked_maxima(G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, threshold: float):
+    """Local maxima of ``G`` inside ``mask``, (k, 3) voxel indices in raster order.
+
+    The rule of scikit-image's ``peak_local_max(G, footprint=footprint, labels=mask,
+    threshold_abs=threshold, exclude_border=False)`` for one label (the reference of the
+    tests): in the mask's bounding box, ``G`` with the voxels outside the mask set to the
+    lowest float, its maximum filter over ``footprint`` (edges repeated); a maximum is a mask
+    voxel equal to it and above ``threshold``; where every mask voxel equals it (a flat
+    object), the voxels that an opening of the mask removes.
+    """
+    nz = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    if any(i.size == 0 for i in nz):
+        return np.empty((0, 3), dtype=np.int64)
+    roi = tuple(slice(i[0], i[-1] + 1) for i in nz)
+    m = mask[roi]
+    img = G[roi].copy()
+    img[~m] = np.finfo(img.dtype).min if np.issubdtype(img.dtype, np.floating) else 0
+    if footprint.size == 1 or img.size == 1:
+        out = img > threshold
+    else:
+        out = img == ndi.maximum_filter(img, footprint=footprint, mode="nearest")
+        if np.all(out[m]):
+            out = np.logical_xor(m, ndi.binary_opening(m))
+        out &= img > threshold
+    out &= m
+    return np.argwhere(out) + np.array([i[0] for i in nz])
+
+
 def locate_beads(
     crop: _Crop, *, bead_diameter_um: float, n_iter: int = 10, engine: str = "auto"
 ) -> np.ndarray:
@@ -737,17 +764,10 @@ def locate_beads(
     fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
     gmax = G[crop.mask].max() if crop.mask.any() else 0.0
     # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
-    # (peak_local_max sorts by intensity) so the mean shift sees them as before
-    pk = peak_local_max(
-        G,
-        footprint=fp,
-        labels=crop.mask.astype(np.int32),
-        threshold_abs=0.3 * gmax,
-        exclude_border=False,
-    )
+    pk = _masked_maxima(G, crop.mask, fp, 0.3 * gmax)
     if pk.shape[0] == 0:
         return np.empty((0, 3))
-    seeds = pk[np.lexsort(pk.T[::-1])].astype(float)
+    seeds = pk.astype(float)
     # mean shift on the raw (background-subtracted) intensities
     wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
     wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))

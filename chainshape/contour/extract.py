@@ -347,12 +347,36 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
     )
 
 
-def _branched(crop: _Crop, cl: Centerline, d: float) -> float:
-    """Fraction of the object's voxels farther than 1.2 d from the centre line (tips incl.)."""
-    vox = np.argwhere(crop.mask)
-    if vox.shape[0] > 20000:
-        vox = vox[:: vox.shape[0] // 20000 + 1]
+def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> float:
+    """Fraction of the object's voxels farther than 1.2 d from the centre line (tips incl.).
+
+    ``engine="numba"``: by the kernel :func:`_kernels.far_fraction`; else a k-d tree (the
+    reference)."""
+    line = np.concatenate([cl.tips_um[:1], cl.points_um, cl.tips_um[1:]])
+    # 5 points per segment (start included), then the last point
+    f = np.arange(5) / 5.0
+    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
+    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
+    n = int(np.count_nonzero(crop.mask))
+    stride = n // 20000 + 1 if n > 20000 else 1
     v = crop.voxel_um
+    if engine == "numba":
+        from chainshape.contour._kernels import far_fraction
+
+        if n == 0:
+            return 0.0
+        return float(
+            far_fraction(
+                np.ascontiguousarray(crop.mask),
+                crop.origin_vox.astype(np.float64),
+                v.astype(np.float64),
+                np.ascontiguousarray(dense),
+                1.2 * d,
+                stride,
+                float(dense[0, 2]) if crop.is2d else float("nan"),
+            )
+        )
+    vox = np.argwhere(crop.mask)[::stride]
     xyz = np.column_stack(
         [
             (vox[:, 2] + crop.origin_vox[2]) * v[2],
@@ -360,11 +384,6 @@ def _branched(crop: _Crop, cl: Centerline, d: float) -> float:
             (vox[:, 0] + crop.origin_vox[0]) * v[0],
         ]
     )
-    line = np.concatenate([cl.tips_um[:1], cl.points_um, cl.tips_um[1:]])
-    # 5 points per segment (start included), then the last point
-    f = np.arange(5) / 5.0
-    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
-    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
     if crop.is2d:
         xyz[:, 2] = dense[0, 2]
     dist, _ = cKDTree(dense).query(xyz)
@@ -386,7 +405,7 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         ridge = ridge_centerline(crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine)
     except ValueError as exc:
         return [], f"no centre line: {exc}"
-    frac = _branched(crop, ridge, d)
+    frac = _branched(crop, ridge, d, engine)
     if frac > 0.05:
         # touching / crossing chains: separate by linking resolved beads
         beads = locate_beads(crop, bead_diameter_um=d, engine=engine)
