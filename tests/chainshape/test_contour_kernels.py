@@ -304,3 +304,173 @@ def test_lsq_curve_numba_falls_back_without_data_between_knots():
     s = np.concatenate([np.linspace(0, 1, 8), np.linspace(9, 10, 8)])
     pts = np.column_stack([s, np.zeros_like(s), np.zeros_like(s)])
     np.testing.assert_allclose(_lsq_curve(pts, 1.0, "numba"), _lsq_curve(pts, 1.0, "python"))
+
+
+# --------------------------------------------------------------------------- per-object kernels
+
+
+def _object_crop(seed=21, n_beads=10, amplitude_um=0.8):
+    """A segmented buckled chain and its crop, as extract_chains makes them."""
+    from chainshape.contour.extract import _crop
+    from chainshape.contour.segment import segment
+
+    vox = (0.5, 0.2, 0.2)
+    ch = m.buckled_chain(
+        n_beads, wavelength_um=8, amplitude_um=amplitude_um, center_um=(12.8, 12.8, 5.0)
+    )
+    st = m.render_stack([ch], shape=(20, 128, 128), voxel_um=vox, seed=seed)
+    seg = segment(st, voxel_um=vox, bead_diameter_um=1.48, engine="numba")
+    assert len(seg.candidates) == 1
+    return _crop(seg, seg.candidates[0], vox, 1.48, False, "numba"), ch
+
+
+def test_refine_ridge_equals_the_reference_loop():
+    from chainshape.contour.centerline import _initial_path, _lsq_curve, _refine_points
+
+    crop, ch = _object_crop()
+    path = _initial_path(crop, "numba")
+    core = _lsq_curve(path, 1.48, "numba")[100:-100]  # a smoothed path, ends dropped
+    pa, da = _refine_points(crop, core, 1.48, 4, 1.48, "python")
+    pb, db = _refine_points(crop, core, 1.48, 4, 1.48, "numba")
+    assert pa.shape == pb.shape and da.shape == db.shape
+    # the same steps: float32 samples summed in another order (relative 1e-7 of centroid
+    # shifts < 0.6 um) and the spline's normal equations instead of SciPy's QR (1e-9 um);
+    # four iterations keep the difference far below 1e-6 um
+    np.testing.assert_allclose(pb, pa, atol=1e-6)
+    np.testing.assert_allclose(db, da, atol=1e-6)
+    # and the refinement did something: the spline through the points lies on the true
+    # centre line within the route's accuracy (0.05 um), the voxel path only within ~a voxel
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(ch.curve_um)
+    assert np.sqrt(np.mean(tree.query(db)[0] ** 2)) < 0.05
+    assert np.sqrt(np.mean(tree.query(core)[0] ** 2)) > 0.05
+
+
+def test_refine_ridge_short_curves_and_declined_fits():
+    from chainshape.contour._kernels import _lsq_dense
+    from chainshape.contour.centerline import _refine_points
+
+    crop, ch = _object_crop()
+    # a curve of 0.5 um: 3 points, no spline (both keep the points as the curve)
+    c = ch.curve_um[len(ch.curve_um) // 2]
+    poly = np.array([c, c + [0.25, 0.0, 0.0], c + [0.5, 0.0, 0.0]])
+    pa, da = _refine_points(crop, poly, 1.48, 2, 1.48, "python")
+    pb, db = _refine_points(crop, poly, 1.48, 2, 1.48, "numba")
+    assert pb.shape == (3, 3)
+    np.testing.assert_allclose(pb, pa, atol=1e-6)
+    np.testing.assert_allclose(db, da, atol=1e-6)
+    # three distinct points (the fourth repeats one): the kernel declines the cubic fit, as
+    # _lsq_curve hands such input to SciPy
+    pts = np.array([[10.0, 12.8, 5.0], [10.1, 12.8, 5.0], [10.1, 12.8, 5.0], [10.2, 12.8, 5.0]])
+    ok, _ = _lsq_dense(pts, 1.48, 0.01)
+    assert not ok
+    ok, dense = _lsq_dense(pts + np.arange(4)[:, None] * [0.0, 0.01, 0.0], 1.48, 0.01)
+    assert ok and dense.shape[0] > 10
+
+
+def test_find_tip_and_half_width_kernels_equal_numpy():
+    from chainshape.contour.centerline import (
+        _end_extension,
+        _find_tip,
+        _initial_path,
+        _lateral_half_width,
+        _lsq_curve,
+        _refine_points,
+    )
+    from chainshape.curves import arclength
+
+    crop, ch = _object_crop(seed=22)
+    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    dense = _refine_points(crop, core, 1.48, 4, 1.48, "numba")[1]  # a centred curve
+    ext = _end_extension(dense, 1.48, 2.96)
+    se = arclength(ext)
+    for s_end, out in ((2.96, -1), (se[-1] - 2.96, 1), (3.5, -1), (se[-1] - 2.5, 1)):
+        a = _find_tip(crop, ext, s_end, out, 1.48, "python")
+        b = _find_tip(crop, ext, s_end, out, 1.48, "numba", se)
+        # interpolated float32 samples, equal but for the order of the 8 products; a
+        # crossing moves with them by far less than 1e-6 um
+        assert b == pytest.approx(a, abs=1e-6)
+    # the half-maximum tips lie inside the true tips by the PSF's offset, which
+    # ridge_centerline corrects by at most d/4 per end: tip to tip is L - d/2 .. L
+    length = _find_tip(crop, ext, se[-1] - 2.96, 1, 1.48, "numba", se) - _find_tip(
+        crop, ext, 2.96, -1, 1.48, "numba", se
+    )
+    assert ch.length_um - 0.74 < length < ch.length_um + 0.05
+    wa = _lateral_half_width(crop, dense, 1.48, "python")
+    wb = _lateral_half_width(crop, dense, 1.48, "numba")
+    assert wb == pytest.approx(wa, abs=1e-6)
+    assert 0.3 < wa < 1.0  # about d/2 = 0.74 um, less the PSF's offset at half maximum
+
+
+@pytest.mark.parametrize("is2d", [False, True])
+def test_far_fraction_equals_kdtree(is2d):
+    from chainshape.contour.centerline import Centerline
+    from chainshape.contour.extract import _branched
+
+    rng = np.random.default_rng(7)
+    shape = (1, 40, 60) if is2d else (8, 40, 60)
+    mask = rng.random(shape) < 0.3
+    vox = np.array([0.5, 0.2, 0.2])
+    crop = _Crop(
+        mask.astype(np.float32), mask.astype(np.float32), mask, np.array([2, 5, 7]), vox, is2d
+    )
+    # a curved line through the box: part of the voxels near it, part far
+    t = np.linspace(0, 1, 30)
+    pts = np.column_stack([1.6 + 10 * t, 2 + 3 * t**2, np.full_like(t, 2.5)])
+    cl = Centerline(pts, t, pts[[0, -1]], 10.0, None, 7, False, "ridge", 0.0)
+    for d in (0.5, 1.48, 3.0):
+        a = _branched(crop, cl, d, "python")
+        b = _branched(crop, cl, d, "numba")
+        # the same distances to the same vertices: equal but where a voxel lies at 1.2 d
+        # to rounding (probability ~0)
+        assert b == a
+    assert 0.05 < _branched(crop, cl, 1.48, "numba") < 0.95
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_masked_maxima_equal_peak_local_max(seed):
+    from skimage.feature import peak_local_max
+
+    from chainshape.contour.centerline import _masked_maxima
+
+    G = _smooth_field(seed, shape=(9, 40, 44))
+    mask = _smooth_field(seed + 10, shape=(9, 40, 44)) > -0.2
+    fp = np.ones((3, 5, 5), dtype=bool)
+    fp[0, 0, 0] = fp[-1, -1, -1] = False
+    for thr in (-1.0, 0.3):
+        ref = peak_local_max(
+            G,
+            footprint=fp,
+            labels=mask.astype(np.int32),
+            threshold_abs=thr,
+            exclude_border=False,
+        )
+        got = _masked_maxima(G, mask, fp, thr)
+        assert ref.shape[0] > 3
+        np.testing.assert_array_equal(got, ref[np.lexsort(ref.T[::-1])])
+    # a flat object: the voxels an opening removes (scikit-image's rule for a trivial image)
+    flat = np.zeros((5, 12, 12), dtype=np.float32)
+    obj = np.zeros(flat.shape, dtype=bool)
+    obj[1:4, 2:9, 2:9] = True
+    obj[2, 5, 9:11] = True  # a thin spur
+    flat[obj] = 1.0
+    ref = peak_local_max(
+        flat, footprint=fp, labels=obj.astype(np.int32), threshold_abs=0.5, exclude_border=False
+    )
+    np.testing.assert_array_equal(_masked_maxima(flat, obj, fp, 0.5), ref[np.lexsort(ref.T[::-1])])
+
+
+def test_segmentation_distance_is_the_initial_paths_own():
+    import dataclasses
+
+    from chainshape.contour.centerline import _initial_path
+
+    crop, _ = _object_crop(seed=23)
+    assert crop.distance_um is not None
+    bare = dataclasses.replace(crop, distance_um=None, distance_origin_vox=None)
+    # the transform of the same mask with the same sampling: the same path, exactly
+    np.testing.assert_array_equal(_initial_path(crop, "numba"), _initial_path(bare, "numba"))
+    # a stored transform that does not fit the mask's box is not used
+    odd = dataclasses.replace(crop, distance_um=crop.distance_um[:-1])
+    np.testing.assert_array_equal(_initial_path(odd, "numba"), _initial_path(bare, "numba"))
