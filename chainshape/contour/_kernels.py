@@ -1028,7 +1028,6 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     """
     nz, ny, nx = mask.shape
     k = line.shape[0]
-    r2 = r * r
     n_tested = 0
     n_far = 0
     idx = 0

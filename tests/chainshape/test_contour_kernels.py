@@ -332,7 +332,8 @@ def test_refine_ridge_equals_the_reference_loop():
     core = _lsq_curve(path, 1.48, "numba")[100:-100]  # a smoothed path, ends dropped
     pa, da = _refine_points(crop, core, 1.48, 4, 1.48, "python")
     pb, db = _refine_points(crop, core, 1.48, 4, 1.48, "numba")
-    assert pa.shape == pb.shape and da.shape == db.shape
+    assert pa.shape == pb.shape
+    assert da.shape == db.shape
     # the same steps: float32 samples summed in another order (relative 1e-7 of centroid
     # shifts < 0.6 um) and the spline's normal equations instead of SciPy's QR (1e-9 um);
     # four iterations keep the difference far below 1e-6 um
@@ -366,7 +367,8 @@ def test_refine_ridge_short_curves_and_declined_fits():
     ok, _ = _lsq_dense(pts, 1.48, 0.01)
     assert not ok
     ok, dense = _lsq_dense(pts + np.arange(4)[:, None] * [0.0, 0.01, 0.0], 1.48, 0.01)
-    assert ok and dense.shape[0] > 10
+    assert ok
+    assert dense.shape[0] > 10
 
 
 def test_find_tip_and_half_width_kernels_equal_numpy():
