@@ -756,18 +756,35 @@ def locate_beads(
     d = float(bead_diameter_um)
     v = crop.voxel_um
     sig = [0.0 if crop.is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
-    G = gaussian(crop.img, sig, mode="constant", truncate=3.0, engine=engine)
+    nzi = [
+        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax)))
+        for ax in range(3)
+    ]
+    if any(i.size == 0 for i in nzi):
+        return np.empty((0, 3))
+    # the bead-scale smoothing is read inside the object only: smooth its bounding box plus
+    # the filter's radius (the same values there as smoothing the whole crop)
+    reach = [int(3.0 * s + 0.5) if s > 1e-15 else 0 for s in sig]
+    lo = np.array([max(i[0] - r, 0) for i, r in zip(nzi, reach, strict=True)])
+    box = tuple(
+        slice(a, min(i[-1] + 1 + r, n))
+        for a, i, r, n in zip(lo, nzi, reach, crop.mask.shape, strict=True)
+    )
+    G = gaussian(
+        np.ascontiguousarray(crop.img[box]), sig, mode="constant", truncate=3.0, engine=engine
+    )
+    in_box = crop.mask[box]
     rad = 0.4 * d
     fz = 0 if crop.is2d else int(np.floor(rad / v[0]))
     fy, fx = int(np.floor(rad / v[1])), int(np.floor(rad / v[2]))
     zz, yy, xx = np.mgrid[-fz : fz + 1, -fy : fy + 1, -fx : fx + 1]
     fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
-    gmax = G[crop.mask].max() if crop.mask.any() else 0.0
+    gmax = G[in_box].max()
     # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
-    pk = _masked_maxima(G, crop.mask, fp, 0.3 * gmax)
+    pk = _masked_maxima(G, in_box, fp, 0.3 * gmax)
     if pk.shape[0] == 0:
         return np.empty((0, 3))
-    seeds = pk.astype(float)
+    seeds = (pk + lo).astype(float)
     # mean shift on the raw (background-subtracted) intensities
     wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
     wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))
@@ -812,7 +829,7 @@ def locate_beads(
     if crop.is2d:
         xyz[:, 2] = crop.origin_vox[0] * v[0]
     # merge duplicates closer than d/2 (keep the brighter seed)
-    gval = G[tuple(np.round(seeds).astype(int).T)]
+    gval = G[tuple((np.round(seeds).astype(int) - lo).T)]
     order = np.argsort(-gval)
     close = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2)) < 0.5 * d
     keep = np.zeros(xyz.shape[0], dtype=bool)
