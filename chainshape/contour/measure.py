@@ -165,19 +165,16 @@ def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     grid = np.geomspace(lo, hi, 120)
     # all grid wavelengths at once: normal equations of the 4-parameter linear fits
     k = 2 * np.pi / grid[:, None]
-    A = np.stack(
-        [
-            np.sin(k * s),
-            np.cos(k * s),
-            np.ones((grid.size, s.size)),
-            np.broadcast_to(sc, (grid.size, s.size)),
-        ],
-        axis=2,
-    )  # (G, n, 4)
-    AtA = np.einsum("gni,gnj->gij", A, A)
-    Atu = np.einsum("gni,n->gi", A, u)
-    coef = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atu[..., None])[..., 0]
-    res = np.sum((u[None] - np.einsum("gni,gi->gn", A, coef)) ** 2, axis=1)
+    ks = k * s
+    A = np.empty((grid.size, 4, s.size))  # (G, 4, n): the design matrices, transposed
+    np.sin(ks, out=A[:, 0])
+    np.cos(ks, out=A[:, 1])
+    A[:, 2] = 1.0
+    A[:, 3] = sc
+    AtA = A @ A.transpose(0, 2, 1)
+    Atu = A @ u
+    coef = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atu[..., None])
+    res = np.sum((u[None] - (coef.transpose(0, 2, 1) @ A)[:, 0]) ** 2, axis=1)
     i = int(np.argmin(res))
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
     if b > a:
