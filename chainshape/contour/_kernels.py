@@ -340,10 +340,10 @@ def _trilinear_fast(img, zz, yy, xx):
     """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
     (the same interpolation, summed in another order: equal to rounding)."""
     nz, ny, nx = img.shape
-    k0 = int(np.floor(zz))
-    j0 = int(np.floor(yy))
-    i0 = int(np.floor(xx))
-    if 0 <= k0 < nz - 1 and 0 <= j0 < ny - 1 and 0 <= i0 < nx - 1:
+    if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+        k0 = int(zz)  # the floor of a non-negative number
+        j0 = int(yy)
+        i0 = int(xx)
         fz = zz - k0
         fy = yy - j0
         fx = xx - i0
@@ -381,15 +381,33 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         bz, by, bx = n2[p, 2] / voxel_um[0], n2[p, 1] / voxel_um[1], n2[p, 0] / voxel_um[2]
         for a in range(u.size):
+            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+            za = z0 + u[a] * az
+            ya = y0 + u[a] * ay
+            xa = x0 + u[a] * ax
             for b in range(v.size):
-                w = W[a, b]
-                if w == 0.0:
-                    continue
-                # voxel coordinates (z, y, x) of P + u n1 + v n2
-                zz = z0 + u[a] * az + v[b] * bz
-                yy = y0 + u[a] * ay + v[b] * by
-                xx = x0 + u[a] * ax + v[b] * bx
-                wf = w * _trilinear_fast(img, zz, yy, xx)
+                zz = za + v[b] * bz
+                yy = ya + v[b] * by
+                xx = xa + v[b] * bx
+                # inline, branch-light trilinear interpolation (the hot loop of the contour step)
+                if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+                    # all 8 neighbours inside: the same sum as _trilinear, without its checks
+                    k0 = int(zz)  # the floor of a non-negative number
+                    j0 = int(yy)
+                    i0 = int(xx)
+                    fz = zz - k0
+                    fy = yy - j0
+                    fx = xx - i0
+                    c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
+                    c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
+                    c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
+                    c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
+                    f = (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (
+                        c10 * (1.0 - fy) + c11 * fy
+                    ) * fz
+                else:
+                    f = _trilinear(img, zz, yy, xx)
+                wf = W[a, b] * f
                 den += wf
                 su += wf * u[a]
                 sv += wf * v[b]

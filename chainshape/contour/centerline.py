@@ -757,8 +757,7 @@ def locate_beads(
     v = crop.voxel_um
     sig = [0.0 if crop.is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
     nzi = [
-        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax)))
-        for ax in range(3)
+        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
     ]
     if any(i.size == 0 for i in nzi):
         return np.empty((0, 3))
