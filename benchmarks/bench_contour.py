@@ -8,6 +8,9 @@ by
   bead location, measures);
 * peer A, our segmentation + skan: ``segment`` (the segmentation step of ours), then
   ``skan.summarize(skan.Skeleton(skimage.morphology.skeletonize(labels > 0)))``;
+* peer A', the same with ``skeletonize`` run on each candidate's bounding box (+ 1 voxel)
+  instead of the whole stack (the same skeleton: thinning is local; scikit-image's 3D
+  thinning scans the whole array in every pass, so on boxes it is several times faster);
 * peer B, scikit-image throughout + skan: ``filters.gaussian`` (the same 0.12 d smoothing, at full
   resolution), ``filters.apply_hysteresis_threshold`` (given our thresholds plus the stack's
   median, computed before timing), ``measure.label``, then skeletonize + skan as in A;
@@ -286,6 +289,22 @@ def main() -> None:
         seg = clock.run("a_segment", lambda: segment(stack, voxel_um=vox, bead_diameter_um=d))
         return skel_summary(seg.labels > 0, "a")
 
+    def peer_a_boxes():
+        seg = clock.run("a2_segment", lambda: segment(stack, voxel_um=vox, bead_diameter_um=d))
+
+        def skeleton_in_boxes():
+            lab = seg.labels
+            sk = np.zeros(lab.shape, dtype=bool)
+            for obj in seg.candidates:
+                bb = tuple(
+                    slice(max(s.start - 1, 0), s.stop + 1) for s in obj.bbox
+                )  # one voxel of background around the object
+                sk[bb] |= skeletonize(lab[bb] == obj.label)
+            return sk
+
+        sk = clock.run("a2_skeletonize", skeleton_in_boxes)
+        return clock.run("a2_skan", lambda: skan.summarize(skan.Skeleton(sk), separator="_"))
+
     def peer_b():
         def threshold():
             sm = gaussian(stack.astype(np.float32), sigma=sig_b, preserve_range=True)
@@ -296,22 +315,28 @@ def main() -> None:
 
     # one untimed round: numba kernels (ours, skan's) compiled or loaded from their caches
     clock = _Clock()
-    res, sum_a, sum_b = ours(), peer_a(), peer_b()
+    res, sum_a, sum_a2, sum_b = ours(), peer_a(), peer_a_boxes(), peer_b()
     clock = _Clock()
-    best_a, best_b = [np.inf, np.inf], [np.inf, np.inf]
+    best_a, best_a2, best_b = [np.inf, np.inf], [np.inf, np.inf], [np.inf, np.inf]
     for _ in range(args.repeat):
         res = clock.run("ours", ours)
         if n_threads > 1:  # the same with one thread (numba kernels and objects)
             numba.set_num_threads(1)
             clock.run("ours_1", ours)
             numba.set_num_threads(n_threads)
-        for peer, fn, best in (("a", peer_a, best_a), ("b", peer_b, best_b)):
+        for peer, fn, best in (
+            ("a", peer_a, best_a),
+            ("a2", peer_a_boxes, best_a2),
+            ("b", peer_b, best_b),
+        ):
             w0, c0 = time.perf_counter(), time.process_time()
             out = fn()
             best[0] = min(best[0], time.perf_counter() - w0)
             best[1] = min(best[1], time.process_time() - c0)
             if peer == "a":
                 sum_a = out
+            elif peer == "a2":
+                sum_a2 = out
             else:
                 sum_b = out
     load_end = _load()
@@ -337,8 +362,9 @@ def main() -> None:
         f"max {100 * np.max(np.abs(dlen)):.2f} %; bead count exact for {exact}/{len(chains)}"
     )
     print(
-        f"skan: {len(sum_a)} skeleton branches on our mask (A), {len(sum_b)} on scikit-image's "
-        "(B); neither gives sub-voxel centre lines, tips, bead counts or measures"
+        f"skan: {len(sum_a)} skeleton branches on our mask (A), {len(sum_a2)} with the "
+        f"skeleton made in the objects' boxes (A'), {len(sum_b)} on scikit-image's mask (B); "
+        "none gives sub-voxel centre lines, tips, bead counts or measures"
     )
     ours_t = clock.best["ours"]
     print(f"\nseconds per stack, best of {args.repeat} (wall / CPU); load average (1, 5, 15 min)")
@@ -350,6 +376,7 @@ def main() -> None:
         rows.append(("ours, 1 thread", clock.best["ours_1"]))
     rows += [
         ("A: our segment + skeletonize + skan summarize", best_a),
+        ("A': our segment + skeletonize per object box + skan summarize", best_a2),
         ("B: skimage gaussian + hysteresis + label + skeletonize + skan", best_b),
     ]
     for name, t in rows:
@@ -358,15 +385,32 @@ def main() -> None:
             f"{ours_t[1] / t[1]:.2f} |"
         )
     print("\nstages (best of each, wall / CPU s):")
-    for k in ("a_segment", "a_skeletonize", "a_skan", "b_threshold", "b_skeletonize", "b_skan"):
+    for k in (
+        "a_segment",
+        "a_skeletonize",
+        "a_skan",
+        "a2_skeletonize",
+        "a2_skan",
+        "b_threshold",
+        "b_skeletonize",
+        "b_skan",
+    ):
         w, c = clock.best[k]
         print(f"  {k:14s} {w:.3f} / {c:.3f}")
     w, c = clock.best["a_segment"]
     sk = clock.sum(["a_skeletonize", "a_skan"])
+    sk2 = clock.sum(["a2_skeletonize", "a2_skan"])
     print(
         f"  ours minus our segmentation: {ours_t[0] - w:.3f} / {ours_t[1] - c:.3f} "
-        f"(A's skeletonize + skan: {sk[0]:.3f} / {sk[1]:.3f})"
+        f"(A's skeletonize + skan: {sk[0]:.3f} / {sk[1]:.3f}; boxes (A'): {sk2[0]:.3f} / {sk2[1]:.3f})"
     )
+    print("\nspeed-up of ours (peer time / ours, wall / CPU; > 1: ours faster):")
+    for name, t in (("A", best_a), ("A'", best_a2), ("B", best_b)):
+        line = f"  vs {name:2s} {t[0] / ours_t[0]:.2f}x / {t[1] / ours_t[1]:.2f}x"
+        if "ours_1" in clock.best:
+            o1 = clock.best["ours_1"]
+            line += f"; one thread {t[0] / o1[0]:.2f}x / {t[1] / o1[1]:.2f}x"
+        print(line)
 
 
 if __name__ == "__main__":
