@@ -563,6 +563,11 @@ def _match(prev: pd.DataFrame, cur: pd.DataFrame, max_dist: float) -> dict[int, 
     }
 
 
+def _join_columns(parts: list[dict]) -> pd.DataFrame:
+    """One DataFrame from per-chain dicts of equally keyed column arrays, rows in order."""
+    return pd.DataFrame({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
+
+
 def _frame_record(
     vol,
     t,
@@ -678,20 +683,22 @@ def _frame_record(
         cols["x_frame_um"] = prof["frame_um"][:, 0]
         cols["y_frame_um"] = prof["frame_um"][:, 1]
         cols["z_frame_um"] = prof["frame_um"][:, 2]
-        out_cont.append(pd.DataFrame(cols))
+        out_cont.append(cols)
         if cl.beads_um is not None:
-            bd = pd.DataFrame(
-                {
-                    C.CHAIN: cid,
-                    "bead": np.arange(cl.beads_um.shape[0]),
-                    C.X_UM: cl.beads_um[:, 0],
-                    C.Y_UM: cl.beads_um[:, 1],
-                    C.Z_UM: cl.beads_um[:, 2],
-                }
-            )
+            nb = cl.beads_um.shape[0]
+            bd = {
+                C.CHAIN: np.full(nb, cid),
+                "bead": np.arange(nb),
+                C.X_UM: cl.beads_um[:, 0],
+                C.Y_UM: cl.beads_um[:, 1],
+                C.Z_UM: cl.beads_um[:, 2],
+            }
             if n_frames > 1:
-                bd[C.FRAME] = t
+                bd[C.FRAME] = np.full(nb, t)
             out_beads.append(bd)
+    # one table per frame (the chains' columns joined): the same rows as one per chain
+    out_cont = [_join_columns(out_cont)] if out_cont else []
+    out_beads = [_join_columns(out_beads)] if out_beads else []
     if len(rej):
         rej = rej.copy()
         if n_frames > 1:
