@@ -204,9 +204,11 @@ def fold_contact(x_um, y_um, *, bead_diameter_um: float) -> float:
     P, s = P[keep], s[keep]
     best = math.inf
     # rows in blocks: a dense centre line of thousands of points stays within a few MB
+    x, y = P[:, 0], P[:, 1]
     for a in range(0, len(P), 512):
         b = min(a + 512, len(P))
-        r2 = np.sum((P[a:b, None, :] - P[None, :, :]) ** 2, axis=2)
+        # dx^2 + dy^2 as two arrays (a sum over a trailing axis of 2 is slow; the same values)
+        r2 = (x[a:b, None] - x[None, :]) ** 2 + (y[a:b, None] - y[None, :]) ** 2
         far = np.abs(s[a:b, None] - s[None, :]) >= FOLD_ALONG_D
         if far.any():
             best = min(best, float(np.sqrt(r2[far].min())) / d)
