@@ -335,10 +335,11 @@ def _trilinear(img, z, y, x):
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _trilinear_fast(img, zz, yy, xx):
     """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
-    (the same interpolation, summed in another order: equal to rounding)."""
+    (the same interpolation, summed in another order: equal to rounding); inlined into the
+    callers' loops (a call per sample would double the moments' time)."""
     nz, ny, nx = img.shape
     if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
         k0 = int(zz)  # the floor of a non-negative number
@@ -389,25 +390,7 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
                 zz = za + v[b] * bz
                 yy = ya + v[b] * by
                 xx = xa + v[b] * bx
-                # inline, branch-light trilinear interpolation (the hot loop of the contour step)
-                if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
-                    # all 8 neighbours inside: the same sum as _trilinear, without its checks
-                    k0 = int(zz)  # the floor of a non-negative number
-                    j0 = int(yy)
-                    i0 = int(xx)
-                    fz = zz - k0
-                    fy = yy - j0
-                    fx = xx - i0
-                    c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
-                    c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
-                    c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
-                    c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
-                    f = (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (
-                        c10 * (1.0 - fy) + c11 * fy
-                    ) * fz
-                else:
-                    f = _trilinear(img, zz, yy, xx)
-                wf = W[a, b] * f
+                wf = W[a, b] * _trilinear_fast(img, zz, yy, xx)
                 den += wf
                 su += wf * u[a]
                 sv += wf * v[b]
@@ -566,19 +549,26 @@ def _cubic_basis(t, span, x, N, left, right):
         N[j] = saved
 
 
-@njit(cache=True, nogil=True)
-def _interval(t, n, x):
-    """span with t[span] <= x < t[span+1], 3 <= span <= n - 1 (the last one for x at the end)."""
-    lo = 3
-    hi = n - 1
-    if x >= t[hi]:
-        return hi
+@njit(cache=True, nogil=True, inline="always")
+def _bisect(a, lo, hi, x):
+    """The last index in lo..hi-1 with a[index] <= x, for increasing a with a[lo] <= x < a[hi]
+    (bisection)."""
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if t[mid] <= x:
+        if a[mid] <= x:
             lo = mid
         else:
             hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True)
+def _interval(t, n, x):
+    """span with t[span] <= x < t[span+1], 3 <= span <= n - 1 (the last one for x at the end)."""
+    hi = n - 1
+    if x >= t[hi]:
+        return hi
+    lo = _bisect(t, 3, hi, x)
     return lo if x < t[lo + 1] else hi
 
 
@@ -924,7 +914,6 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
     k = q.size
     n = s.size
     prof = np.empty(k, dtype=np.float32)
-    j = 0
     for i in range(k):
         x = q[i]
         if x <= s[0]:
@@ -932,16 +921,7 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
         elif x >= s[n - 1]:
             px, py, pz = poly[n - 1, 0], poly[n - 1, 1], poly[n - 1, 2]
         else:
-            # binary search (q runs either way): s[j] <= x < s[j + 1]
-            lo = 0
-            hi = n - 1
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                if s[mid] <= x:
-                    lo = mid
-                else:
-                    hi = mid
-            j = lo
+            j = _bisect(s, 0, n - 1, x)  # s[j] <= x < s[j + 1] (q runs either way)
             h = s[j + 1] - s[j]
             t = x - s[j]
             px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]

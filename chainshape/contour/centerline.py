@@ -135,6 +135,15 @@ class _Crop:
         x = xyz[..., 0] / v[2] - self.origin_vox[2]
         return np.stack([z, y, x])
 
+    def kernel_args(self, which: str = "img") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(image, origin_vox, voxel_um) as the kernels take them: float32 C-ordered, float64."""
+        arr = self.img if which == "img" else self.smooth
+        return (
+            np.ascontiguousarray(arr, dtype=np.float32),
+            self.origin_vox.astype(np.float64),
+            self.voxel_um.astype(np.float64),
+        )
+
     def sample(self, xyz: np.ndarray, which: str = "img") -> np.ndarray:
         arr = self.img if which == "img" else self.smooth
         c = self.to_vox(xyz)
@@ -446,9 +455,7 @@ def _ridge_moments(crop: _Crop, P, n1, n2, u, v, W, engine: str) -> np.ndarray:
 
         out = np.empty((P.shape[0], 3))
         ridge_moments(
-            np.ascontiguousarray(crop.img, dtype=np.float32),
-            crop.origin_vox.astype(np.float64),
-            crop.voxel_um.astype(np.float64),
+            *crop.kernel_args("img"),
             np.ascontiguousarray(P, dtype=np.float64),
             np.ascontiguousarray(n1, dtype=np.float64),
             np.ascontiguousarray(n2, dtype=np.float64),
@@ -474,9 +481,7 @@ def _refine_points(
         from chainshape.contour._kernels import refine_ridge
 
         ok, pts, dense = refine_ridge(
-            np.ascontiguousarray(crop.img, dtype=np.float32),
-            crop.origin_vox.astype(np.float64),
-            crop.voxel_um.astype(np.float64),
+            *crop.kernel_args("img"),
             np.ascontiguousarray(poly[:, :3], dtype=np.float64),
             int(n_iter),
             float(knot_um),
@@ -531,9 +536,7 @@ def _find_tip(
 
         return float(
             find_tip(
-                np.ascontiguousarray(crop.smooth, dtype=np.float32),
-                crop.origin_vox.astype(np.float64),
-                crop.voxel_um.astype(np.float64),
+                *crop.kernel_args("smooth"),
                 s,
                 np.ascontiguousarray(poly_ext[:, :3], dtype=np.float64),
                 q,
@@ -577,9 +580,7 @@ def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = 
         from chainshape.contour._kernels import lateral_half_widths
 
         w = lateral_half_widths(
-            np.ascontiguousarray(crop.smooth, dtype=np.float32),
-            crop.origin_vox.astype(np.float64),
-            crop.voxel_um.astype(np.float64),
+            *crop.kernel_args("smooth"),
             np.ascontiguousarray(dense[:, :3], dtype=np.float64),
             _REFINE_STEP_UM,
             u,
