@@ -3,8 +3,12 @@
 Each kernel has a NumPy / SciPy reference that ``tests/chainshape/test_contour_kernels.py``
 checks it against: in :mod:`chainshape.contour.centerline` (``_ridge_moments_python``,
 ``_bead_mean_shift_python``, ``_geodesic_python``, ``_lsq_curve(..., "python")`` with SciPy's
-``make_lsq_spline``) and :mod:`chainshape.contour.segment` (``_bilinear_python``,
-``_bin_python``, ``_gaussian_python``, ``_hysteresis_python``, ``_upsample_python``).
+``make_lsq_spline``; ``_refine_points``, ``_find_tip`` and ``_lateral_half_width`` with
+``engine="python"`` for :func:`refine_ridge`, :func:`find_tip` and
+:func:`lateral_half_widths`), :mod:`chainshape.contour.extract` (``_branched(...,
+"python")``, a k-d tree, for :func:`far_fraction`) and :mod:`chainshape.contour.segment`
+(``_bilinear_python``, ``_bin_python``, ``_gaussian_python``, ``_hysteresis_python``,
+``_upsample_python``).
 
 The whole-stack kernels of the segmentation are ``parallel`` (numba threads); the per-object
 kernels are serial and release the GIL, so that objects can run in threads (never call a

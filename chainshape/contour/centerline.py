@@ -804,7 +804,7 @@ def locate_beads(
         gap = np.maximum(np.abs(off[:, 1:]) - 0.5, 0.0) * v[1:]
         near = np.sqrt((gap**2).sum(axis=1)) < TAPER_OUT * d
         bead_mean_shift(
-            img.astype(np.float32),
+            img.astype(np.float32, copy=False),  # a float32 crop is padded as it is
             pad.astype(np.int64),
             np.ascontiguousarray(off[near], dtype=np.int64),
             v.astype(np.float64),
