@@ -467,8 +467,11 @@ def _extract_frame(vol, voxel, is2d, *, d, route, threshold, min_beads, sampling
     n_workers = min(_n_threads(engine), len(seg.candidates))
     if n_workers > 1:
         # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL
+        # the largest objects first, so that no thread is left with a big one at the end
+        order = sorted(range(len(seg.candidates)), key=lambda i: -seg.candidates[i].n_voxels)
         with ThreadPoolExecutor(n_workers) as pool:
-            results = list(pool.map(one, seg.candidates))
+            done = dict(zip(order, pool.map(one, [seg.candidates[i] for i in order]), strict=True))
+        results = [done[i] for i in range(len(seg.candidates))]
     else:
         results = [one(obj) for obj in seg.candidates]
     for obj, (cls, reason) in zip(seg.candidates, results, strict=True):
