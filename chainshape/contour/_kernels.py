@@ -3,8 +3,12 @@
 Each kernel has a NumPy / SciPy reference that ``tests/chainshape/test_contour_kernels.py``
 checks it against: in :mod:`chainshape.contour.centerline` (``_ridge_moments_python``,
 ``_bead_mean_shift_python``, ``_geodesic_python``, ``_lsq_curve(..., "python")`` with SciPy's
-``make_lsq_spline``) and :mod:`chainshape.contour.segment` (``_bilinear_python``,
-``_bin_python``, ``_gaussian_python``, ``_hysteresis_python``, ``_upsample_python``).
+``make_lsq_spline``; ``_refine_points``, ``_find_tip`` and ``_lateral_half_width`` with
+``engine="python"`` for :func:`refine_ridge`, :func:`find_tip` and
+:func:`lateral_half_widths`), :mod:`chainshape.contour.extract` (``_branched(...,
+"python")``, a k-d tree, for :func:`far_fraction`) and :mod:`chainshape.contour.segment`
+(``_bilinear_python``, ``_bin_python``, ``_gaussian_python``, ``_hysteresis_python``,
+``_upsample_python``).
 
 The whole-stack kernels of the segmentation are ``parallel`` (numba threads); the per-object
 kernels are serial and release the GIL, so that objects can run in threads (never call a
@@ -335,6 +339,27 @@ def _trilinear(img, z, y, x):
     return acc
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _trilinear_fast(img, zz, yy, xx):
+    """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
+    (the same interpolation, summed in another order: equal to rounding); inlined into the
+    callers' loops (a call per sample would double the moments' time)."""
+    nz, ny, nx = img.shape
+    if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+        k0 = int(zz)  # the floor of a non-negative number
+        j0 = int(yy)
+        i0 = int(xx)
+        fz = zz - k0
+        fy = yy - j0
+        fx = xx - i0
+        c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
+        c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
+        c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
+        c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
+        return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
+    return _trilinear(img, zz, yy, xx)
+
+
 @njit(cache=True, nogil=True)
 def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     """Weighted intensity moments in the normal plane of each curve point.
@@ -361,32 +386,15 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         bz, by, bx = n2[p, 2] / voxel_um[0], n2[p, 1] / voxel_um[1], n2[p, 0] / voxel_um[2]
         for a in range(u.size):
+            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+            za = z0 + u[a] * az
+            ya = y0 + u[a] * ay
+            xa = x0 + u[a] * ax
             for b in range(v.size):
-                w = W[a, b]
-                if w == 0.0:
-                    continue
-                # voxel coordinates (z, y, x) of P + u n1 + v n2
-                zz = z0 + u[a] * az + v[b] * bz
-                yy = y0 + u[a] * ay + v[b] * by
-                xx = x0 + u[a] * ax + v[b] * bx
-                k0 = int(np.floor(zz))
-                j0 = int(np.floor(yy))
-                i0 = int(np.floor(xx))
-                if 0 <= k0 < nz - 1 and 0 <= j0 < ny - 1 and 0 <= i0 < nx - 1:
-                    # all 8 neighbours inside: the same sum as _trilinear, without its checks
-                    fz = zz - k0
-                    fy = yy - j0
-                    fx = xx - i0
-                    c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
-                    c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
-                    c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
-                    c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
-                    f = (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (
-                        c10 * (1.0 - fy) + c11 * fy
-                    ) * fz
-                else:
-                    f = _trilinear(img, zz, yy, xx)
-                wf = w * f
+                zz = za + v[b] * bz
+                yy = ya + v[b] * by
+                xx = xa + v[b] * bx
+                wf = W[a, b] * _trilinear_fast(img, zz, yy, xx)
                 den += wf
                 su += wf * u[a]
                 sv += wf * v[b]
@@ -545,19 +553,26 @@ def _cubic_basis(t, span, x, N, left, right):
         N[j] = saved
 
 
-@njit(cache=True, nogil=True)
-def _interval(t, n, x):
-    """span with t[span] <= x < t[span+1], 3 <= span <= n - 1 (the last one for x at the end)."""
-    lo = 3
-    hi = n - 1
-    if x >= t[hi]:
-        return hi
+@njit(cache=True, nogil=True, inline="always")
+def _bisect(a, lo, hi, x):
+    """The last index in lo..hi-1 with a[index] <= x, for increasing a with a[lo] <= x < a[hi]
+    (bisection)."""
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if t[mid] <= x:
+        if a[mid] <= x:
             lo = mid
         else:
             hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True)
+def _interval(t, n, x):
+    """span with t[span] <= x < t[span+1], 3 <= span <= n - 1 (the last one for x at the end)."""
+    hi = n - 1
+    if x >= t[hi]:
+        return hi
+    lo = _bisect(t, 3, hi, x)
     return lo if x < t[lo + 1] else hi
 
 
@@ -633,3 +648,429 @@ def lsq_cubic_spline(x, y, t, q, out):
                 s += N[a] * coef[span - 3 + a, d]
             out[i, d] = s
     return True
+
+
+# --------------------------------------------------------------------------- fused refinement
+
+
+@njit(cache=True, nogil=True)
+def _arclength(p, out):
+    """Cumulative chord length of the polyline ``p`` (n, 3) into ``out`` (n,), from 0."""
+    out[0] = 0.0
+    for i in range(1, p.shape[0]):
+        dx = p[i, 0] - p[i - 1, 0]
+        dy = p[i, 1] - p[i - 1, 1]
+        dz = p[i, 2] - p[i - 1, 2]
+        out[i] = out[i - 1] + np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, nogil=True)
+def _linspace(a, b, n, out):
+    """NumPy's ``linspace(a, b, n)`` (n >= 2) into ``out``: a + i * step, the last exactly b."""
+    step = (b - a) / (n - 1)
+    for i in range(n):
+        out[i] = i * step + a
+    out[n - 1] = b
+
+
+@njit(cache=True, nogil=True)
+def _resample_step(poly, step):
+    """``centerline._resample(poly, step)`` (points only): ``round(L / step) + 1`` points evenly
+    spaced in chord length from the first to the last vertex, linearly interpolated."""
+    n = poly.shape[0]
+    s = np.empty(n)
+    _arclength(poly, s)
+    total = s[n - 1]
+    m = max(int(np.rint(total / step)), 1) + 1
+    q = np.empty(m)
+    _linspace(0.0, total, m, q)
+    out = np.empty((m, 3))
+    j = 0
+    for i in range(m):
+        x = q[i]
+        # as np.interp: clamp at the ends, else the segment with s[j] <= x < s[j + 1]
+        if x <= s[0]:
+            for c in range(3):
+                out[i, c] = poly[0, c]
+            continue
+        if x >= s[n - 1]:
+            for c in range(3):
+                out[i, c] = poly[n - 1, c]
+            continue
+        while j < n - 2 and s[j + 1] <= x:
+            j += 1
+        while j > 0 and s[j] > x:
+            j -= 1
+        h = s[j + 1] - s[j]
+        for c in range(3):
+            slope = (poly[j + 1, c] - poly[j, c]) / h
+            out[i, c] = slope * (x - s[j]) + poly[j, c]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _lsq_dense(pts, knot_um, dense_um):
+    """``centerline._lsq_curve(pts, knot_um, "numba")`` for 4 or more distinct points: the
+    least-squares cubic B-spline (one interior knot per ``knot_um``) sampled every ~``dense_um``.
+
+    Returns (ok, dense); ok is False where the kernel declines (fewer than 4 distinct points,
+    or the normal equations are singular): the caller falls back to SciPy.
+    """
+    n0 = pts.shape[0]
+    u0 = np.empty(n0)
+    _arclength(pts, u0)
+    keep = np.empty(n0, dtype=np.bool_)
+    keep[0] = True
+    m = 1
+    for i in range(1, n0):
+        keep[i] = u0[i] - u0[i - 1] > 1e-9
+        if keep[i]:
+            m += 1
+    if m < 4:
+        return False, np.empty((0, 3))
+    # the kept points keep their arc lengths along the whole polyline (as _lsq_curve)
+    p = np.empty((m, 3))
+    u = np.empty(m)
+    r = 0
+    for i in range(n0):
+        if keep[i]:
+            for c in range(3):
+                p[r, c] = pts[i, c]
+            u[r] = u0[i]
+            r += 1
+    total = u[m - 1]
+    n_int = max(int(np.floor(total / knot_um)) - 1, 0)
+    n_int = min(n_int, max(m - 4, 0))
+    t = np.empty(n_int + 8)
+    for i in range(4):
+        t[i] = 0.0
+        t[n_int + 4 + i] = total
+    if n_int > 0:
+        grid = np.empty(n_int + 2)
+        _linspace(0.0, total, n_int + 2, grid)
+        for i in range(n_int):
+            t[4 + i] = grid[i + 1]
+    nq = max(int(total / dense_um), 2) + 1
+    q = np.empty(nq)
+    _linspace(0.0, total, nq, q)
+    dense = np.empty((nq, 3))
+    ok = lsq_cubic_spline(u, p, t, q, dense)
+    return ok, dense
+
+
+@njit(cache=True, nogil=True)
+def refine_ridge(
+    img, origin_vox, voxel_um, poly, n_iter, knot_um, step_um, dense_um, u, v, W, lim, is2d
+):
+    """The ridge refinement of ``centerline._refine_points`` in one call.
+
+    Each iteration: the least-squares cubic spline through the points (sampled every
+    ``dense_um``), resampled every ``step_um``; tangents (central differences); normals (the
+    in-plane normal t x ez, or t x ey for steep tangents, and t x n1); the normal-plane moments
+    of :func:`ridge_moments`; each point moved to its cross-section centroid, clipped to
+    ``lim``.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32
+    origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
+    poly : (n, 3) float64, the start curve (x, y, z) um
+    n_iter : int
+    knot_um, step_um, dense_um : float, knot spacing, point spacing, dense sampling, um
+    u, v, W : the normal-plane stencil (:func:`ridge_moments`)
+    lim : float, largest shift per iteration, um
+    is2d : bool, no shift along the second normal
+
+    Returns
+    -------
+    ok : bool
+        False where a spline fit declines (fewer than 4 distinct points, singular normal
+        equations): the caller runs the reference instead.
+    pts : (m, 3) float64, the refined points
+    dense : (p, 3) float64, the spline through them, every ~``dense_um``
+    """
+    pts = _resample_step(poly, step_um)
+    mom = np.empty((1, 3))
+    for _ in range(n_iter):
+        if pts.shape[0] >= 4:
+            ok, dense = _lsq_dense(pts, knot_um, dense_um)
+            if not ok:
+                return False, pts, pts
+        else:
+            dense = pts
+        P = _resample_step(dense, step_um)
+        m = P.shape[0]
+        n1 = np.empty((m, 3))
+        n2 = np.empty((m, 3))
+        _tangent_normals(P, is2d, n1, n2)
+        if mom.shape[0] != m:
+            mom = np.empty((m, 3))
+        ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, mom)
+        new = np.empty((m, 3))
+        for i in range(m):
+            den = mom[i, 0]
+            du = mom[i, 1] / den if den > 0 else 0.0
+            dv = mom[i, 2] / den if den > 0 else 0.0
+            du = min(max(du, -lim), lim)
+            dv = min(max(dv, -lim), lim)
+            for c in range(3):
+                new[i, c] = P[i, c] + du * n1[i, c] + dv * n2[i, c]
+        pts = new
+    if pts.shape[0] >= 4:
+        ok, dense = _lsq_dense(pts, knot_um, dense_um)
+        if not ok:
+            return False, pts, pts
+    else:
+        dense = pts.copy()
+    return True, pts, dense
+
+
+@njit(cache=True, nogil=True)
+def _tangent_normals(P, is2d, n1, n2):
+    """Unit tangents (NumPy's ``gradient``: central differences, one-sided at the ends) and
+    the normals of ``centerline._normals``: n1 = t x ez (t x ey where that is short), n2 =
+    t x n1 (zero with ``is2d``). P : (m, 3), m >= 2; n1, n2 : (m, 3), written."""
+    m = P.shape[0]
+    for i in range(m):
+        a = i + 1 if i + 1 < m else m - 1
+        b = i - 1 if i > 0 else 0
+        f = 0.5 if (i > 0 and i + 1 < m) else 1.0
+        tx = (P[a, 0] - P[b, 0]) * f
+        ty = (P[a, 1] - P[b, 1]) * f
+        tz = (P[a, 2] - P[b, 2]) * f
+        nt = np.sqrt(tx * tx + ty * ty + tz * tz)
+        if nt > 0:
+            tx /= nt
+            ty /= nt
+            tz /= nt
+        ax, ay, az = ty, -tx, 0.0
+        if np.sqrt(ax * ax + ay * ay) < 0.2:
+            ax, ay, az = -tz, 0.0, tx  # t x ey
+        na = np.sqrt(ax * ax + ay * ay + az * az)
+        ax /= na
+        ay /= na
+        az /= na
+        n1[i, 0] = ax
+        n1[i, 1] = ay
+        n1[i, 2] = az
+        if is2d:
+            n2[i, 0] = 0.0
+            n2[i, 1] = 0.0
+            n2[i, 2] = 0.0
+        else:
+            n2[i, 0] = ty * az - tz * ay
+            n2[i, 1] = tz * ax - tx * az
+            n2[i, 2] = tx * ay - ty * ax
+
+
+@njit(cache=True, nogil=True)
+def _sample32(img, origin_vox, voxel_um, x, y, z):
+    """``_Crop.sample`` of one point (x, y, z) um: trilinear, zero outside, rounded to float32
+    as SciPy's ``map_coordinates`` returns it for a float32 image."""
+    return np.float32(
+        _trilinear_fast(
+            img,
+            z / voxel_um[0] - origin_vox[0],
+            y / voxel_um[1] - origin_vox[1],
+            x / voxel_um[2] - origin_vox[2],
+        )
+    )
+
+
+@njit(cache=True, nogil=True)
+def _crossing(prof, q, iref):
+    """Arc length of the outermost half-maximum crossing of ``prof`` (at ``q``) of ``iref``
+    (float32 arithmetic, as NumPy's on the float32 profile)."""
+    half = np.float32(0.5) * iref
+    j = -1
+    for i in range(prof.size):
+        if prof[i] >= half:
+            j = i
+    if j < 0:
+        return np.nan  # the caller's s_end
+    if j + 1 >= q.size:
+        return q[j]
+    p0 = prof[j]
+    p1 = prof[j + 1]
+    f = 0.0 if p0 == p1 else (p0 - half) / (p0 - p1)
+    return q[j] + f * (q[j + 1] - q[j])
+
+
+@njit(cache=True, nogil=True)
+def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
+    """The tip search of ``centerline._find_tip`` along a curve.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the lightly smoothed crop
+    origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
+    s : (n,) float64, arc length of the vertices of ``poly``
+    poly : (n, 3) float64, the extended curve (x, y, z) um
+    q : (k,) float64, the arc lengths sampled (clipped to the curve)
+    s_end : float, end of the fitted part, um
+    outward : int, +1 or -1
+    d : float, bead diameter, um
+
+    Returns
+    -------
+    float, the tip's arc length on ``poly``, um
+    """
+    k = q.size
+    n = s.size
+    prof = np.empty(k, dtype=np.float32)
+    for i in range(k):
+        x = q[i]
+        if x <= s[0]:
+            px, py, pz = poly[0, 0], poly[0, 1], poly[0, 2]
+        elif x >= s[n - 1]:
+            px, py, pz = poly[n - 1, 0], poly[n - 1, 1], poly[n - 1, 2]
+        else:
+            j = _bisect(s, 0, n - 1, x)  # s[j] <= x < s[j + 1] (q runs either way)
+            h = s[j + 1] - s[j]
+            t = x - s[j]
+            px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]
+            py = (poly[j + 1, 1] - poly[j, 1]) / h * t + poly[j, 1]
+            pz = (poly[j + 1, 2] - poly[j, 2]) / h * t + poly[j, 2]
+        prof[i] = _sample32(img, origin_vox, voxel_um, px, py, pz)
+    # the brightest sample within d/2 outside the end (all samples when none)
+    iref = -np.inf
+    for i in range(k):
+        if outward * (q[i] - s_end) <= 0.5 * d and prof[i] > iref:
+            iref = prof[i]
+    if iref == -np.inf:
+        for i in range(k):
+            iref = max(iref, prof[i])
+    tip = _crossing(prof, q, np.float32(iref))
+    if np.isnan(tip):
+        tip = s_end
+    # again with the brightest sample within 0.4 d inside that tip
+    iref2 = -np.inf
+    for i in range(k):
+        r = outward * (q[i] - tip)
+        if r <= 0 and r >= -0.4 * d and prof[i] > iref2:
+            iref2 = prof[i]
+    if iref2 != -np.inf:
+        tip2 = _crossing(prof, q, np.float32(iref2))
+        tip = s_end if np.isnan(tip2) else tip2
+    return tip
+
+
+@njit(cache=True, nogil=True)
+def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
+    """Per point of ``dense`` resampled every ``step_um``: the half width at half maximum
+    across the chain along the in-plane normal, sampled at offsets ``u`` (um), as
+    ``centerline._lateral_half_width`` (NaN where the profile does not fall below half its
+    maximum on both sides; an empty array for fewer than 3 points).
+
+    img : (nz, ny, nx) float32, the lightly smoothed crop; dense : (n, 3) float64 um.
+    """
+    P = _resample_step(dense, step_um)
+    m = P.shape[0]
+    if m < 3:
+        return np.empty(0)
+    n1 = np.empty((m, 3))
+    n2 = np.empty((m, 3))
+    _tangent_normals(P, is2d, n1, n2)
+    nu = u.size
+    prof = np.empty(nu, dtype=np.float32)
+    out = np.empty(m)
+    for p in range(m):
+        # voxel coordinates of P + u n1, as in ridge_moments (equal to rounding)
+        z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
+        y0 = P[p, 1] / voxel_um[1] - origin_vox[1]
+        x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
+        az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
+        pmax = np.float32(-np.inf)
+        for a in range(nu):
+            prof[a] = np.float32(
+                _trilinear_fast(img, z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax)
+            )
+            pmax = max(pmax, prof[a])
+        half = np.float32(0.5) * pmax
+        i = -1
+        j = -1
+        for a in range(nu):
+            if prof[a] >= half:
+                if i < 0:
+                    i = a
+                j = a
+        if i <= 0 or j < 0 or j >= nu - 1:
+            out[p] = np.nan
+            continue
+        fl = (half - prof[i - 1]) / (prof[i] - prof[i - 1])
+        fr = (prof[j] - half) / (prof[j] - prof[j + 1])
+        left = u[i - 1] + fl * (u[i] - u[i - 1])
+        right = u[j] + fr * (u[j + 1] - u[j])
+        out[p] = 0.5 * (right - left)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
+    """Fraction of the voxels of ``mask`` farther than ``r`` from every vertex of ``line``.
+
+    Parameters
+    ----------
+    mask : (nz, ny, nx) bool
+    origin_vox : (3,) float64, voxel index (z, y, x) of mask[0, 0, 0]
+    voxel_um : (3,) float64, (z, y, x) um
+    line : (k, 3) float64, vertices (x, y, z) um
+    r : float, um
+    stride : int, every stride-th mask voxel in raster order is tested (1: all)
+    z_flat : float, the z (um) given to every voxel when finite (2D), else NaN
+
+    Returns
+    -------
+    float, the far fraction of the tested voxels (0 for none)
+
+    Notes
+    -----
+    The distance to the nearest vertex, as a k-d tree query gives it; the search starts at the
+    vertex nearest to the previous voxel and stops at the first vertex within ``r``.
+    """
+    nz, ny, nx = mask.shape
+    k = line.shape[0]
+    n_tested = 0
+    n_far = 0
+    idx = 0
+    j_prev = 0
+    for a in range(nz):
+        for b in range(ny):
+            for c in range(nx):
+                if not mask[a, b, c]:
+                    continue
+                take = idx % stride == 0
+                idx += 1
+                if not take:
+                    continue
+                n_tested += 1
+                x = (c + origin_vox[2]) * voxel_um[2]
+                y = (b + origin_vox[1]) * voxel_um[1]
+                z = z_flat if np.isfinite(z_flat) else (a + origin_vox[0]) * voxel_um[0]
+                best = np.inf
+                j_best = j_prev
+                near = False
+                # outward from the previous nearest vertex, both ways
+                for step in range(k):
+                    for sgn in (1, -1):
+                        if step == 0 and sgn == -1:
+                            continue
+                        j = j_prev + sgn * step
+                        if j < 0 or j >= k:
+                            continue
+                        dx = x - line[j, 0]
+                        dy = y - line[j, 1]
+                        dz = z - line[j, 2]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 < best:
+                            best = d2
+                            j_best = j
+                        if np.sqrt(d2) <= r:
+                            near = True
+                            break
+                    if near:
+                        break
+                j_prev = j_best
+                if not near:
+                    n_far += 1
+    return n_far / n_tested if n_tested > 0 else 0.0

@@ -36,7 +36,6 @@ from scipy.interpolate import make_interp_spline, make_lsq_spline
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
-from skimage.feature import peak_local_max
 
 from chainshape.curves import arclength, interp_along
 from labframe.errors import InputError
@@ -123,6 +122,10 @@ class _Crop:
     origin_vox: np.ndarray  # (z, y, x) of crop[0, 0, 0]
     voxel_um: np.ndarray  # (z, y, x)
     is2d: bool
+    # distance (um) to the object's surface in its bounding box, whose first voxel is
+    # distance_origin_vox (z, y, x) of the stack (from the segmentation; None: computed here)
+    distance_um: np.ndarray | None = None
+    distance_origin_vox: np.ndarray | None = None
 
     def to_vox(self, xyz: np.ndarray) -> np.ndarray:
         """(..., 3) um (x, y, z) -> (3, ...) crop voxel coordinates (z, y, x)."""
@@ -131,6 +134,15 @@ class _Crop:
         y = xyz[..., 1] / v[1] - self.origin_vox[1]
         x = xyz[..., 0] / v[2] - self.origin_vox[2]
         return np.stack([z, y, x])
+
+    def kernel_args(self, which: str = "img") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(image, origin_vox, voxel_um) as the kernels take them: float32 C-ordered, float64."""
+        arr = self.img if which == "img" else self.smooth
+        return (
+            np.ascontiguousarray(arr, dtype=np.float32),
+            self.origin_vox.astype(np.float64),
+            self.voxel_um.astype(np.float64),
+        )
 
     def sample(self, xyz: np.ndarray, which: str = "img") -> np.ndarray:
         arr = self.img if which == "img" else self.smooth
@@ -259,7 +271,13 @@ def _initial_path(crop: _Crop, engine: str = "python") -> np.ndarray:
     lo = np.array([i[0] for i in nz_idx])
     mask = crop.mask[tuple(slice(i[0], i[-1] + 1) for i in nz_idx)]
     origin = crop.origin_vox + lo
-    if crop.is2d:
+    if (
+        crop.distance_um is not None
+        and crop.distance_um.shape == mask.shape
+        and np.array_equal(crop.distance_origin_vox, origin)
+    ):
+        dt = crop.distance_um  # the same transform of the same mask, from the segmentation
+    elif crop.is2d:
         dt2 = ndi.distance_transform_edt(np.pad(mask[0], 1), sampling=v[1:])[1:-1, 1:-1]
         dt = dt2[None]
     else:
@@ -437,9 +455,7 @@ def _ridge_moments(crop: _Crop, P, n1, n2, u, v, W, engine: str) -> np.ndarray:
 
         out = np.empty((P.shape[0], 3))
         ridge_moments(
-            np.ascontiguousarray(crop.img, dtype=np.float32),
-            crop.origin_vox.astype(np.float64),
-            crop.voxel_um.astype(np.float64),
+            *crop.kernel_args("img"),
             np.ascontiguousarray(P, dtype=np.float64),
             np.ascontiguousarray(n1, dtype=np.float64),
             np.ascontiguousarray(n2, dtype=np.float64),
@@ -456,8 +472,29 @@ def _refine_points(
     crop: _Crop, poly: np.ndarray, d: float, n_iter: int, knot_um: float, engine: str = "python"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean-shift the points of ``poly`` onto the cross-section centroids; returns
-    (refined points, final dense spline)."""
+    (refined points, final dense spline).
+
+    ``engine="numba"``: all iterations in one kernel (:func:`_kernels.refine_ridge`, the same
+    steps to rounding); this loop (the reference) where the kernel declines a spline fit."""
     u, v, W = _stencil(d, crop.is2d)
+    if engine == "numba":
+        from chainshape.contour._kernels import refine_ridge
+
+        ok, pts, dense = refine_ridge(
+            *crop.kernel_args("img"),
+            np.ascontiguousarray(poly[:, :3], dtype=np.float64),
+            int(n_iter),
+            float(knot_um),
+            _REFINE_STEP_UM,
+            _DENSE_UM,
+            u,
+            v,
+            W,
+            0.4 * d,
+            bool(crop.is2d),
+        )
+        if ok:
+            return pts, dense
     pts, _ = _resample(poly, _REFINE_STEP_UM)
     for _ in range(n_iter):
         dense = _lsq_curve(pts, knot_um, engine) if pts.shape[0] >= 4 else pts
@@ -477,11 +514,37 @@ def _refine_points(
     return pts, dense
 
 
-def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: float) -> float:
-    """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1)."""
-    s = arclength(poly_ext)
+def _find_tip(
+    crop: _Crop,
+    poly_ext: np.ndarray,
+    s_end: float,
+    outward: int,
+    d: float,
+    engine: str = "python",
+    s: np.ndarray | None = None,
+) -> float:
+    """Arc-length position (on ``poly_ext``) of the tip beyond ``s_end`` (outward = +1 / -1).
+
+    ``s``: the arc length of ``poly_ext`` when known; ``engine="numba"``: the search by the
+    kernel :func:`_kernels.find_tip` (this function is its reference)."""
+    if s is None:
+        s = arclength(poly_ext)
     q = np.arange(s_end - outward * 1.0 * d, s_end + outward * 1.5 * d, outward * 0.02)
     q = np.clip(q, 0, s[-1])
+    if engine == "numba":
+        from chainshape.contour._kernels import find_tip
+
+        return float(
+            find_tip(
+                *crop.kernel_args("smooth"),
+                s,
+                np.ascontiguousarray(poly_ext[:, :3], dtype=np.float64),
+                q,
+                float(s_end),
+                int(outward),
+                float(d),
+            )
+        )
     pts = interp_along(s, poly_ext[:, :3], q)
     prof = crop.sample(pts, "smooth")
     rel = outward * (q - s_end)
@@ -506,15 +569,30 @@ def _find_tip(crop: _Crop, poly_ext: np.ndarray, s_end: float, outward: int, d: 
     return float(tip)
 
 
-def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float) -> float:
+def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = "python") -> float:
     """Half width at half maximum of the chain across its axis (in-plane normal), at the
-    widest places (the bead centres): 80th percentile along the chain, um."""
+    widest places (the bead centres): 80th percentile along the chain, um.
+
+    ``engine="numba"``: the profiles by the kernel :func:`_kernels.lateral_half_widths`
+    (this function is its reference)."""
+    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+    if engine == "numba":
+        from chainshape.contour._kernels import lateral_half_widths
+
+        w = lateral_half_widths(
+            *crop.kernel_args("smooth"),
+            np.ascontiguousarray(dense[:, :3], dtype=np.float64),
+            _REFINE_STEP_UM,
+            u,
+            bool(crop.is2d),
+        )
+        w = w[np.isfinite(w)]
+        return float(np.percentile(w, 80)) if w.size else float("nan")
     P, _ = _resample(dense, _REFINE_STEP_UM)
     if P.shape[0] < 3:
         return float("nan")
     T = _tangents(P)
     n1, _ = _normals(T, crop.is2d)
-    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
     X = P[:, None, :] + u[None, :, None] * n1[:, None, :]
     prof = crop.sample(X, "smooth")
     # per row: the first and last sample at or above half the row's maximum
@@ -565,20 +643,20 @@ def ridge_centerline(
         ext = _end_extension(dense, d, 2.0 * d)
         se = arclength(ext)
         s_a, s_b = 2.0 * d, se[-1] - 2.0 * d  # ends of the fitted part in ext
-        tip_a = _find_tip(crop, ext, s_a, -1, d)
-        tip_b = _find_tip(crop, ext, s_b, +1, d)
+        tip_a = _find_tip(crop, ext, s_a, -1, d, engine, se)
+        tip_b = _find_tip(crop, ext, s_b, +1, d, engine, se)
         if tip_b - tip_a < 0.9 * d:
             raise ValueError("tips closer than one bead diameter")
         seg, _ = _resample(ext, _REFINE_STEP_UM, tip_a + 0.3 * d, tip_b - 0.3 * d)
         pts, dense = _refine_points(crop, seg, d, 2, knot, engine)
     ext = _end_extension(dense, d, 2.0 * d)
     se = arclength(ext)
-    tip_a = _find_tip(crop, ext, 2.0 * d, -1, d)
-    tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d)
+    tip_a = _find_tip(crop, ext, 2.0 * d, -1, d, engine, se)
+    tip_b = _find_tip(crop, ext, se[-1] - 2.0 * d, +1, d, engine, se)
     # the half maximum lies inside the bead surface by an amount set by the PSF and the bead
     # curvature; the same offset shows in the lateral half width of the chain at the bead
     # centres, so the lateral half width calibrates the tips (beads are spheres)
-    half_w = _lateral_half_width(crop, dense, d)
+    half_w = _lateral_half_width(crop, dense, d, engine)
     corr = float(np.clip(0.5 * d - half_w, -0.25 * d, 0.25 * d)) if np.isfinite(half_w) else 0.0
     notes.append(f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)")
     tip_a, tip_b = max(tip_a - corr, 0.0), min(tip_b + corr, se[-1])
@@ -641,6 +719,34 @@ def _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c) -> n
     return c
 
 
+def _masked_maxima(G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, threshold: float):
+    """Local maxima of ``G`` inside ``mask``, (k, 3) voxel indices in raster order.
+
+    The rule of scikit-image's ``peak_local_max(G, footprint=footprint, labels=mask,
+    threshold_abs=threshold, exclude_border=False)`` for one label (the reference of the
+    tests): in the mask's bounding box, ``G`` with the voxels outside the mask set to the
+    lowest float, its maximum filter over ``footprint`` (edges repeated); a maximum is a mask
+    voxel equal to it and above ``threshold``; where every mask voxel equals it (a flat
+    object), the voxels that an opening of the mask removes.
+    """
+    nz = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    if any(i.size == 0 for i in nz):
+        return np.empty((0, 3), dtype=np.int64)
+    roi = tuple(slice(i[0], i[-1] + 1) for i in nz)
+    m = mask[roi]
+    img = G[roi].copy()
+    img[~m] = np.finfo(img.dtype).min if np.issubdtype(img.dtype, np.floating) else 0
+    if footprint.size == 1 or img.size == 1:
+        out = img > threshold
+    else:
+        out = img == ndi.maximum_filter(img, footprint=footprint, mode="nearest")
+        if np.all(out[m]):
+            out = np.logical_xor(m, ndi.binary_opening(m))
+        out &= img > threshold
+    out &= m
+    return np.argwhere(out) + np.array([i[0] for i in nz])
+
+
 def locate_beads(
     crop: _Crop, *, bead_diameter_um: float, n_iter: int = 10, engine: str = "auto"
 ) -> np.ndarray:
@@ -651,25 +757,34 @@ def locate_beads(
     d = float(bead_diameter_um)
     v = crop.voxel_um
     sig = [0.0 if crop.is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
-    G = gaussian(crop.img, sig, mode="constant", truncate=3.0, engine=engine)
+    nzi = [
+        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
+    ]
+    if any(i.size == 0 for i in nzi):
+        return np.empty((0, 3))
+    # the bead-scale smoothing is read inside the object only: smooth its bounding box plus
+    # the filter's radius (the same values there as smoothing the whole crop)
+    reach = [int(3.0 * s + 0.5) if s > 1e-15 else 0 for s in sig]
+    lo = np.array([max(i[0] - r, 0) for i, r in zip(nzi, reach, strict=True)])
+    box = tuple(
+        slice(a, min(i[-1] + 1 + r, n))
+        for a, i, r, n in zip(lo, nzi, reach, crop.mask.shape, strict=True)
+    )
+    G = gaussian(
+        np.ascontiguousarray(crop.img[box]), sig, mode="constant", truncate=3.0, engine=engine
+    )
+    in_box = crop.mask[box]
     rad = 0.4 * d
     fz = 0 if crop.is2d else int(np.floor(rad / v[0]))
     fy, fx = int(np.floor(rad / v[1])), int(np.floor(rad / v[2]))
     zz, yy, xx = np.mgrid[-fz : fz + 1, -fy : fy + 1, -fx : fx + 1]
     fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
-    gmax = G[crop.mask].max() if crop.mask.any() else 0.0
+    gmax = G[in_box].max()
     # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
-    # (peak_local_max sorts by intensity) so the mean shift sees them as before
-    pk = peak_local_max(
-        G,
-        footprint=fp,
-        labels=crop.mask.astype(np.int32),
-        threshold_abs=0.3 * gmax,
-        exclude_border=False,
-    )
+    pk = _masked_maxima(G, in_box, fp, 0.3 * gmax)
     if pk.shape[0] == 0:
         return np.empty((0, 3))
-    seeds = pk[np.lexsort(pk.T[::-1])].astype(float)
+    seeds = (pk + lo).astype(float)
     # mean shift on the raw (background-subtracted) intensities
     wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
     wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))
@@ -684,10 +799,14 @@ def locate_beads(
         # numba kernels: imported (and compiled) only when the numba engine runs
         from chainshape.contour._kernels import bead_mean_shift
 
+        # only offsets that can fall inside the taper radius: the window's centre is within
+        # half a voxel of the bead centre, the others weigh exactly 0 (the same sums)
+        gap = np.maximum(np.abs(off[:, 1:]) - 0.5, 0.0) * v[1:]
+        near = np.sqrt((gap**2).sum(axis=1)) < TAPER_OUT * d
         bead_mean_shift(
-            img.astype(np.float32),
+            img.astype(np.float32, copy=False),  # a float32 crop is padded as it is
             pad.astype(np.int64),
-            off.astype(np.int64),
+            np.ascontiguousarray(off[near], dtype=np.int64),
             v.astype(np.float64),
             d,
             sl,
@@ -710,7 +829,7 @@ def locate_beads(
     if crop.is2d:
         xyz[:, 2] = crop.origin_vox[0] * v[0]
     # merge duplicates closer than d/2 (keep the brighter seed)
-    gval = G[tuple(np.round(seeds).astype(int).T)]
+    gval = G[tuple((np.round(seeds).astype(int) - lo).T)]
     order = np.argsort(-gval)
     close = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2)) < 0.5 * d
     keep = np.zeros(xyz.shape[0], dtype=bool)

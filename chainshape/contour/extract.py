@@ -342,15 +342,41 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
         np.array([s.start for s in bb]),
         np.asarray(voxel, dtype=float),
         is2d,
+        seg.distance_um.get(obj.label),
+        np.array([s.start for s in obj.bbox]),
     )
 
 
-def _branched(crop: _Crop, cl: Centerline, d: float) -> float:
-    """Fraction of the object's voxels farther than 1.2 d from the centre line (tips incl.)."""
-    vox = np.argwhere(crop.mask)
-    if vox.shape[0] > 20000:
-        vox = vox[:: vox.shape[0] // 20000 + 1]
+def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> float:
+    """Fraction of the object's voxels farther than 1.2 d from the centre line (tips incl.).
+
+    ``engine="numba"``: by the kernel :func:`_kernels.far_fraction`; else a k-d tree (the
+    reference)."""
+    line = np.concatenate([cl.tips_um[:1], cl.points_um, cl.tips_um[1:]])
+    # 5 points per segment (start included), then the last point
+    f = np.arange(5) / 5.0
+    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
+    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
+    n = int(np.count_nonzero(crop.mask))
+    stride = n // 20000 + 1 if n > 20000 else 1
     v = crop.voxel_um
+    if engine == "numba":
+        from chainshape.contour._kernels import far_fraction
+
+        if n == 0:
+            return 0.0
+        return float(
+            far_fraction(
+                np.ascontiguousarray(crop.mask),
+                crop.origin_vox.astype(np.float64),
+                v.astype(np.float64),
+                np.ascontiguousarray(dense),
+                1.2 * d,
+                stride,
+                float(dense[0, 2]) if crop.is2d else float("nan"),
+            )
+        )
+    vox = np.argwhere(crop.mask)[::stride]
     xyz = np.column_stack(
         [
             (vox[:, 2] + crop.origin_vox[2]) * v[2],
@@ -358,11 +384,6 @@ def _branched(crop: _Crop, cl: Centerline, d: float) -> float:
             (vox[:, 0] + crop.origin_vox[0]) * v[0],
         ]
     )
-    line = np.concatenate([cl.tips_um[:1], cl.points_um, cl.tips_um[1:]])
-    # 5 points per segment (start included), then the last point
-    f = np.arange(5) / 5.0
-    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
-    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
     if crop.is2d:
         xyz[:, 2] = dense[0, 2]
     dist, _ = cKDTree(dense).query(xyz)
@@ -384,7 +405,7 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         ridge = ridge_centerline(crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine)
     except ValueError as exc:
         return [], f"no centre line: {exc}"
-    frac = _branched(crop, ridge, d)
+    frac = _branched(crop, ridge, d, engine)
     if frac > 0.05:
         # touching / crossing chains: separate by linking resolved beads
         beads = locate_beads(crop, bead_diameter_um=d, engine=engine)
@@ -446,8 +467,11 @@ def _extract_frame(vol, voxel, is2d, *, d, route, threshold, min_beads, sampling
     n_workers = min(_n_threads(engine), len(seg.candidates))
     if n_workers > 1:
         # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL
+        # the largest objects first, so that no thread is left with a big one at the end
+        order = sorted(range(len(seg.candidates)), key=lambda i: -seg.candidates[i].n_voxels)
         with ThreadPoolExecutor(n_workers) as pool:
-            results = list(pool.map(one, seg.candidates))
+            done = dict(zip(order, pool.map(one, [seg.candidates[i] for i in order]), strict=True))
+        results = [done[i] for i in range(len(seg.candidates))]
     else:
         results = [one(obj) for obj in seg.candidates]
     for obj, (cls, reason) in zip(seg.candidates, results, strict=True):
@@ -540,6 +564,11 @@ def _match(prev: pd.DataFrame, cur: pd.DataFrame, max_dist: float) -> dict[int, 
         for i, j in zip(r, c, strict=True)
         if cost[i, j] < big
     }
+
+
+def _join_columns(parts: list[dict]) -> pd.DataFrame:
+    """One DataFrame from per-chain dicts of equally keyed column arrays, rows in order."""
+    return pd.DataFrame({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
 
 
 def _frame_record(
@@ -657,20 +686,22 @@ def _frame_record(
         cols["x_frame_um"] = prof["frame_um"][:, 0]
         cols["y_frame_um"] = prof["frame_um"][:, 1]
         cols["z_frame_um"] = prof["frame_um"][:, 2]
-        out_cont.append(pd.DataFrame(cols))
+        out_cont.append(cols)
         if cl.beads_um is not None:
-            bd = pd.DataFrame(
-                {
-                    C.CHAIN: cid,
-                    "bead": np.arange(cl.beads_um.shape[0]),
-                    C.X_UM: cl.beads_um[:, 0],
-                    C.Y_UM: cl.beads_um[:, 1],
-                    C.Z_UM: cl.beads_um[:, 2],
-                }
-            )
+            nb = cl.beads_um.shape[0]
+            bd = {
+                C.CHAIN: np.full(nb, cid),
+                "bead": np.arange(nb),
+                C.X_UM: cl.beads_um[:, 0],
+                C.Y_UM: cl.beads_um[:, 1],
+                C.Z_UM: cl.beads_um[:, 2],
+            }
             if n_frames > 1:
-                bd[C.FRAME] = t
+                bd[C.FRAME] = np.full(nb, t)
             out_beads.append(bd)
+    # one table per frame (the chains' columns joined): the same rows as one per chain
+    out_cont = [_join_columns(out_cont)] if out_cont else []
+    out_beads = [_join_columns(out_beads)] if out_beads else []
     if len(rej):
         rej = rej.copy()
         if n_frames > 1:
