@@ -117,11 +117,11 @@ def _split(args) -> None:
         cb = np.empty((3, 6, nx))
         gb = np.empty((3, 3, nx))
         ib = np.empty((3, 3, nx))
-        sux = np.empty((3, 6, nx))
-        suy = np.empty((3, 6, nx))
-        sph = np.empty((3, 6, nx))
+        sux = np.empty((3, 3, nx))
+        suy = np.empty((3, 3, nx))
+        sph = np.empty((3, 3, nx))
         sth = np.empty((6, nx))
-        sdp = np.empty((6, nx))
+        sdp = np.empty((3, nx))
         acc = 0.0
         for _ in range(steps):
             for jj in range(ny):
@@ -129,8 +129,8 @@ def _split(args) -> None:
                 pr = (jj + 2) % 3
                 K._row_coeffs(x, jj, nx, ny, neighbors, offsets, dir_kind, bparams, kind3, bx0,
                               binvh, aparams, ax0, ainvh, n_tab, False, cb[sl], gb[sl], ib[sl],
-                              err_code, err_site, err_val, 0, sux[sl], suy[sl], sth, sdp,
-                              sph[sl], sux[pr], suy[pr], sph[pr], jj > 0)  # fmt: skip
+                              err_code, err_site, err_val, 0, sux[sl], suy[sl], sph[sl],
+                              sux[pr], suy[pr], sph[pr], sth, sdp)  # fmt: skip
                 acc += cb[sl, 0, 1]
         return acc
 

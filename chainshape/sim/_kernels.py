@@ -299,6 +299,98 @@ def _lookup_site(
             c_out[k, i] = 0.0
 
 
+@njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
+def _wrapped_angle(pa, pb, shift):
+    """The signed angle ``(pb - pa) + shift`` wrapped into (-pi, pi]."""
+    d = (pb - pa) + shift
+    d = d - 2.0 * math.pi if d > math.pi else d
+    return d + 2.0 * math.pi if d <= -math.pi else d
+
+
+@njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
+def _site_geometry(x, s, i, neighbors, ux, uy, ph, th, dp, ir_out):
+    """Scalar geometry of site s (column i) through the neighbour lists (a missing neighbour
+    counts as the vector (1, 0)): bond vectors and directions of the springs k < 3 into ux, uy,
+    ph (3, nx), the six angles into th (6, nx) (the directions first, in place), lengths into
+    dp and 1 / r^2 into ir_out (3, nx). The direction of spring k >= 3 is atan2(-u_k), the
+    neighbour's own direction k - 3 bit for bit (-u_k is its u_{k - 3})."""
+    for k in range(6):
+        nb = neighbors[s, k]
+        a = x[nb, 0] - x[s, 0] if nb >= 0 else 1.0
+        b = x[nb, 1] - x[s, 1] if nb >= 0 else 0.0
+        if k < 3:
+            ux[k, i] = a
+            uy[k, i] = b
+            th[k, i] = _atan2_branchless(b, a)
+            ph[k, i] = th[k, i]
+            r2 = a * a + b * b
+            dp[k, i] = math.sqrt(r2)
+            ir_out[k, i] = 1.0 / r2
+        else:
+            th[k, i] = _atan2_branchless(-b, -a)
+    d0 = th[0, i]
+    for k in range(5):
+        th[k, i] = _wrapped_angle(th[k, i], th[k + 1, i], math.pi if k == 2 else 0.0)
+    th[5, i] = _wrapped_angle(th[5, i], d0, math.pi)
+
+
+@njit(error_model="numpy", fastmath=_FM, cache=True)
+def _row_dirs(x, j, nx, ny, neighbors, offsets, ux, uy, ph, th, dp, ir_out):
+    """Bond vectors u_k = r_nb - r_s and directions ph_k of the springs k < 3 of row j into
+    ux, uy, ph (3, nx) (what the row above reads of it); th, dp, ir_out: scratch."""
+    if j == 0 or j == ny - 1:
+        for i in range(nx):
+            _site_geometry(x, j * nx + i, i, neighbors, ux, uy, ph, th, dp, ir_out)
+        return
+    _site_geometry(x, j * nx, 0, neighbors, ux, uy, ph, th, dp, ir_out)
+    _site_geometry(x, j * nx + nx - 1, nx - 1, neighbors, ux, uy, ph, th, dp, ir_out)
+    n_in = nx - 2
+    b1 = j * nx + 1
+    xc = x[b1 : b1 + n_in]
+    for k in range(3):
+        o = offsets[j & 1, k]
+        xo = x[b1 + o : b1 + o + n_in]
+        uxk = ux[k, 1 : nx - 1]
+        uyk = uy[k, 1 : nx - 1]
+        phk = ph[k, 1 : nx - 1]
+        for ii in range(n_in):
+            a = xo[ii, 0] - xc[ii, 0]
+            b = xo[ii, 1] - xc[ii, 1]
+            uxk[ii] = a
+            uyk[ii] = b
+            phk[ii] = _atan2_branchless(b, a)
+
+
+@njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
+def _domain_top(x_first, inv_h, lim):
+    """The largest x with ``(x - x_first) inv_h < lim`` (the test of :func:`_fene_q`, x >=
+    x_first): both roundings are monotone in x, so ``x <= top`` is the same set of x."""
+    x = x_first + lim / inv_h
+    for _ in range(64):
+        if (x - x_first) * inv_h < lim:
+            break
+        x = np.nextafter(x, -np.inf)
+    for _ in range(64):
+        nx_ = np.nextafter(x, np.inf)
+        if not ((nx_ - x_first) * inv_h < lim):
+            break
+        x = nx_
+    return x
+
+
+@njit(cache=True, inline="always")
+def _dir_view(ph, phm, k, par, lo, m):
+    """Directions of spring k at the columns lo..lo+m-1 of a row: its own ph_k for k < 3, for
+    k >= 3 the neighbour's ph_{k-3} (ph_0 of the left neighbour; ph_1, ph_2 of row j - 1 at
+    its column shift)."""
+    if k < 3:
+        return ph[k, lo : lo + m]
+    if k == 3:
+        return ph[0, lo - 1 : lo - 1 + m]
+    p = lo + _DI[par, k]
+    return phm[k - 3, p : p + m]
+
+
 @njit(error_model="numpy", fastmath=_FM, cache=True)
 def _row_coeffs(
     x,
@@ -326,189 +418,137 @@ def _row_coeffs(
     eslot,
     ux,
     uy,
-    th,
-    dp,
     ph,
     uxm,
     uym,
     phm,
-    have_prev,
+    th,
+    dp,
 ):
     """Pass 1 of row j in structure-of-arrays form (every loop runs over the columns i, so
     that it vectorises): c_out (6, nx) = dV/dtheta of the angle between springs k and k + 1,
     g_out (3, nx) = -V'(r) / r and ir_out (3, nx) = 1 / r^2 of the bonds k = 0..2 (1 where
-    there is no neighbour; those of k = 3..5 are the neighbours' k - 3). Scratch: ux, uy, th,
-    dp (6, nx) float64; ph (6, nx) receives the spring directions (kept per row: phm is row
-    j - 1's, as uxm, uym).
+    there is no neighbour; those of k = 3..5 are the neighbours' k - 3), and the row's bond
+    vectors u_k = r_nb - r_s and spring directions ph_k (k < 3) into ux, uy, ph (3, nx). uxm,
+    uym, phm: the same of row j - 1 (this step; read by interior rows only). Scratch: th (6,
+    nx), dp (3, nx).
 
-    Interior sites use the index offsets and (S22) in closed form with selects only (no table
-    gathers; the table form differs from the SI's linear interpolation of the table by its
-    interpolation error, see :func:`chainshape.sim.potentials.fene_on_table`); the bond's
-    division is shared with 1 / r^2: ``w = 1 / (r^2 (1 - q^2))`` gives ``1 / r^2 = (1 - q^2) w``
-    and ``-V'(r) / r = -K x r w``. A term outside ``t = (x - x_first) inv_h in [0, n_tab - 1)``
-    (the table's nodes; the analytic form passes its limits as a one-cell domain) or with
-    ``1 - q^2 <= 0`` sends the row to the scalar :func:`_lookup_site`, as do boundary sites
-    (first/last column, first/last row); it records the error exactly as the site loop does.
+    An interior row takes two fused loops over its interior columns: the three bonds of each
+    site (vector, direction, (S22), 1 / r^2), then its six angles, whose springs k >= 3 are the
+    neighbours' springs k - 3 (``-u_3`` is u_0 of the left neighbour, ``-u_4``, ``-u_5`` are
+    u_1, u_2 of row j - 1; their directions ph_0, ph_1, ph_2 there, bit for bit). (S22) is
+    evaluated in closed form with selects only (no table gathers; the table form differs from
+    the SI's linear interpolation of the table by its interpolation error, see
+    :func:`chainshape.sim.potentials.fene_on_table`); the bond's division is shared with
+    1 / r^2: ``w = 1 / (r^2 (1 - q^2))`` gives ``1 / r^2 = (1 - q^2) w`` and ``-V'(r) / r =
+    -K x r w``. A term outside ``t = (x - x_first) inv_h in [0, n_tab - 1)`` (the table's nodes;
+    the analytic form passes its limits as a one-cell domain) or with ``1 - q^2 <= 0`` sends the
+    row to the scalar :func:`_lookup_site`, as do boundary sites (first/last column, first/last
+    row); it records the error exactly as the site loop does.
     """
     par = j & 1
     base = j * nx
-    interior_row = j > 0 and j < ny - 1
-    if interior_row:
-        i_lo = 1
-        i_hi = nx - 1
-    else:
-        i_lo = 0
-        i_hi = 0
-    # bond vectors u_k = r_nb - r_s; boundary columns first (via the neighbour lists)
-    n_edge = 2 if interior_row else nx
-    for ie in range(n_edge):
-        i = ie
-        if interior_row and ie == 1:
-            i = nx - 1
-        s = base + i
-        for k in range(6):
-            nb = neighbors[s, k]
-            if nb >= 0:
-                ux[k, i] = x[nb, 0] - x[s, 0]
-                uy[k, i] = x[nb, 1] - x[s, 1]
-            else:
-                ux[k, i] = 1.0
-                uy[k, i] = 0.0
-    n_in = i_hi - i_lo
-    b1 = base + i_lo
-    xc = x[b1 : b1 + n_in]  # views: index ii >= 0, affine addresses (vectorises)
-    n_direct = 3 if have_prev else 6
-    for k in range(n_direct):
-        o = offsets[par, k]
-        xo = x[b1 + o : b1 + o + n_in]
-        uxk = ux[k, i_lo:i_hi]
-        uyk = uy[k, i_lo:i_hi]
-        for ii in range(n_in):
-            uxk[ii] = xo[ii, 0] - xc[ii, 0]
-            uyk[ii] = xo[ii, 1] - xc[ii, 1]
-    if have_prev and n_in > 0:
-        # u_3, u_4, u_5 are the negated u_0 of the left neighbour and u_1, u_2 of the row
-        # below (uxm, uym: row j - 1 of this step), exactly: x_a - x_b = -(x_b - x_a)
-        for k in range(3, 6):
-            if k == 3:
-                srcx = ux[0, i_lo - 1 : i_hi - 1]
-                srcy = uy[0, i_lo - 1 : i_hi - 1]
-            else:
-                p = i_lo + _DI[par, k]
-                srcx = uxm[k - 3, p : p + n_in]
-                srcy = uym[k - 3, p : p + n_in]
-            uxk = ux[k, i_lo:i_hi]
-            uyk = uy[k, i_lo:i_hi]
-            for ii in range(n_in):
-                uxk[ii] = -srcx[ii]
-                uyk[ii] = -srcy[ii]
-    # spring directions: ph_k = atan2(u_k) for k < 3 and, for k >= 3, atan2(-u_k), which is
-    # the neighbour's own ph_{k-3} bit for bit (-u_k is its u_{k-3}): with a row below
-    # (have_prev) the interior columns copy it (ph of the left neighbour, phm of row j - 1)
-    n_atan = 3 if (have_prev and n_in > 0) else 6
-    for k in range(6):
-        sg = 1.0 if k < 3 else -1.0
-        axk = ux[k]
-        ayk = uy[k]
-        phk = ph[k]
-        if k < n_atan:
-            for i in range(nx):
-                phk[i] = _atan2_branchless(sg * ayk[i], sg * axk[i])
-        else:
-            n_e = 2 if interior_row else nx
-            for ie in range(n_e):
-                i = ie
-                if interior_row and ie == 1:
-                    i = nx - 1
-                phk[i] = _atan2_branchless(sg * ayk[i], sg * axk[i])
-            if k == 3:
-                src = ph[0, i_lo - 1 : i_hi - 1]
-            else:
-                p = i_lo + _DI[par, k]
-                src = phm[k - 3, p : p + n_in]
-            dst = ph[k, i_lo:i_hi]
-            for ii in range(n_in):
-                dst[ii] = src[ii]
-    # signed angles theta_k from spring k to k + 1, wrapped into (-pi, pi]: the direction of
-    # spring k >= 3 is ph_k + pi, so pi enters only theta_2 and theta_5
-    for k in range(6):
-        k1 = k + 1 if k < 5 else 0
-        pa = ph[k]
-        pb = ph[k1]
-        thk = th[k]
-        shift = math.pi if k == 2 else (-math.pi if k == 5 else 0.0)
+    if j == 0 or j == ny - 1:
         for i in range(nx):
-            d = (pb[i] - pa[i]) + shift
-            d = d - 2.0 * math.pi if d > math.pi else d
-            thk[i] = d + 2.0 * math.pi if d <= -math.pi else d
-    # bond lengths and 1 / r^2 of the edge columns (their coefficients: scalar path below)
-    n_edge_c = 2 if interior_row else nx
-    for ie in range(n_edge_c):
-        i = ie
-        if interior_row and ie == 1:
-            i = nx - 1
+            _site_geometry(x, base + i, i, neighbors, ux, uy, ph, th, dp, ir_out)
+        n_scalar = nx
+    else:
+        _site_geometry(x, base, 0, neighbors, ux, uy, ph, th, dp, ir_out)
+        _site_geometry(x, base + nx - 1, nx - 1, neighbors, ux, uy, ph, th, dp, ir_out)
+        n_in = nx - 2
+        lim = n_tab - 1.0
+        nbad = 0
+        a_k = aparams[0]
+        a_x0 = aparams[1]
+        a_im = 1.0 / (aparams[1] - aparams[2])
+        a_ip = 1.0 / (aparams[3] - aparams[1])
+        kb0 = bparams[0, 0]
+        kb1 = bparams[1, 0]
+        r00 = bparams[0, 1]
+        r01 = bparams[1, 1]
+        im0 = 1.0 / (bparams[0, 1] - bparams[0, 2])
+        im1 = 1.0 / (bparams[1, 1] - bparams[1, 2])
+        ip0 = 1.0 / (bparams[0, 3] - bparams[0, 1])
+        ip1 = 1.0 / (bparams[1, 3] - bparams[1, 1])
+        x00 = bx0[0]
+        x01 = bx0[1]
+        # the domains as intervals of the argument itself (the same sets as the scalar test)
+        b_hi0 = _domain_top(x00, binvh[0], lim)
+        b_hi1 = _domain_top(x01, binvh[1], lim)
+        a_lo = max(ax0, np.nextafter(-math.pi, 0.0))
+        a_hi = min(_domain_top(ax0, ainvh, lim), math.pi)
+        # interior columns (views: index ii >= 0, affine addresses, so that the loops vectorise)
+        lo = 1
+        m = n_in
+        b1 = base + lo
+        xc = x[b1 : b1 + m]
+        # bond vectors and spring directions of the springs k < 3
         for k in range(3):
-            r2 = ux[k, i] * ux[k, i] + uy[k, i] * uy[k, i]
-            dp[k, i] = math.sqrt(r2)
-            ir_out[k, i] = 1.0 / r2
-    lim = n_tab - 1.0
-    nbad = 0
-    # angle coefficients dV/dtheta = K x / (1 - q^2), x = theta - theta0
-    a_k = aparams[0]
-    a_x0 = aparams[1]
-    a_im = 1.0 / (aparams[1] - aparams[2])
-    a_ip = 1.0 / (aparams[3] - aparams[1])
-    for k in range(6):
-        thk = th[k, i_lo:i_hi]
-        ck = c_out[k, i_lo:i_hi]
-        for ii in range(n_in):
-            t = thk[ii]
-            u = (t - ax0) * ainvh
-            dx = t - a_x0
-            q = dx * (a_im if dx < 0.0 else a_ip)
-            den = 1.0 - q * q
-            good = (u >= 0.0) & (u < lim) & (den > 0.0)
-            ck[ii] = a_k * dx / den
-            nbad += 0 if good else 1
-    # bond coefficients: kind 0 (bulk) or 1 (stiff layer) per bond, parameters by select
-    kb0 = bparams[0, 0]
-    kb1 = bparams[1, 0]
-    r00 = bparams[0, 1]
-    r01 = bparams[1, 1]
-    im0 = 1.0 / (bparams[0, 1] - bparams[0, 2])
-    im1 = 1.0 / (bparams[1, 1] - bparams[1, 2])
-    ip0 = 1.0 / (bparams[0, 3] - bparams[0, 1])
-    ip1 = 1.0 / (bparams[1, 3] - bparams[1, 1])
-    x00 = bx0[0]
-    x01 = bx0[1]
-    ih0 = binvh[0]
-    ih1 = binvh[1]
-    for k in range(3):
-        axk = ux[k, i_lo:i_hi]
-        ayk = uy[k, i_lo:i_hi]
-        dk = dp[k, i_lo:i_hi]
-        irk = ir_out[k, i_lo:i_hi]
-        gk = g_out[k, i_lo:i_hi]
-        kk = kind3[k, b1 : b1 + n_in]
-        for ii in range(n_in):
-            r2 = axk[ii] * axk[ii] + ayk[ii] * ayk[ii]
-            r = math.sqrt(r2)
-            stiff = kk[ii] == 1
-            u = (r - (x01 if stiff else x00)) * (ih1 if stiff else ih0)
-            dx = r - (r01 if stiff else r00)
-            if stiff:
-                q = dx * (im1 if dx < 0.0 else ip1)
-            else:
-                q = dx * (im0 if dx < 0.0 else ip0)
-            den = 1.0 - q * q
-            good = (u >= 0.0) & (u < lim) & (den > 0.0)
-            den = den if good else 1.0
-            w = 1.0 / (r2 * den)
-            dk[ii] = r
-            irk[ii] = den * w
-            gk[ii] = -(kb1 if stiff else kb0) * dx * r * w
-            nbad += 0 if good else 1
-    n_scalar = nx if (nbad > 0 or not interior_row) else 2
+            o = offsets[par, k]
+            xo = x[b1 + o : b1 + o + m]
+            uxk = ux[k, lo : lo + m]
+            uyk = uy[k, lo : lo + m]
+            phk = ph[k, lo : lo + m]
+            for ii in range(m):
+                uxk[ii] = xo[ii, 0] - xc[ii, 0]
+                uyk[ii] = xo[ii, 1] - xc[ii, 1]
+            for ii in range(m):
+                phk[ii] = _atan2_branchless(uyk[ii], uxk[ii])
+        # angles theta_k from spring k to k + 1 (the direction of spring k >= 3 is the
+        # neighbour's ph_{k-3} + pi, so pi enters only theta_2 and theta_5) and dV/dtheta
+        # = K x / (1 - q^2), x = theta - theta0; one loop (one output stream) per angle
+        for k in range(6):
+            pa = _dir_view(ph, phm, k, par, lo, m)
+            pb = _dir_view(ph, phm, k + 1 if k < 5 else 0, par, lo, m)
+            # pi enters theta_2 and theta_5: + pi for both keeps an undeformed mesh's angles
+            # (+60 deg) off the wrap
+            shift = math.pi if (k == 2 or k == 5) else 0.0
+            ck = c_out[k, lo : lo + m]
+            for ii in range(m):
+                # unwrapped: in the domain (inside (-pi, pi]) only where wrapping is a no-op
+                t = (pb[ii] - pa[ii]) + shift
+                dx = t - a_x0
+                q = dx * (a_im if dx < 0.0 else a_ip)
+                den = 1.0 - q * q
+                good = (t >= a_lo) & (t <= a_hi) & (den > 0.0)
+                ck[ii] = a_k * dx / den
+                nbad += 0 if good else 1
+        # bonds: kind 0 (bulk) or 1 (stiff layer), parameters by select
+        for k in range(3):
+            axk = ux[k, lo : lo + m]
+            ayk = uy[k, lo : lo + m]
+            irk = ir_out[k, lo : lo + m]
+            gk = g_out[k, lo : lo + m]
+            kk = kind3[k, b1 : b1 + m]
+            for ii in range(m):
+                r2 = axk[ii] * axk[ii] + ayk[ii] * ayk[ii]
+                r = math.sqrt(r2)
+                stiff = kk[ii] == 1
+                dx = r - (r01 if stiff else r00)
+                if stiff:
+                    q = dx * (im1 if dx < 0.0 else ip1)
+                else:
+                    q = dx * (im0 if dx < 0.0 else ip0)
+                den = 1.0 - q * q
+                good = (r >= (x01 if stiff else x00)) & (r <= (b_hi1 if stiff else b_hi0))
+                good = good & (den > 0.0)
+                den = den if good else 1.0
+                w = 1.0 / (r2 * den)
+                irk[ii] = den * w
+                gk[ii] = -(kb1 if stiff else kb0) * dx * r * w
+                nbad += 0 if good else 1
+        if nbad > 0:
+            # the scalar path for the whole row: angles and lengths of the interior columns
+            for k in range(6):
+                pa = _dir_view(ph, phm, k, par, 1, n_in)
+                pb = _dir_view(ph, phm, k + 1 if k < 5 else 0, par, 1, n_in)
+                shift = math.pi if (k == 2 or k == 5) else 0.0
+                for ii in range(n_in):
+                    th[k, ii + 1] = _wrapped_angle(pa[ii], pb[ii], shift)
+            for k in range(3):
+                for i in range(1, nx - 1):
+                    dp[k, i] = math.sqrt(ux[k, i] * ux[k, i] + uy[k, i] * uy[k, i])
+        n_scalar = nx if nbad > 0 else 2
     for ib_ in range(n_scalar):
         i = ib_
         if n_scalar == 2 and ib_ == 1:
@@ -575,11 +615,13 @@ def step_mesh(
     area0,
 ):
     """One fused mesh step: per block of rows, pass 1 (:func:`_row_coeffs`) into a rolling
-    3-row buffer, then the gather and the Langevin update of each interior site (x -> x_new,
-    v -> v_new); the conservative forces of virtual sites go to f_virtual. Each block
-    recomputes the pass-1 rows just outside it, so blocks are independent (no shared writes)
-    and every row is computed by the same code whatever the blocking (bit-identical results).
-    ke_rows[block] gets sum(v_n^2) of the free sites when want_ke.
+    3-row buffer, then, in one loop per row, the gather and the Langevin update of each
+    interior site (x -> x_new, v -> v_new); the conservative forces of all interior sites go to
+    f_virtual (step_bodies reads those of the virtual sites). Each block recomputes the pass-1
+    rows just outside it (and the directions of the row below those, :func:`_row_dirs`), so
+    blocks are independent (no shared writes) and every row is computed by the same code
+    whatever the blocking (bit-identical results). ke_rows[block] gets sum(v_n^2) of the free
+    sites when want_ke.
 
     The gather for site s: ``F = sum_k g_k e_k + A_k (e_ky, -e_kx) / r_k^2`` with
     ``e_k = r_s - r_{n_k}``, ``A_k = c[n, k' - 1] - c[n, k'] + c[s, k - 1] - c[s, k]``,
@@ -587,7 +629,7 @@ def step_mesh(
 
     With ``area_K > 0`` the area term adds ``-p_k dA_k/dr_s``, ``p_k = area_K (A_k - area0) /
     area0``, for the six triangles ``(s, n_k, n_{k+1})`` (:func:`_area_force`); with
-    ``area_K == 0`` (the SI) that loop is skipped.
+    ``area_K == 0`` (the SI) it is skipped.
     """
     area_on = area_K > 0.0
     area_c = area_K / area0 if area_on else 0.0
@@ -600,15 +642,20 @@ def step_mesh(
         cb = np.empty((3, 6, nx))
         gb = np.empty((3, 3, nx))
         ib = np.empty((3, 3, nx))
-        sux = np.empty((3, 6, nx))  # bond vectors, kept per row for the gather
-        suy = np.empty((3, 6, nx))
-        sph = np.empty((3, 6, nx))  # spring directions, kept per row for the next
+        sux = np.empty((3, 3, nx))  # bond vectors and spring directions of k < 3, per row
+        suy = np.empty((3, 3, nx))
+        sph = np.empty((3, 3, nx))
         sth = np.empty((6, nx))
-        sdp = np.empty((6, nx))
+        sdp = np.empty((3, nx))
         fr = np.empty((2, nx))
         ke = 0.0
         for jj in range(j0 - 1, j1 + 1):
             sl = jj % 3
+            pr = (jj + 2) % 3  # (jj - 1) % 3
+            if jj == j0 - 1 and jj > 0:
+                # the first row's angles need the directions of the row below it
+                _row_dirs(x, jj - 1, nx, ny, neighbors, offsets, sux[pr], suy[pr], sph[pr],
+                          sth, sdp, ib[pr])  # fmt: skip
             _row_coeffs(
                 x,
                 jj,
@@ -635,13 +682,12 @@ def step_mesh(
                 blk,
                 sux[sl],
                 suy[sl],
+                sph[sl],
+                sux[pr],
+                suy[pr],
+                sph[pr],
                 sth,
                 sdp,
-                sph[sl],
-                sux[(jj + 2) % 3],
-                suy[(jj + 2) % 3],
-                sph[(jj + 2) % 3],
-                jj >= j0,
             )
             if jj < j0 + 1:
                 continue
@@ -666,20 +712,20 @@ def step_mesh(
             p4 = 1 + _DI[par, 4]
             p5 = 1 + _DI[par, 5]
             b1 = base + 1
-            xc = x[b1 : b1 + n2]
-            # e_k = r_s - r_nb = -u_k of this row (pass 1), exactly
+            # e_k = r_s - r_nb: -u_k of this row for k < 3; for k >= 3 the neighbours' own
+            # u_{k-3} (u_0 of the left neighbour, u_1 and u_2 of row j - 1), exactly
             u0x = sux[s0, 0, 1 : 1 + n2]
             u1x = sux[s0, 1, 1 : 1 + n2]
             u2x = sux[s0, 2, 1 : 1 + n2]
-            u3x = sux[s0, 3, 1 : 1 + n2]
-            u4x = sux[s0, 4, 1 : 1 + n2]
-            u5x = sux[s0, 5, 1 : 1 + n2]
+            e3x = sux[s0, 0, 0:n2]
+            e4x = sux[sm, 1, p4 : p4 + n2]
+            e5x = sux[sm, 2, p5 : p5 + n2]
             u0y = suy[s0, 0, 1 : 1 + n2]
             u1y = suy[s0, 1, 1 : 1 + n2]
             u2y = suy[s0, 2, 1 : 1 + n2]
-            u3y = suy[s0, 3, 1 : 1 + n2]
-            u4y = suy[s0, 4, 1 : 1 + n2]
-            u5y = suy[s0, 5, 1 : 1 + n2]
+            e3y = suy[s0, 0, 0:n2]
+            e4y = suy[sm, 1, p4 : p4 + n2]
+            e5y = suy[sm, 2, p5 : p5 + n2]
             c00 = c0[0, 1 : 1 + n2]
             c01 = c0[1, 1 : 1 + n2]
             c02 = c0[2, 1 : 1 + n2]
@@ -712,6 +758,12 @@ def step_mesh(
             i0w = i0[0, 0:n2]
             im1 = im[1, p4 : p4 + n2]
             im2 = im[2, p5 : p5 + n2]
+            stc = site_type[b1 : b1 + n2]
+            xc = x[b1 : b1 + n2]
+            vc = v[b1 : b1 + n2]
+            vn = v_new[b1 : b1 + n2]
+            xn = x_new[b1 : b1 + n2]
+            fv = f_virtual[b1 : b1 + n2]
             frx = fr[0]
             fry = fr[1]
             for ii in range(n2):
@@ -737,22 +789,22 @@ def step_mesh(
                 fx += g * ex + a * ey
                 fy += g * ey - a * ex
                 # k = 3: neighbour (i - 1, j)
-                ex = -u3x[ii]
-                ey = -u3y[ii]
+                ex = e3x[ii]
+                ey = e3y[ii]
                 g = g0w[ii]
                 a = (cw5[ii] - cw0[ii] + c02[ii] - c03[ii]) * i0w[ii]
                 fx += g * ex + a * ey
                 fy += g * ey - a * ex
                 # k = 4: row j - 1
-                ex = -u4x[ii]
-                ey = -u4y[ii]
+                ex = e4x[ii]
+                ey = e4y[ii]
                 g = gm1[ii]
                 a = (cm0[ii] - cm1[ii] + c03[ii] - c04[ii]) * im1[ii]
                 fx += g * ex + a * ey
                 fy += g * ey - a * ex
                 # k = 5: row j - 1
-                ex = -u5x[ii]
-                ey = -u5y[ii]
+                ex = e5x[ii]
+                ey = e5y[ii]
                 g = gm2[ii]
                 a = (cn1[ii] - cn2[ii] + c04[ii] - c05[ii]) * im2[ii]
                 fx += g * ex + a * ey
@@ -765,23 +817,18 @@ def step_mesh(
                     bx, by = _area_force(u1x[ii], u1y[ii], u2x[ii], u2y[ii], area_c, area0)
                     ax += bx
                     ay += by
-                    bx, by = _area_force(u2x[ii], u2y[ii], u3x[ii], u3y[ii], area_c, area0)
+                    bx, by = _area_force(u2x[ii], u2y[ii], -e3x[ii], -e3y[ii], area_c, area0)
                     ax += bx
                     ay += by
-                    bx, by = _area_force(u3x[ii], u3y[ii], u4x[ii], u4y[ii], area_c, area0)
+                    bx, by = _area_force(-e3x[ii], -e3y[ii], -e4x[ii], -e4y[ii], area_c, area0)
                     ax += bx
                     ay += by
-                    bx, by = _area_force(u4x[ii], u4y[ii], u5x[ii], u5y[ii], area_c, area0)
+                    bx, by = _area_force(-e4x[ii], -e4y[ii], -e5x[ii], -e5y[ii], area_c, area0)
                     ax += bx
                     ay += by
-                    bx, by = _area_force(u5x[ii], u5y[ii], u0x[ii], u0y[ii], area_c, area0)
+                    bx, by = _area_force(-e5x[ii], -e5y[ii], u0x[ii], u0y[ii], area_c, area0)
                     frx[ii] += ax + bx
                     fry[ii] += ay + by
-            stc = site_type[b1 : b1 + n2]
-            vc = v[b1 : b1 + n2]
-            vn = v_new[b1 : b1 + n2]
-            xn = x_new[b1 : b1 + n2]
-            fv = f_virtual[b1 : b1 + n2]
             for ii in range(n2):
                 fx = frx[ii]
                 fy = fry[ii]
