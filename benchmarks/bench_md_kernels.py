@@ -39,11 +39,12 @@ import tempfile
 import time
 
 #: floating-point operations per site-step, counted from chainshape/sim/_kernels.py (divide and
-#: sqrt count 1 each): bond vectors 6 (the other 3 are copies), 3 atan2 x 24 = 72, angles as
-#: wrapped direction differences 6 x 3 = 18, angle (S22) coefficients with their domain test
-#: 6 x 8 = 48, bond r^2/sqrt/(S22)/(1/r^2) with the domain test 3 x 16 = 48, gather 6 x 14 = 84,
-#: Langevin update 20 (the noise is 32-bit integer work: 2 x 12 integer operations, not counted)
-FLOPS_PER_SITE_STEP = 6 + 72 + 18 + 48 + 48 + 84 + 20
+#: sqrt count 1 each): bond vectors 6 (the other 3 are the neighbours'), 3 atan2 x 24 = 72,
+#: angles as direction differences 6 + 2 (pi) = 8, angle (S22) coefficients with their domain
+#: test (two compares with its ends) 6 x 6 = 36, bond r^2/sqrt/(S22)/(1/r^2) with the domain
+#: test 3 x 14 = 42, gather 6 x 14 = 84, Langevin update 20 (the noise is 32-bit integer work:
+#: 2 x 12 integer operations, not counted)
+FLOPS_PER_SITE_STEP = 6 + 72 + 8 + 36 + 42 + 84 + 20
 #: divide/sqrt unit operations per site-step: 3 (atan2) + 6 (angle S22) + 3 (bond S22 shared
 #: with 1/r^2) divisions, 3 square roots
 DIVS_PER_SITE_STEP, SQRTS_PER_SITE_STEP = 12, 3

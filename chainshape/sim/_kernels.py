@@ -7,7 +7,8 @@ neighbours (no scattered writes, so ``prange`` over row blocks is race-free). On
 1. per row j, :func:`_row_coeffs` (pass 1): for each site s and direction k the angle
    coefficient ``c[k, i] = dV/dtheta`` of the angle between springs k and k + 1 at s and, for
    k < 3, the bond coefficient ``g[k, i] = (-dV/dr) / r`` and ``1 / r^2`` of the bond to
-   neighbour k, into a rolling 3-row buffer;
+   neighbour k, into a rolling 3-row buffer with the row's bond vectors and spring directions
+   of k < 3 (those of k >= 3 are the neighbours' k - 3, read from the buffer, not copied);
 2. in :func:`step_mesh`, per row (gather): the force on s is
    ``sum_k g_k e_k + A_k (e_ky, -e_kx) / r_k^2`` with ``e_k = r_s - r_{n_k}`` and
    ``A_k = c[n, k' - 1] - c[n, k'] + c[s, k - 1] - c[s, k]``, ``k' = (k + 3) % 6`` (the four
@@ -25,7 +26,10 @@ vectorises them. The (S22) terms are evaluated in closed form in registers (no t
 on the table's domain for ``potential_form="table"`` (so a term is past its limit exactly where
 the SI's table ends); the SI's linearly interpolated table differs from it by the
 interpolation error only (:func:`chainshape.sim.potentials.fene_on_table`, bounded in the
-tests). Boundary sites and rows with a term past its limit take the scalar
+tests). The vectorised domain tests compare the argument itself with the domain's ends
+(:func:`_domain_top`: the same sets as the scalar test), and the angles are not wrapped there
+(an undeformed mesh's are +60 deg, far from +-pi; an angle that would need the wrap lies outside
+the domain). Boundary sites and rows with a term past its limit take the scalar
 :func:`_lookup_site`, which reports the error.
 
 The random stream is counter based: the number for degree of freedom q at step n is a keyed
@@ -433,8 +437,9 @@ def _row_coeffs(
     uym, phm: the same of row j - 1 (this step; read by interior rows only). Scratch: th (6,
     nx), dp (3, nx).
 
-    An interior row takes two fused loops over its interior columns: the three bonds of each
-    site (vector, direction, (S22), 1 / r^2), then its six angles, whose springs k >= 3 are the
+    An interior row's columns 1..nx-2 take loops with one or a few output streams each (more
+    streams need more run-time alias checks than LLVM makes, and the loop stays scalar): bond
+    vectors, directions, each angle with its coefficient, the bonds. The springs k >= 3 are the
     neighbours' springs k - 3 (``-u_3`` is u_0 of the left neighbour, ``-u_4``, ``-u_5`` are
     u_1, u_2 of row j - 1; their directions ph_0, ph_1, ph_2 there, bit for bit). (S22) is
     evaluated in closed form with selects only (no table gathers; the table form differs from
@@ -442,9 +447,10 @@ def _row_coeffs(
     :func:`chainshape.sim.potentials.fene_on_table`); the bond's division is shared with
     1 / r^2: ``w = 1 / (r^2 (1 - q^2))`` gives ``1 / r^2 = (1 - q^2) w`` and ``-V'(r) / r =
     -K x r w``. A term outside ``t = (x - x_first) inv_h in [0, n_tab - 1)`` (the table's nodes;
-    the analytic form passes its limits as a one-cell domain) or with ``1 - q^2 <= 0`` sends the
-    row to the scalar :func:`_lookup_site`, as do boundary sites (first/last column, first/last
-    row); it records the error exactly as the site loop does.
+    the analytic form passes its limits as a one-cell domain; tested as ``x_first <= x <=``
+    :func:`_domain_top`), an angle that would need wrapping into (-pi, pi], or ``1 - q^2 <= 0``
+    sends the row to the scalar :func:`_lookup_site`, as do boundary sites (first/last column,
+    first/last row); it records the error exactly as the site loop does.
     """
     par = j & 1
     base = j * nx
