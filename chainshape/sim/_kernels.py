@@ -341,7 +341,8 @@ def _site_geometry(x, s, i, neighbors, ux, uy, ph, th, dp, ir_out):
 @njit(error_model="numpy", fastmath=_FM, cache=True)
 def _row_dirs(x, j, nx, ny, neighbors, offsets, ux, uy, ph, th, dp, ir_out):
     """Bond vectors u_k = r_nb - r_s and directions ph_k of the springs k < 3 of row j into
-    ux, uy, ph (3, nx) (what the row above reads of it); th, dp, ir_out: scratch."""
+    ux, uy, ph (3, nx); for the sites that take :func:`_site_geometry` (boundary rows, first and
+    last column) also their angles th (6, nx), lengths dp and 1 / r^2 ir_out (3, nx)."""
     if j == 0 or j == ny - 1:
         for i in range(nx):
             _site_geometry(x, j * nx + i, i, neighbors, ux, uy, ph, th, dp, ir_out)
@@ -357,12 +358,12 @@ def _row_dirs(x, j, nx, ny, neighbors, offsets, ux, uy, ph, th, dp, ir_out):
         uxk = ux[k, 1 : nx - 1]
         uyk = uy[k, 1 : nx - 1]
         phk = ph[k, 1 : nx - 1]
+        # two loops: fused with the directions, the vectors' strided loads keep it scalar
         for ii in range(n_in):
-            a = xo[ii, 0] - xc[ii, 0]
-            b = xo[ii, 1] - xc[ii, 1]
-            uxk[ii] = a
-            uyk[ii] = b
-            phk[ii] = _atan2_branchless(b, a)
+            uxk[ii] = xo[ii, 0] - xc[ii, 0]
+            uyk[ii] = xo[ii, 1] - xc[ii, 1]
+        for ii in range(n_in):
+            phk[ii] = _atan2_branchless(uyk[ii], uxk[ii])
 
 
 @njit(error_model="numpy", fastmath=_FM, cache=True, inline="always")
@@ -454,13 +455,10 @@ def _row_coeffs(
     """
     par = j & 1
     base = j * nx
+    _row_dirs(x, j, nx, ny, neighbors, offsets, ux, uy, ph, th, dp, ir_out)
     if j == 0 or j == ny - 1:
-        for i in range(nx):
-            _site_geometry(x, base + i, i, neighbors, ux, uy, ph, th, dp, ir_out)
         n_scalar = nx
     else:
-        _site_geometry(x, base, 0, neighbors, ux, uy, ph, th, dp, ir_out)
-        _site_geometry(x, base + nx - 1, nx - 1, neighbors, ux, uy, ph, th, dp, ir_out)
         n_in = nx - 2
         lim = n_tab - 1.0
         nbad = 0
@@ -487,27 +485,13 @@ def _row_coeffs(
         lo = 1
         m = n_in
         b1 = base + lo
-        xc = x[b1 : b1 + m]
-        # bond vectors and spring directions of the springs k < 3
-        for k in range(3):
-            o = offsets[par, k]
-            xo = x[b1 + o : b1 + o + m]
-            uxk = ux[k, lo : lo + m]
-            uyk = uy[k, lo : lo + m]
-            phk = ph[k, lo : lo + m]
-            for ii in range(m):
-                uxk[ii] = xo[ii, 0] - xc[ii, 0]
-                uyk[ii] = xo[ii, 1] - xc[ii, 1]
-            for ii in range(m):
-                phk[ii] = _atan2_branchless(uyk[ii], uxk[ii])
-        # angles theta_k from spring k to k + 1 (the direction of spring k >= 3 is the
-        # neighbour's ph_{k-3} + pi, so pi enters only theta_2 and theta_5) and dV/dtheta
-        # = K x / (1 - q^2), x = theta - theta0; one loop (one output stream) per angle
+        # angles theta_k from spring k to k + 1 and dV/dtheta = K x / (1 - q^2), x = theta -
+        # theta0, one loop (one output stream) per angle. The direction of spring k >= 3 is
+        # the neighbour's ph_{k-3} + pi, so pi enters theta_2 and theta_5 (+ pi for both keeps
+        # an undeformed mesh's +60 deg off the wrap)
         for k in range(6):
             pa = _dir_view(ph, phm, k, par, lo, m)
             pb = _dir_view(ph, phm, k + 1 if k < 5 else 0, par, lo, m)
-            # pi enters theta_2 and theta_5: + pi for both keeps an undeformed mesh's angles
-            # (+60 deg) off the wrap
             shift = math.pi if (k == 2 or k == 5) else 0.0
             ck = c_out[k, lo : lo + m]
             for ii in range(m):
