@@ -638,6 +638,7 @@ def step_mesh(
         sth = np.empty((6, nx))
         sdp = np.empty((3, nx))
         fr = np.empty((2, nx))
+        nz = np.empty(2 * nx)  # the row's noise (x, y per site): its own loop, 8 int32 lanes
         ke = 0.0
         for jj in range(j0 - 1, j1 + 1):
             sl = jj % 3
@@ -819,6 +820,9 @@ def step_mesh(
                     bx, by = _area_force(-e5x[ii], -e5y[ii], u0x[ii], u0y[ii], area_c, area0)
                     frx[ii] += ax + bx
                     fry[ii] += ay + by
+            q0 = 2 * b1
+            for qq in range(2 * n2):
+                nz[qq] = centred_uniform(k1, k2, q0 + qq)
             for ii in range(n2):
                 fx = frx[ii]
                 fy = fry[ii]
@@ -827,9 +831,8 @@ def step_mesh(
                 free = stc[ii] == 0
                 vx = vc[ii, 0]
                 vy = vc[ii, 1]
-                q = 2 * (b1 + ii)
-                fx += -gamma * vx + noise_amp * centred_uniform(k1, k2, q)
-                fy += -gamma * vy + noise_amp * centred_uniform(k1, k2, q + 1)
+                fx += -gamma * vx + noise_amp * nz[2 * ii]
+                fy += -gamma * vy + noise_amp * nz[2 * ii + 1]
                 hx = vx + 0.5 * dt * inv_mass * fx
                 hy = vy + 0.5 * dt * inv_mass * fy
                 ke += (hx * hx + hy * hy) if (free and want_ke) else 0.0
