@@ -39,11 +39,12 @@ import tempfile
 import time
 
 #: floating-point operations per site-step, counted from chainshape/sim/_kernels.py (divide and
-#: sqrt count 1 each): bond vectors 6 (the other 3 are copies), 3 atan2 x 24 = 72, angles as
-#: wrapped direction differences 6 x 3 = 18, angle (S22) coefficients with their domain test
-#: 6 x 8 = 48, bond r^2/sqrt/(S22)/(1/r^2) with the domain test 3 x 16 = 48, gather 6 x 14 = 84,
-#: Langevin update 20 (the noise is 32-bit integer work: 2 x 12 integer operations, not counted)
-FLOPS_PER_SITE_STEP = 6 + 72 + 18 + 48 + 48 + 84 + 20
+#: sqrt count 1 each): bond vectors 6 (the other 3 are the neighbours'), 3 atan2 x 24 = 72,
+#: angles as direction differences 6 + 2 (pi) = 8, angle (S22) coefficients with their domain
+#: test (two compares with its ends) 6 x 6 = 36, bond r^2/sqrt/(S22)/(1/r^2) with the domain
+#: test 3 x 14 = 42, gather 6 x 14 = 84, Langevin update 20 (the noise is 32-bit integer work:
+#: 2 x 12 integer operations, not counted)
+FLOPS_PER_SITE_STEP = 6 + 72 + 8 + 36 + 42 + 84 + 20
 #: divide/sqrt unit operations per site-step: 3 (atan2) + 6 (angle S22) + 3 (bond S22 shared
 #: with 1/r^2) divisions, 3 square roots
 DIVS_PER_SITE_STEP, SQRTS_PER_SITE_STEP = 12, 3
@@ -117,11 +118,11 @@ def _split(args) -> None:
         cb = np.empty((3, 6, nx))
         gb = np.empty((3, 3, nx))
         ib = np.empty((3, 3, nx))
-        sux = np.empty((3, 6, nx))
-        suy = np.empty((3, 6, nx))
-        sph = np.empty((3, 6, nx))
+        sux = np.empty((3, 3, nx))
+        suy = np.empty((3, 3, nx))
+        sph = np.empty((3, 3, nx))
         sth = np.empty((6, nx))
-        sdp = np.empty((6, nx))
+        sdp = np.empty((3, nx))
         acc = 0.0
         for _ in range(steps):
             for jj in range(ny):
@@ -129,8 +130,8 @@ def _split(args) -> None:
                 pr = (jj + 2) % 3
                 K._row_coeffs(x, jj, nx, ny, neighbors, offsets, dir_kind, bparams, kind3, bx0,
                               binvh, aparams, ax0, ainvh, n_tab, False, cb[sl], gb[sl], ib[sl],
-                              err_code, err_site, err_val, 0, sux[sl], suy[sl], sth, sdp,
-                              sph[sl], sux[pr], suy[pr], sph[pr], jj > 0)  # fmt: skip
+                              err_code, err_site, err_val, 0, sux[sl], suy[sl], sph[sl],
+                              sux[pr], suy[pr], sph[pr], sth, sdp)  # fmt: skip
                 acc += cb[sl, 0, 1]
         return acc
 
