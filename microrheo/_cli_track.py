@@ -146,7 +146,7 @@ def add_track_arguments(parser) -> None:
         "one diameter), 'trackpy' = trackpy.locate; default 'auto': fast where it applies, "
         "trackpy otherwise (3D, anisotropic diameters)",
     )
-    lnk = parser.add_argument_group("linking (trackpy.link)")
+    lnk = parser.add_argument_group("linking (Crocker-Grier, trackpy's method)")
     lnk.add_argument(
         "--search-range-um",
         type=float,
