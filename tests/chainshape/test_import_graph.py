@@ -77,6 +77,9 @@ LOCAL_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {
     ("microrheo.track", "microrheo._locate_fast"): (
         "the fused locate path imports numba and its kernels: loaded only when a call locates"
     ),
+    ("microrheo.track", "microrheo._link_fast"): (
+        "our linker imports numba and its kernels: loaded only when a call links"
+    ),
 }
 
 
