@@ -12,7 +12,7 @@ from labframe import logs
 from labframe.errors import InputError
 from labframe.records import atomic_write_csv, staged_output, write_record
 from microrheo.io import is_features_csv, open_frames
-from microrheo.track import stderr_progress, track
+from microrheo.track import LINK_ENGINES, LOCATE_ENGINES, stderr_progress, track
 
 DESCRIPTION = """\
 Track probe beads with trackpy (locate in parallel, link, filter, remove the ensemble drift).
@@ -140,7 +140,7 @@ def add_track_arguments(parser) -> None:
     )
     loc.add_argument(
         "--engine",
-        choices=("auto", "fast", "trackpy"),
+        choices=LOCATE_ENGINES,
         default="auto",
         help="locate engine: 'fast' = fused numba path giving trackpy's features (2D frames, "
         "one diameter), 'trackpy' = trackpy.locate; default 'auto': fast where it applies, "
@@ -176,7 +176,7 @@ def add_track_arguments(parser) -> None:
     )
     lnk.add_argument(
         "--link-engine",
-        choices=("auto", "fast", "trackpy"),
+        choices=LINK_ENGINES,
         default="auto",
         help="link engine: 'fast' = our numba linker giving trackpy's trajectories (no "
         "adaptive search), 'trackpy' = trackpy.link_iter; default 'auto': fast, trackpy with "
