@@ -1190,22 +1190,3 @@ def mesh_energy(
         e_rows[j, 0] = eb
         e_rows[j, 1] = ea
         e_rows[j, 2] = et
-
-
-@njit(cache=True, parallel=True)
-def local_strain(x, x0, nx, ny, neighbors, out):
-    """Max relative bond-length change |r / r0 - 1| over the 6 bonds of each site (n_sites,)."""
-    for j in prange(ny):
-        for i in range(nx):
-            s = j * nx + i
-            m = 0.0
-            for k in range(6):
-                nb = neighbors[s, k]
-                if nb < 0:
-                    continue
-                r = math.hypot(x[nb, 0] - x[s, 0], x[nb, 1] - x[s, 1])
-                r0 = math.hypot(x0[nb, 0] - x0[s, 0], x0[nb, 1] - x0[s, 1])
-                e = abs(r / r0 - 1.0)
-                if e > m:
-                    m = e
-            out[s] = m
