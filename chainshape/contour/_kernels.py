@@ -360,13 +360,34 @@ def _trilinear_fast(img, zz, yy, xx):
     return _trilinear(img, zz, yy, xx)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _trilinear_inside(flat, ny, nx, zz, yy, xx):
+    """The interpolation of :func:`_trilinear_fast` at a point with all 8 neighbours inside,
+    read from the C-ordered image's flat view ``flat`` (one index computation per sample)."""
+    k0 = int(zz)  # the floor of a non-negative number
+    j0 = int(yy)
+    i0 = int(xx)
+    fz = zz - k0
+    fy = yy - j0
+    fx = xx - i0
+    q = (k0 * ny + j0) * nx + i0
+    r = q + nx
+    c00 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
+    c01 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
+    q += ny * nx
+    r += ny * nx
+    c10 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
+    c11 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
+    return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
+
+
 @njit(cache=True, nogil=True)
 def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     """Weighted intensity moments in the normal plane of each curve point.
 
     Parameters
     ----------
-    img : (nz, ny, nx) float32
+    img : (nz, ny, nx) float32, C-ordered
     origin_vox : (3,) float64, voxel index (z, y, x) of img[0, 0, 0]
     voxel_um : (3,) float64, (z, y, x) um
     P, n1, n2 : (m, 3) float64, points and unit normals, (x, y, z) um
@@ -376,6 +397,7 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     """
     m = P.shape[0]
     nz, ny, nx = img.shape
+    flat = img.ravel()
     for p in range(m):
         den = 0.0
         su = 0.0
@@ -394,7 +416,11 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
                 zz = za + v[b] * bz
                 yy = ya + v[b] * by
                 xx = xa + v[b] * bx
-                wf = W[a, b] * _trilinear_fast(img, zz, yy, xx)
+                if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+                    f = _trilinear_inside(flat, ny, nx, zz, yy, xx)
+                else:
+                    f = _trilinear(img, zz, yy, xx)  # at and beyond the edges
+                wf = W[a, b] * f
                 den += wf
                 su += wf * u[a]
                 sv += wf * v[b]
@@ -760,7 +786,20 @@ def _lsq_dense(pts, knot_um, dense_um):
 
 @njit(cache=True, nogil=True)
 def refine_ridge(
-    img, origin_vox, voxel_um, poly, n_iter, knot_um, step_um, dense_um, u, v, W, lim, is2d
+    img,
+    origin_vox,
+    voxel_um,
+    poly,
+    n_iter,
+    knot_um,
+    step_um,
+    dense_um,
+    u,
+    v,
+    W,
+    lim,
+    is2d,
+    resample_first,
 ):
     """The ridge refinement of ``centerline._refine_points`` in one call.
 
@@ -780,6 +819,9 @@ def refine_ridge(
     u, v, W : the normal-plane stencil (:func:`ridge_moments`)
     lim : float, largest shift per iteration, um
     is2d : bool, no shift along the second normal
+    resample_first : bool
+        Resample ``poly`` every ``step_um`` before the first iteration (False: ``poly`` is
+        the points of earlier iterations, which this call continues).
 
     Returns
     -------
@@ -789,7 +831,7 @@ def refine_ridge(
     pts : (m, 3) float64, the refined points
     dense : (p, 3) float64, the spline through them, every ~``dense_um``
     """
-    pts = _resample_step(poly, step_um)
+    pts = _resample_step(poly, step_um) if resample_first else poly.copy()
     mom = np.empty((1, 3))
     for _ in range(n_iter):
         if pts.shape[0] >= 4:
@@ -823,6 +865,30 @@ def refine_ridge(
     else:
         dense = pts.copy()
     return True, pts, dense
+
+
+@njit(cache=True, nogil=True)
+def nearest_vertices(points, poly, dist, index):
+    """For each point the nearest vertex of a polyline (by brute force: the polylines of one
+    object have a few thousand vertices at most), the first of equally near ones.
+
+    points : (m, 3) float64; poly : (n, 3) float64, n >= 1; dist : (m,) float64, written:
+    the Euclidean distances; index : (m,) int64, written: the vertices' indices.
+    """
+    for i in range(points.shape[0]):
+        best = np.inf
+        jb = 0
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for j in range(poly.shape[0]):
+            dx = poly[j, 0] - x
+            dy = poly[j, 1] - y
+            dz = poly[j, 2] - z
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+                jb = j
+        dist[i] = np.sqrt(best)
+        index[i] = jb
 
 
 @njit(cache=True, nogil=True)
@@ -1003,6 +1069,181 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         right = u[j] + fr * (u[j + 1] - u[j])
         out[p] = 0.5 * (right - left)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _end_extension(poly, d, length, dense_um):
+    """``centerline._end_extension``: the polyline (n, 3), n >= 3, extended at both ends along
+    its end tangents by ``length`` um in steps of ``dense_um``."""
+    n = poly.shape[0]
+    s = np.empty(n)
+    _arclength(poly, s)
+    w = min(0.3 * d, 0.4 * s[n - 1])
+    i0 = max(np.searchsorted(s, w), 1)
+    i1 = min(np.searchsorted(s, s[n - 1] - w), n - 2)
+    t0 = poly[0] - poly[i0]
+    t1 = poly[n - 1] - poly[i1]
+    t0 /= np.sqrt(np.sum(t0 * t0))
+    t1 /= np.sqrt(np.sum(t1 * t1))
+    e = np.arange(dense_um, length + dense_um / 2, dense_um)
+    ne = e.size
+    out = np.empty((n + 2 * ne, 3))
+    for i in range(ne):
+        for c in range(3):
+            out[i, c] = poly[0, c] + e[ne - 1 - i] * t0[c]
+            out[ne + n + i, c] = poly[n - 1, c] + e[i] * t1[c]
+    out[ne : ne + n] = poly
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _interp_rows(s, poly, q, out):
+    """``curves.interp_along(s, poly, q)`` (np.interp per column: clamped at the ends)."""
+    n = s.size
+    for i in range(q.size):
+        x = q[i]
+        if x <= s[0]:
+            out[i] = poly[0]
+        elif x >= s[n - 1]:
+            out[i] = poly[n - 1]
+        else:
+            j = _bisect(s, 0, n - 1, x)
+            h = s[j + 1] - s[j]
+            for c in range(3):
+                out[i, c] = (poly[j + 1, c] - poly[j, c]) / h * (x - s[j]) + poly[j, c]
+
+
+@njit(cache=True, nogil=True)
+def _resample_range(poly, s, step, a, b):
+    """``centerline._resample(poly, step, a, b)``: (points (n + 1, 3), their arc lengths from
+    ``a``); ``s`` the arc length of ``poly``."""
+    n = max(int(np.rint((b - a) / step)), 1)
+    q = np.empty(n + 1)
+    _linspace(a, b, n + 1, q)
+    out = np.empty((n + 1, 3))
+    _interp_rows(s, poly, q, out)
+    return out, q - a
+
+
+@njit(cache=True, nogil=True)
+def _tip_pair(smooth, origin_vox, voxel_um, ext, se, s_a, s_b, d):
+    """The tips of ``centerline._find_tip`` beyond arc lengths ``s_a`` (outward -1) and ``s_b``
+    (+1) of the extended curve ``ext`` (arc length ``se``)."""
+    out = np.empty(2)
+    for k in range(2):
+        outward = -1 if k == 0 else 1
+        s_end = s_a if k == 0 else s_b
+        q = np.arange(s_end - outward * 1.0 * d, s_end + outward * 1.5 * d, outward * 0.02)
+        q = np.minimum(np.maximum(q, 0.0), se[se.size - 1])
+        out[k] = find_tip(smooth, origin_vox, voxel_um, se, ext, q, s_end, outward, d)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def ridge_tail(
+    img,
+    smooth,
+    origin_vox,
+    voxel_um,
+    pts,
+    dense,
+    passes,
+    pass_iter,
+    d,
+    knot_um,
+    step_um,
+    dense_um,
+    u,
+    v,
+    W,
+    is2d,
+    sampling_um,
+    u_lat,
+):
+    """``centerline._ridge_result`` after the first refinement pass, in one call: ``passes``
+    rounds of (tips, ``pass_iter`` refinement iterations between them), then the tips, their
+    lateral-half-width correction, the output points and the fit residual.
+
+    Parameters
+    ----------
+    img, smooth : (nz, ny, nx) float32, the crop and its lightly smoothed copy, C-ordered
+    origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
+    pts : (m, 3) float64, refined points; dense : (p, 3) float64, p >= 3, their spline
+    passes, pass_iter : int
+    d, knot_um, step_um, dense_um : float, bead diameter, knot spacing, point spacing of the
+        refinement, dense sampling, um
+    u, v, W : the normal-plane stencil (:func:`ridge_moments`)
+    is2d : bool
+    sampling_um : float, spacing of the output points
+    u_lat : (k,) float64, offsets of the lateral profiles, um
+
+    Returns
+    -------
+    status : int
+        0 done; 1 tips closer than 0.9 d in a round; 2 length not above d; 3 a spline fit
+        declined (the caller runs the reference).
+    points : (q, 3) float64, um; s_out : (q,) float64, um, from the first point
+    tips : (2, 3) float64, um
+    length : float, um
+    rms : float, um
+    half_w : float, lateral half width, um (NaN where no profile gives one)
+    corr : float, tip correction per end, um
+    """
+    empty2 = np.empty((0, 3))
+    empty1 = np.empty(0)
+    tips = np.zeros((2, 3))
+    for _ in range(passes):
+        ext = _end_extension(dense, d, 2.0 * d, dense_um)
+        se = np.empty(ext.shape[0])
+        _arclength(ext, se)
+        tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, se[se.size - 1] - 2.0 * d, d)
+        if tp[1] - tp[0] < 0.9 * d:
+            return 1, empty2, empty1, tips, np.nan, np.nan, np.nan, np.nan
+        seg, _ = _resample_range(ext, se, step_um, tp[0] + 0.3 * d, tp[1] - 0.3 * d)
+        ok, pts, dense = refine_ridge(
+            img,
+            origin_vox,
+            voxel_um,
+            seg,
+            pass_iter,
+            knot_um,
+            step_um,
+            dense_um,
+            u,
+            v,
+            W,
+            0.4 * d,
+            is2d,
+            True,
+        )
+        if not ok or dense.shape[0] < 3:
+            return 3, empty2, empty1, tips, np.nan, np.nan, np.nan, np.nan
+    ext = _end_extension(dense, d, 2.0 * d, dense_um)
+    se = np.empty(ext.shape[0])
+    _arclength(ext, se)
+    send = se[se.size - 1]
+    tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, send - 2.0 * d, d)
+    w = lateral_half_widths(smooth, origin_vox, voxel_um, dense, step_um, u_lat, is2d)
+    w = w[np.isfinite(w)]
+    half_w = np.percentile(w, 80.0) if w.size else np.nan
+    corr = min(max(0.5 * d - half_w, -0.25 * d), 0.25 * d) if np.isfinite(half_w) else 0.0
+    tip_a = max(tp[0] - corr, 0.0)
+    tip_b = min(tp[1] + corr, send)
+    length = tip_b - tip_a
+    q = np.empty(2)
+    q[0] = tip_a
+    q[1] = tip_b
+    _interp_rows(se, ext, q, tips)
+    if length <= d:
+        return 2, empty2, empty1, tips, length, np.nan, half_w, corr
+    points, s_out = _resample_range(ext, se, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
+    # the fit residual: the refined points' distances to every second vertex of ext
+    half = ext[::2].copy()
+    dist = np.empty(pts.shape[0])
+    idx = np.empty(pts.shape[0], dtype=np.int64)
+    nearest_vertices(pts, half, dist, idx)
+    rms = np.sqrt(np.mean(dist**2)) if dist.size else np.nan
+    return 0, points, s_out, tips, length, rms, half_w, corr
 
 
 @njit(cache=True, nogil=True)

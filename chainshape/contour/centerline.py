@@ -42,6 +42,7 @@ from labframe.errors import InputError
 
 __all__ = [
     "Centerline",
+    "RidgeFit",
     "hybrid_centerline",
     "link_beads",
     "locate_beads",
@@ -469,13 +470,22 @@ def _ridge_moments(crop: _Crop, P, n1, n2, u, v, W, engine: str) -> np.ndarray:
 
 
 def _refine_points(
-    crop: _Crop, poly: np.ndarray, d: float, n_iter: int, knot_um: float, engine: str = "python"
+    crop: _Crop,
+    poly: np.ndarray,
+    d: float,
+    n_iter: int,
+    knot_um: float,
+    engine: str = "python",
+    resample: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean-shift the points of ``poly`` onto the cross-section centroids; returns
     (refined points, final dense spline).
 
-    ``engine="numba"``: all iterations in one kernel (:func:`_kernels.refine_ridge`, the same
-    steps to rounding); this loop (the reference) where the kernel declines a spline fit."""
+    ``resample``: start from ``poly`` resampled every 0.25 um (False: ``poly`` is the points
+    returned by an earlier call, continued: ``n`` then ``m`` iterations give the points of
+    ``n + m``). ``engine="numba"``: all iterations in one kernel (:func:`_kernels.refine_ridge`,
+    the same steps to rounding); this loop (the reference) where the kernel declines a spline
+    fit."""
     u, v, W = _stencil(d, crop.is2d)
     if engine == "numba":
         from chainshape.contour._kernels import refine_ridge
@@ -492,10 +502,11 @@ def _refine_points(
             W,
             0.4 * d,
             bool(crop.is2d),
+            bool(resample),
         )
         if ok:
             return pts, dense
-    pts, _ = _resample(poly, _REFINE_STEP_UM)
+    pts = _resample(poly, _REFINE_STEP_UM)[0] if resample else np.array(poly[:, :3], dtype=float)
     for _ in range(n_iter):
         dense = _lsq_curve(pts, knot_um, engine) if pts.shape[0] >= 4 else pts
         P, _ = _resample(dense, _REFINE_STEP_UM)
@@ -569,13 +580,18 @@ def _find_tip(
     return float(tip)
 
 
+def _lateral_offsets(d: float) -> np.ndarray:
+    """Offsets (um) of the lateral intensity profiles across the chain."""
+    return np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+
+
 def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = "python") -> float:
     """Half width at half maximum of the chain across its axis (in-plane normal), at the
     widest places (the bead centres): 80th percentile along the chain, um.
 
     ``engine="numba"``: the profiles by the kernel :func:`_kernels.lateral_half_widths`
     (this function is its reference)."""
-    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+    u = _lateral_offsets(d)
     if engine == "numba":
         from chainshape.contour._kernels import lateral_half_widths
 
@@ -613,33 +629,61 @@ def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = 
     return float(np.percentile(0.5 * (right - left), 80))
 
 
-def ridge_centerline(
+def _ridge_result(
     crop: _Crop,
+    pts: np.ndarray,
+    dense: np.ndarray,
     *,
-    bead_diameter_um: float,
-    n_iter: int = 4,
-    knot_spacing_um: float | None = None,
-    sampling_um: float = 0.1,
-    engine: str = "auto",
+    d: float,
+    knot: float,
+    sampling_um: float,
+    engine: str,
+    passes: int,
+    pass_iter: int = 2,
 ) -> Centerline:
-    """Ridge route for one object (see the module docstring).
+    """The ridge centre line from refined points and their spline: ``passes`` rounds of
+    (tips, ``pass_iter`` refinement iterations between them), then the tips, calibrated by the
+    lateral half width.
 
-    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` for the normal-plane moments."""
-    engine = resolve_engine(engine)
-    d = float(bead_diameter_um)
-    knot = d if knot_spacing_um is None else float(knot_spacing_um)
+    ``engine="numba"``: by the kernel :func:`_kernels.ridge_tail` (this function is its
+    reference), except where it declines a spline fit."""
+    if engine == "numba" and dense.shape[0] >= 3:
+        from chainshape.contour._kernels import ridge_tail
+
+        img, origin, voxel = crop.kernel_args("img")
+        u, v, W = _stencil(d, crop.is2d)
+        status, points, s_out, tips, length, rms, half_w, corr = ridge_tail(
+            img,
+            crop.kernel_args("smooth")[0],
+            origin,
+            voxel,
+            np.ascontiguousarray(pts[:, :3], dtype=np.float64),
+            np.ascontiguousarray(dense[:, :3], dtype=np.float64),
+            int(passes),
+            int(pass_iter),
+            float(d),
+            float(knot),
+            _REFINE_STEP_UM,
+            _DENSE_UM,
+            u,
+            v,
+            W,
+            bool(crop.is2d),
+            float(sampling_um),
+            _lateral_offsets(d),
+        )
+        if status == 1:
+            raise ValueError("tips closer than one bead diameter")
+        if status == 2:
+            raise ValueError("chain shorter than one bead diameter")
+        if status == 0:
+            notes = [f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)"]
+            n_est = max(int(np.round(length / d)), 1)
+            return Centerline(
+                points, s_out, tips, float(length), None, n_est, False, "ridge", float(rms), notes
+            )
     notes: list[str] = []
-    path = _initial_path(crop, engine)
-    s = arclength(path)
-    if s[-1] < 0.5 * d:
-        raise ValueError("object too short for a centre line")
-    # smooth the voxel path, then drop its ends (they run into the surface of the end caps)
-    path_s = _lsq_curve(path, knot, engine) if path.shape[0] >= 4 else path
-    ss = arclength(path_s)
-    trim = min(0.5 * d, 0.3 * ss[-1])
-    core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
-    pts, dense = _refine_points(crop, core, d, n_iter, knot, engine)
-    for _ in range(2):
+    for _ in range(passes):
         ext = _end_extension(dense, d, 2.0 * d)
         se = arclength(ext)
         s_a, s_b = 2.0 * d, se[-1] - 2.0 * d  # ends of the fitted part in ext
@@ -648,7 +692,7 @@ def ridge_centerline(
         if tip_b - tip_a < 0.9 * d:
             raise ValueError("tips closer than one bead diameter")
         seg, _ = _resample(ext, _REFINE_STEP_UM, tip_a + 0.3 * d, tip_b - 0.3 * d)
-        pts, dense = _refine_points(crop, seg, d, 2, knot, engine)
+        pts, dense = _refine_points(crop, seg, d, pass_iter, knot, engine)
     ext = _end_extension(dense, d, 2.0 * d)
     se = arclength(ext)
     tip_a = _find_tip(crop, ext, 2.0 * d, -1, d, engine, se)
@@ -665,22 +709,145 @@ def ridge_centerline(
     if length <= d:
         raise ValueError("chain shorter than one bead diameter")
     points, s_out = _resample(ext, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
-    rms = _rms_to_curve(pts, ext)
+    rms = _rms_to_curve(pts, ext, engine)
     n_est = max(int(np.round(length / d)), 1)
     return Centerline(points, s_out, tips, float(length), None, n_est, False, "ridge", rms, notes)
 
 
-def _project(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest vertex of a dense polyline for each point: (distance um, arc length um)."""
+#: refinement iterations of the provisional ridge (of the first pass's ``n_iter``)
+_PROVISIONAL_ITER = 2
+_PROVISIONAL_PASSES = 1
+_PROVISIONAL_PASS_ITER = 1
+
+
+class RidgeFit:
+    """The ridge route of one object in stages (see the module docstring).
+
+    The initial path is refined in a first pass of ``n_iter`` iterations, then
+    (:meth:`final`) in two rounds of tips and refinement between them. The hybrid route's tests
+    (branched object, beads on the line, bead count against the length) need the curve to a
+    fraction of a bead diameter only: :meth:`provisional` gives the centre line after the first
+    ``_PROVISIONAL_ITER`` iterations (each moves the points by a few hundredths of a um), and
+    :meth:`final` continues from there only where it is needed, to the same result as one
+    uninterrupted run.
+
+    Raises ValueError (from the constructor or either method) where an object has no ridge
+    centre line (too short, tips too close).
+    """
+
+    def __init__(
+        self,
+        crop: _Crop,
+        *,
+        d: float,
+        knot: float,
+        sampling_um: float,
+        engine: str,
+        n_iter: int = 4,
+    ):
+        self.crop, self.d, self.knot = crop, d, knot
+        self.sampling_um, self.engine, self.n_iter = sampling_um, engine, int(n_iter)
+        path = _initial_path(crop, engine)
+        s = arclength(path)
+        if s[-1] < 0.5 * d:
+            raise ValueError("object too short for a centre line")
+        # smooth the voxel path, then drop its ends (they run into the surface of the end caps)
+        path_s = _lsq_curve(path, knot, engine) if path.shape[0] >= 4 else path
+        ss = arclength(path_s)
+        trim = min(0.5 * d, 0.3 * ss[-1])
+        self._core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
+        self._pts = self._dense = None
+        self._done = 0
+        self._final: Centerline | None = None
+
+    def _first_pass(self, n: int) -> None:
+        """Run the first pass up to ``n`` iterations in all."""
+        n = min(n, self.n_iter)
+        if self._pts is None:
+            self._pts, self._dense = _refine_points(
+                self.crop, self._core, self.d, n, self.knot, self.engine
+            )
+        elif n > self._done:
+            self._pts, self._dense = _refine_points(
+                self.crop, self._pts, self.d, n - self._done, self.knot, self.engine, False
+            )
+        self._done = max(self._done, n)
+
+    def _result(self, passes: int, pass_iter: int = 2) -> Centerline:
+        return _ridge_result(
+            self.crop,
+            self._pts,
+            self._dense,
+            d=self.d,
+            knot=self.knot,
+            sampling_um=self.sampling_um,
+            engine=self.engine,
+            passes=passes,
+            pass_iter=pass_iter,
+        )
+
+    def provisional(self) -> Centerline:
+        """The centre line after ``_PROVISIONAL_ITER`` iterations, without the rounds of tips."""
+        if self._final is not None:
+            return self._final
+        self._first_pass(_PROVISIONAL_ITER)
+        return self._result(_PROVISIONAL_PASSES, _PROVISIONAL_PASS_ITER)
+
+    def final(self) -> Centerline:
+        """The ridge route's centre line (:func:`ridge_centerline`)."""
+        if self._final is None:
+            self._first_pass(self.n_iter)
+            self._final = self._result(2)
+        return self._final
+
+
+def ridge_centerline(
+    crop: _Crop,
+    *,
+    bead_diameter_um: float,
+    n_iter: int = 4,
+    knot_spacing_um: float | None = None,
+    sampling_um: float = 0.1,
+    engine: str = "auto",
+) -> Centerline:
+    """Ridge route for one object (see the module docstring).
+
+    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` for the normal-plane moments."""
+    engine = resolve_engine(engine)
+    d = float(bead_diameter_um)
+    knot = d if knot_spacing_um is None else float(knot_spacing_um)
+    fit = RidgeFit(crop, d=d, knot=knot, sampling_um=sampling_um, engine=engine, n_iter=n_iter)
+    return fit.final()
+
+
+def _project(
+    points: np.ndarray, poly: np.ndarray, engine: str = "python"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest vertex of a dense polyline for each point: (distance um, arc length um).
+
+    ``engine="numba"``: by the kernel :func:`_kernels.nearest_vertices` (brute force), else a
+    k-d tree (the reference)."""
     s = arclength(poly)
+    if engine == "numba" and poly.shape[0] > 0:
+        from chainshape.contour._kernels import nearest_vertices
+
+        dist = np.empty(points.shape[0])
+        j = np.empty(points.shape[0], dtype=np.int64)
+        nearest_vertices(
+            np.ascontiguousarray(points[:, :3], dtype=np.float64),
+            np.ascontiguousarray(poly[:, :3], dtype=np.float64),
+            dist,
+            j,
+        )
+        return dist, s[j]
     dist, j = cKDTree(poly).query(points)
     return dist, s[j]
 
 
-def _rms_to_curve(points: np.ndarray, poly: np.ndarray) -> float:
+def _rms_to_curve(points: np.ndarray, poly: np.ndarray, engine: str = "python") -> float:
     if points.shape[0] == 0:
         return float("nan")
-    dist, _ = _project(points, poly[::2])  # every second vertex of a 0.01 um polyline
+    dist, _ = _project(points, poly[::2], engine)  # every second vertex of a 0.01 um polyline
     return float(np.sqrt(np.mean(dist**2)))
 
 
@@ -959,45 +1126,56 @@ def hybrid_centerline(
     sampling_um: float = 0.1,
     ridge: Centerline | None = None,
     engine: str = "auto",
+    fit: RidgeFit | None = None,
 ) -> Centerline:
-    """Hybrid route: the ridge curve, replaced by the beads on it when they are resolved."""
+    """Hybrid route: the ridge curve, replaced by the beads on it when they are resolved.
+
+    ``ridge``: the object's ridge centre line (computed when None). ``fit``: the object's
+    :class:`RidgeFit` when ``ridge`` is its provisional centre line; the tests use it, and the
+    final ridge is computed only where the beads are not taken (it may raise ValueError)."""
+    engine = resolve_engine(engine)
     d = float(bead_diameter_um)
     if ridge is None:
         ridge = ridge_centerline(crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine)
+    n_off, spacing = 0, float("nan")
+
+    def ridge_result(note: str) -> Centerline:
+        out = fit.final() if fit is not None else ridge
+        changes = {}
+        if n_off:
+            changes["n_beads_off_line"] = n_off
+        if np.isfinite(spacing):
+            changes["bead_spacing_um"] = spacing
+        out = dataclasses.replace(out, **changes)
+        out.notes.append(note)
+        return out
+
     beads = locate_beads(crop, bead_diameter_um=d, engine=engine)
     if beads.shape[0] < 2:
-        ridge.notes.append("beads not resolved: fewer than two found")
-        return ridge
+        return ridge_result("beads not resolved: fewer than two found")
     # the ridge curve from tip to tip
     full = np.concatenate([ridge.tips_um[:1], ridge.points_um, ridge.tips_um[1:]])
-    dist, s = _project(beads, full)
+    dist, s = _project(beads, full, engine)
     on = dist < 0.35 * d
     # a maximum inside a single chain's mask lies within its half-width (~d/2 plus blur) of the
     # centre line; one beyond OFF_LINE_D d belongs to a second chain lying against this one
     n_off = int(np.count_nonzero(dist > OFF_LINE_D * d))
-    if n_off:
-        ridge = dataclasses.replace(ridge, n_beads_off_line=n_off)
     sel, s_sel = beads[on], s[on]
     order = np.argsort(s_sel)
     sel = sel[order]
-    spacing = float("nan")
     if sel.shape[0] >= 3:
         gaps = np.linalg.norm(np.diff(sel, axis=0), axis=1)
         if np.std(gaps) < 0.1 * np.mean(gaps):
             spacing = float(np.median(gaps))
-    if np.isfinite(spacing):
-        ridge = dataclasses.replace(ridge, bead_spacing_um=spacing)
     if not beads_regular(sel, d, ridge.length_um):
-        ridge.notes.append("beads not resolved: irregular spacing or count")
-        return ridge
+        return ridge_result("beads not resolved: irregular spacing or count")
     if _ring_like_between(crop, sel, d):
-        ridge.notes.append(
+        return ridge_result(
             "beads not resolved: dark bead centres between the maxima "
             "(ring-labelled beads; the maxima are the contacts)"
         )
-        return ridge
     cl = _bead_centerline(sel, d, sampling_um, "hybrid", list(ridge.notes))
-    rms = _rms_to_curve(sel, full)
+    rms = _rms_to_curve(sel, full, engine)
     return Centerline(
         cl.points_um,
         cl.s_um,

@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 from chainshape.contour.centerline import (
     OFF_LINE_D,
     Centerline,
+    RidgeFit,
     _bead_centerline,
     _Crop,
     beads_regular,
@@ -401,8 +402,19 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         if not out:
             return [], "beads not resolved: no linked chain of beads"
         return out, None
+    fit = None
     try:
-        ridge = ridge_centerline(crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine)
+        if route == "ridge":
+            ridge = ridge_centerline(
+                crop, bead_diameter_um=d, sampling_um=sampling_um, engine=engine
+            )
+        else:
+            # the tests below need the ridge to a fraction of d: the provisional one; the
+            # final ridge only where the beads are not taken
+            fit = RidgeFit(
+                crop, d=d, knot=d, sampling_um=sampling_um, engine=resolve_engine(engine)
+            )
+            ridge = fit.provisional()
     except ValueError as exc:
         return [], f"no centre line: {exc}"
     frac = _branched(crop, ridge, d, engine)
@@ -429,9 +441,12 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         )
     if route == "ridge":
         return [ridge], None
-    cl = hybrid_centerline(
-        crop, bead_diameter_um=d, sampling_um=sampling_um, ridge=ridge, engine=engine
-    )
+    try:
+        cl = hybrid_centerline(
+            crop, bead_diameter_um=d, sampling_um=sampling_um, ridge=ridge, engine=engine, fit=fit
+        )
+    except ValueError as exc:  # the final ridge, where the beads were not taken
+        return [], f"no centre line: {exc}"
     if cl.n_beads_off_line >= 2:
         # chains lying against each other (a hairpin whose arms touch, two chains side by
         # side): the centre line follows one of them; the object as a whole is not one chain

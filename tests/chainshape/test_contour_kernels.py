@@ -405,6 +405,88 @@ def test_find_tip_and_half_width_kernels_equal_numpy():
     assert 0.3 < wa < 1.0  # about d/2 = 0.74 um, less the PSF's offset at half maximum
 
 
+def test_refinement_continued_equals_one_run():
+    from chainshape.contour.centerline import _initial_path, _lsq_curve, _refine_points
+
+    crop, _ = _object_crop()
+    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    for engine in ("python", "numba"):
+        p4, d4 = _refine_points(crop, core, 1.48, 4, 1.48, engine)
+        p2, _ = _refine_points(crop, core, 1.48, 2, 1.48, engine)
+        p22, d22 = _refine_points(crop, p2, 1.48, 2, 1.48, engine, resample=False)
+        # the same iterations on the same numbers: identical (a resampling of the points
+        # before the continued iterations would move them by ~1e-3 um)
+        np.testing.assert_array_equal(p22, p4)
+        np.testing.assert_array_equal(d22, d4)
+
+
+@pytest.mark.parametrize("passes, pass_iter", [(0, 2), (1, 1), (2, 2)])
+def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter):
+    from chainshape.contour.centerline import (
+        _initial_path,
+        _lsq_curve,
+        _refine_points,
+        _ridge_result,
+    )
+
+    crop, ch = _object_crop(seed=23)
+    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    pts, dense = _refine_points(crop, core, 1.48, 2, 1.48, "numba")
+    kw = dict(d=1.48, knot=1.48, sampling_um=0.1, passes=passes, pass_iter=pass_iter)
+    a = _ridge_result(crop, pts, dense, engine="python", **kw)
+    b = _ridge_result(crop, pts, dense, engine="numba", **kw)
+    assert b.points_um.shape == a.points_um.shape
+    # the same steps; the reference normalises tangents with np.linalg.norm and interpolates
+    # float32 samples with SciPy (summed in another order): differences of rounding, grown
+    # through at most 2 x 2 refinement iterations to far below 1e-6 um
+    np.testing.assert_allclose(b.points_um, a.points_um, atol=1e-6)
+    np.testing.assert_allclose(b.s_um, a.s_um, atol=1e-6)
+    np.testing.assert_allclose(b.tips_um, a.tips_um, atol=1e-6)
+    assert b.length_um == pytest.approx(a.length_um, abs=1e-6)
+    assert b.fit_rms_um == pytest.approx(a.fit_rms_um, abs=1e-9)
+    assert b.n_beads == a.n_beads
+    # and the result is the chain: its length within the ridge route's 2 % of the truth
+    assert a.length_um == pytest.approx(ch.length_um, rel=0.02)
+
+
+def test_provisional_ridge_then_final_equals_ridge_centerline():
+    from chainshape.contour.centerline import RidgeFit, ridge_centerline
+
+    crop, ch = _object_crop(seed=24)
+    ref = ridge_centerline(crop, bead_diameter_um=1.48, engine="numba")
+    fit = RidgeFit(crop, d=1.48, knot=1.48, sampling_um=0.1, engine="numba")
+    prov = fit.provisional()
+    fin = fit.final()
+    # the final ridge continues the provisional one's iterations: the same numbers as one
+    # uninterrupted run
+    np.testing.assert_array_equal(fin.points_um, ref.points_um)
+    assert fin.length_um == ref.length_um
+    assert fin.fit_rms_um == ref.fit_rms_um
+    # the provisional one (2 iterations, one round of tips) is the same curve to a small
+    # fraction of d: what the hybrid route's tests (0.35 d, 0.75 d) need
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(fin.points_um).query(prov.points_um)
+    assert dist.max() < 0.05 * 1.48
+    assert abs(prov.length_um - fin.length_um) < 0.1 * 1.48
+    assert prov.length_um == pytest.approx(ch.length_um, rel=0.03)
+
+
+def test_nearest_vertices_equals_kdtree():
+    from scipy.spatial import cKDTree
+
+    from chainshape.contour._kernels import nearest_vertices
+
+    rng = np.random.default_rng(5)
+    poly = np.cumsum(rng.normal(0, 0.01, (3000, 3)), axis=0)
+    pts = poly[::37] + rng.normal(0, 0.3, (poly[::37].shape[0], 3))
+    dist, idx = np.empty(pts.shape[0]), np.empty(pts.shape[0], dtype=np.int64)
+    nearest_vertices(pts, poly, dist, idx)
+    d_ref, i_ref = cKDTree(poly).query(pts)
+    np.testing.assert_allclose(dist, d_ref, rtol=1e-12)  # the same sums, one sqrt each
+    np.testing.assert_array_equal(idx, i_ref)  # random points: no ties
+
+
 @pytest.mark.parametrize("is2d", [False, True])
 def test_far_fraction_equals_kdtree(is2d):
     from chainshape.contour.centerline import Centerline
