@@ -420,7 +420,7 @@ def test_refinement_continued_equals_one_run():
         np.testing.assert_array_equal(d22, d4)
 
 
-@pytest.mark.parametrize("passes, pass_iter", [(0, 2), (1, 1), (2, 2)])
+@pytest.mark.parametrize(("passes", "pass_iter"), [(0, 2), (1, 1), (2, 2)])
 def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter):
     from chainshape.contour.centerline import (
         _initial_path,
