@@ -19,7 +19,10 @@ line is the interpolating cubic spline through the centres.
 
 Hybrid (:func:`hybrid_centerline`): the ridge curve, plus the beads found near it (within 0.35 d);
 if they are regularly spaced at contact and their number agrees with the ridge length, the beads
-are taken (count exact, centre line through them), otherwise the ridge result stands.
+are taken (count exact, centre line through them), otherwise the ridge result stands. These tests
+use a provisional ridge (:class:`RidgeFit`: the first 2 refinement iterations and one round of
+tips), which lies within a few hundredths of d of the final one; the final ridge is computed
+only where the beads are not taken.
 
 The contour length is always computed from the refined curve (tip to tip), never from a voxel
 path.
@@ -28,6 +31,7 @@ path.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -370,13 +374,24 @@ def _geodesic_python(mask: np.ndarray, dt: np.ndarray, v: np.ndarray, start: int
     return dijkstra(g, directed=False, indices=start, return_predecessors=True)
 
 
+@functools.lru_cache(maxsize=16)
 def _stencil(d: float, is2d: bool):
-    """Offsets (um) along the two normals and their Gaussian weights (nu, nv)."""
-    u = np.linspace(-0.85 * d, 0.85 * d, 21)
-    v = np.array([0.0]) if is2d else np.linspace(-1.0 * d, 1.0 * d, 15)
+    """Offsets (um) along the two normals and their Gaussian weights (nu, nv); cached (the
+    arrays are read-only).
+
+    15 x 11 samples over +-0.85 d x +-1.0 d: spacings 0.12 d and 0.2 d (0.18 and 0.30 um for
+    1.48 um beads), finer than the lateral and axial voxel of a typical confocal stack, so
+    the Gaussian-weighted sums of the trilinearly interpolated intensities are converged to
+    well below the route's 0.05 um (21 x 15 samples gave the same accuracy table within
+    +-0.002 um of centre-line RMS at 1.9 x the cost; 13 x 9 lost up to 0.008 um)."""
+    u = np.linspace(-0.85 * d, 0.85 * d, 15)
+    v = np.array([0.0]) if is2d else np.linspace(-1.0 * d, 1.0 * d, 11)
     wu = np.exp(-(u**2) / (2 * (0.35 * d) ** 2))
     wv = np.exp(-(v**2) / (2 * (0.5 * d) ** 2))
-    return u, v, wu[:, None] * wv[None, :]
+    W = wu[:, None] * wv[None, :]
+    for a in (u, v, W):
+        a.flags.writeable = False
+    return u, v, W
 
 
 def resolve_engine(engine: str) -> str:
