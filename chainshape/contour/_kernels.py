@@ -404,79 +404,6 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
 
 
 @njit(cache=True, nogil=True)
-def bead_mean_shift(
-    img_padded, pad, off, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, limits, c
-):
-    """Gaussian-weighted, laterally tapered mean shift of bead centres (in place).
-
-    Parameters
-    ----------
-    img_padded : (nz + 2 pz, ny + 2 py, nx + 2 px) float32, zero padded
-    pad : (3,) int64
-    off : (k, 3) int64 window offsets (z, y, x)
-    voxel_um : (3,) float64
-    d, sl, sz, taper_out, taper_w : float
-        Bead diameter, lateral / axial window sigma (um), taper radius and width (units of d).
-    n_iter : int
-    limits : (3,) float64, the largest voxel index per axis
-    c : (b, 3) float64, centres in voxel coordinates (z, y, x), updated in place
-    """
-    nb = c.shape[0]
-    for q in range(nb):
-        for _ in range(n_iter):
-            b0 = np.rint(c[q, 0])
-            b1 = np.rint(c[q, 1])
-            b2 = np.rint(c[q, 2])
-            den = 0.0
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            for o in range(off.shape[0]):
-                i0 = int(b0) + off[o, 0]
-                i1 = int(b1) + off[o, 1]
-                i2 = int(b2) + off[o, 2]
-                val = img_padded[i0 + pad[0], i1 + pad[1], i2 + pad[2]]
-                if val <= 0.0:
-                    continue
-                dz = (i0 - c[q, 0]) * voxel_um[0]
-                dy = (i1 - c[q, 1]) * voxel_um[1]
-                dx = (i2 - c[q, 2]) * voxel_um[2]
-                r = np.sqrt(dy * dy + dx * dx)
-                t = (taper_out * d - r) / (taper_w * d)
-                if t <= 0.0:
-                    continue
-                if t > 1.0:
-                    t = 1.0
-                w = t * t * np.exp(-(dy * dy + dx * dx) / (2 * sl * sl) - dz * dz / (2 * sz * sz))
-                wf = w * val
-                den += wf
-                s0 += wf * i0
-                s1 += wf * i1
-                s2 += wf * i2
-            if den <= 0.0:
-                break
-            moved = 0.0
-            new = (s0 / den, s1 / den, s2 / den)
-            for ax in range(3):
-                lim = 0.3 * d / voxel_um[ax]
-                step = new[ax] - c[q, ax]
-                if step > lim:
-                    step = lim
-                elif step < -lim:
-                    step = -lim
-                val2 = c[q, ax] + step
-                if val2 < 0.0:
-                    val2 = 0.0
-                elif val2 > limits[ax]:
-                    val2 = limits[ax]
-                if abs(val2 - c[q, ax]) > moved:
-                    moved = abs(val2 - c[q, ax])
-                c[q, ax] = val2
-            if moved < 1e-3:
-                break
-
-
-@njit(cache=True, nogil=True)
 def geodesic(mask, dt, voxel_um, start, dist, pred):
     """Shortest paths from one voxel through a mask, 26-connected, with step costs
     ``length / (DT_mean**2 + 1e-3)`` (Dijkstra with a binary heap).
@@ -1074,3 +1001,569 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                 if not near:
                     n_far += 1
     return n_far / n_tested if n_tested > 0 else 0.0
+
+
+# --------------------------------------------------------------------------- bead route
+# (the beads part of the contour speed work: locate_beads, _masked_maxima, _bead_centerline,
+# _ring_like_between)
+
+
+@njit(cache=True, nogil=True)
+def mask_bbox(mask, out):
+    """Bounding box of the True voxels of ``mask`` (nz, ny, nx) bool, into ``out`` (6,) int64:
+    z0, z1, y0, y1, x0, x1 (half-open). Returns False (``out`` not written) where none is.
+    (Fastest for a C-ordered mask: give a Fortran-ordered one transposed.)"""
+    nz, ny, nx = mask.shape
+    z0, y0, x0 = nz, ny, nx
+    z1, y1, x1 = -1, -1, -1
+    for k in range(nz):
+        for j in range(ny):
+            row = False
+            for i in range(nx):  # a plain OR over the row, then its ends
+                row |= mask[k, j, i]
+            if not row:
+                continue
+            z0 = min(z0, k)
+            z1 = k
+            y0 = min(y0, j)
+            y1 = max(y1, j)
+            a = 0
+            while not mask[k, j, a]:
+                a += 1
+            b = nx - 1
+            while not mask[k, j, b]:
+                b -= 1
+            x0 = min(x0, a)
+            x1 = max(x1, b)
+    if z1 < 0:
+        return False
+    out[0], out[1], out[2], out[3], out[4], out[5] = z0, z1 + 1, y0, y1 + 1, x0, x1 + 1
+    return True
+
+
+@njit(cache=True, nogil=True)
+def masked_maxima(G, mask, lo, roi, off):
+    """Local maxima of ``G`` among the ``mask`` voxels of ``roi`` (scikit-image's rule for one
+    label, without its threshold; ``centerline._masked_maxima`` is the reference).
+
+    A mask voxel is a maximum where no mask voxel of the footprint around it is brighter;
+    outside ``roi`` the footprint reads the nearest voxel of ``roi`` (SciPy's
+    ``mode="nearest"`` on the cut-out); voxels outside the mask count as the lowest value.
+
+    Parameters
+    ----------
+    G : (gz, gy, gx) float, the image of the box whose first voxel is ``lo`` of ``mask``
+    mask : (nz, ny, nx) bool
+    lo : (3,) int64
+    roi : (6,) int64, the mask's bounding box (:func:`mask_bbox`), inside G's box
+    off : (k, 3) int64, the footprint's offsets (z, y, x), the centre among them
+
+    Returns
+    -------
+    all_max : bool
+        True where every mask voxel is a maximum (a flat object: scikit-image's rule differs,
+        the caller applies it).
+    peaks : (p, 3) int64, the maxima (mask voxel indices), in raster order
+    vals : (p,) G's dtype, G at them
+    """
+    z0, z1, y0, y1, x0, x1 = roi[0], roi[1], roi[2], roi[3], roi[4], roi[5]
+    cap = 64
+    peaks = np.empty((cap, 3), dtype=np.int64)
+    vals = np.empty(cap, dtype=G.dtype)
+    n = 0
+    all_max = True
+    for k in range(z0, z1):
+        for j in range(y0, y1):
+            for i in range(x0, x1):
+                if not mask[k, j, i]:
+                    continue
+                g = G[k - lo[0], j - lo[1], i - lo[2]]
+                is_max = True
+                for o in range(off.shape[0]):
+                    kk = min(max(k + off[o, 0], z0), z1 - 1)
+                    jj = min(max(j + off[o, 1], y0), y1 - 1)
+                    ii = min(max(i + off[o, 2], x0), x1 - 1)
+                    if mask[kk, jj, ii] and G[kk - lo[0], jj - lo[1], ii - lo[2]] > g:
+                        is_max = False
+                        break
+                if not is_max:
+                    all_max = False
+                    continue
+                if n == cap:
+                    cap *= 2
+                    p2 = np.empty((cap, 3), dtype=np.int64)
+                    v2 = np.empty(cap, dtype=G.dtype)
+                    p2[:n] = peaks[:n]
+                    v2[:n] = vals[:n]
+                    peaks, vals = p2, v2
+                peaks[n, 0], peaks[n, 1], peaks[n, 2] = k, j, i
+                vals[n] = g
+                n += 1
+    return all_max, peaks[:n].copy(), vals[:n].copy()
+
+
+@njit(cache=True, nogil=True)
+def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c):
+    """Gaussian-weighted, laterally tapered mean shift of bead centres (in place).
+
+    The weights of ``centerline._bead_mean_shift_python`` (the reference): a window of
+    ``2 win + 1`` voxels per axis around the voxel nearest the centre, zero beyond the crop,
+    negative intensities as zero; the Gaussian's lateral and axial factors and the taper are
+    tabulated once per iteration (the same weights to rounding).
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the crop
+    win : (3,) int64, the window's half-size (z, y, x), voxels
+    voxel_um : (3,) float64
+    d, sl, sz, taper_out, taper_w : float
+        Bead diameter, lateral / axial window sigma (um), taper radius and width (units of d).
+    n_iter : int
+    c : (b, 3) float64, centres in voxel coordinates (z, y, x), updated in place (kept inside
+        the crop)
+    """
+    nz, ny, nx = img.shape
+    wz, wy, wx = win[0], win[1], win[2]
+    ez = np.empty(2 * wz + 1)
+    eyx = np.empty((2 * wy + 1, 2 * wx + 1))
+    ex = np.empty(2 * wx + 1)
+    # per window row, the first and last column (crop indices) with a non-zero taper
+    x_lo = np.empty(2 * wy + 1, dtype=np.int64)
+    x_hi = np.empty(2 * wy + 1, dtype=np.int64)
+    limits = (nz - 1.0, ny - 1.0, nx - 1.0)
+    big_r = taper_out * d
+    for q in range(c.shape[0]):
+        for _ in range(n_iter):
+            b0 = int(np.rint(c[q, 0]))
+            b1 = int(np.rint(c[q, 1]))
+            b2 = int(np.rint(c[q, 2]))
+            for a in range(2 * wz + 1):
+                dz = (b0 - wz + a - c[q, 0]) * voxel_um[0]
+                ez[a] = np.exp(-(dz * dz) / (2 * sz * sz))
+            for b in range(2 * wx + 1):
+                dx = (b2 - wx + b - c[q, 2]) * voxel_um[2]
+                ex[b] = np.exp(-(dx * dx) / (2 * sl * sl))
+            j_lo = max(b1 - wy, 0)
+            j_hi = min(b1 + wy, ny - 1)
+            for i1 in range(j_lo, j_hi + 1):
+                a = i1 - b1 + wy
+                dy = (i1 - c[q, 1]) * voxel_um[1]
+                ey = np.exp(-(dy * dy) / (2 * sl * sl))
+                # the taper is zero beyond big_r laterally: only the columns within it (one
+                # voxel of margin; each weight still tested)
+                half = np.sqrt(max(big_r * big_r - dy * dy, 0.0)) / voxel_um[2] + 1.0
+                lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
+                hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
+                if abs(dy) > big_r * (1.0 + 1e-9):
+                    hi_x = lo_x - 1
+                x_lo[a] = lo_x
+                x_hi[a] = hi_x
+                for i2 in range(lo_x, hi_x + 1):
+                    dx = (i2 - c[q, 2]) * voxel_um[2]
+                    r = np.sqrt(dy * dy + dx * dx)
+                    t = (big_r - r) / (taper_w * d)
+                    if t <= 0.0:
+                        eyx[a, i2 - b2 + wx] = 0.0
+                        continue
+                    if t > 1.0:
+                        t = 1.0
+                    eyx[a, i2 - b2 + wx] = t * t * (ey * ex[i2 - b2 + wx])
+            den = 0.0
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for i0 in range(max(b0 - wz, 0), min(b0 + wz, nz - 1) + 1):
+                fz = ez[i0 - b0 + wz]
+                for i1 in range(j_lo, j_hi + 1):
+                    a = i1 - b1 + wy
+                    for i2 in range(x_lo[a], x_hi[a] + 1):
+                        # negative intensities weigh 0 (no branch: adding zeros is exact)
+                        wf = eyx[a, i2 - b2 + wx] * fz * max(img[i0, i1, i2], np.float32(0.0))
+                        den += wf
+                        s0 += wf * i0
+                        s1 += wf * i1
+                        s2 += wf * i2
+            if den <= 0.0:
+                break
+            moved = 0.0
+            new = (s0 / den, s1 / den, s2 / den)
+            for ax in range(3):
+                lim = 0.3 * d / voxel_um[ax]
+                step = min(max(new[ax] - c[q, ax], -lim), lim)
+                val2 = min(max(c[q, ax] + step, 0.0), limits[ax])
+                moved = max(moved, abs(val2 - c[q, ax]))
+                c[q, ax] = val2
+            if moved < 1e-3:
+                break
+
+
+@njit(cache=True, nogil=True)
+def merge_close(xyz, order, dist, keep):
+    """Greedy merge of points closer than ``dist``: in ``order``, a point is kept unless a kept
+    one lies within ``dist`` (``keep`` (n,) bool, written)."""
+    keep[:] = False
+    for i in order:
+        ok = True
+        for j in range(xyz.shape[0]):
+            if not keep[j]:
+                continue
+            dx = xyz[i, 0] - xyz[j, 0]
+            dy = xyz[i, 1] - xyz[j, 1]
+            dz = xyz[i, 2] - xyz[j, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < dist:
+                ok = False
+                break
+        keep[i] = ok
+
+
+@njit(cache=True, nogil=True)
+def _interp_cubic_dense(pts, dense_um):
+    """``centerline._interp_curve(pts)`` for 4 or more points at increasing arc length: the
+    interpolating cubic B-spline (not-a-knot knots, SciPy's ``make_interp_spline``; chord-length
+    parameter) sampled every ~``dense_um``. Returns (ok, dense); ok False where the points
+    repeat or fewer than 4 are given (the caller runs the reference)."""
+    n = pts.shape[0]
+    if n < 4:
+        return False, np.empty((0, 3))
+    u = np.empty(n)
+    _arclength(pts, u)
+    for i in range(1, n):
+        if not u[i] > u[i - 1]:
+            return False, np.empty((0, 3))
+    t = np.empty(n + 4)
+    for i in range(4):
+        t[i] = u[0]
+        t[n + i] = u[n - 1]
+    for i in range(2, n - 2):
+        t[i + 2] = u[i]
+    # the collocation matrix (4 non-zeros a row, a band), LU with partial pivoting
+    A = np.zeros((n, n))
+    N = np.empty(4)
+    left = np.empty(4)
+    right = np.empty(4)
+    for i in range(n):
+        span = _interval(t, n, u[i])
+        _cubic_basis(t, span, u[i], N, left, right)
+        for a in range(4):
+            A[i, span - 3 + a] = N[a]
+    coef = pts.copy()
+    for j in range(n):
+        p = j
+        for i in range(j + 1, min(j + 4, n)):
+            if abs(A[i, j]) > abs(A[p, j]):
+                p = i
+        if A[p, j] == 0.0:
+            return False, np.empty((0, 3))
+        if p != j:
+            for c in range(j, n):
+                A[j, c], A[p, c] = A[p, c], A[j, c]
+            for c in range(3):
+                coef[j, c], coef[p, c] = coef[p, c], coef[j, c]
+        hi = min(j + 8, n)  # the band and its fill from the row swaps
+        for i in range(j + 1, min(j + 4, n)):
+            f = A[i, j] / A[j, j]
+            if f == 0.0:
+                continue
+            for c in range(j, hi):
+                A[i, c] -= f * A[j, c]
+            for c in range(3):
+                coef[i, c] -= f * coef[j, c]
+    for i in range(n - 1, -1, -1):
+        for c in range(3):
+            s = coef[i, c]
+            for m in range(i + 1, min(i + 8, n)):
+                s -= A[i, m] * coef[m, c]
+            coef[i, c] = s / A[i, i]
+    nq = max(int(u[n - 1] / dense_um), 2) + 1
+    q = np.empty(nq)
+    _linspace(0.0, u[n - 1], nq, q)
+    dense = np.empty((nq, 3))
+    # Cox-de Boor at increasing q, span by span, with the knot differences' reciprocals of the
+    # span (the same basis to rounding as _cubic_basis)
+    span = -1
+    inv = np.empty(6)
+    for i in range(nq):
+        x = q[i]
+        s_new = 3 if span < 0 else span
+        while s_new < n - 1 and x >= t[s_new + 1]:
+            s_new += 1
+        if s_new != span:
+            span = s_new
+            p = 0
+            for j in range(1, 4):
+                for r in range(j):
+                    inv[p] = 1.0 / (t[span + r + 1] - t[span + 1 - j + r])
+                    p += 1
+        p = 0
+        N[0] = 1.0
+        for j in range(1, 4):
+            left[j] = x - t[span + 1 - j]
+            right[j] = t[span + j] - x
+            saved = 0.0
+            for r in range(j):
+                temp = N[r] * inv[p]
+                p += 1
+                N[r] = saved + right[r + 1] * temp
+                saved = left[j - r] * temp
+            N[j] = saved
+        for c in range(3):
+            acc = 0.0
+            for a in range(4):
+                acc += N[a] * coef[span - 3 + a, c]
+            dense[i, c] = acc
+    return True, dense
+
+
+@njit(cache=True, nogil=True)
+def _end_tangent(poly, i_end, i_in):
+    """The unit vector from vertex ``i_in`` to the end vertex ``i_end`` of ``poly``."""
+    t = np.empty(3)
+    for c in range(3):
+        t[c] = poly[i_end, c] - poly[i_in, c]
+    norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+    for c in range(3):
+        t[c] /= norm
+    return t
+
+
+@njit(cache=True, nogil=True)
+def bead_curve(beads, d, ext_um, dense_um, step_um, tips):
+    """The bead route's centre line (``centerline._bead_centerline``'s curve; the reference is
+    its Python path): the interpolating cubic spline through the bead centres, sampled every
+    ~``dense_um``; its length with both ends extended by ``ext_um`` along the end tangents
+    (``centerline._end_extension``); points every ~``step_um`` along it (``_resample``).
+
+    Parameters
+    ----------
+    beads : (n, 3) float64, bead centres in order, um
+    d, ext_um, dense_um, step_um : float, um
+    tips : (2, 3) float64, written: the ends of the extended curve
+
+    Returns
+    -------
+    ok : bool
+        False where the spline kernel declines (see :func:`_interp_cubic_dense`): nothing else
+        is then written or meaningful.
+    points : (m, 3) float64
+    s : (m,) float64, their arc length from the first, um
+    length : float, the extended curve's length, um
+    """
+    ok, dense = _interp_cubic_dense(beads, dense_um)
+    if not ok:
+        return False, dense, np.empty(0), 0.0
+    n = dense.shape[0]
+    s = np.empty(n)
+    _arclength(dense, s)
+    w = min(0.3 * d, 0.4 * s[n - 1])
+    i0 = max(np.searchsorted(s, w), 1)
+    i1 = min(np.searchsorted(s, s[n - 1] - w), n - 2)
+    t0 = _end_tangent(dense, 0, i0)
+    t1 = _end_tangent(dense, n - 1, i1)
+    ne = max(int(np.ceil((ext_um + dense_um / 2 - dense_um) / dense_um)), 0)
+    e = np.empty(ne)
+    for i in range(ne):
+        e[i] = dense_um + i * dense_um
+    # the extended polyline's length, segment by segment in its order
+    length = 0.0
+    prev = np.empty(3)
+    cur = np.empty(3)
+    for i in range(ne + n + ne):
+        if i < ne:
+            for c in range(3):
+                cur[c] = dense[0, c] + e[ne - 1 - i] * t0[c]
+        elif i < ne + n:
+            for c in range(3):
+                cur[c] = dense[i - ne, c]
+        else:
+            for c in range(3):
+                cur[c] = dense[n - 1, c] + e[i - ne - n] * t1[c]
+        if i > 0:
+            dx = cur[0] - prev[0]
+            dy = cur[1] - prev[1]
+            dz = cur[2] - prev[2]
+            length += np.sqrt(dx * dx + dy * dy + dz * dz)
+        if i == 0:
+            for c in range(3):
+                tips[0, c] = cur[c]
+        for c in range(3):
+            prev[c] = cur[c]
+    for c in range(3):
+        tips[1, c] = prev[c]
+    points = _resample_step(dense, step_um)
+    sp = np.empty(points.shape[0])
+    _linspace(0.0, s[n - 1], points.shape[0], sp)
+    return True, points, sp, length
+
+
+@njit(cache=True, nogil=True)
+def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
+    """``centerline._ring_like_between``'s statistic (its Python path is the reference): across
+    each pair of neighbouring beads, at their midpoint along the in-plane normal of their
+    axis (``_normals``' rule), the smoothed image at the offsets ``u`` (um, trilinear, zero
+    outside, float32 as SciPy's ``map_coordinates`` gives it); each profile's middle sample
+    over its largest (at least 1e-12); returns the median of these (float32, as NumPy's).
+
+    img : (nz, ny, nx) float32; origin_vox, voxel_um : (3,) float64 (as :func:`ridge_moments`);
+    beads : (n, 3) float64 um, n >= 2; u : (k,) float64, odd k, symmetric.
+    """
+    nb = beads.shape[0] - 1
+    ratio = np.empty(nb, dtype=np.float32)
+    for b in range(nb):
+        t0 = beads[b + 1, 0] - beads[b, 0]
+        t1 = beads[b + 1, 1] - beads[b, 1]
+        t2 = beads[b + 1, 2] - beads[b, 2]
+        norm = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        t0, t1, t2 = t0 / norm, t1 / norm, t2 / norm
+        n0, n1, n2 = t1, -t0, 0.0
+        if np.sqrt(n0 * n0 + n1 * n1) < 0.2:  # steep: t x ey
+            n0, n1, n2 = -t2, 0.0, t0
+        nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        # the midpoint and the normal in voxel coordinates (z, y, x): the samples along a line
+        # (the same points to rounding)
+        cz = 0.5 * (beads[b + 1, 2] + beads[b, 2]) / voxel_um[0] - origin_vox[0]
+        cy = 0.5 * (beads[b + 1, 1] + beads[b, 1]) / voxel_um[1] - origin_vox[1]
+        cx = 0.5 * (beads[b + 1, 0] + beads[b, 0]) / voxel_um[2] - origin_vox[2]
+        dz = n2 / nn / voxel_um[0]
+        dy = n1 / nn / voxel_um[1]
+        dx = n0 / nn / voxel_um[2]
+        top = np.float32(-np.inf)
+        mid = np.float32(0.0)
+        for k in range(u.size):
+            val = np.float32(_trilinear_fast(img, cz + u[k] * dz, cy + u[k] * dy, cx + u[k] * dx))
+            top = max(top, val)
+            if k == u.size // 2:
+                mid = val
+        ratio[b] = mid / max(top, np.float32(1e-12))
+    ratio.sort()
+    h = nb // 2
+    if nb % 2:
+        return ratio[h]
+    return (ratio[h - 1] + ratio[h]) / np.float32(2.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sym_row(out, s_lo, s_hi, has_lo, has_hi, wm):
+    """One symmetric tap pair of a correlation, a row at once: ``out += (lo + hi) * wm``, a
+    side beyond the edge as zero (not read), as :func:`_correlate_zy` sums it."""
+    if has_lo and has_hi:
+        for i in range(out.size):
+            out[i] += (np.float64(s_lo[i]) + np.float64(s_hi[i])) * wm
+    elif has_lo:
+        for i in range(out.size):
+            out[i] += np.float64(s_lo[i]) * wm
+    elif has_hi:
+        for i in range(out.size):
+            out[i] += np.float64(s_hi[i]) * wm
+
+
+@njit(cache=True, nogil=True)
+def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
+    """:func:`gaussian_separable` (``constant``) of the box ``lo:hi`` of ``img``, at the
+    ``mask`` voxels (and between them along x) only: the same sums (z, y, x passes, each
+    rounded to float32, zeros beyond the box), each pass only where a later one reads it.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the crop
+    lo, hi : (3,) int64, the box (crop voxels, half-open)
+    mask : (nz, ny, nx) bool
+    bbox : (6,) int64, the mask's bounding box (:func:`mask_bbox`), inside the box
+    wz, wy, wx : (2 r + 1,) float64, the symmetric weights per axis ([1.0]: no pass)
+    G : (gz, gy, gx) float32, the box's smoothing, written from the first to the last mask
+        voxel of each row (others untouched)
+    P1, P2 : (gz, gy, gx) float32 work arrays (the z and the z-y passes)
+    """
+    gz, gy, gx = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    rz, ry, rx = (wz.size - 1) // 2, (wy.size - 1) // 2, (wx.size - 1) // 2
+    z0, z1 = bbox[0], bbox[1]
+    nzr = z1 - z0
+    # per box row (z in the mask's range, y): the mask's first and last column, the columns
+    # the z-y pass must give (x reach), those the z pass must give (hull over the y reach)
+    ga = np.full((nzr, gy), gx, dtype=np.int64)
+    gb = np.full((nzr, gy), -1, dtype=np.int64)
+    for k in range(z0, z1):
+        for j in range(bbox[2], bbox[3]):
+            row = False
+            for i in range(bbox[4], bbox[5]):  # a plain OR, then the ends
+                row |= mask[k, j, i]
+            if not row:
+                continue
+            i = bbox[4]
+            while not mask[k, j, i]:
+                i += 1
+            ga[k - z0, j - lo[1]] = i - lo[2]
+            i = bbox[5] - 1
+            while not mask[k, j, i]:
+                i -= 1
+            gb[k - z0, j - lo[1]] = i - lo[2]
+    pa = np.empty((nzr, gy), dtype=np.int64)
+    pb = np.empty((nzr, gy), dtype=np.int64)
+    row = np.empty(gx)
+    line = np.empty(gx + 2 * rx)
+    for a in range(nzr):
+        for b in range(gy):
+            if gb[a, b] >= 0:
+                pa[a, b] = max(ga[a, b] - rx, 0)
+                pb[a, b] = min(gb[a, b] + rx, gx - 1)
+            else:
+                pa[a, b] = gx
+                pb[a, b] = -1
+    for a in range(nzr):
+        kz = a + z0 - lo[0]
+        for b in range(gy):
+            qa = gx
+            qb = -1
+            for m in range(max(b - ry, 0), min(b + ry, gy - 1) + 1):
+                if pb[a, m] >= 0:
+                    qa = min(qa, pa[a, m])
+                    qb = max(qb, pb[a, m])
+            # z pass (whole rows: contiguous in x; each voxel's sum in the same order)
+            if qb < qa:
+                continue
+            src = img[lo[0] + kz, lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
+            out = row[: qb - qa + 1]
+            for i in range(out.size):
+                out[i] = np.float64(src[i]) * wz[rz]
+            for m in range(rz, 0, -1):
+                s_lo = img[lo[0] + max(kz - m, 0), lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
+                s_hi = img[lo[0] + min(kz + m, gz - 1), lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
+                _sym_row(out, s_lo, s_hi, kz >= m, kz + m < gz, wz[rz - m])
+            dst = P1[kz, b, qa : qb + 1]
+            for i in range(out.size):
+                dst[i] = out[i]
+        # y pass
+        for b in range(gy):
+            ia, ib = pa[a, b], pb[a, b]
+            if ib < ia:
+                continue
+            src = P1[kz, b, ia : ib + 1]
+            out = row[: ib - ia + 1]
+            for i in range(out.size):
+                out[i] = np.float64(src[i]) * wy[ry]
+            for m in range(ry, 0, -1):
+                s_lo = P1[kz, max(b - m, 0), ia : ib + 1]
+                s_hi = P1[kz, min(b + m, gy - 1), ia : ib + 1]
+                _sym_row(out, s_lo, s_hi, b >= m, b + m < gy, wy[ry - m])
+            dst = P2[kz, b, ia : ib + 1]
+            for i in range(out.size):
+                dst[i] = out[i]
+        # x pass, over each row's span of mask voxels (rows at once, zeros beyond the box)
+        for b in range(gy):
+            ia, ib = ga[a, b], gb[a, b]
+            if ib < ia:
+                continue
+            c0 = ia - rx  # line[q] holds the box column c0 + q
+            nl = ib - ia + 1 + 2 * rx
+            for q in range(nl):
+                c = c0 + q
+                line[q] = np.float64(P2[kz, b, c]) if 0 <= c < gx else 0.0
+            out = row[: ib - ia + 1]
+            for i in range(out.size):
+                out[i] = line[i + rx] * wx[rx]
+            for m in range(rx, 0, -1):
+                wm = wx[rx - m]
+                for i in range(out.size):
+                    out[i] += (line[i + rx - m] + line[i + rx + m]) * wm
+            dst = G[kz, b, ia : ib + 1]
+            for i in range(out.size):
+                dst[i] = out[i]

@@ -28,6 +28,7 @@ path.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -719,7 +720,9 @@ def _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c) -> n
     return c
 
 
-def _masked_maxima(G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, threshold: float):
+def _masked_maxima(
+    G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, threshold: float, engine: str = "python"
+):
     """Local maxima of ``G`` inside ``mask``, (k, 3) voxel indices in raster order.
 
     The rule of scikit-image's ``peak_local_max(G, footprint=footprint, labels=mask,
@@ -727,8 +730,22 @@ def _masked_maxima(G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, thres
     tests): in the mask's bounding box, ``G`` with the voxels outside the mask set to the
     lowest float, its maximum filter over ``footprint`` (edges repeated); a maximum is a mask
     voxel equal to it and above ``threshold``; where every mask voxel equals it (a flat
-    object), the voxels that an opening of the mask removes.
+    object), the voxels that an opening of the mask removes. ``engine="numba"``: the maxima
+    by :func:`~chainshape.contour._kernels.masked_maxima` (the same voxels), this code for a
+    flat object.
     """
+    if engine == "numba" and _kernel_footprint(footprint) is not None and G.dtype.kind == "f":
+        from chainshape.contour._kernels import masked_maxima
+
+        mask = np.asarray(mask, dtype=bool)
+        roi = _mask_bbox(mask)
+        if roi is None:
+            return np.empty((0, 3), dtype=np.int64)
+        all_max, pk, vals = masked_maxima(
+            G, mask, np.zeros(3, dtype=np.int64), roi, _kernel_footprint(footprint)
+        )
+        if not all_max:
+            return pk[vals > threshold]
     nz = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
     if any(i.size == 0 for i in nz):
         return np.empty((0, 3), dtype=np.int64)
@@ -747,78 +764,79 @@ def _masked_maxima(G: np.ndarray, mask: np.ndarray, footprint: np.ndarray, thres
     return np.argwhere(out) + np.array([i[0] for i in nz])
 
 
-def locate_beads(
-    crop: _Crop, *, bead_diameter_um: float, n_iter: int = 10, engine: str = "auto"
-) -> np.ndarray:
-    """Bead centres (x, y, z) um in one object: bead-scale maxima, then a weighted mean shift.
+def _mask_bbox(mask: np.ndarray) -> np.ndarray | None:
+    """The bounding box of a bool mask's voxels, (6,) int64 z0, z1, y0, y1, x0, x1 (half-open),
+    by :func:`~chainshape.contour._kernels.mask_bbox` (a Fortran-ordered mask read as its
+    C-ordered transpose); None where it is empty."""
+    from chainshape.contour._kernels import mask_bbox
 
-    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` for the mean shift."""
-    engine = resolve_engine(engine)
-    d = float(bead_diameter_um)
-    v = crop.voxel_um
-    sig = [0.0 if crop.is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
-    nzi = [
-        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
-    ]
-    if any(i.size == 0 for i in nzi):
-        return np.empty((0, 3))
-    # the bead-scale smoothing is read inside the object only: smooth its bounding box plus
-    # the filter's radius (the same values there as smoothing the whole crop)
+    out = np.empty(6, dtype=np.int64)
+    if mask.flags.f_contiguous and not mask.flags.c_contiguous:
+        if not mask_bbox(mask.T, out):
+            return None
+        return out[[4, 5, 2, 3, 0, 1]]
+    return out if mask_bbox(mask, out) else None
+
+
+def _kernel_footprint(footprint: np.ndarray) -> np.ndarray | None:
+    """A footprint's offsets from its centre (k, 3) int64, nearest first (the maxima kernel
+    stops at the first brighter neighbour); None where the kernel does not apply (an even
+    size, the centre not in it)."""
+    fp = np.asarray(footprint, dtype=bool)
+    if fp.ndim != 3 or any(n % 2 == 0 for n in fp.shape) or not fp[tuple(n // 2 for n in fp.shape)]:
+        return None
+    off = np.argwhere(fp) - np.array(fp.shape) // 2
+    return np.ascontiguousarray(off[np.argsort((off**2).sum(axis=1), kind="stable")])
+
+
+@functools.lru_cache(maxsize=16)
+def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
+    """The bead-scale constants of :func:`locate_beads` for one bead diameter and voxel size
+    (read-only arrays): the smoothing (sigma and reach per axis, voxels, and its weights), the
+    maxima's footprint and its kernel offsets, the mean shift's window."""
+    v = np.asarray(voxel_um, dtype=float)
+    sig = [0.0 if is2d else 0.2 * d / v[0], 0.2 * d / v[1], 0.2 * d / v[2]]
     reach = [int(3.0 * s + 0.5) if s > 1e-15 else 0 for s in sig]
-    lo = np.array([max(i[0] - r, 0) for i, r in zip(nzi, reach, strict=True)])
-    box = tuple(
-        slice(a, min(i[-1] + 1 + r, n))
-        for a, i, r, n in zip(lo, nzi, reach, crop.mask.shape, strict=True)
-    )
-    G = gaussian(
-        np.ascontiguousarray(crop.img[box]), sig, mode="constant", truncate=3.0, engine=engine
-    )
-    in_box = crop.mask[box]
     rad = 0.4 * d
-    fz = 0 if crop.is2d else int(np.floor(rad / v[0]))
+    fz = 0 if is2d else int(np.floor(rad / v[0]))
     fy, fx = int(np.floor(rad / v[1])), int(np.floor(rad / v[2]))
     zz, yy, xx = np.mgrid[-fz : fz + 1, -fy : fy + 1, -fx : fx + 1]
     fp = ((zz * v[0]) ** 2 + (yy * v[1]) ** 2 + (xx * v[2]) ** 2) <= rad**2
-    gmax = G[in_box].max()
-    # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
-    pk = _masked_maxima(G, in_box, fp, 0.3 * gmax)
-    if pk.shape[0] == 0:
-        return np.empty((0, 3))
-    seeds = (pk + lo).astype(float)
-    # mean shift on the raw (background-subtracted) intensities
-    wz = 0 if crop.is2d else int(np.ceil(0.9 * d / v[0]))
-    wy, wx = int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))
-    oz, oy, ox = np.mgrid[-wz : wz + 1, -wy : wy + 1, -wx : wx + 1]
-    off = np.stack([oz.ravel(), oy.ravel(), ox.ravel()], axis=1)
-    sl, sz = 0.3 * d, 0.45 * d
-    pad = np.array([wz, wy, wx])
-    img = np.pad(crop.img, [(p, p) for p in pad])
-    c = seeds.copy()
-    limits = np.array(crop.img.shape, dtype=float) - 1
-    if engine == "numba":
-        # numba kernels: imported (and compiled) only when the numba engine runs
-        from chainshape.contour._kernels import bead_mean_shift
+    wz = 0 if is2d else int(np.ceil(0.9 * d / v[0]))
+    win = np.array([wz, int(np.ceil(0.9 * d / v[1])), int(np.ceil(0.9 * d / v[2]))])
+    weights = [
+        None if w is None else np.ascontiguousarray(w, dtype=np.float64)
+        for w in (_gaussian_weights(s, 3.0) for s in sig)
+    ]
+    out = {
+        "sig": sig,
+        "reach": reach,
+        "weights": weights,
+        "fp": fp,
+        "fp_off": _kernel_footprint(fp),
+        "win": win.astype(np.int64),
+        # the weights per axis for the kernel ([1.0]: no pass)
+        "passes": tuple(np.ones(1) if w is None else w for w in weights),
+    }
+    for a in [fp, out["fp_off"], out["win"], *out["passes"]]:
+        a.setflags(write=False)
+    return out
 
-        # only offsets that can fall inside the taper radius: the window's centre is within
-        # half a voxel of the bead centre, the others weigh exactly 0 (the same sums)
-        gap = np.maximum(np.abs(off[:, 1:]) - 0.5, 0.0) * v[1:]
-        near = np.sqrt((gap**2).sum(axis=1)) < TAPER_OUT * d
-        bead_mean_shift(
-            img.astype(np.float32, copy=False),  # a float32 crop is padded as it is
-            pad.astype(np.int64),
-            np.ascontiguousarray(off[near], dtype=np.int64),
-            v.astype(np.float64),
-            d,
-            sl,
-            sz,
-            TAPER_OUT,
-            TAPER_W,
-            n_iter,
-            limits,
-            c,
-        )
-    else:
-        c = _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, c)
+
+def _bead_box(crop: _Crop, geo: dict, bbox) -> tuple[np.ndarray, tuple]:
+    """The first voxel (3,) and the slices of the object's bounding box ``bbox`` (z0, z1, y0,
+    y1, x0, x1) grown by the smoothing's reach, within the crop."""
+    lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(geo["reach"])], dtype=np.int64)
+    box = tuple(
+        slice(lo[a], min(bbox[2 * a + 1] + r, n))
+        for a, (r, n) in enumerate(zip(geo["reach"], crop.mask.shape, strict=True))
+    )
+    return lo, box
+
+
+def _bead_xyz(crop: _Crop, c: np.ndarray) -> np.ndarray:
+    """Crop voxel coordinates (k, 3) (z, y, x) -> (k, 3) um (x, y, z) (in 2D at the plane)."""
+    v = crop.voxel_um
     xyz = np.column_stack(
         [
             (c[:, 2] + crop.origin_vox[2]) * v[2],
@@ -828,6 +846,93 @@ def locate_beads(
     )
     if crop.is2d:
         xyz[:, 2] = crop.origin_vox[0] * v[0]
+    return xyz
+
+
+def locate_beads(
+    crop: _Crop, *, bead_diameter_um: float, n_iter: int = 10, engine: str = "auto"
+) -> np.ndarray:
+    """Bead centres (x, y, z) um in one object: bead-scale maxima, then a weighted mean shift.
+
+    The bead-scale smoothing (sigma 0.2 d) of the object's bounding box; its maxima within a
+    0.4 d ball, inside the object, above 0.3 of its brightest (:func:`_masked_maxima`); from
+    each, a mean shift on the raw intensities; of centres closer than d / 2 the brighter
+    seed's.
+
+    ``engine``: ``"auto"`` | ``"numba"`` | ``"python"`` (the reference: SciPy's filters and
+    NumPy)."""
+    engine = resolve_engine(engine)
+    d = float(bead_diameter_um)
+    v = crop.voxel_um
+    geo = _bead_geometry(d, tuple(float(x) for x in v), bool(crop.is2d))
+    sl, sz = 0.3 * d, 0.45 * d
+    if engine == "numba":
+        from chainshape.contour._kernels import (
+            bead_mean_shift,
+            masked_gaussian,
+            masked_maxima,
+            merge_close,
+        )
+
+        mask = crop.mask
+        bbox = _mask_bbox(mask)
+        if bbox is None:
+            return np.empty((0, 3))
+        lo, box = _bead_box(crop, geo, bbox)
+        # the bead-scale smoothing is read inside the object only: smooth its bounding box
+        # plus the filter's radius (the same values there as smoothing the whole crop)
+        if crop.img.dtype == np.float32:
+            # the smoothing at the object's voxels only (the maxima read nothing else)
+            img = np.ascontiguousarray(crop.img)
+            hi = np.array([b.stop for b in box], dtype=np.int64)
+            shape = tuple(hi - lo)
+            G, P1, P2 = (np.empty(shape, dtype=np.float32) for _ in range(3))
+            masked_gaussian(img, lo, hi, mask, bbox, *geo["passes"], G, P1, P2)
+        else:
+            G = ndi.gaussian_filter(crop.img[box], geo["sig"], mode="constant", truncate=3.0)
+        all_max, pk, gval = masked_maxima(G, mask, lo, bbox, geo["fp_off"])
+        # maxima above 0.3 of the object's brightest (its brightest voxel is one of them)
+        thr = 0.3 * gval.max()
+        if all_max:  # a flat object: the reference's rule
+            pk = _masked_maxima(G, mask[box], geo["fp"], thr) + lo
+            gval = G[tuple((pk - lo).T)]
+        else:
+            sel = gval > thr
+            pk, gval = pk[sel], gval[sel]
+        if pk.shape[0] == 0:
+            return np.empty((0, 3))
+        c = pk.astype(float)
+        img = np.ascontiguousarray(crop.img, dtype=np.float32)
+        bead_mean_shift(
+            img, geo["win"], v.astype(np.float64), d, sl, sz, TAPER_OUT, TAPER_W, n_iter, c
+        )
+        xyz = _bead_xyz(crop, c)
+        keep = np.empty(xyz.shape[0], dtype=bool)
+        merge_close(xyz, np.argsort(-gval), 0.5 * d, keep)
+        return xyz[keep]
+    nzi = [
+        np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
+    ]
+    if any(i.size == 0 for i in nzi):
+        return np.empty((0, 3))
+    lo, box = _bead_box(crop, geo, [x for i in nzi for x in (i[0], i[-1] + 1)])
+    G = ndi.gaussian_filter(crop.img[box], geo["sig"], mode="constant", truncate=3.0)
+    in_box = crop.mask[box]
+    gmax = G[in_box].max()
+    # maxima within the footprint, inside the object, above 0.3 of its brightest; in raster order
+    pk = _masked_maxima(G, in_box, geo["fp"], 0.3 * gmax)
+    if pk.shape[0] == 0:
+        return np.empty((0, 3))
+    seeds = (pk + lo).astype(float)
+    # mean shift on the raw (background-subtracted) intensities
+    wz, wy, wx = (int(w) for w in geo["win"])
+    oz, oy, ox = np.mgrid[-wz : wz + 1, -wy : wy + 1, -wx : wx + 1]
+    off = np.stack([oz.ravel(), oy.ravel(), ox.ravel()], axis=1)
+    pad = np.array([wz, wy, wx])
+    img = np.pad(crop.img, [(p, p) for p in pad])
+    limits = np.array(crop.img.shape, dtype=float) - 1
+    c = _bead_mean_shift_python(img, pad, off, v, d, sl, sz, n_iter, limits, seeds)
+    xyz = _bead_xyz(crop, c)
     # merge duplicates closer than d/2 (keep the brighter seed)
     gval = G[tuple((np.round(seeds).astype(int) - lo).T)]
     order = np.argsort(-gval)
@@ -899,20 +1004,42 @@ def link_beads(
 
 
 def _bead_centerline(
-    beads: np.ndarray, d: float, sampling_um: float, route: str, notes: list
+    beads: np.ndarray, d: float, sampling_um: float, route: str, notes: list, engine: str = "auto"
 ) -> Centerline:
-    dense = _interp_curve(beads)
-    ext = _end_extension(dense, d, 0.5 * d)
-    se = arclength(ext)
-    tips = ext[[0, -1]]
-    length = float(se[-1] - se[0])
-    points, s_out = _resample(dense, sampling_um)
+    """The centre line through ordered bead centres (n, 3) um: the interpolating cubic spline
+    (:func:`_interp_curve`), its length with both ends extended by d / 2, points every
+    ``sampling_um``. ``engine="numba"``: the curve by :func:`~chainshape.contour._kernels.
+    bead_curve` (the same to rounding; this code, the reference, where it declines)."""
+    ok = False
+    if resolve_engine(engine) == "numba":
+        from chainshape.contour._kernels import bead_curve
+
+        tips = np.empty((2, 3))
+        ok, points, s_out, length = bead_curve(
+            np.ascontiguousarray(beads, dtype=np.float64), d, 0.5 * d, _DENSE_UM, sampling_um, tips
+        )
+    if not ok:
+        dense = _interp_curve(beads)
+        ext = _end_extension(dense, d, 0.5 * d)
+        se = arclength(ext)
+        tips = ext[[0, -1]]
+        length = float(se[-1] - se[0])
+        points, s_out = _resample(dense, sampling_um)
     # the scatter of the neighbour distances about d estimates the localisation error
     # (a distance mixes two independent errors: divide by sqrt 2)
     gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
     loc = float(np.sqrt(np.mean((gaps - d) ** 2) / 2)) if gaps.size else float("nan")
     return Centerline(
-        points, s_out, tips, length, beads.copy(), int(beads.shape[0]), True, route, loc, notes
+        points,
+        s_out,
+        tips,
+        float(length),
+        beads.copy(),
+        int(beads.shape[0]),
+        True,
+        route,
+        loc,
+        notes,
     )
 
 
@@ -939,17 +1066,32 @@ def bead_route_centerlines(
     return out
 
 
-def _ring_like_between(crop: _Crop, beads: np.ndarray, d: float) -> bool:
-    """True when the chain is dark on its axis half-way between the found maxima."""
+def _ring_median_ratio(crop: _Crop, beads: np.ndarray, d: float, engine: str = "auto"):
+    """Across the axis half-way between consecutive beads (n, 3) um, the smoothed image's
+    middle sample over its largest along the in-plane normal (+-0.8 d); their median (float32).
+
+    ``engine="numba"`` (a float32 smoothed crop): by
+    :func:`~chainshape.contour._kernels.ring_median_ratio` (the same to rounding)."""
+    u = np.arange(-0.8 * d, 0.8 * d + 1e-9, 0.02)
+    if resolve_engine(engine) == "numba" and crop.smooth.dtype == np.float32:
+        from chainshape.contour._kernels import ring_median_ratio
+
+        img, origin, vox = crop.kernel_args("smooth")
+        b = np.ascontiguousarray(beads, dtype=np.float64)
+        return np.float32(ring_median_ratio(img, origin, vox, b, u, crop.is2d))
     mid = 0.5 * (beads[1:] + beads[:-1])
     t = beads[1:] - beads[:-1]
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     n1, _ = _normals(t, crop.is2d)
-    u = np.arange(-0.8 * d, 0.8 * d + 1e-9, 0.02)
     prof = crop.sample(mid[:, None, :] + u[None, :, None] * n1[:, None, :], "smooth")
     centre = prof[:, u.size // 2]
     ratio = centre / np.maximum(prof.max(axis=1), 1e-12)
-    return bool(np.median(ratio) < 0.7)
+    return np.median(ratio)
+
+
+def _ring_like_between(crop: _Crop, beads: np.ndarray, d: float, engine: str = "auto") -> bool:
+    """True when the chain is dark on its axis half-way between the found maxima."""
+    return bool(_ring_median_ratio(crop, beads, d, engine) < 0.7)
 
 
 def hybrid_centerline(

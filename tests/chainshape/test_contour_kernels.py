@@ -67,10 +67,12 @@ def test_bead_mean_shift_numba_equals_numpy():
     c0 = ch.beads_um[:, ::-1] / vox + rng.uniform(-1.5, 1.5, size=(8, 3))
     ref = _bead_mean_shift_python(imgp, pad, off, vox, d, 0.3 * d, 0.45 * d, 10, limits, c0)
     got = c0.copy()
+    # the kernel reads the unpadded crop (zero beyond it) and tabulates the Gaussian's factors
+    # (exp(a) exp(b) for exp(a + b): the same weights to ~1e-16 relative): the same centres to
+    # ~1e-13 voxels after 10 contracting iterations; 1e-9 leaves a wide margin
     bead_mean_shift(
-        imgp,
+        np.ascontiguousarray(img),
         pad.astype(np.int64),
-        off.astype(np.int64),
         vox,
         d,
         0.3 * d,
@@ -78,7 +80,6 @@ def test_bead_mean_shift_numba_equals_numpy():
         TAPER_OUT,
         TAPER_W,
         10,
-        limits,
         got,
     )
     np.testing.assert_allclose(got, ref, atol=1e-9)
@@ -88,13 +89,17 @@ def test_bead_mean_shift_numba_equals_numpy():
     assert err.max() < 0.1
 
 
-def test_engines_give_the_same_beads_and_engine_names():
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_engines_give_the_same_beads_and_engine_names(order):
     ch = m.straight_chain(6, center_um=(5.0, 4.0, 2.5), angle_deg=25)
     vox = np.array([0.5, 0.2, 0.2])
     img = m.render_stack([ch], shape=(10, 40, 52), voxel_um=vox, seed=5).astype(np.float32) - 5
-    crop = _Crop(img, img, img > 30, np.zeros(3), vox, False)
+    # a Fortran-ordered mask as the segmentation's label windows give it
+    crop = _Crop(img, img, np.asarray(img > 30, order=order), np.zeros(3), vox, False)
     a = locate_beads(crop, bead_diameter_um=1.48, engine="python")
     b = locate_beads(crop, bead_diameter_um=1.48, engine="numba")
+    # the same maxima (the smoothing's sums identical), the mean shift's weights to rounding
+    # (see test_bead_mean_shift_numba_equals_numpy)
     np.testing.assert_allclose(a, b, atol=1e-9)
     assert a.shape == (6, 3)
     assert resolve_engine("auto") == "numba"
@@ -430,8 +435,9 @@ def test_far_fraction_equals_kdtree(is2d):
     assert 0.05 < _branched(crop, cl, 1.48, "numba") < 0.95
 
 
+@pytest.mark.parametrize("engine", ["python", "numba"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_masked_maxima_equal_peak_local_max(seed):
+def test_masked_maxima_equal_peak_local_max(seed, engine):
     from skimage.feature import peak_local_max
 
     from chainshape.contour.centerline import _masked_maxima
@@ -448,7 +454,7 @@ def test_masked_maxima_equal_peak_local_max(seed):
             threshold_abs=thr,
             exclude_border=False,
         )
-        got = _masked_maxima(G, mask, fp, thr)
+        got = _masked_maxima(G, mask, fp, thr, engine)
         assert ref.shape[0] > 3
         np.testing.assert_array_equal(got, ref[np.lexsort(ref.T[::-1])])
     # a flat object: the voxels an opening removes (scikit-image's rule for a trivial image)
@@ -460,7 +466,8 @@ def test_masked_maxima_equal_peak_local_max(seed):
     ref = peak_local_max(
         flat, footprint=fp, labels=obj.astype(np.int32), threshold_abs=0.5, exclude_border=False
     )
-    np.testing.assert_array_equal(_masked_maxima(flat, obj, fp, 0.5), ref[np.lexsort(ref.T[::-1])])
+    got = _masked_maxima(flat, obj, fp, 0.5, engine)
+    np.testing.assert_array_equal(got, ref[np.lexsort(ref.T[::-1])])
 
 
 def test_segmentation_distance_is_the_initial_paths_own():
@@ -476,3 +483,124 @@ def test_segmentation_distance_is_the_initial_paths_own():
     # a stored transform that does not fit the mask's box is not used
     odd = dataclasses.replace(crop, distance_um=crop.distance_um[:-1])
     np.testing.assert_array_equal(_initial_path(odd, "numba"), _initial_path(bare, "numba"))
+
+
+# --------------------------------------------------------------------------- bead route kernels
+
+
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_mask_bbox_equals_numpy(order):
+    from chainshape.contour.centerline import _mask_bbox
+
+    for seed, thr in [(3, 1.2), (4, 2.5), (5, 9.0)]:
+        mask = np.asarray(_smooth_field(seed, shape=(6, 30, 41)) > thr, order=order)
+        nz = [
+            np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
+        ]
+        got = _mask_bbox(mask)
+        if nz[0].size == 0:
+            assert got is None
+            continue
+        assert got.tolist() == [x for i in nz for x in (int(i[0]), int(i[-1]) + 1)]
+    one = np.zeros((3, 4, 5), dtype=bool, order=order)
+    one[2, 0, 4] = True
+    assert _mask_bbox(one).tolist() == [2, 3, 0, 1, 4, 5]
+
+
+@pytest.mark.parametrize("is2d", [False, True])
+def test_masked_gaussian_equals_scipy_at_the_mask(is2d):
+    from scipy import ndimage as ndi
+
+    from chainshape.contour._kernels import masked_gaussian
+    from chainshape.contour.centerline import _gaussian_weights, _mask_bbox
+
+    shape = (1, 40, 47) if is2d else (9, 40, 47)
+    rng = np.random.default_rng(6)
+    img = rng.normal(size=shape).astype(np.float32)
+    mask = _smooth_field(7, shape=shape) > 0.8
+    bbox = _mask_bbox(mask)
+    sig = [0.0 if is2d else 0.6, 1.5, 1.4]
+    reach = [int(3.0 * s + 0.5) for s in sig]
+    # a box around the mask, cut by the crop's edges on some sides
+    lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(reach)], dtype=np.int64)
+    hi = np.array([min(bbox[2 * a + 1] + r, n) for a, (r, n) in enumerate(zip(reach, shape))])
+    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    ws = [np.ones(1) if s == 0 else _gaussian_weights(s, 3.0) for s in sig]
+    G, P1, P2 = (np.full(tuple(hi - lo), np.nan, dtype=np.float32) for _ in range(3))
+    masked_gaussian(img, lo, hi.astype(np.int64), mask, bbox, *ws, G, P1, P2)
+    ref = ndi.gaussian_filter(img[box], sig, mode="constant", truncate=3.0)
+    m = mask[box]
+    assert m.sum() > 50
+    # the same float64 sums in the same order, rounded to float32 after each pass: equal
+    np.testing.assert_array_equal(G[m], ref[m])
+
+
+def test_merge_close_equals_python():
+    from chainshape.contour._kernels import merge_close
+
+    rng = np.random.default_rng(8)
+    xyz = rng.uniform(0, 3, size=(40, 3))
+    order = rng.permutation(40)
+    close = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2)) < 0.7
+    ref = np.zeros(40, dtype=bool)
+    for i in order:
+        if not (close[i] & ref).any():
+            ref[i] = True
+    got = np.empty(40, dtype=bool)
+    merge_close(xyz, order, 0.7, got)
+    assert 3 < ref.sum() < 40
+    np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 12])
+def test_bead_curve_equals_scipy_spline(n):
+    from chainshape.contour.centerline import _bead_centerline
+
+    d = 1.48
+    ch = m.buckled_chain(n, wavelength_um=7, amplitude_um=0.8, center_um=(6.3, 5.1, 2.7))
+    beads = ch.beads_um + np.random.default_rng(n).normal(0, 0.05, size=(n, 3))
+    a = _bead_centerline(beads, d, 0.1, "beads", [], engine="python")
+    b = _bead_centerline(beads, d, 0.1, "beads", [], engine="numba")
+    # the same collocation system solved by another elimination (SciPy: LAPACK's banded LU)
+    # and the same basis summed in another order: rounding, ~cond * 1e-16 * 10 um < 1e-12 um
+    for f in ("points_um", "s_um", "tips_um", "beads_um"):
+        np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=0, atol=1e-10)
+    assert b.length_um == pytest.approx(a.length_um, rel=1e-12)
+    assert b.fit_rms_um == a.fit_rms_um and b.n_beads == a.n_beads == n
+    # and the curve passes through the beads
+    dist = np.min(np.linalg.norm(b.points_um[None] - beads[:, None], axis=2), axis=1)
+    assert dist.max() < 0.06  # points every 0.1 um: a bead within half a step of one
+
+
+def test_bead_curve_declines_repeated_points():
+    from chainshape.contour._kernels import bead_curve
+
+    beads = np.array([[0.0, 0, 0], [1.5, 0, 0], [1.5, 0, 0], [3.0, 0.2, 0], [4.5, 0, 0]])
+    ok, *_ = bead_curve(beads, 1.48, 0.74, 0.01, 0.1, np.empty((2, 3)))
+    assert not ok
+
+
+@pytest.mark.parametrize("is2d", [False, True])
+def test_ring_median_ratio_equals_numpy(is2d):
+    from scipy import ndimage as ndi
+
+    from chainshape.contour.centerline import _ring_median_ratio
+
+    vox = np.array([0.5, 0.2, 0.2])
+    d = 1.48
+    zc = 0.0 if is2d else 2.7
+    ch = m.buckled_chain(7, wavelength_um=7, amplitude_um=0.8, center_um=(6.3, 5.1, zc))
+    shape = (1, 56, 64) if is2d else (12, 56, 64)
+    img = m.render_stack([ch], shape=shape, voxel_um=vox, seed=3).astype(np.float32) - 5
+    sm = ndi.gaussian_filter(img, [0 if is2d else 0.5, 0.5, 0.5]).astype(np.float32)
+    origin = np.array([0.0, 2.0, 3.0])
+    crop = _Crop(img, sm, img > 30, origin, vox, is2d)
+    beads = ch.beads_um.copy()
+    if not is2d:
+        beads[6] = beads[5] + [0.05, 0.05, 1.4]  # a steep pair: the other normal (t x ey)
+    a = _ring_median_ratio(crop, beads, d, "python")
+    b = _ring_median_ratio(crop, beads, d, "numba")
+    # float32 samples of the same trilinear interpolation at the same points to rounding
+    # (summed in another order): ratios to a few float32 ulps
+    assert b == pytest.approx(a, rel=1e-6)
+    assert 0.3 < a < 1.0
