@@ -1005,7 +1005,11 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
 
 # --------------------------------------------------------------------------- bead route
 # (the beads part of the contour speed work: locate_beads, _masked_maxima, _bead_centerline,
-# _ring_like_between)
+# _ring_like_between). References, in chainshape.contour.centerline: locate_beads(...,
+# engine="python") (SciPy's gaussian_filter and _bead_mean_shift_python), _masked_maxima(...,
+# "python") (SciPy's maximum_filter; the tests check it against scikit-image's peak_local_max),
+# _bead_centerline(..., engine="python") (SciPy's make_interp_spline) and
+# _ring_median_ratio(..., "python") (SciPy's map_coordinates).
 
 
 @njit(cache=True, nogil=True)

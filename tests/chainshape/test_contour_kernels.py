@@ -523,8 +523,8 @@ def test_masked_gaussian_equals_scipy_at_the_mask(is2d):
     reach = [int(3.0 * s + 0.5) for s in sig]
     # a box around the mask, cut by the crop's edges on some sides
     lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(reach)], dtype=np.int64)
-    hi = np.array([min(bbox[2 * a + 1] + r, n) for a, (r, n) in enumerate(zip(reach, shape))])
-    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    hi = np.array([min(bbox[2 * a + 1] + r, n) for a, (r, n) in enumerate(zip(reach, shape, strict=True))])
+    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
     ws = [np.ones(1) if s == 0 else _gaussian_weights(s, 3.0) for s in sig]
     G, P1, P2 = (np.full(tuple(hi - lo), np.nan, dtype=np.float32) for _ in range(3))
     masked_gaussian(img, lo, hi.astype(np.int64), mask, bbox, *ws, G, P1, P2)
