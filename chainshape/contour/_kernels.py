@@ -1282,10 +1282,11 @@ def _interp_cubic_dense(pts, dense_um):
     q = np.empty(nq)
     _linspace(0.0, u[n - 1], nq, q)
     dense = np.empty((nq, 3))
-    # Cox-de Boor at increasing q, span by span, with the knot differences' reciprocals of the
-    # span (the same basis to rounding as _cubic_basis)
+    # de Boor's algorithm at increasing q, span by span, with the reciprocals of the span's
+    # knot differences (the same curve to rounding as SciPy's evaluation)
     span = -1
     inv = np.empty(6)
+    dd = np.empty((4, 3))
     for i in range(nq):
         x = q[i]
         s_new = 3 if span < 0 else span
@@ -1294,27 +1295,22 @@ def _interp_cubic_dense(pts, dense_um):
         if s_new != span:
             span = s_new
             p = 0
-            for j in range(1, 4):
-                for r in range(j):
-                    inv[p] = 1.0 / (t[span + r + 1] - t[span + 1 - j + r])
+            for r in range(1, 4):
+                for j in range(3, r - 1, -1):
+                    inv[p] = 1.0 / (t[j + 1 + span - r] - t[j + span - 3])
                     p += 1
+        for j in range(4):
+            for c in range(3):
+                dd[j, c] = coef[j + span - 3, c]
         p = 0
-        N[0] = 1.0
-        for j in range(1, 4):
-            left[j] = x - t[span + 1 - j]
-            right[j] = t[span + j] - x
-            saved = 0.0
-            for r in range(j):
-                temp = N[r] * inv[p]
+        for r in range(1, 4):
+            for j in range(3, r - 1, -1):
+                alpha = (x - t[j + span - 3]) * inv[p]
                 p += 1
-                N[r] = saved + right[r + 1] * temp
-                saved = left[j - r] * temp
-            N[j] = saved
+                for c in range(3):
+                    dd[j, c] = (1.0 - alpha) * dd[j - 1, c] + alpha * dd[j, c]
         for c in range(3):
-            acc = 0.0
-            for a in range(4):
-                acc += N[a] * coef[span - 3 + a, c]
-            dense[i, c] = acc
+            dense[i, c] = dd[3, c]
     return True, dense
 
 
@@ -1446,18 +1442,34 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sym_row(out, s_lo, s_hi, has_lo, has_hi, wm):
-    """One symmetric tap pair of a correlation, a row at once: ``out += (lo + hi) * wm``, a
-    side beyond the edge as zero (not read), as :func:`_correlate_zy` sums it."""
-    if has_lo and has_hi:
-        for i in range(out.size):
-            out[i] += (np.float64(s_lo[i]) + np.float64(s_hi[i])) * wm
-    elif has_lo:
-        for i in range(out.size):
-            out[i] += np.float64(s_lo[i]) * wm
-    elif has_hi:
-        for i in range(out.size):
-            out[i] += np.float64(s_hi[i]) * wm
+def _rows_pass(src, axis, k, j, pos, n, w, row, dst):
+    """One pass of :func:`masked_gaussian` for one row: ``dst`` (c,) = the correlation of
+    ``src`` (., ., c) along ``axis`` (0 or 1) at row (k, j), whose position in the box along
+    it is ``pos`` of ``n`` (zeros beyond: not read), as :func:`_correlate_zy` sums it;
+    ``row``: a float64 work array of at least c."""
+    r = (w.size - 1) // 2
+    out = row[: dst.size]
+    for i in range(out.size):
+        out[i] = np.float64(src[k, j, i]) * w[r]
+    for m in range(r, 0, -1):
+        has_lo = pos >= m
+        has_hi = pos + m < n
+        d_lo = m if has_lo else 0
+        d_hi = m if has_hi else 0
+        s_lo = src[k - d_lo, j] if axis == 0 else src[k, j - d_lo]
+        s_hi = src[k + d_hi, j] if axis == 0 else src[k, j + d_hi]
+        wm = w[r - m]
+        if has_lo and has_hi:
+            for i in range(out.size):
+                out[i] += (np.float64(s_lo[i]) + np.float64(s_hi[i])) * wm
+        elif has_lo:
+            for i in range(out.size):
+                out[i] += np.float64(s_lo[i]) * wm
+        elif has_hi:
+            for i in range(out.size):
+                out[i] += np.float64(s_hi[i]) * wm
+    for i in range(out.size):
+        dst[i] = out[i]
 
 
 @njit(cache=True, nogil=True)
@@ -1478,7 +1490,7 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
     P1, P2 : (gz, gy, gx) float32 work arrays (the z and the z-y passes)
     """
     gz, gy, gx = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
-    rz, ry, rx = (wz.size - 1) // 2, (wy.size - 1) // 2, (wx.size - 1) // 2
+    ry, rx = (wy.size - 1) // 2, (wx.size - 1) // 2
     z0, z1 = bbox[0], bbox[1]
     nzr = z1 - z0
     # per box row (z in the mask's range, y): the mask's first and last column, the columns
@@ -1522,35 +1534,14 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                     qa = min(qa, pa[a, m])
                     qb = max(qb, pb[a, m])
             # z pass (whole rows: contiguous in x; each voxel's sum in the same order)
-            if qb < qa:
-                continue
-            src = img[lo[0] + kz, lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
-            out = row[: qb - qa + 1]
-            for i in range(out.size):
-                out[i] = np.float64(src[i]) * wz[rz]
-            for m in range(rz, 0, -1):
-                s_lo = img[lo[0] + max(kz - m, 0), lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
-                s_hi = img[lo[0] + min(kz + m, gz - 1), lo[1] + b, lo[2] + qa : lo[2] + qb + 1]
-                _sym_row(out, s_lo, s_hi, kz >= m, kz + m < gz, wz[rz - m])
-            dst = P1[kz, b, qa : qb + 1]
-            for i in range(out.size):
-                dst[i] = out[i]
+            if qb >= qa:
+                src = img[:, :, lo[2] + qa : lo[2] + qb + 1]
+                _rows_pass(src, 0, lo[0] + kz, lo[1] + b, kz, gz, wz, row, P1[kz, b, qa : qb + 1])
         # y pass
         for b in range(gy):
             ia, ib = pa[a, b], pb[a, b]
-            if ib < ia:
-                continue
-            src = P1[kz, b, ia : ib + 1]
-            out = row[: ib - ia + 1]
-            for i in range(out.size):
-                out[i] = np.float64(src[i]) * wy[ry]
-            for m in range(ry, 0, -1):
-                s_lo = P1[kz, max(b - m, 0), ia : ib + 1]
-                s_hi = P1[kz, min(b + m, gy - 1), ia : ib + 1]
-                _sym_row(out, s_lo, s_hi, b >= m, b + m < gy, wy[ry - m])
-            dst = P2[kz, b, ia : ib + 1]
-            for i in range(out.size):
-                dst[i] = out[i]
+            if ib >= ia:
+                _rows_pass(P1[:, :, ia : ib + 1], 1, kz, b, b, gy, wy, row, P2[kz, b, ia : ib + 1])
         # x pass, over each row's span of mask voxels (rows at once, zeros beyond the box)
         for b in range(gy):
             ia, ib = ga[a, b], gb[a, b]

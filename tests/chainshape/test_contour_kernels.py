@@ -523,7 +523,9 @@ def test_masked_gaussian_equals_scipy_at_the_mask(is2d):
     reach = [int(3.0 * s + 0.5) for s in sig]
     # a box around the mask, cut by the crop's edges on some sides
     lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(reach)], dtype=np.int64)
-    hi = np.array([min(bbox[2 * a + 1] + r, n) for a, (r, n) in enumerate(zip(reach, shape, strict=True))])
+    hi = np.array(
+        [min(bbox[2 * a + 1] + r, n) for a, (r, n) in enumerate(zip(reach, shape, strict=True))]
+    )
     box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
     ws = [np.ones(1) if s == 0 else _gaussian_weights(s, 3.0) for s in sig]
     G, P1, P2 = (np.full(tuple(hi - lo), np.nan, dtype=np.float32) for _ in range(3))
@@ -566,7 +568,8 @@ def test_bead_curve_equals_scipy_spline(n):
     for f in ("points_um", "s_um", "tips_um", "beads_um"):
         np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=0, atol=1e-10)
     assert b.length_um == pytest.approx(a.length_um, rel=1e-12)
-    assert b.fit_rms_um == a.fit_rms_um and b.n_beads == a.n_beads == n
+    assert b.fit_rms_um == a.fit_rms_um
+    assert b.n_beads == a.n_beads == n
     # and the curve passes through the beads
     dist = np.min(np.linalg.norm(b.points_um[None] - beads[:, None], axis=2), axis=1)
     assert dist.max() < 0.06  # points every 0.1 um: a bead within half a step of one
