@@ -102,6 +102,15 @@ def test_engines_give_the_same_beads_and_engine_names(order):
     # (see test_bead_mean_shift_numba_equals_numpy)
     np.testing.assert_allclose(a, b, atol=1e-9)
     assert a.shape == (6, 3)
+    # a 2D image (no z smoothing, no z window) and a float64 one (SciPy's smoothing then)
+    ch2 = m.straight_chain(6, center_um=(5.0, 4.0, 0.0), angle_deg=25)
+    img2 = m.render_stack([ch2], shape=(1, 40, 52), voxel_um=vox, seed=5).astype(np.float32) - 5
+    for im in (img2, img2.astype(np.float64)):
+        crop2 = _Crop(im, im, im > 30, np.zeros(3), vox, True)
+        a2 = locate_beads(crop2, bead_diameter_um=1.48, engine="python")
+        b2 = locate_beads(crop2, bead_diameter_um=1.48, engine="numba")
+        np.testing.assert_allclose(a2, b2, atol=1e-9)
+        assert a2.shape == (6, 3)
     assert resolve_engine("auto") == "numba"
     with pytest.raises(InputError, match="engine"):
         resolve_engine("gpu")
