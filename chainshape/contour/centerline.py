@@ -1243,7 +1243,7 @@ def bead_route_centerlines(
     out = []
     for ch in link_beads(beads, bead_diameter_um=d):
         if ch.shape[0] >= 2:
-            out.append(_bead_centerline(ch, d, sampling_um, "beads", []))
+            out.append(_bead_centerline(ch, d, sampling_um, "beads", [], engine))
     return out
 
 
@@ -1325,12 +1325,12 @@ def hybrid_centerline(
             spacing = float(np.median(gaps))
     if not beads_regular(sel, d, ridge.length_um):
         return ridge_result("beads not resolved: irregular spacing or count")
-    if _ring_like_between(crop, sel, d):
+    if _ring_like_between(crop, sel, d, engine):
         return ridge_result(
             "beads not resolved: dark bead centres between the maxima "
             "(ring-labelled beads; the maxima are the contacts)"
         )
-    cl = _bead_centerline(sel, d, sampling_um, "hybrid", list(ridge.notes))
+    cl = _bead_centerline(sel, d, sampling_um, "hybrid", list(ridge.notes), engine)
     rms = _rms_to_curve(sel, full, engine)
     return Centerline(
         cl.points_um,

@@ -398,7 +398,7 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         out = []
         for ch in link_beads(beads, bead_diameter_um=d):
             if ch.shape[0] >= max(min_beads, 2):
-                out.append(_bead_centerline(ch, d, sampling_um, "beads", []))
+                out.append(_bead_centerline(ch, d, sampling_um, "beads", [], engine))
         if not out:
             return [], "beads not resolved: no linked chain of beads"
         return out, None
@@ -430,7 +430,12 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
         if len(parts) >= 2 and used >= 0.8 * beads.shape[0]:
             cls = [
                 _bead_centerline(
-                    p, d, sampling_um, "beads", ["separated from a branched object by bead linking"]
+                    p,
+                    d,
+                    sampling_um,
+                    "beads",
+                    ["separated from a branched object by bead linking"],
+                    engine,
                 )
                 for p in parts
             ]
