@@ -17,8 +17,6 @@ parallel kernel from those threads: numba's default threading layer is not reent
 
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 from numba import njit, prange
 
@@ -474,67 +472,6 @@ def bead_mean_shift(
                 c[q, ax] = val2
             if moved < 1e-3:
                 break
-
-
-@njit(cache=True, nogil=True)
-def geodesic(mask, dt, voxel_um, start, dist, pred):
-    """Shortest paths from one voxel through a mask, 26-connected, with step costs
-    ``length / (DT_mean**2 + 1e-3)`` (Dijkstra with a binary heap).
-
-    Parameters
-    ----------
-    mask : (nz, ny, nx) bool
-    dt : (nz, ny, nx) float64, distance to the object surface, um (inside the mask)
-    voxel_um : (3,) float64, (z, y, x) um
-    start : int, flat (raster) index of the source voxel (inside the mask)
-    dist : (nz * ny * nx,) float64, written: path cost from ``start`` (inf where unreachable)
-    pred : (nz * ny * nx,) int64, written: flat index of the previous voxel (-1 at the source
-        and where unreachable)
-    """
-    nz, ny, nx = mask.shape
-    dist[:] = np.inf
-    pred[:] = -1
-    steps = np.empty(27)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                steps[(dz + 1) * 9 + (dy + 1) * 3 + dx + 1] = np.sqrt(
-                    (dz * voxel_um[0]) ** 2 + (dy * voxel_um[1]) ** 2 + (dx * voxel_um[2]) ** 2
-                )
-    done = np.zeros(nz * ny * nx, dtype=np.bool_)
-    dist[start] = 0.0
-    heap = [(0.0, start)]
-    while len(heap) > 0:
-        dcur, f = heapq.heappop(heap)
-        if done[f]:
-            continue
-        done[f] = True
-        k = f // (ny * nx)
-        j = (f // nx) % ny
-        i = f % nx
-        for dz in range(-1, 2):
-            kk = k + dz
-            if kk < 0 or kk >= nz:
-                continue
-            for dy in range(-1, 2):
-                jj = j + dy
-                if jj < 0 or jj >= ny:
-                    continue
-                for dx in range(-1, 2):
-                    ii = i + dx
-                    if ii < 0 or ii >= nx or (dz == 0 and dy == 0 and dx == 0):
-                        continue
-                    if not mask[kk, jj, ii]:
-                        continue
-                    g = (kk * ny + jj) * nx + ii
-                    if done[g]:
-                        continue
-                    dd = 0.5 * (dt[k, j, i] + dt[kk, jj, ii])
-                    nd = dcur + steps[(dz + 1) * 9 + (dy + 1) * 3 + dx + 1] / (dd**2 + 1e-3)
-                    if nd < dist[g]:
-                        dist[g] = nd
-                        pred[g] = f
-                        heapq.heappush(heap, (nd, g))
 
 
 @njit(cache=True, nogil=True)
@@ -1026,10 +963,18 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     Notes
     -----
     The distance to the nearest vertex, as a k-d tree query gives it; the search starts at the
-    vertex nearest to the previous voxel and stops at the first vertex within ``r``.
+    vertex nearest to the previous voxel and goes outward both ways until a vertex within ``r``.
+    Consecutive vertices lie at most h apart, so the vertices less than ``(D - r) / h`` steps
+    from a vertex at distance D > r are all farther than ``r``: the search skips them.
     """
     nz, ny, nx = mask.shape
     k = line.shape[0]
+    h = 0.0
+    for j in range(k - 1):
+        dx = line[j + 1, 0] - line[j, 0]
+        dy = line[j + 1, 1] - line[j, 1]
+        dz = line[j + 1, 2] - line[j, 2]
+        h = max(h, np.sqrt(dx * dx + dy * dy + dz * dz))
     n_tested = 0
     n_far = 0
     idx = 0
@@ -1047,15 +992,15 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                 x = (c + origin_vox[2]) * voxel_um[2]
                 y = (b + origin_vox[1]) * voxel_um[1]
                 z = z_flat if np.isfinite(z_flat) else (a + origin_vox[0]) * voxel_um[0]
+                near = False
                 best = np.inf
                 j_best = j_prev
-                near = False
-                # outward from the previous nearest vertex, both ways
-                for step in range(k):
-                    for sgn in (1, -1):
-                        if step == 0 and sgn == -1:
-                            continue
-                        j = j_prev + sgn * step
+                # two cursors outward from the previous nearest vertex (hi starts on it)
+                lo = j_prev - 1
+                hi = j_prev
+                while not near and (lo >= 0 or hi < k):
+                    for side in range(2):
+                        j = hi if side == 0 else lo
                         if j < 0 or j >= k:
                             continue
                         dx = x - line[j, 0]
@@ -1065,12 +1010,516 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                         if d2 < best:
                             best = d2
                             j_best = j
-                        if np.sqrt(d2) <= r:
+                        dist = np.sqrt(d2)
+                        if dist <= r:
                             near = True
                             break
-                    if near:
-                        break
+                        skip = 1
+                        if h > 0.0:
+                            skip = max(int((dist - r) / h * (1.0 - 1e-9)), 1)
+                        if side == 0:
+                            hi += skip
+                        else:
+                            lo -= skip
                 j_prev = j_best
                 if not near:
                     n_far += 1
     return n_far / n_tested if n_tested > 0 else 0.0
+
+
+# --------------------------------------------------------------------------- path: object crop,
+# distance transform and initial path of the ridge route (the "path" part of issue 14).
+# References: distance_inside and object_mask_distance, segment._distance_python (SciPy's
+# distance_transform_edt) and segment._labels_window; mark_object and smooth_nearest,
+# extract._crop(..., engine="python") and gaussian_separable; medial_path (stride 1),
+# centerline._geodesic_python (SciPy's dijkstra); far_fraction, above, a k-d tree.
+
+
+@njit(cache=True, nogil=True)
+def _edt_line(g, m, s, buf):
+    """One pass of the exact squared Euclidean distance transform along a line (in place).
+
+    ``g``: squared distances so far (0 on the background, inf on the object before the first
+    pass); ``m``: the object's voxels; ``s``: the voxel size along the line, um. Beyond both
+    ends of the line lies background. Each object voxel takes the least ``g[p] + ((q - p) s)**2``
+    over the voxels between the nearest background voxels on either side (those and everything
+    beyond cannot do better), searched outward until ``(k s)**2`` reaches the best value.
+    """
+    n = g.shape[0]
+    for q in range(n):
+        buf[q] = g[q]
+    for q in range(n):
+        if not m[q]:
+            continue
+        best = buf[q]
+        lo_open = True
+        hi_open = True
+        k = 1
+        while lo_open or hi_open:
+            dk = k * s
+            d2 = dk * dk
+            if d2 >= best:
+                break
+            if lo_open:
+                p = q - k
+                if p < 0 or not m[p]:
+                    best = d2  # background: g = 0 (d2 < best here)
+                    lo_open = False
+                else:
+                    c = buf[p] + d2
+                    if c < best:
+                        best = c
+            if hi_open:
+                p = q + k
+                if p >= n or not m[p]:
+                    if d2 < best:
+                        best = d2
+                    hi_open = False
+                else:
+                    c = buf[p] + d2
+                    if c < best:
+                        best = c
+            k += 1
+        g[q] = best
+
+
+@njit(cache=True, nogil=True)
+def distance_inside(mask, voxel_um, pad_z, dt):
+    """Exact Euclidean distance (um) of each voxel of ``mask`` to the nearest voxel outside it,
+    as ``scipy.ndimage.distance_transform_edt(np.pad(mask, 1), sampling=voxel_um)`` gives it
+    (with ``pad_z`` False: slice by slice in 2D, ``mask.shape[0] == 1``).
+
+    Parameters
+    ----------
+    mask : (nz, ny, nx) bool
+    voxel_um : (3,) float64, (z, y, x) um
+    pad_z : bool, the slices beyond the first and last are background (3D); else no z pass
+    dt : (nz, ny, nx) float64, written (0 outside the mask)
+
+    Notes
+    -----
+    Separable passes along z, y, x (Saito & Toriwaki's decomposition of the squared distance),
+    each a search within the runs of object voxels of a line; the squares are summed in the
+    order z, y, x, as SciPy sums the components of its feature transform.
+    """
+    nz, ny, nx = mask.shape
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                dt[k, j, i] = np.inf if mask[k, j, i] else 0.0
+    if pad_z:
+        buf = np.empty(nz)
+        for j in range(ny):
+            for i in range(nx):
+                _edt_line(dt[:, j, i], mask[:, j, i], voxel_um[0], buf)
+    buf = np.empty(ny)
+    for k in range(nz):
+        for i in range(nx):
+            _edt_line(dt[k, :, i], mask[k, :, i], voxel_um[1], buf)
+    buf = np.empty(nx)
+    for k in range(nz):
+        for j in range(ny):
+            _edt_line(dt[k, j, :], mask[k, j, :], voxel_um[2], buf)
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                if mask[k, j, i]:
+                    dt[k, j, i] = np.sqrt(dt[k, j, i])
+
+
+@njit(cache=True, nogil=True)
+def object_mask_distance(labels, b, z0, y0, x0, label, voxel_um, pad_z, mask, dt):
+    """The voxels of one object in a box of the full grid, from labels on a laterally b x b
+    binned grid (edge rows / columns repeated), and their :func:`distance_inside`.
+
+    labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int, first
+    voxel of the box on the full grid; label : int; voxel_um : (3,) float64; pad_z : bool;
+    mask : (bz, by, bx) bool, written; dt : (bz, by, bx) float64, written.
+    """
+    bz, by, bx = mask.shape
+    ii = _binned_index(x0, bx, b, labels.shape[2])
+    for k in range(bz):
+        for j in range(by):
+            row = labels[z0 + k, min((y0 + j) // b, labels.shape[1] - 1)]
+            for i in range(bx):
+                mask[k, j, i] = row[ii[i]] == label
+    distance_inside(mask, voxel_um, pad_z, dt)
+
+
+@njit(cache=True, nogil=True)
+def _binned_index(x0, n, b, m):
+    """Column of the b-binned grid (of m columns, the last one repeated) of full-grid columns
+    x0 .. x0 + n - 1."""
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = min((x0 + i) // b, m - 1)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def mark_object(labels, b, z0, y0, x0, label, img, mask):
+    """In a box of the full grid: zero the voxels of the other objects in ``img`` and mark the
+    object's voxels in ``mask``, from labels on a laterally b x b binned grid (edge rows /
+    columns repeated).
+
+    labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int, the box's
+    first voxel on the full grid; label : int; img : (bz, by, bx) float32, a copy of the box of
+    the residual, changed in place; mask : (bz, by, bx) bool, all False on entry, written.
+    Lines of the box without any labelled voxel are skipped.
+    """
+    bz, by, bx = img.shape
+    my, mx = labels.shape[1], labels.shape[2]
+    ii = _binned_index(x0, bx, b, mx)
+    c0, c1 = ii[0], ii[bx - 1] + 1
+    for k in range(bz):
+        for j in range(by):
+            row = labels[z0 + k, min((y0 + j) // b, my - 1)]
+            empty = True
+            for c in range(c0, c1):
+                if row[c] != 0:
+                    empty = False
+                    break
+            if empty:
+                continue
+            for i in range(bx):
+                lab = row[ii[i]]
+                if lab == label:
+                    mask[k, j, i] = True
+                elif lab != 0:
+                    img[k, j, i] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _heap_less(dist, a, b):
+    return dist[a] < dist[b] or (dist[a] == dist[b] and a < b)
+
+
+@njit(cache=True, nogil=True)
+def _heap_up(heap, pos, dist, h):
+    node = heap[h]
+    while h > 0:
+        parent = (h - 1) // 2
+        if not _heap_less(dist, node, heap[parent]):
+            break
+        heap[h] = heap[parent]
+        pos[heap[h]] = h
+        h = parent
+    heap[h] = node
+    pos[node] = h
+
+
+@njit(cache=True, nogil=True)
+def _heap_down(heap, pos, dist, size):
+    node = heap[0]
+    h = 0
+    while True:
+        c = 2 * h + 1
+        if c >= size:
+            break
+        if c + 1 < size and _heap_less(dist, heap[c + 1], heap[c]):
+            c += 1
+        if not _heap_less(dist, heap[c], node):
+            break
+        heap[h] = heap[c]
+        pos[heap[h]] = h
+        h = c
+    heap[h] = node
+    pos[node] = h
+
+
+@njit(cache=True, nogil=True)
+def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done):
+    """Shortest paths from node ``start`` of a graph in CSR form (Dijkstra with an indexed
+    binary heap; of equal costs the lower node number first).
+
+    indptr : (n + 1,) int64; nbr : (m,) int64, the neighbours of node a in
+    ``nbr[indptr[a]:indptr[a + 1]]``; wt : (m,) float64, their step costs (>= 0); dist :
+    (n,) float64, written: cost from ``start`` (inf where unreached); pred : (n,) int64, written:
+    the previous node (-1 at the source and where unreached); heap, pos : (n,) int64 and done :
+    (n,) bool, work arrays.
+    """
+    n = indptr.size - 1
+    for a in range(n):
+        dist[a] = np.inf
+        pred[a] = -1
+        pos[a] = -1
+        done[a] = False
+    dist[start] = 0.0
+    heap[0] = start
+    pos[start] = 0
+    size = 1
+    while size > 0:
+        f = heap[0]
+        size -= 1
+        pos[f] = -1
+        if size > 0:
+            heap[0] = heap[size]
+            pos[heap[0]] = 0
+            _heap_down(heap, pos, dist, size)
+        done[f] = True
+        dcur = dist[f]
+        for e in range(indptr[f], indptr[f + 1]):
+            g = nbr[e]
+            if done[g]:
+                continue
+            nd = dcur + wt[e]
+            if nd < dist[g]:
+                dist[g] = nd
+                pred[g] = f
+                if pos[g] < 0:
+                    heap[size] = g
+                    pos[g] = size
+                    size += 1
+                _heap_up(heap, pos, dist, pos[g])
+
+
+@njit(cache=True, nogil=True)
+def medial_path(mask, dt, voxel_um, origin, stride, path):
+    """The initial path of the ridge route on a sub-lattice of the object's voxels: from the
+    node deepest inside (largest ``dt``, first in raster order) the farthest node a, then the
+    farthest node b from a and the shortest path a -> b, with step costs
+    ``length / (DT_mean**2 + 1e-3)``, DT_mean the mean of ``dt`` at the step's two ends.
+
+    Parameters
+    ----------
+    mask : (nz, ny, nx) bool
+    dt : (nz, ny, nx) float64, distance to the object surface, um (inside the mask)
+    voxel_um : (3,) float64, (z, y, x) um
+    origin : (3,) int64, stack voxel (z, y, x) of mask[0, 0, 0]
+    stride : (3,) int64, the sub-lattice: the voxels whose stack indices are multiples of
+        ``stride``, linked to their 26 neighbours on it when both ends and, for steps longer
+        than one voxel, the voxels half-way between them lie in the mask (so that no step
+        jumps across a gap)
+    path : (n_voxels,) int64, written: flat (raster) indices of the path's voxels, a first
+
+    Returns
+    -------
+    int, the number of path voxels; 0 for no node, -1 when the sub-lattice does not connect
+    all its nodes (the caller then takes stride 1, on which the object is connected)
+
+    Notes
+    -----
+    The graph is built once (nodes numbered in raster order: ties between equal costs go to
+    the first voxel in raster order) and searched twice by :func:`_dijkstra_csr`. With stride
+    1 it is the 26-connected voxel graph of :func:`chainshape.contour.centerline._geodesic_python`
+    (the reference).
+    """
+    nz, ny, nx = mask.shape
+    sz, sy, sx = stride[0], stride[1], stride[2]
+    # first sub-lattice index along each axis
+    k0 = (-origin[0]) % sz
+    j0 = (-origin[1]) % sy
+    i0 = (-origin[2]) % sx
+    n = 0
+    for k in range(k0, nz, sz):
+        for j in range(j0, ny, sy):
+            for i in range(i0, nx, sx):
+                if mask[k, j, i]:
+                    n += 1
+    if n == 0:
+        return 0
+    flat = np.empty(n, dtype=np.int64)
+    node = np.full(nz * ny * nx, -1, dtype=np.int64)
+    q = 0
+    start = 0
+    top = -np.inf
+    for k in range(k0, nz, sz):
+        for j in range(j0, ny, sy):
+            for i in range(i0, nx, sx):
+                if mask[k, j, i]:
+                    f = (k * ny + j) * nx + i
+                    flat[q] = f
+                    node[f] = q
+                    if dt[k, j, i] > top:
+                        top = dt[k, j, i]
+                        start = q
+                    q += 1
+    steps = np.empty(27)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                steps[(dz + 1) * 9 + (dy + 1) * 3 + dx + 1] = np.sqrt(
+                    (dz * sz * voxel_um[0]) ** 2
+                    + (dy * sy * voxel_um[1]) ** 2
+                    + (dx * sx * voxel_um[2]) ** 2
+                )
+    # the voxels half-way along each step longer than one voxel (both roundings of an odd
+    # offset), other than its ends: such a step is taken only where they lie in the mask
+    half = np.zeros((27, 8, 3), dtype=np.int64)
+    n_half = np.zeros(27, dtype=np.int64)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                o = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
+                oz, oy, ox = dz * sz, dy * sy, dx * sx
+                if max(abs(oz), abs(oy), abs(ox)) <= 1:
+                    continue  # a step to a 26-neighbour voxel
+                for hz in (oz // 2, -((-oz) // 2)):
+                    for hy in (oy // 2, -((-oy) // 2)):
+                        for hx in (ox // 2, -((-ox) // 2)):
+                            if (hz == 0 and hy == 0 and hx == 0) or (
+                                hz == oz and hy == oy and hx == ox
+                            ):
+                                continue
+                            new = True
+                            for h in range(n_half[o]):
+                                if (
+                                    half[o, h, 0] == hz
+                                    and half[o, h, 1] == hy
+                                    and half[o, h, 2] == hx
+                                ):
+                                    new = False
+                            if new:
+                                half[o, n_half[o], 0] = hz
+                                half[o, n_half[o], 1] = hy
+                                half[o, n_half[o], 2] = hx
+                                n_half[o] += 1
+    # CSR graph: the 26-neighbours in the mask (z, y, x offsets from -1 to 1) and step costs
+    indptr = np.empty(n + 1, dtype=np.int64)
+    nbr = np.empty(26 * n, dtype=np.int64)
+    wt = np.empty(26 * n)
+    e = 0
+    for a in range(n):
+        indptr[a] = e
+        f = flat[a]
+        k = f // (ny * nx)
+        j = (f // nx) % ny
+        i = f % nx
+        da = dt[k, j, i]
+        for dz in range(-1, 2):
+            kk = k + dz * sz
+            if kk < 0 or kk >= nz:
+                continue
+            for dy in range(-1, 2):
+                jj = j + dy * sy
+                if jj < 0 or jj >= ny:
+                    continue
+                for dx in range(-1, 2):
+                    ii = i + dx * sx
+                    if ii < 0 or ii >= nx or (dz == 0 and dy == 0 and dx == 0):
+                        continue
+                    if not mask[kk, jj, ii]:
+                        continue
+                    o = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
+                    ok = True
+                    for h in range(n_half[o]):
+                        if not mask[k + half[o, h, 0], j + half[o, h, 1], i + half[o, h, 2]]:
+                            ok = False
+                            break
+                    if not ok:
+                        continue
+                    dd = 0.5 * (da + dt[kk, jj, ii])
+                    nbr[e] = node[(kk * ny + jj) * nx + ii]
+                    wt[e] = steps[o] / (dd**2 + 1e-3)
+                    e += 1
+    indptr[n] = e
+    dist = np.empty(n)
+    pred = np.empty(n, dtype=np.int64)
+    heap = np.empty(n, dtype=np.int64)
+    pos = np.empty(n, dtype=np.int64)
+    done = np.empty(n, dtype=np.bool_)
+    ends = np.empty(2, dtype=np.int64)
+    for r in range(2):
+        _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done)
+        far = start
+        best = -1.0
+        for a in range(n):
+            if not np.isfinite(dist[a]):
+                if sz * sy * sx > 1:
+                    return -1
+                continue
+            if dist[a] > best:
+                best = dist[a]
+                far = a
+        ends[r] = far
+        start = far
+    a, b = ends[0], ends[1]
+    m = 0
+    g = b
+    path[m] = flat[g]
+    m += 1
+    while g != a and pred[g] >= 0:
+        g = pred[g]
+        path[m] = flat[g]
+        m += 1
+    path[:m] = path[:m][::-1].copy()
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _smooth_pass(src, w, axis, dst, line, acc):
+    """One pass of :func:`smooth_nearest` along ``axis``: the sums of :func:`_correlate_x` and
+    :func:`_correlate_zy` (edges extended), term by term in the same order, with preallocated
+    work lines ``line`` (at least nx + 2 r float64) and ``acc`` (nx float64)."""
+    nz, ny, nx = src.shape
+    r = (w.size - 1) // 2
+    if axis == 2:
+        for k in range(nz):
+            for j in range(ny):
+                s = src[k, j]
+                d = dst[k, j]
+                for q in range(nx):
+                    line[q + r] = s[q]
+                for q in range(r):
+                    line[q] = line[r]
+                    line[nx + r + q] = line[nx + r - 1]
+                wr = w[r]
+                for q in range(nx):
+                    acc[q] = line[q + r] * wr
+                for m in range(r, 0, -1):
+                    wm = w[r - m]
+                    a = line[r - m : r - m + nx]
+                    b = line[r + m : r + m + nx]
+                    for q in range(nx):
+                        acc[q] += (a[q] + b[q]) * wm
+                for q in range(nx):
+                    d[q] = acc[q]
+        return
+    n = nz if axis == 0 else ny
+    for k in range(nz):
+        for j in range(ny):
+            c = k if axis == 0 else j
+            for i in range(nx):
+                acc[i] = np.float64(src[k, j, i]) * w[r]
+            for m in range(r, 0, -1):
+                lo = max(c - m, 0)
+                hi = min(c + m, n - 1)
+                wm = w[r - m]
+                if axis == 0:
+                    for i in range(nx):
+                        acc[i] += (np.float64(src[lo, j, i]) + np.float64(src[hi, j, i])) * wm
+                else:
+                    for i in range(nx):
+                        acc[i] += (np.float64(src[k, lo, i]) + np.float64(src[k, hi, i])) * wm
+            for i in range(nx):
+                dst[k, j, i] = acc[i]
+
+
+@njit(cache=True, nogil=True)
+def smooth_nearest(img, wz, wy, wx, out, tmp):
+    """Separable Gaussian of a float32 crop, edges extended (SciPy ``mode="nearest"``): the
+    values of :func:`gaussian_separable` (serial), without its per-line allocations.
+
+    img : (nz, ny, nx) float32; wz, wy, wx : (2 r + 1,) float64 weights, an empty array to skip
+    an axis; out, tmp : (nz, ny, nx) float32, written (tmp: work space). Each pass rounds to
+    float32.
+    """
+    nz, ny, nx = img.shape
+    r_max = max(wz.size, wy.size, wx.size)
+    line = np.empty(nx + r_max)
+    acc = np.empty(nx)
+    n_pass = (wz.size > 0) + (wy.size > 0) + (wx.size > 0)
+    if n_pass == 0:
+        out[...] = img
+        return
+    # alternate between out and tmp so that the last pass writes into out
+    q = 0
+    src = img
+    for axis in range(3):
+        w = wz if axis == 0 else (wy if axis == 1 else wx)
+        if w.size == 0:
+            continue
+        dst = out if (n_pass - q) % 2 == 1 else tmp
+        _smooth_pass(src, w, axis, dst, line, acc)
+        src = dst
+        q += 1

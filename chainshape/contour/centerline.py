@@ -255,11 +255,17 @@ def _end_extension(poly: np.ndarray, d: float, length: float) -> np.ndarray:
 # --------------------------------------------------------------------------- ridge route
 
 
-def _initial_path(crop: _Crop, engine: str = "python") -> np.ndarray:
+def _initial_path(crop: _Crop, engine: str = "python", d: float | None = None) -> np.ndarray:
     """Medial geodesic path through the object's voxels, (n, 3) um (x, y, z).
 
-    ``engine``: the two shortest-path searches by the numba kernel or by SciPy's ``dijkstra``
-    on the voxel graph (:func:`_geodesic_python`, the reference)."""
+    ``engine``: the distance transform and the two shortest-path searches by the numba kernels
+    (:func:`_kernels.distance_inside`, :func:`_kernels.medial_path`) or by SciPy's
+    ``distance_transform_edt`` and ``dijkstra`` on the voxel graph (:func:`_geodesic_python`,
+    the reference). ``d`` (bead diameter, um), numba only: the searches run on a sub-lattice
+    of the voxels about 0.3 d apart (every second pixel for pixels <= 0.15 d); None: all
+    voxels."""
+    if engine == "numba":
+        return _initial_path_numba(crop, d)
     v = crop.voxel_um
     # work in the object's own bounding box (+ the 1-voxel pad below): the distance transform
     # and the graph are the same as on the whole crop, the voxels the same in the same order
@@ -294,26 +300,6 @@ def _initial_path(crop: _Crop, engine: str = "python") -> np.ndarray:
     if flat.size == 1:
         return xyz[:1]
     start = int(np.argmax(dt.ravel()[flat]))
-    if engine == "numba":
-        from chainshape.contour._kernels import geodesic
-
-        m, dtc = np.ascontiguousarray(mask), np.ascontiguousarray(dt, dtype=np.float64)
-        dist, pred_f = np.empty(mask.size), np.empty(mask.size, dtype=np.int64)
-        geodesic(m, dtc, v.astype(np.float64), int(flat[start]), dist, pred_f)
-        dv = dist[flat]
-        dv[~np.isfinite(dv)] = -1
-        a = int(np.argmax(dv))
-        geodesic(m, dtc, v.astype(np.float64), int(flat[a]), dist, pred_f)
-        dv = dist[flat]
-        dv[~np.isfinite(dv)] = -1
-        b = int(np.argmax(dv))
-        # predecessors as flat grid indices -> positions in ``flat``
-        where = np.full(mask.size, -1, dtype=np.int64)
-        where[flat] = np.arange(flat.size)
-        path = [b]
-        while path[-1] != a and pred_f[flat[path[-1]]] >= 0:
-            path.append(int(where[pred_f[flat[path[-1]]]]))
-        return xyz[np.array(path[::-1])]
     dist, pred = _geodesic_python(mask, dt, v, start)
     dist[~np.isfinite(dist)] = -1
     a = int(np.argmax(dist))
@@ -324,6 +310,69 @@ def _initial_path(crop: _Crop, engine: str = "python") -> np.ndarray:
     while path[-1] != a and pred[path[-1]] >= 0:
         path.append(int(pred[path[-1]]))
     return xyz[np.array(path[::-1])]
+
+
+def _object_box(crop: _Crop) -> tuple | None:
+    """The box (slices of the crop) of the segmentation's distance transform when it holds all
+    of the object's voxels, else None (the transform is then not the crop mask's own)."""
+    dt = crop.distance_um
+    if dt is None or crop.distance_origin_vox is None or dt.ndim != 3:
+        return None
+    lo = np.asarray(crop.distance_origin_vox) - crop.origin_vox
+    hi = lo + np.array(dt.shape)
+    if (lo < 0).any() or (hi > np.array(crop.mask.shape)).any():
+        return None
+    box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+    if np.count_nonzero(crop.mask[box]) != np.count_nonzero(crop.mask):
+        return None
+    return box
+
+
+def _path_stride(voxel_um: np.ndarray, d: float | None, is2d: bool) -> np.ndarray:
+    """Sub-lattice steps (z, y, x) of the initial path: about 0.3 d (the refinement that
+    follows moves points by up to 0.4 d per iteration), at least one voxel."""
+    if d is None:
+        return np.ones(3, dtype=np.int64)
+    st = np.maximum(np.floor(0.3 * d / np.asarray(voxel_um, dtype=float)), 1).astype(np.int64)
+    if is2d:
+        st[0] = 1
+    return st
+
+
+def _initial_path_numba(crop: _Crop, d: float | None = None) -> np.ndarray:
+    """:func:`_initial_path` by the kernels: the distance transform (the segmentation's for the
+    object's box, else computed on the crop) and both searches in one kernel."""
+    from chainshape.contour._kernels import distance_inside, medial_path
+
+    v = crop.voxel_um.astype(np.float64)
+    box = _object_box(crop)
+    if box is None:
+        # the transform and the graph do not depend on the box, as long as it holds the object
+        mask = np.ascontiguousarray(crop.mask)
+        dt = np.empty(mask.shape)
+        distance_inside(mask, v, not crop.is2d, dt)
+        lo = np.zeros(3, dtype=np.int64)
+    else:
+        mask = np.ascontiguousarray(crop.mask[box])
+        dt = np.ascontiguousarray(crop.distance_um, dtype=np.float64)
+        lo = np.array([b.start for b in box], dtype=np.int64)
+    origin = np.asarray(crop.origin_vox) + lo
+    path = np.empty(mask.size, dtype=np.int64)
+    stride = _path_stride(v, d, crop.is2d)
+    org = np.round(origin).astype(np.int64)
+    m = medial_path(mask, dt, v, org, stride, path)
+    if m < 0:  # the sub-lattice does not connect the object: every voxel
+        m = medial_path(mask, dt, v, org, np.ones(3, dtype=np.int64), path)
+    if m == 0:
+        raise ValueError("empty object mask")
+    vox = np.unravel_index(path[:m], mask.shape)
+    return np.column_stack(
+        [
+            (vox[2] + origin[2]) * v[2],
+            (vox[1] + origin[1]) * v[1],
+            (vox[0] + origin[0]) * v[0],
+        ]
+    )
 
 
 def _geodesic_python(mask: np.ndarray, dt: np.ndarray, v: np.ndarray, start: int):
@@ -629,7 +678,7 @@ def ridge_centerline(
     d = float(bead_diameter_um)
     knot = d if knot_spacing_um is None else float(knot_spacing_um)
     notes: list[str] = []
-    path = _initial_path(crop, engine)
+    path = _initial_path(crop, engine, d)
     s = arclength(path)
     if s[-1] < 0.5 * d:
         raise ValueError("object too short for a centre line")

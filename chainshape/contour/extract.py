@@ -54,6 +54,8 @@ from chainshape.contour.centerline import (
     Centerline,
     _bead_centerline,
     _Crop,
+    _gaussian_weights,
+    _object_box,
     beads_regular,
     gaussian,
     hybrid_centerline,
@@ -329,16 +331,35 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
         slice(max(s.start - p, 0), min(s.stop + p, n))
         for s, p, n in zip(obj.bbox, pad, shp, strict=True)
     )
-    lab = seg.labels_in(bb)
-    img = seg.residual[bb].copy()
-    img[(lab != 0) & (lab != obj.label)] = 0.0
-    sm = gaussian(
-        img, [0.0 if is2d else 0.5, 0.5, 0.5], mode="nearest", truncate=4.0, engine=engine
-    )
+    sigma = [0.0 if is2d else 0.5, 0.5, 0.5]
+    if engine == "numba" and seg.residual.dtype == np.float32:
+        # the box of the residual, other objects zeroed and the object's voxels marked in one
+        # pass over the labels, then the three smoothing passes: the same values as below
+        from chainshape.contour._kernels import mark_object, smooth_nearest
+
+        img = seg.residual[bb].copy()
+        mask = np.zeros(img.shape, dtype=bool)
+        mark_object(
+            np.ascontiguousarray(seg.grid_labels, dtype=np.int32),
+            seg.grid_bin,
+            *(s.start for s in bb),
+            obj.label,
+            img,
+            mask,
+        )
+        sm, tmp = np.empty_like(img), np.empty_like(img)
+        w = [_gaussian_weights(s, 4.0) for s in sigma]
+        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), sm, tmp)
+    else:
+        lab = seg.labels_in(bb)
+        img = seg.residual[bb].copy()
+        img[(lab != 0) & (lab != obj.label)] = 0.0
+        mask = lab == obj.label
+        sm = gaussian(img, sigma, mode="nearest", truncate=4.0, engine=engine)
     return _Crop(
         img,
         sm,
-        lab == obj.label,
+        mask,
         np.array([s.start for s in bb]),
         np.asarray(voxel, dtype=float),
         is2d,
@@ -357,18 +378,22 @@ def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> 
     f = np.arange(5) / 5.0
     seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
     dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
-    n = int(np.count_nonzero(crop.mask))
-    stride = n // 20000 + 1 if n > 20000 else 1
     v = crop.voxel_um
     if engine == "numba":
         from chainshape.contour._kernels import far_fraction
 
+        # the object's own box (its voxels in the same raster order), where it is known
+        box = _object_box(crop)
+        mask = crop.mask if box is None else crop.mask[box]
+        origin = crop.origin_vox if box is None else crop.origin_vox + [b.start for b in box]
+        n = int(np.count_nonzero(mask))
         if n == 0:
             return 0.0
+        stride = n // 20000 + 1 if n > 20000 else 1
         return float(
             far_fraction(
-                np.ascontiguousarray(crop.mask),
-                crop.origin_vox.astype(np.float64),
+                np.ascontiguousarray(mask),
+                origin.astype(np.float64),
                 v.astype(np.float64),
                 np.ascontiguousarray(dense),
                 1.2 * d,
@@ -376,6 +401,8 @@ def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> 
                 float(dense[0, 2]) if crop.is2d else float("nan"),
             )
         )
+    n = int(np.count_nonzero(crop.mask))
+    stride = n // 20000 + 1 if n > 20000 else 1
     vox = np.argwhere(crop.mask)[::stride]
     xyz = np.column_stack(
         [

@@ -283,6 +283,40 @@ def _labels_window(grid_labels: np.ndarray, b: int, bbox, shape_yx) -> np.ndarra
     return grid_labels[zs][:, jj][:, :, ii]
 
 
+def _distance_python(sub: np.ndarray, voxel_um, pad_z: bool) -> np.ndarray:
+    """SciPy reference of :func:`_kernels.distance_inside`: the distance (um) of each voxel of
+    ``sub`` to the nearest voxel outside it, the box's surroundings counting as outside (with
+    ``pad_z`` False, of a single slice, in its plane)."""
+    if not pad_z:
+        return ndi.distance_transform_edt(np.pad(sub[0], 1), sampling=voxel_um[1:])[1:-1, 1:-1][
+            None
+        ]
+    return ndi.distance_transform_edt(np.pad(sub, 1), sampling=voxel_um)[1:-1, 1:-1, 1:-1]
+
+
+def _object_distance(grid_labels, b: int, bbox, lab: int, voxel_um, pad_z: bool):
+    """(mask, distance um) of object ``lab`` in a box of the full grid, by one kernel (the
+    labels window of :func:`_labels_window` and the transform of :func:`_distance_python`)."""
+    from chainshape.contour._kernels import object_mask_distance
+
+    shape = tuple(sl.stop - sl.start for sl in bbox)
+    mask = np.empty(shape, dtype=bool)
+    dt = np.empty(shape)
+    object_mask_distance(
+        np.ascontiguousarray(grid_labels, dtype=np.int32),
+        b,
+        bbox[0].start,
+        bbox[1].start,
+        bbox[2].start,
+        lab,
+        np.asarray(voxel_um, dtype=np.float64),
+        pad_z,
+        mask,
+        dt,
+    )
+    return mask, dt
+
+
 def _upsample_labels(labels: np.ndarray, b: int, shape_yx, engine: str = "python") -> np.ndarray:
     """Labels of a laterally b x b binned grid -> full grid (edge rows / columns repeated)."""
     if engine != "numba":
@@ -502,7 +536,13 @@ def segment(
     for lab, bb in enumerate(objs, start=1):
         if bb is None:
             continue
-        sub = _labels_window(grid_labels, b, bb, (ny, nx)) == lab if b > 1 else labels[bb] == lab
+        if engine == "numba":
+            sub, dt = _object_distance(grid_labels, b, bb, lab, (vz, vy, vx), nz > 1)
+        else:
+            sub = (
+                _labels_window(grid_labels, b, bb, (ny, nx)) == lab if b > 1 else labels[bb] == lab
+            )
+            dt = _distance_python(sub, (vz, vy, vx), nz > 1)
         idx = np.argwhere(sub)
         nvox = idx.shape[0]
         if sat_value is not None:
@@ -523,13 +563,7 @@ def segment(
             extent = float(proj.max() - proj.min()) + vx
         else:
             extent = float(vx)
-        samp = (vz, vy, vx)
-        if data.shape[0] == 1:
-            dt = ndi.distance_transform_edt(np.pad(sub[0], 1), sampling=samp[1:])
-        else:
-            dt = ndi.distance_transform_edt(np.pad(sub, 1), sampling=samp)
         thickness = 2 * float(dt.max())
-        dt = dt[1:-1, 1:-1][None] if data.shape[0] == 1 else dt[1:-1, 1:-1, 1:-1]
         volume = nvox * vox_vol if data.shape[0] > 1 else nvox * vy * vx * d
         info = ObjectInfo(
             lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape)

@@ -228,39 +228,151 @@ def test_segment_engines_agree():
 # --------------------------------------------------------------------------- geodesic path
 
 
-def test_geodesic_equals_scipy_dijkstra():
+def test_dijkstra_csr_equals_scipy():
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from chainshape.contour._kernels import _dijkstra_csr
+
+    rng = np.random.default_rng(31)
+    n = 300
+    a, b = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    w = rng.uniform(0.1, 5.0, a.size)
+    g = coo_matrix((w, (a, b)), shape=(n, n)).tocsr()
+    g = g.maximum(g.T).tocsr()  # undirected, one weight per pair
+    g.sort_indices()
+    ref, ref_pred = dijkstra(g, directed=True, indices=0, return_predecessors=True)
+    dist, pred = np.empty(n), np.empty(n, dtype=np.int64)
+    heap, pos, done = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, bool)
+    _dijkstra_csr(
+        g.indptr.astype(np.int64),
+        g.indices.astype(np.int64),
+        g.data,
+        0,
+        dist,
+        pred,
+        heap,
+        pos,
+        done,
+    )
+    assert np.isfinite(ref).sum() > 250
+    # shortest-path costs are unique: the same sums along the same kind of paths, to rounding
+    np.testing.assert_allclose(dist, ref, rtol=1e-12)
+    reached = np.flatnonzero(np.isfinite(ref) & (np.arange(n) != 0))
+    assert (pred[np.isinf(ref)] == -1).all()
+    assert pred[0] == -1
+    # each predecessor lies on a shortest path: cost(pred) + edge = cost
+    np.testing.assert_allclose(
+        dist[pred[reached]] + np.asarray(g[pred[reached], reached]).ravel(),
+        dist[reached],
+        rtol=1e-12,
+    )
+
+
+def _path_cost(path_vox, dt, v):
+    """Sum of the step costs length / (DT_mean**2 + 1e-3) along a voxel path."""
+    steps = np.diff(path_vox, axis=0) * v
+    dd = 0.5 * (dt[tuple(path_vox[:-1].T)] + dt[tuple(path_vox[1:].T)])
+    return float(np.sum(np.linalg.norm(steps, axis=1) / (dd**2 + 1e-3)))
+
+
+def _far_ends_python(mask, dt, v):
+    """The reference's ends a, b (flat indices) and cost a -> b of the initial path."""
+    from chainshape.contour.centerline import _geodesic_python
+
+    flat = np.flatnonzero(mask)
+    start = int(np.argmax(dt.ravel()[flat]))
+    dist, _ = _geodesic_python(mask, dt, v, start)
+    a = int(np.argmax(np.where(np.isfinite(dist), dist, -1)))
+    dist, _ = _geodesic_python(mask, dt, v, a)
+    b = int(np.argmax(np.where(np.isfinite(dist), dist, -1)))
+    return flat[a], flat[b], float(dist[b])
+
+
+def test_medial_path_stride_1_is_the_references_geodesic():
     from scipy import ndimage as ndi
 
-    from chainshape.contour._kernels import geodesic
-    from chainshape.contour.centerline import _geodesic_python
+    from chainshape.contour._kernels import medial_path
 
     mask = _smooth_field(11, shape=(6, 30, 40)) > 0.3
     lab, _ = ndi.label(mask, structure=np.ones((3, 3, 3)))
     mask = lab == np.argmax(np.bincount(lab.ravel())[1:]) + 1  # the largest region
     v = np.array([0.5, 0.2, 0.2])
     dt = ndi.distance_transform_edt(np.pad(mask, 1), sampling=v)[1:-1, 1:-1, 1:-1]
-    flat = np.flatnonzero(mask)
-    start = int(np.argmax(dt.ravel()[flat]))
-    ref, _ = _geodesic_python(mask, dt, v, start)
-    dist, pred = np.empty(mask.size), np.empty(mask.size, dtype=np.int64)
-    geodesic(mask, dt, v, int(flat[start]), dist, pred)
-    assert np.isfinite(ref).all()
-    assert flat.size > 200
-    # shortest-path costs are unique (the paths need not be): same sums to rounding
-    np.testing.assert_allclose(dist[flat], ref, rtol=1e-12)
-    assert np.isinf(np.delete(dist, flat)).all()
-    # each predecessor is a 26-neighbour on a shortest path: cost(pred) + step cost = cost
-    far = flat[np.argmax(dist[flat])]
-    g = far
-    while pred[g] >= 0:
-        p = pred[g]
-        a, b = np.unravel_index(p, mask.shape), np.unravel_index(g, mask.shape)
-        off = np.subtract(b, a)
-        assert np.abs(off).max() == 1
-        w = np.sqrt(((off * v) ** 2).sum()) / ((0.5 * (dt[a] + dt[b])) ** 2 + 1e-3)
-        assert dist[p] + w == pytest.approx(dist[g], rel=1e-12)
-        g = p
-    assert g == flat[start]
+    assert mask.sum() > 200
+    path = np.empty(mask.size, dtype=np.int64)
+    m = medial_path(mask, dt, v, np.zeros(3, np.int64), np.ones(3, np.int64), path)
+    a, b, cost = _far_ends_python(mask, dt, v)
+    assert path[0] == a
+    assert path[m - 1] == b
+    vox = np.column_stack(np.unravel_index(path[:m], mask.shape))
+    assert mask[tuple(vox.T)].all()
+    assert (np.abs(np.diff(vox, axis=0)).max(axis=1) == 1).all()  # 26-neighbours
+    # a shortest path: its cost is the reference's shortest cost, to rounding of the sums
+    assert _path_cost(vox, dt, v) == pytest.approx(cost, rel=1e-12)
+
+
+def _hairpin_mask(gap):
+    """Two parallel bars (z, y, x) joined at one end, ``gap`` voxels apart, and its transform."""
+    from scipy import ndimage as ndi
+
+    mask = np.zeros((5, 40, 60), dtype=bool)
+    mask[1:4, 4:12, 5:55] = True
+    mask[1:4, 12 + gap : 20 + gap, 5:55] = True
+    mask[1:4, 4 : 20 + gap, 45:55] = True  # the bend
+    v = np.array([0.5, 0.2, 0.2])
+    dt = ndi.distance_transform_edt(np.pad(mask, 1), sampling=v)[1:-1, 1:-1, 1:-1]
+    return mask, dt, v
+
+
+@pytest.mark.parametrize("gap", [1, 2])
+def test_medial_path_sub_lattice_goes_round_a_narrow_hairpin(gap):
+    from chainshape.contour._kernels import medial_path
+
+    mask, dt, v = _hairpin_mask(gap)
+    path = np.empty(mask.size, dtype=np.int64)
+    origin = np.array([0, 7, 3])  # an odd origin: the sub-lattice is on the stack's grid
+    m = medial_path(mask, dt, v, origin, np.array([1, 2, 2]), path)
+    vox = np.column_stack(np.unravel_index(path[:m], mask.shape))
+    # every node on the sub-lattice of the stack grid, every step one sub-lattice step
+    assert ((vox[:, 1:] + origin[1:]) % 2 == 0).all()
+    np.testing.assert_array_equal(np.abs(np.diff(vox, axis=0)).max(axis=0), [1, 2, 2])
+    # no step across the gap: the path runs down one arm, round the bend and back along the
+    # other (both ends at the open side, x < 12), about twice the arm length (40 voxels of
+    # 0.2 um each way, plus the bend)
+    assert vox[0, 2] < 12
+    assert vox[-1, 2] < 12
+    assert (vox[0, 1] < 12) != (vox[-1, 1] < 12)
+    length = np.linalg.norm(np.diff(vox, axis=0) * v, axis=1).sum()
+    assert length > 2 * 40 * 0.2
+    # and close to the full lattice's (stride 1) medial path
+    m1 = medial_path(mask, dt, v, origin, np.ones(3, np.int64), path)
+    vox1 = np.column_stack(np.unravel_index(path[:m1], mask.shape))
+    length1 = np.linalg.norm(np.diff(vox1, axis=0) * v, axis=1).sum()
+    # the sub-lattice path zig-zags by up to one node spacing (0.4 um) about the full one
+    assert length == pytest.approx(length1, rel=0.1)
+
+
+def test_medial_path_falls_back_where_the_sub_lattice_breaks_the_object():
+    from chainshape.contour._kernels import medial_path
+    from chainshape.contour.centerline import _Crop, _initial_path
+
+    # two blocks joined by a one-voxel bridge at odd y and x: no sub-lattice node on it
+    mask = np.zeros((3, 20, 40), dtype=bool)
+    mask[:, 2:18, 2:18] = True
+    mask[:, 2:18, 23:38] = True
+    mask[:, 9, 18:23] = True
+    v = np.array([0.5, 0.2, 0.2])
+    dt = np.ones(mask.shape)
+    path = np.empty(mask.size, dtype=np.int64)
+    assert medial_path(mask, dt, v, np.zeros(3, np.int64), np.array([1, 2, 2]), path) == -1
+    img = mask.astype(np.float32)
+    p = _initial_path(_Crop(img, img, mask, np.zeros(3), v, False), "numba", 1.48)
+    # the path on every voxel (stride 1) crosses the bridge: from one block to the other
+    assert p[:, 0].min() < 18 * 0.2
+    assert p[:, 0].max() > 23 * 0.2
 
 
 def test_initial_path_engines_agree():
@@ -476,3 +588,100 @@ def test_segmentation_distance_is_the_initial_paths_own():
     # a stored transform that does not fit the mask's box is not used
     odd = dataclasses.replace(crop, distance_um=crop.distance_um[:-1])
     np.testing.assert_array_equal(_initial_path(odd, "numba"), _initial_path(bare, "numba"))
+
+
+# --------------------------------------------------------------------------- path: crop, distance
+
+
+@pytest.mark.parametrize("pad_z", [True, False])
+def test_distance_inside_equals_scipy(pad_z):
+    from chainshape.contour._kernels import distance_inside
+    from chainshape.contour.segment import _distance_python
+
+    v = np.array([0.5, 0.2, 0.3])
+    rng = np.random.default_rng(41)
+    shape = (7, 33, 41) if pad_z else (1, 33, 41)
+    # smooth blobs (thick objects) and salt-and-pepper masks (many short runs), touching the
+    # box's faces
+    masks = (
+        _smooth_field(42, shape=shape) > -0.3,
+        rng.random(shape) < 0.7,
+        np.ones(shape, dtype=bool),
+    )
+    for q, mask in enumerate(masks):
+        dt = np.empty(mask.shape)
+        distance_inside(mask, v, pad_z, dt)
+        ref = _distance_python(mask, v, pad_z)
+        assert ref.max() > (2 * v.max() if q != 1 else 0)  # deep inside: terms of all passes
+        # both exact Euclidean transforms, the squares summed in the same order (z, y, x):
+        # equal but for the rounding of equally near background voxels
+        np.testing.assert_allclose(dt, ref, rtol=1e-12, atol=0)
+        assert (dt[~mask] == 0).all()
+
+
+@pytest.mark.parametrize("b", [1, 2])
+def test_object_mask_distance_equals_labels_window(b):
+    from chainshape.contour.segment import _distance_python, _labels_window, _object_distance
+
+    rng = np.random.default_rng(43 + b)
+    grid = rng.integers(0, 3, size=(4, 12, 15)).astype(np.int32)
+    # for b = 2 an odd remainder: the last binned row and column repeated
+    full_yx = (12 * b + b - 1, 15 * b + b - 1)
+    v = (0.5, 0.2, 0.2)
+    for bb in [
+        (slice(0, 4), slice(0, full_yx[0]), slice(0, full_yx[1])),
+        (slice(1, 3), slice(3, full_yx[0] - 2), slice(5, full_yx[1])),
+    ]:
+        for lab in (1, 2):
+            mask, dt = _object_distance(grid, b, bb, lab, v, True)
+            ref_mask = _labels_window(grid, b, bb, full_yx) == lab
+            np.testing.assert_array_equal(mask, ref_mask)
+            np.testing.assert_allclose(dt, _distance_python(ref_mask, v, True), rtol=1e-12)
+
+
+def _two_object_segmentation():
+    from chainshape.contour.segment import segment
+
+    vox = (0.5, 0.2, 0.2)
+    chs = [
+        m.buckled_chain(9, wavelength_um=8, amplitude_um=0.7, center_um=(10.0, 10.0, 5.0)),
+        m.straight_chain(6, center_um=(13.0, 17.5, 5.0), angle_deg=10),
+    ]
+    st = m.render_stack(chs, shape=(20, 128, 128), voxel_um=vox, seed=44)
+    seg = segment(st, voxel_um=vox, bead_diameter_um=1.48, engine="numba")
+    assert len(seg.candidates) == 2
+    return seg, vox
+
+
+def test_crop_kernels_equal_the_numpy_crop():
+    import dataclasses
+
+    from chainshape.contour.extract import _crop
+
+    seg, vox = _two_object_segmentation()
+    for obj in seg.candidates:
+        a = _crop(seg, obj, vox, 1.48, False, "numba")
+        ref = dataclasses.replace(seg, engine="numba")
+        ref.__dict__["labels"] = seg.labels  # the full labels: the reference's own path
+        b = _crop(ref, obj, vox, 1.48, False, "python")
+        # the other object lies in the box: its voxels are zeroed in both
+        assert ((b.img == 0) & ~b.mask).sum() > 100
+        np.testing.assert_array_equal(a.img, b.img)
+        np.testing.assert_array_equal(a.mask, b.mask)
+        # the same float64 sums in the same order, float32 between the passes (SciPy's)
+        np.testing.assert_allclose(a.smooth, b.smooth, rtol=1e-6, atol=1e-6)
+
+
+def test_smooth_nearest_equals_the_separable_gaussian():
+    from chainshape.contour._kernels import gaussian_separable, smooth_nearest
+    from chainshape.contour.centerline import _gaussian_weights
+
+    img = np.random.default_rng(45).normal(size=(6, 17, 23)).astype(np.float32)
+    for sigma, truncate in (((0.5, 0.5, 0.5), 4.0), ((0.0, 0.5, 0.5), 4.0), ((1.2, 0.7, 2.0), 3)):
+        w = [_gaussian_weights(s, truncate) for s in sigma]
+        out, tmp = np.empty_like(img), np.empty_like(img)
+        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), out, tmp)
+        ref, tmp2 = np.empty_like(img), np.empty_like(img)
+        gaussian_separable(img, w, ref, tmp2, parallel=False)
+        # the same terms in the same order: equal to the bit
+        np.testing.assert_array_equal(out, ref)
