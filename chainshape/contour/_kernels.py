@@ -970,11 +970,17 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     nz, ny, nx = mask.shape
     k = line.shape[0]
     h = 0.0
+    total = 0.0
     for j in range(k - 1):
         dx = line[j + 1, 0] - line[j, 0]
         dy = line[j + 1, 1] - line[j, 1]
         dz = line[j + 1, 2] - line[j, 2]
-        h = max(h, np.sqrt(dx * dx + dy * dy + dz * dz))
+        step = np.sqrt(dx * dx + dy * dy + dz * dz)
+        h = max(h, step)
+        total += step
+    # a hit at the edge of the run of vertices within r: the next search starts this many
+    # vertices farther in, near the middle of the run (a guess; any start gives the same result)
+    jump = int(0.5 * r / (total / (k - 1))) if total > 0.0 else 0
     n_tested = 0
     n_far = 0
     idx = 0
@@ -1013,6 +1019,9 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                         dist = np.sqrt(d2)
                         if dist <= r:
                             near = True
+                            if j != j_prev:
+                                j_best = j + jump if side == 0 else j - jump
+                                j_best = min(max(j_best, 0), k - 1)
                             break
                         skip = 1
                         if h > 0.0:
@@ -1189,54 +1198,16 @@ def mark_object(labels, b, z0, y0, x0, label, img, mask):
                     img[k, j, i] = 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _heap_less(dist, a, b):
-    return dist[a] < dist[b] or (dist[a] == dist[b] and a < b)
-
-
 @njit(cache=True, nogil=True)
-def _heap_up(heap, pos, dist, h):
-    node = heap[h]
-    while h > 0:
-        parent = (h - 1) // 2
-        if not _heap_less(dist, node, heap[parent]):
-            break
-        heap[h] = heap[parent]
-        pos[heap[h]] = h
-        h = parent
-    heap[h] = node
-    pos[node] = h
-
-
-@njit(cache=True, nogil=True)
-def _heap_down(heap, pos, dist, size):
-    node = heap[0]
-    h = 0
-    while True:
-        c = 2 * h + 1
-        if c >= size:
-            break
-        if c + 1 < size and _heap_less(dist, heap[c + 1], heap[c]):
-            c += 1
-        if not _heap_less(dist, heap[c], node):
-            break
-        heap[h] = heap[c]
-        pos[heap[h]] = h
-        h = c
-    heap[h] = node
-    pos[node] = h
-
-
-@njit(cache=True, nogil=True)
-def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done):
+def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done):
     """Shortest paths from node ``start`` of a graph in CSR form (Dijkstra with an indexed
     binary heap; of equal costs the lower node number first).
 
     indptr : (n + 1,) int64; nbr : (m,) int64, the neighbours of node a in
     ``nbr[indptr[a]:indptr[a + 1]]``; wt : (m,) float64, their step costs (>= 0); dist :
     (n,) float64, written: cost from ``start`` (inf where unreached); pred : (n,) int64, written:
-    the previous node (-1 at the source and where unreached); heap, pos : (n,) int64 and done :
-    (n,) bool, work arrays.
+    the previous node (-1 at the source and where unreached); hnode, pos : (n,) int64, hkey :
+    (n,) float64 and done : (n,) bool, work arrays (the heap's nodes and their costs).
     """
     n = indptr.size - 1
     for a in range(n):
@@ -1245,17 +1216,40 @@ def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done):
         pos[a] = -1
         done[a] = False
     dist[start] = 0.0
-    heap[0] = start
+    hnode[0] = start
+    hkey[0] = 0.0
     pos[start] = 0
     size = 1
     while size > 0:
-        f = heap[0]
+        f = hnode[0]
         size -= 1
         pos[f] = -1
         if size > 0:
-            heap[0] = heap[size]
-            pos[heap[0]] = 0
-            _heap_down(heap, pos, dist, size)
+            # the last entry down from the root
+            node = hnode[size]
+            dn = hkey[size]
+            h = 0
+            while True:
+                c = 2 * h + 1
+                if c >= size:
+                    break
+                hc = hnode[c]
+                dc = hkey[c]
+                if c + 1 < size:
+                    d2 = hkey[c + 1]
+                    if d2 < dc or (d2 == dc and hnode[c + 1] < hc):
+                        c += 1
+                        hc = hnode[c]
+                        dc = d2
+                if not (dc < dn or (dc == dn and hc < node)):
+                    break
+                hnode[h] = hc
+                hkey[h] = dc
+                pos[hc] = h
+                h = c
+            hnode[h] = node
+            hkey[h] = dn
+            pos[node] = h
         done[f] = True
         dcur = dist[f]
         for e in range(indptr[f], indptr[f + 1]):
@@ -1266,11 +1260,23 @@ def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done):
             if nd < dist[g]:
                 dist[g] = nd
                 pred[g] = f
-                if pos[g] < 0:
-                    heap[size] = g
-                    pos[g] = size
+                # a new entry at the end, or a lower cost: up towards the root
+                h = pos[g]
+                if h < 0:
+                    h = size
                     size += 1
-                _heap_up(heap, pos, dist, pos[g])
+                while h > 0:
+                    parent = (h - 1) // 2
+                    dp = hkey[parent]
+                    if not (nd < dp or (nd == dp and g < hnode[parent])):
+                        break
+                    hnode[h] = hnode[parent]
+                    hkey[h] = dp
+                    pos[hnode[h]] = h
+                    h = parent
+                hnode[h] = g
+                hkey[h] = nd
+                pos[g] = h
 
 
 @njit(cache=True, nogil=True)
@@ -1415,12 +1421,13 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
     indptr[n] = e
     dist = np.empty(n)
     pred = np.empty(n, dtype=np.int64)
-    heap = np.empty(n, dtype=np.int64)
+    hnode = np.empty(n, dtype=np.int64)
+    hkey = np.empty(n)
     pos = np.empty(n, dtype=np.int64)
     done = np.empty(n, dtype=np.bool_)
     ends = np.empty(2, dtype=np.int64)
     for r in range(2):
-        _dijkstra_csr(indptr, nbr, wt, start, dist, pred, heap, pos, done)
+        _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done)
         far = start
         best = -1.0
         for a in range(n):
@@ -1447,10 +1454,11 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
 
 
 @njit(cache=True, nogil=True)
-def _smooth_pass(src, w, axis, dst, line, acc):
-    """One pass of :func:`smooth_nearest` along ``axis``: the sums of :func:`_correlate_x` and
-    :func:`_correlate_zy` (edges extended), term by term in the same order, with preallocated
-    work lines ``line`` (at least nx + 2 r float64) and ``acc`` (nx float64)."""
+def _smooth_pass(src, w, axis, dst, line, acc, plane):
+    """One pass of :func:`smooth_nearest` along ``axis`` (1 or 2: ``dst`` may be ``src``): the
+    sums of :func:`_correlate_x` and :func:`_correlate_zy` (edges extended), term by term in the
+    same order, with preallocated work arrays ``line`` (at least nx + 2 r float64), ``acc`` (nx
+    float64) and ``plane`` ((ny, nx) float32, a copy of each source plane along y)."""
     nz, ny, nx = src.shape
     r = (w.size - 1) // 2
     if axis == 2:
@@ -1475,51 +1483,53 @@ def _smooth_pass(src, w, axis, dst, line, acc):
                 for q in range(nx):
                     d[q] = acc[q]
         return
-    n = nz if axis == 0 else ny
+    if axis == 1:
+        for k in range(nz):
+            plane[:, :] = src[k]
+            for j in range(ny):
+                for i in range(nx):
+                    acc[i] = np.float64(plane[j, i]) * w[r]
+                for m in range(r, 0, -1):
+                    lo = plane[max(j - m, 0)]
+                    hi = plane[min(j + m, ny - 1)]
+                    wm = w[r - m]
+                    for i in range(nx):
+                        acc[i] += (np.float64(lo[i]) + np.float64(hi[i])) * wm
+                for i in range(nx):
+                    dst[k, j, i] = acc[i]
+        return
     for k in range(nz):
         for j in range(ny):
-            c = k if axis == 0 else j
             for i in range(nx):
                 acc[i] = np.float64(src[k, j, i]) * w[r]
             for m in range(r, 0, -1):
-                lo = max(c - m, 0)
-                hi = min(c + m, n - 1)
+                lo = max(k - m, 0)
+                hi = min(k + m, nz - 1)
                 wm = w[r - m]
-                if axis == 0:
-                    for i in range(nx):
-                        acc[i] += (np.float64(src[lo, j, i]) + np.float64(src[hi, j, i])) * wm
-                else:
-                    for i in range(nx):
-                        acc[i] += (np.float64(src[k, lo, i]) + np.float64(src[k, hi, i])) * wm
+                for i in range(nx):
+                    acc[i] += (np.float64(src[lo, j, i]) + np.float64(src[hi, j, i])) * wm
             for i in range(nx):
                 dst[k, j, i] = acc[i]
 
 
 @njit(cache=True, nogil=True)
-def smooth_nearest(img, wz, wy, wx, out, tmp):
+def smooth_nearest(img, wz, wy, wx, out):
     """Separable Gaussian of a float32 crop, edges extended (SciPy ``mode="nearest"``): the
-    values of :func:`gaussian_separable` (serial), without its per-line allocations.
+    values of :func:`gaussian_separable` (serial), with no per-line allocations and the passes
+    after the first in place.
 
     img : (nz, ny, nx) float32; wz, wy, wx : (2 r + 1,) float64 weights, an empty array to skip
-    an axis; out, tmp : (nz, ny, nx) float32, written (tmp: work space). Each pass rounds to
-    float32.
+    an axis; out : (nz, ny, nx) float32, written. Each pass rounds to float32.
     """
     nz, ny, nx = img.shape
     r_max = max(wz.size, wy.size, wx.size)
     line = np.empty(nx + r_max)
     acc = np.empty(nx)
-    n_pass = (wz.size > 0) + (wy.size > 0) + (wx.size > 0)
-    if n_pass == 0:
-        out[...] = img
-        return
-    # alternate between out and tmp so that the last pass writes into out
-    q = 0
-    src = img
+    plane = np.empty((ny, nx), dtype=np.float32)
+    if wz.size == 0:
+        out[...] = img  # the y and x passes work in place
     for axis in range(3):
         w = wz if axis == 0 else (wy if axis == 1 else wx)
         if w.size == 0:
             continue
-        dst = out if (n_pass - q) % 2 == 1 else tmp
-        _smooth_pass(src, w, axis, dst, line, acc)
-        src = dst
-        q += 1
+        _smooth_pass(img if axis == 0 else out, w, axis, out, line, acc, plane)

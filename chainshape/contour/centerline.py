@@ -318,11 +318,15 @@ def _object_box(crop: _Crop) -> tuple | None:
     dt = crop.distance_um
     if dt is None or crop.distance_origin_vox is None or dt.ndim != 3:
         return None
-    lo = np.asarray(crop.distance_origin_vox) - crop.origin_vox
-    hi = lo + np.array(dt.shape)
-    if (lo < 0).any() or (hi > np.array(crop.mask.shape)).any():
-        return None
-    box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+    box = []
+    for a, o, n, m in zip(
+        crop.distance_origin_vox, crop.origin_vox, dt.shape, crop.mask.shape, strict=True
+    ):
+        lo = int(a) - int(o)
+        if lo < 0 or lo + n > m:
+            return None
+        box.append(slice(lo, lo + n))
+    box = tuple(box)
     if np.count_nonzero(crop.mask[box]) != np.count_nonzero(crop.mask):
         return None
     return box

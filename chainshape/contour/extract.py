@@ -33,6 +33,7 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -324,6 +325,19 @@ def _load(source, *, voxel_um, axes, channel):
 # --------------------------------------------------------------------------- per frame
 
 
+@functools.cache
+def _crop_weights(is2d: bool) -> tuple:
+    """The crop's smoothing weights (z, y, x) for :func:`_kernels.smooth_nearest` (computed
+    once; read-only, shared by the object threads)."""
+    out = []
+    for s in (0.0 if is2d else 0.5, 0.5, 0.5):
+        w = _gaussian_weights(s, 4.0)
+        w = np.empty(0) if w is None else w
+        w.flags.writeable = False
+        out.append(w)
+    return tuple(out)
+
+
 def _crop(seg, obj, voxel, d, is2d, engine="python"):
     pad = [0 if (is2d and a == 0) else int(np.ceil(1.6 * d / v)) for a, v in enumerate(voxel)]
     shp = seg.residual.shape
@@ -347,9 +361,8 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
             img,
             mask,
         )
-        sm, tmp = np.empty_like(img), np.empty_like(img)
-        w = [_gaussian_weights(s, 4.0) for s in sigma]
-        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), sm, tmp)
+        sm = np.empty_like(img)
+        smooth_nearest(img, *_crop_weights(is2d), sm)
     else:
         lab = seg.labels_in(bb)
         img = seg.residual[bb].copy()

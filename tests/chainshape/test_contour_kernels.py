@@ -245,17 +245,9 @@ def test_dijkstra_csr_equals_scipy():
     g.sort_indices()
     ref, ref_pred = dijkstra(g, directed=True, indices=0, return_predecessors=True)
     dist, pred = np.empty(n), np.empty(n, dtype=np.int64)
-    heap, pos, done = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, bool)
+    work = np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
     _dijkstra_csr(
-        g.indptr.astype(np.int64),
-        g.indices.astype(np.int64),
-        g.data,
-        0,
-        dist,
-        pred,
-        heap,
-        pos,
-        done,
+        g.indptr.astype(np.int64), g.indices.astype(np.int64), g.data, 0, dist, pred, *work
     )
     assert np.isfinite(ref).sum() > 250
     # shortest-path costs are unique: the same sums along the same kind of paths, to rounding
@@ -679,8 +671,8 @@ def test_smooth_nearest_equals_the_separable_gaussian():
     img = np.random.default_rng(45).normal(size=(6, 17, 23)).astype(np.float32)
     for sigma, truncate in (((0.5, 0.5, 0.5), 4.0), ((0.0, 0.5, 0.5), 4.0), ((1.2, 0.7, 2.0), 3)):
         w = [_gaussian_weights(s, truncate) for s in sigma]
-        out, tmp = np.empty_like(img), np.empty_like(img)
-        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), out, tmp)
+        out = np.empty_like(img)
+        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), out)
         ref, tmp2 = np.empty_like(img), np.empty_like(img)
         gaussian_separable(img, w, ref, tmp2, parallel=False)
         # the same terms in the same order: equal to the bit
