@@ -4,7 +4,8 @@ Ridge route (:func:`ridge_centerline`), robust when beads are not resolved or ap
 
 1. an initial path: the longest geodesic through the object's voxels, with step costs
    ``length / DT**2`` (DT = distance to the object surface, um), so the path keeps to the
-   medial axis instead of cutting corners;
+   medial axis instead of cutting corners (with the numba engine on a sub-lattice of voxels
+   about 0.3 d apart: it only seeds the refinement);
 2. sub-voxel refinement: points every 0.25 um along a smoothing spline of the path are moved to
    the intensity centroid of the chain's cross-section in their normal plane (a Gaussian-windowed
    mean shift on trilinearly interpolated, background-subtracted intensities), iterated;
