@@ -1112,15 +1112,30 @@ def distance_inside(mask, voxel_um, pad_z, dt):
     order z, y, x, as SciPy sums the components of its feature transform.
     """
     nz, ny, nx = mask.shape
-    for k in range(nz):
-        for j in range(ny):
-            for i in range(nx):
-                dt[k, j, i] = np.inf if mask[k, j, i] else 0.0
     if pad_z:
-        buf = np.empty(nz)
-        for j in range(ny):
-            for i in range(nx):
-                _edt_line(dt[:, j, i], mask[:, j, i], voxel_um[0], buf)
+        # the first pass, along z (short lines, many of them): the squared distance to the
+        # nearest background voxel of the column, as _edt_line gives it from inf inside
+        sz = voxel_um[0]
+        for k in range(nz):
+            for j in range(ny):
+                for i in range(nx):
+                    if not mask[k, j, i]:
+                        dt[k, j, i] = 0.0
+                        continue
+                    step = 1
+                    while True:
+                        lo = k - step
+                        hi = k + step
+                        if lo < 0 or not mask[lo, j, i] or hi >= nz or not mask[hi, j, i]:
+                            dk = step * sz
+                            dt[k, j, i] = dk * dk
+                            break
+                        step += 1
+    else:
+        for k in range(nz):
+            for j in range(ny):
+                for i in range(nx):
+                    dt[k, j, i] = np.inf if mask[k, j, i] else 0.0
     buf = np.empty(ny)
     for k in range(nz):
         for i in range(nx):
