@@ -21,9 +21,9 @@ line is the interpolating cubic spline through the centres.
 Hybrid (:func:`hybrid_centerline`): the ridge curve, plus the beads found near it (within 0.35 d);
 if they are regularly spaced at contact and their number agrees with the ridge length, the beads
 are taken (count exact, centre line through them), otherwise the ridge result stands. These tests
-use a provisional ridge (:class:`RidgeFit`: the first 2 refinement iterations and one round of
-tips), which lies within a few hundredths of d of the final one; the final ridge is computed
-only where the beads are not taken.
+use a provisional ridge (:class:`RidgeFit`: one refinement iteration and one round of tips
+with one more), which lies within a few hundredths of d of the final one; the final ridge is
+computed only where the beads are not taken.
 
 The contour length is always computed from the refined curve (tip to tip), never from a voxel
 path.
@@ -783,8 +783,9 @@ def _ridge_result(
     return Centerline(points, s_out, tips, float(length), None, n_est, False, "ridge", rms, notes)
 
 
-#: refinement iterations of the provisional ridge (of the first pass's ``n_iter``)
-_PROVISIONAL_ITER = 2
+#: the provisional ridge: iterations of the first pass (of its ``n_iter``), then rounds of
+#: (tips, iterations between them)
+_PROVISIONAL_ITER = 1
 _PROVISIONAL_PASSES = 1
 _PROVISIONAL_PASS_ITER = 1
 
@@ -796,9 +797,11 @@ class RidgeFit:
     (:meth:`final`) in two rounds of tips and refinement between them. The hybrid route's tests
     (branched object, beads on the line, bead count against the length) need the curve to a
     fraction of a bead diameter only: :meth:`provisional` gives the centre line after the first
-    ``_PROVISIONAL_ITER`` iterations (each moves the points by a few hundredths of a um), and
-    :meth:`final` continues from there only where it is needed, to the same result as one
-    uninterrupted run.
+    ``_PROVISIONAL_ITER`` iteration(s) and one round of tips with one iteration between them
+    (the later iterations move the points by a few hundredths of a um); :meth:`final`
+    continues the first pass from there only where it is needed, to the same result as one
+    uninterrupted run. The round makes the provisional curve reach the end beads (the first
+    pass stops d/2 short of the object's ends), which the hybrid route's fit residual uses.
 
     Raises ValueError (from the constructor or either method) where an object has no ridge
     centre line (too short, tips too close).
@@ -856,7 +859,7 @@ class RidgeFit:
         )
 
     def provisional(self) -> Centerline:
-        """The centre line after ``_PROVISIONAL_ITER`` iterations, without the rounds of tips."""
+        """The provisional centre line (see the class docstring)."""
         if self._final is not None:
             return self._final
         self._first_pass(_PROVISIONAL_ITER)

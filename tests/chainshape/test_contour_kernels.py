@@ -580,7 +580,7 @@ def test_provisional_ridge_then_final_equals_ridge_centerline():
     np.testing.assert_array_equal(fin.points_um, ref.points_um)
     assert fin.length_um == ref.length_um
     assert fin.fit_rms_um == ref.fit_rms_um
-    # the provisional one (2 iterations, one round of tips) is the same curve to a small
+    # the provisional one (1 iteration, one round of tips with 1 more) is the same curve to a small
     # fraction of d: what the hybrid route's tests (0.35 d, 0.75 d) need
     from scipy.spatial import cKDTree
 
