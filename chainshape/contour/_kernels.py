@@ -892,7 +892,7 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
     ``centerline._lateral_half_width`` (NaN where the profile does not fall below half its
     maximum on both sides; an empty array for fewer than 3 points).
 
-    img : (nz, ny, nx) float32, the lightly smoothed crop; dense : (n, 3) float64 um.
+    img : (nz, ny, nx) float32, the lightly smoothed crop, C-ordered; dense : (n, 3) float64 um.
     """
     P = _resample_step(dense, step_um)
     m = P.shape[0]
@@ -904,6 +904,8 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
     nu = u.size
     prof = np.empty(nu, dtype=np.float32)
     out = np.empty(m)
+    nz, ny, nx = img.shape
+    flat = img.ravel()
     for p in range(m):
         # voxel coordinates of P + u n1, as in ridge_moments (equal to rounding)
         z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
@@ -912,9 +914,11 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         pmax = np.float32(-np.inf)
         for a in range(nu):
-            prof[a] = np.float32(
-                _trilinear_fast(img, z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax)
-            )
+            zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
+            if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+                prof[a] = np.float32(_trilinear_inside(flat, ny, nx, zz, yy, xx))
+            else:
+                prof[a] = np.float32(_trilinear(img, zz, yy, xx))
             pmax = max(pmax, prof[a])
         half = np.float32(0.5) * pmax
         i = -1
@@ -1001,6 +1005,26 @@ def _tip_pair(smooth, origin_vox, voxel_um, ext, se, s_a, s_b, d):
         q = np.minimum(np.maximum(q, 0.0), se[se.size - 1])
         out[k] = find_tip(smooth, origin_vox, voxel_um, se, ext, q, s_end, outward, d)
     return out
+
+
+@njit(cache=True, nogil=True)
+def ridge_core(path, d, knot_um, step_um, dense_um):
+    """The start curve of the ridge refinement (``centerline.RidgeFit``): the least-squares
+    spline through the voxel path (:func:`_lsq_dense`), its ends trimmed by min(d/2, 0.3 L),
+    resampled every ``step_um``.
+
+    path : (n, 3) float64 um. Returns (ok, core (m, 3)); ok False where the spline fit
+    declines (the caller runs the reference).
+    """
+    ok, dense = _lsq_dense(path, knot_um, dense_um)
+    if not ok:
+        return False, dense
+    s = np.empty(dense.shape[0])
+    _arclength(dense, s)
+    total = s[s.size - 1]
+    trim = min(0.5 * d, 0.3 * total)
+    core, _ = _resample_range(dense, s, step_um, trim, total - trim)
+    return True, core
 
 
 @njit(cache=True, nogil=True)

@@ -823,11 +823,21 @@ class RidgeFit:
         s = arclength(path)
         if s[-1] < 0.5 * d:
             raise ValueError("object too short for a centre line")
-        # smooth the voxel path, then drop its ends (they run into the surface of the end caps)
-        path_s = _lsq_curve(path, knot, engine) if path.shape[0] >= 4 else path
-        ss = arclength(path_s)
-        trim = min(0.5 * d, 0.3 * ss[-1])
-        self._core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
+        self._core = None
+        if engine == "numba" and path.shape[0] >= 4:
+            from chainshape.contour._kernels import ridge_core
+
+            ok, core = ridge_core(
+                np.ascontiguousarray(path, dtype=np.float64), d, knot, _REFINE_STEP_UM, _DENSE_UM
+            )
+            self._core = core if ok else None
+        if self._core is None:
+            # smooth the voxel path, then drop its ends (they run into the surface of the end
+            # caps); the reference of the kernel ridge_core
+            path_s = _lsq_curve(path, knot, engine) if path.shape[0] >= 4 else path
+            ss = arclength(path_s)
+            trim = min(0.5 * d, 0.3 * ss[-1])
+            self._core, _ = _resample(path_s, _REFINE_STEP_UM, trim, ss[-1] - trim)
         self._pts = self._dense = None
         self._done = 0
         self._final: Centerline | None = None
