@@ -18,6 +18,7 @@ parallel kernel from those threads: numba's default threading layer is not reent
 from __future__ import annotations
 
 import heapq
+import math
 
 import numpy as np
 from numba import njit, prange
@@ -1074,3 +1075,547 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                 if not near:
                     n_far += 1
     return n_far / n_tested if n_tested > 0 else 0.0
+
+
+# =========================================================================== measures (meas)
+# Per-chain measures of :mod:`chainshape.contour.measure` (serial, nogil: they run in the object
+# threads). References: ``measure_chain(...)`` / ``_measure(..., engine="python")`` for
+# :func:`chain_profiles`, :func:`chainshape.shapes.classify_shape` for :func:`shape_measures`,
+# :func:`chainshape.contour.measure.undulation` for :func:`undulation_fit`.
+
+
+@njit(cache=True, nogil=True)
+def chain_profiles(P, s, F, eh, cxy, u, kappa, out):
+    """Deflection and curvature profiles of one centre line.
+
+    Parameters
+    ----------
+    P : (m, 3) float64, centre line (x, y, z), um; s : (m,) float64, its arc length, um
+    F : (m, 3) float64, the centre line in the chain frame, um
+    eh : (3,) float64, unit end-to-end vector; cxy : (2,) float64, unit chord in the frame xy
+    u : (m,) float64, written: signed deflection from the chord in the frame xy plane, um
+    kappa : (m,) float64, written: curvature |r' x r''| / |r'|^3 (np.gradient along s), 1/um
+    out : (3,) float64, written: max 3D distance from the chord (um), max kappa, its
+        trapezoid integral over s (1/um * um)
+
+    Notes
+    -----
+    Element for element the NumPy expressions of the reference (np.gradient with edge_order
+    1, np.cross, the norms summed in axis order); the projections on the chord and the integral
+    are summed in order (NumPy's BLAS and pairwise sums may round differently).
+    """
+    m = P.shape[0]
+    best = 0.0
+    for j in range(m):
+        r0 = P[j, 0] - P[0, 0]
+        r1 = P[j, 1] - P[0, 1]
+        r2 = P[j, 2] - P[0, 2]
+        pr = r0 * eh[0] + r1 * eh[1] + r2 * eh[2]
+        q0 = r0 - pr * eh[0]
+        q1 = r1 - pr * eh[1]
+        q2 = r2 - pr * eh[2]
+        dist = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        if j == 0 or dist > best:
+            best = dist
+        u[j] = (F[j, 0] - F[0, 0]) * (-cxy[1]) + (F[j, 1] - F[0, 1]) * cxy[0]
+    ds = np.empty(m)
+    d1 = np.empty((m, 3))
+    d2 = np.empty((m, 3))
+    _gradient(s.reshape(m, 1), ds.reshape(m, 1))
+    _gradient(P, d1)
+    for j in range(m):
+        for c in range(3):
+            d1[j, c] = d1[j, c] / ds[j]
+    _gradient(d1, d2)
+    kmax = 0.0
+    for j in range(m):
+        for c in range(3):
+            d2[j, c] = d2[j, c] / ds[j]
+        a0, a1, a2 = d1[j, 0], d1[j, 1], d1[j, 2]
+        b0, b1, b2 = d2[j, 0], d2[j, 1], d2[j, 2]
+        x0 = a1 * b2 - a2 * b1
+        x1 = a2 * b0 - a0 * b2
+        x2 = a0 * b1 - a1 * b0
+        sp = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        kj = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2) / max(sp, 1e-12) ** 3.0
+        kappa[j] = kj
+        if j == 0 or kj > kmax:
+            kmax = kj
+    area = 0.0
+    for j in range(m - 1):
+        area += (s[j + 1] - s[j]) * (kappa[j + 1] + kappa[j]) / 2.0
+    out[0] = best
+    out[1] = kmax
+    out[2] = area
+
+
+@njit(cache=True, nogil=True)
+def _gradient(f, out):
+    """np.gradient(f, axis=0) of an (m, k) array (unit spacing, edge_order 1, m >= 2)."""
+    m, k = f.shape
+    for c in range(k):
+        out[0, c] = f[1, c] - f[0, c]
+        out[m - 1, c] = f[m - 1, c] - f[m - 2, c]
+        for j in range(1, m - 1):
+            out[j, c] = (f[j + 1, c] - f[j - 1, c]) / 2.0
+
+
+@njit(cache=True, nogil=True)
+def shape_measures(x, y, c, sn, d, tol, gap_tol_d, fold_along_d, fold_step_d, out):
+    """The measures of :func:`chainshape.shapes.classify_shape` of one chain.
+
+    Parameters
+    ----------
+    x, y : (m,) float64, the chain's points in order, um
+    c, sn : float, cos and sin of ``field_angle_deg - 90`` (the rotation into the chain frame)
+    d : float, bead diameter, um; tol : float, deflection tolerance, um
+    gap_tol_d, fold_along_d, fold_step_d : float, GAP_TOL_D, FOLD_ALONG_D, FOLD_STEP_D
+    out : (9,) float64, written: psi_deg, max_deflection_um, n_lobes, turning_deg,
+        end_to_end_um, length_um, n_pieces, max_gap_um, fold_contact_d
+
+    Returns
+    -------
+    bool, False (nothing written) for fewer than 2 points or non-finite ones (the reference
+    raises).
+
+    Notes
+    -----
+    The same expressions in the same order as the reference, except the deflection (a
+    projection NumPy may leave to BLAS) and the length (NumPy sums pairwise): those agree to
+    rounding.
+    """
+    m = x.size
+    if m < 2 or y.size != m:
+        return False
+    for j in range(m):
+        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
+            return False
+    px = np.empty(m)
+    py = np.empty(m)
+    for j in range(m):
+        px[j] = c * x[j] + sn * y[j]
+        py[j] = -sn * x[j] + c * y[j]
+    seg = np.empty(m - 1)
+    length = 0.0
+    n_gaps = 0
+    max_gap = -np.inf
+    for j in range(m - 1):
+        seg[j] = math.hypot(px[j + 1] - px[j], py[j + 1] - py[j])
+        length += seg[j]
+        g = seg[j] - d
+        if g > gap_tol_d * d:
+            n_gaps += 1
+        max_gap = max(max_gap, g)
+    e0 = px[m - 1] - px[0]
+    e1 = py[m - 1] - py[0]
+    e2e = math.hypot(e0, e1)
+    psi = math.degrees(math.atan2(e1, e0))
+    psi = (psi + 90.0) % 180.0 - 90.0  # numba's float % is Python's (and np.mod's)
+    if psi == -90.0:
+        psi = 90.0
+    t0, t1 = (e0 / e2e, e1 / e2e) if e2e > 0 else (1.0, 0.0)
+    u = np.empty(m)
+    umax = 0.0
+    for j in range(m):
+        u[j] = (px[j] - px[0]) * (-t1) + (py[j] - py[0]) * t0
+        umax = max(umax, abs(u[j]))
+    # lobes: runs of one sign whose peak exceeds tol, counted when the sign alternates
+    n_lobes = 0
+    last = 0.0
+    i = 0
+    while i < m:
+        si = np.sign(u[i])
+        j = i
+        peak = abs(u[i])
+        while j + 1 < m and np.sign(u[j + 1]) == si:
+            j += 1
+            peak = max(peak, abs(u[j]))
+        if si != 0 and peak > tol and si != last:
+            n_lobes += 1
+            last = si
+        i = j + 1
+    # turning: range of the unwrapped tangent angle (np.gradient, np.unwrap)
+    nt = m if m > 2 else m - 1
+    theta = np.empty(nt)
+    if m > 2:
+        tg = np.empty((m, 2))
+        pp = np.empty((m, 2))
+        pp[:, 0] = px
+        pp[:, 1] = py
+        _gradient(pp, tg)
+        for j in range(m):
+            theta[j] = math.atan2(tg[j, 1], tg[j, 0])
+    else:
+        theta[0] = math.atan2(py[1] - py[0], px[1] - px[0])
+    corr = 0.0
+    prev = theta[0]
+    for j in range(1, nt):
+        dd = theta[j] - prev
+        prev = theta[j]
+        ddmod = (dd + np.pi) % (2.0 * np.pi) - np.pi
+        if ddmod == -np.pi and dd > 0:
+            ddmod = np.pi
+        ph = ddmod - dd
+        if abs(dd) < np.pi:
+            ph = 0.0
+        corr += ph
+        theta[j] = theta[j] + corr
+    turning = (theta.max() - theta.min()) * (180.0 / np.pi)
+    # fold contact: points thinned to fold_step_d apart along the chain, far pairs only
+    sd = np.empty(m)
+    acc = 0.0
+    sd[0] = 0.0
+    for j in range(m - 1):
+        acc += seg[j]
+        sd[j + 1] = acc
+    keep = np.empty(m, dtype=np.int64)
+    nk = 0
+    for j in range(m):
+        sd[j] = sd[j] / d
+    for j in range(m):
+        if j == 0 or math.floor(sd[j] / fold_step_d) != math.floor(sd[j - 1] / fold_step_d):
+            keep[nk] = j
+            nk += 1
+    if keep[nk - 1] != m - 1:
+        keep[nk] = m - 1
+        nk += 1
+    sk = np.empty(nk)
+    for a in range(nk):
+        sk[a] = sd[keep[a]]
+    # closest pair >= fold_along_d apart along the chain (b > a; the pairs are symmetric). The
+    # triangle inequality along the polyline skips points: from b at distance r, no point
+    # less than r - best further along can come closer than best (margin for rounding)
+    margin = 1e-9 * d
+    best2 = np.inf
+    for a in range(nk):
+        ia = keep[a]
+        b = np.searchsorted(sk, sk[a] + fold_along_d)
+        while b > a + 1 and abs(sk[a] - sk[b - 1]) >= fold_along_d:
+            b -= 1  # the first partner by the reference's own test (rounding of the sum)
+        while b < nk and abs(sk[a] - sk[b]) < fold_along_d:
+            b += 1
+        while b < nk:
+            ib = keep[b]
+            dx = px[ia] - px[ib]
+            dy = py[ia] - py[ib]
+            r2 = dx * dx + dy * dy
+            if r2 < best2:
+                best2 = r2
+            gap = np.sqrt(r2) - np.sqrt(best2) - margin
+            if gap > 0:
+                b = max(b + 1, np.searchsorted(sk, sk[b] + gap / d))
+            else:
+                b += 1
+    out[0] = psi
+    out[1] = umax
+    out[2] = n_lobes
+    out[3] = turning
+    out[4] = e2e
+    out[5] = length
+    out[6] = 1 + n_gaps
+    out[7] = max_gap
+    out[8] = np.sqrt(best2) / d
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _solve4(M, v, x, floor):
+    """Solve the 4 x 4 system M x = v by Gaussian elimination with partial pivoting (M and v
+    overwritten); False when a pivot is not above ``floor`` (singular to working accuracy)."""
+    for c in range(4):
+        p = c
+        for r in range(c + 1, 4):
+            if abs(M[r, c]) > abs(M[p, c]):
+                p = r
+        if not abs(M[p, c]) > floor:
+            return False
+        if p != c:
+            for k in range(4):
+                M[c, k], M[p, k] = M[p, k], M[c, k]
+            v[c], v[p] = v[p], v[c]
+        for r in range(c + 1, 4):
+            f = M[r, c] / M[c, c]
+            for k in range(c, 4):
+                M[r, k] -= f * M[c, k]
+            v[r] -= f * v[c]
+    for c in range(3, -1, -1):
+        acc = v[c]
+        for k in range(c + 1, 4):
+            acc -= M[c, k] * x[k]
+        x[c] = acc / M[c, c]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _solve_normal(m00, m01, m02, m03, m11, m12, m13, v0, v1, n, fixed, ridge, coef):
+    """Solve the normal equations of the 4-parameter fit (``fixed``: the sums that do not
+    depend on the wavelength, see :func:`undulation_fit`), ``ridge`` added to the diagonal;
+    coef (4,) written. False when singular to working accuracy."""
+    M = np.empty((4, 4))
+    M[0, 0], M[0, 1], M[0, 2], M[0, 3] = m00, m01, m02, m03
+    M[1, 1], M[1, 2], M[1, 3] = m11, m12, m13
+    M[2, 2], M[2, 3], M[3, 3] = n, fixed[0], fixed[1]
+    for r in range(4):
+        for c in range(r):
+            M[r, c] = M[c, r]
+    scale = max(max(m00, m11), max(float(n), fixed[1]))
+    for r in range(4):
+        M[r, r] += ridge
+    v = np.empty(4)
+    v[0], v[1], v[2], v[3] = v0, v1, fixed[2], fixed[3]
+    return _solve4(M, v, coef, 1e-13 * scale)
+
+
+@njit(cache=True, nogil=True)
+def _sine_fit(s, u, sc, fixed, k, period, sn, cs, coef):
+    """Least-squares fit u ~ a sin(k s) + b cos(k s) + c + e sc by its normal equations.
+
+    The sines are exact at every ``period``-th point and rotated by k h in between (uniform s,
+    spacing h: rounding ~period eps; 1: exact everywhere); they are left in ``sn``, ``cs``;
+    coef (4,) is written. Returns the residual sum of squares (summed from the residuals), NaN
+    when the normal matrix is singular.
+    """
+    n = s.size
+    h = (s[n - 1] - s[0]) / (n - 1)
+    ch = math.cos(k * h)
+    sh = math.sin(k * h)
+    m00 = m01 = m02 = m03 = m11 = m12 = m13 = v0 = v1 = 0.0
+    a = b = 0.0
+    left = 0  # rotations left before the next exact point
+    for j in range(n):
+        if left == 0:
+            a = math.sin(k * s[j])
+            b = math.cos(k * s[j])
+            left = period - 1
+        else:
+            a, b = a * ch + b * sh, b * ch - a * sh
+            left -= 1
+        sn[j] = a
+        cs[j] = b
+        x = sc[j]
+        y = u[j]
+        m00 += a * a
+        m01 += a * b
+        m02 += a
+        m03 += a * x
+        m11 += b * b
+        m12 += b
+        m13 += b * x
+        v0 += a * y
+        v1 += b * y
+    if not _solve_normal(m00, m01, m02, m03, m11, m12, m13, v0, v1, n, fixed, 0.0, coef):
+        return np.nan
+    c0, c1, c2, c3 = coef[0], coef[1], coef[2], coef[3]
+    res = 0.0
+    for j in range(n):
+        r = u[j] - (c0 * sn[j] + c1 * cs[j] + c2 + c3 * sc[j])
+        res += r * r
+    return res
+
+
+@njit(cache=True, nogil=True)
+def _grid_residuals(s, u, sc, fixed, grid, uniform, res):
+    """Residual sums of squares of the fit at every grid wavelength (ridge 1e-12), as
+    u.u - coef.(A^T u); False when a normal matrix is singular.
+
+    All wavelengths at once along s, so that the loops over the grid vectorise; for uniform s
+    the sines are rotated from the first point (rounding ~n eps), else exact. Both roundings
+    (and that of the closed-form residual, ~n eps u.u) only rank the grid.
+    """
+    n = s.size
+    G = grid.size
+    h = (s[n - 1] - s[0]) / (n - 1)
+    k = np.empty(G)
+    ch = np.empty(G)
+    sh = np.empty(G)
+    a = np.empty(G)
+    b = np.empty(G)
+    acc = np.zeros((9, G))
+    for g in range(G):
+        k[g] = 2 * np.pi / grid[g]
+        ch[g] = math.cos(k[g] * h)
+        sh[g] = math.sin(k[g] * h)
+    for j in range(n):
+        x = sc[j]
+        y = u[j]
+        if j == 0 or not uniform:
+            for g in range(G):
+                a[g] = math.sin(k[g] * s[j])
+                b[g] = math.cos(k[g] * s[j])
+        else:
+            for g in range(G):
+                ag = a[g]
+                bg = b[g]
+                a[g] = ag * ch[g] + bg * sh[g]
+                b[g] = bg * ch[g] - ag * sh[g]
+        for g in range(G):
+            ag = a[g]
+            bg = b[g]
+            acc[0, g] += ag * ag
+            acc[1, g] += ag * bg
+            acc[2, g] += ag
+            acc[3, g] += ag * x
+            acc[4, g] += bg * bg
+            acc[5, g] += bg
+            acc[6, g] += bg * x
+            acc[7, g] += ag * y
+            acc[8, g] += bg * y
+    coef = np.empty(4)
+    for g in range(G):
+        c = acc[:, g]
+        if not _solve_normal(
+            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], n, fixed, 1e-12, coef
+        ):
+            return False
+        res[g] = fixed[4] - (
+            coef[0] * c[7] + coef[1] * c[8] + coef[2] * fixed[2] + coef[3] * fixed[3]
+        )
+    return True
+
+
+@njit(cache=True, nogil=True)
+def undulation_fit(s, u, grid, xatol, out, res):
+    """Undulation wavelength and amplitude of u(s) (:func:`chainshape.contour.measure.undulation`).
+
+    The residual of the fit ``u ~ a sin(2 pi s / lam) + b cos(..) + c + e (s - L/2) / L`` on
+    the wavelength grid (:func:`_grid_residuals`), then Brent's bounded minimisation (golden
+    section and parabolic steps, as SciPy's ``minimize_scalar(method="bounded")`` takes them)
+    between the grid neighbours of the best one, and the fit there.
+
+    Parameters
+    ----------
+    s : (n,) float64, arc length, um (n >= 8, s[-1] > 0); u : (n,) float64, deflection, um
+    grid : (G,) float64, increasing wavelengths, um; xatol : float, absolute tolerance, um
+    out : (2,) float64, written: wavelength_um, amplitude_um
+    res : (G,) float64, written: the grid residuals, um^2
+
+    Returns
+    -------
+    bool, False when a normal matrix was singular (then the reference should decide).
+
+    Notes
+    -----
+    The fits of the minimisation rotate their sines over at most 4 points (uniform s): their
+    residuals, and so Brent's steps, agree with the reference's least squares to ~1e-15, the
+    wavelength and amplitude to ~1e-13 (relative).
+    """
+    n = s.size
+    L = s[n - 1]
+    sc = np.empty(n)
+    fixed = np.zeros(5)  # sum sc, sum sc^2, sum u, sum sc u, sum u^2
+    h = (s[n - 1] - s[0]) / (n - 1)
+    dev = 0.0
+    for j in range(n):
+        x = (s[j] - 0.5 * L) / L
+        sc[j] = x
+        fixed[0] += x
+        fixed[1] += x * x
+        fixed[2] += u[j]
+        fixed[3] += x * u[j]
+        fixed[4] += u[j] * u[j]
+        dev = max(dev, abs(s[j] - (s[0] + j * h)))
+    # linspace-like arc lengths (the resampled centre lines): sines by rotation
+    uniform = dev <= 16 * 2.220446049250313e-16 * max(abs(s[0]), abs(s[n - 1]))
+    if not _grid_residuals(s, u, sc, fixed, grid, uniform, res):
+        return False
+    G = grid.size
+    ibest = 0
+    for g in range(G):
+        if res[g] < res[ibest]:
+            ibest = g
+    period = 4 if uniform else 1
+    sn = np.empty(n)
+    cs = np.empty(n)
+    coef = np.empty(4)
+    a = grid[max(ibest - 1, 0)]
+    b = grid[min(ibest + 1, G - 1)]
+    if b > a:
+        lam = _brent_bounded(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period)
+    else:
+        lam = grid[ibest]
+    if not lam == lam:
+        return False
+    f = _sine_fit(s, u, sc, fixed, 2 * np.pi / lam, period, sn, cs, coef)
+    if not f == f:
+        return False
+    out[0] = lam
+    out[1] = math.hypot(coef[0], coef[1])
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _brent_bounded(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period):
+    """Brent's minimisation of the fit residual over [a, b] (golden section with parabolic
+    interpolation, Forsythe, Malcolm & Moler's fmin), with SciPy's tolerances (sqrt(eps) |x|
+    + xatol / 3) and its 500 evaluations at most. Returns the best wavelength (NaN when a fit
+    was singular)."""
+    sqrt_eps = math.sqrt(2.2e-16)
+    gold = 0.5 * (3.0 - math.sqrt(5.0))
+    v = a + gold * (b - a)  # third-best point
+    w = v  # second best
+    x = v  # best
+    fx = _sine_fit(s, u, sc, fixed, 2 * np.pi / x, period, sn, cs, coef)
+    if not fx == fx:
+        return np.nan
+    fv = fx
+    fw = fx
+    step = 0.0  # the step taken, d
+    prev = 0.0  # the step before it, e
+    nf = 1
+    m = 0.5 * (a + b)
+    tol1 = sqrt_eps * abs(x) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    while abs(x - m) > tol2 - 0.5 * (b - a):
+        golden = True
+        if abs(prev) > tol1:
+            golden = False
+            r = (x - w) * (fx - fv)
+            q = (x - v) * (fx - fw)
+            p = (x - v) * q - (x - w) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p = -p
+            q = abs(q)
+            r = prev
+            prev = step
+            if abs(p) < abs(0.5 * q * r) and p > q * (a - x) and p < q * (b - x):
+                step = (p + 0.0) / q
+                t = x + step
+                if (t - a) < tol2 or (b - t) < tol2:
+                    sg = np.sign(m - x) + (1.0 if m - x == 0 else 0.0)
+                    step = tol1 * sg
+            else:
+                golden = True
+        if golden:
+            prev = (a - x) if x >= m else (b - x)
+            step = gold * prev
+        sg = np.sign(step) + (1.0 if step == 0 else 0.0)
+        t = x + sg * max(abs(step), tol1)
+        ft = _sine_fit(s, u, sc, fixed, 2 * np.pi / t, period, sn, cs, coef)
+        if not ft == ft:
+            return np.nan
+        nf += 1
+        if ft <= fx:
+            if t >= x:
+                a = x
+            else:
+                b = x
+            v, fv = w, fw
+            w, fw = x, fx
+            x, fx = t, ft
+        else:
+            if t < x:
+                a = t
+            else:
+                b = t
+            if ft <= fw or w == x:
+                v, fv = w, fw
+                w, fw = t, ft
+            elif ft <= fv or v == x or v == w:
+                v, fv = t, ft
+        m = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(x) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if nf >= 500:
+            break
+    return x

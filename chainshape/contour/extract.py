@@ -62,7 +62,7 @@ from chainshape.contour.centerline import (
     resolve_engine,
     ridge_centerline,
 )
-from chainshape.contour.measure import chain_frame, measure_chain, orient_centerline
+from chainshape.contour.measure import _measure, chain_frame, orient_centerline
 from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
@@ -452,17 +452,38 @@ def _n_threads(engine: str) -> int:
     return max(int(numba.get_num_threads()), 1)
 
 
-def _extract_frame(vol, voxel, is2d, *, d, route, threshold, min_beads, sampling_um, engine="auto"):
+def _extract_frame(
+    vol,
+    voxel,
+    is2d,
+    *,
+    d,
+    route,
+    threshold,
+    min_beads,
+    sampling_um,
+    engine="auto",
+    measure: Callable | None = None,
+):
+    """Segment one frame and take the centre lines of its objects (in threads).
+
+    Returns ``(found, rejected, seg)``: ``found`` lists ``(Centerline, ObjectInfo)`` of the
+    chains, or with ``measure`` (called in the object's thread on each chain of at least
+    ``min_beads`` beads) ``(Centerline, ObjectInfo, measure(cl, obj))``.
+    """
     seg = segment(vol, voxel_um=voxel, bead_diameter_um=d, threshold=threshold, engine=engine)
-    found = []  # (Centerline, ObjectInfo)
+    found = []
     rejected = [seg.rejected]
     extra_rej = []
 
     def one(obj):
         crop = _crop(seg, obj, voxel, d, is2d, engine)
-        return _centerlines_for_object(
+        cls, reason = _centerlines_for_object(
             crop, route=route, d=d, sampling_um=sampling_um, min_beads=min_beads, engine=engine
         )
+        if measure is None:
+            return cls, reason, None
+        return cls, reason, [measure(cl, obj) if cl.n_beads >= min_beads else None for cl in cls]
 
     n_workers = min(_n_threads(engine), len(seg.candidates))
     if n_workers > 1:
@@ -474,12 +495,15 @@ def _extract_frame(vol, voxel, is2d, *, d, route, threshold, min_beads, sampling
         results = [done[i] for i in range(len(seg.candidates))]
     else:
         results = [one(obj) for obj in seg.candidates]
-    for obj, (cls, reason) in zip(seg.candidates, results, strict=True):
+    for obj, (cls, reason, measured) in zip(seg.candidates, results, strict=True):
         kept = [cl for cl in cls if cl.n_beads >= min_beads]
         if cls and not kept:
             n = max(cl.n_beads for cl in cls)
             reason = f"single bead: {n} bead(s), fewer than min_beads={min_beads}"
-        found.extend((cl, obj) for cl in kept)
+        if measured is None:
+            found.extend((cl, obj) for cl in kept)
+        else:
+            found.extend((cl, obj, m) for cl, m in zip(cls, measured, strict=True) if m is not None)
         if not kept:
             c = obj.centroid_um
             extra_rej.append(
@@ -566,9 +590,82 @@ def _match(prev: pd.DataFrame, cur: pd.DataFrame, max_dist: float) -> dict[int, 
     }
 
 
-def _join_columns(parts: list[dict]) -> pd.DataFrame:
-    """One DataFrame from per-chain dicts of equally keyed column arrays, rows in order."""
-    return pd.DataFrame({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
+def _frame_columns(
+    ids, points_um, frame, *, s_um=None, curvature_per_um=None, frame_um=None
+) -> pd.DataFrame:
+    """One frame's table of points, the chains' arrays joined (rows in chain order).
+
+    Columns ``chain``, ``s_um`` (given) or else ``bead`` (the index along the chain), ``x_um,
+    y_um, z_um``, ``frame`` (when not None), then ``curvature_per_um`` and ``x_frame_um,
+    y_frame_um, z_frame_um`` (when given); ``ids``, ``points_um`` ((m_i, 3) arrays) and the
+    other lists hold one entry per chain.
+    """
+    sizes = [len(p) for p in points_um]
+    P = np.concatenate(points_um)
+    cols = {C.CHAIN: np.repeat(np.asarray(ids, dtype=np.int64), sizes)}
+    if s_um is not None:
+        cols[C.S_UM] = np.concatenate(s_um)
+    else:
+        cols["bead"] = np.concatenate([np.arange(n) for n in sizes])
+    cols[C.X_UM], cols[C.Y_UM], cols[C.Z_UM] = P[:, 0], P[:, 1], P[:, 2]
+    if frame is not None:
+        cols[C.FRAME] = np.full(P.shape[0], frame)
+    if curvature_per_um is not None:
+        cols["curvature_per_um"] = np.concatenate(curvature_per_um)
+    if frame_um is not None:
+        F = np.concatenate(frame_um)
+        cols["x_frame_um"], cols["y_frame_um"], cols["z_frame_um"] = F[:, 0], F[:, 1], F[:, 2]
+    return pd.DataFrame(cols)
+
+
+def _measure_found(
+    cl: Centerline, obj, *, d, uax, fdir, straight_tolerance_um, psi_tolerance_deg, engine
+) -> tuple[dict, dict, Centerline]:
+    """One chain's row of chains.csv (without its id) and profiles, and its centre line turned
+    to run towards the frame's +x (:mod:`chainshape.contour.measure`)."""
+    fr = chain_frame(cl.points_um, cl.s_um, undeformed_axis=uax, field_direction=fdir)
+    pts, s_o, flipped = orient_centerline(cl.points_um, cl.s_um, fr)
+    if flipped:
+        cl = dataclasses.replace(
+            cl,
+            points_um=pts,
+            s_um=s_o,
+            tips_um=cl.tips_um[::-1].copy(),
+            beads_um=None if cl.beads_um is None else cl.beads_um[::-1].copy(),
+        )
+    row, prof = _measure(
+        cl.points_um,
+        cl.s_um,
+        fr,
+        bead_diameter_um=d,
+        straight_tolerance_um=straight_tolerance_um,
+        psi_tolerance_deg=psi_tolerance_deg,
+        engine=engine,
+    )
+    fx = row.pop("frame_x_axis")
+    fy = row.pop("frame_y_axis")
+    row.update(
+        frame_x_axis_x=fx[0],
+        frame_x_axis_y=fx[1],
+        frame_x_axis_z=fx[2],
+        frame_y_axis_x=fy[0],
+        frame_y_axis_y=fy[1],
+        frame_y_axis_z=fy[2],
+    )
+    row.update(
+        length_um=cl.length_um,
+        n_beads=cl.n_beads,
+        n_beads_counted=bool(cl.beads_resolved),
+        length_from_beads_um=cl.n_beads * d if cl.beads_resolved else float("nan"),
+        touches_border=bool(obj.touches_border),
+        border_faces=obj.touches_border,
+        route=cl.route,
+        fit_rms_um=cl.fit_rms_um,
+        bead_spacing_um=cl.bead_spacing_um,
+        object=obj.label,
+        notes="; ".join(cl.notes),
+    )
+    return row, prof, cl
 
 
 def _frame_record(
@@ -596,6 +693,19 @@ def _frame_record(
 ) -> dict:
     """Everything found in one frame (a plain dict, also what a checkpoint stores)."""
     out_rows, out_cont, out_beads, out_cl = [], [], [], {}
+
+    def measure(cl, obj):
+        return _measure_found(
+            cl,
+            obj,
+            d=d,
+            uax=uax,
+            fdir=fdir,
+            straight_tolerance_um=straight_tolerance_um,
+            psi_tolerance_deg=psi_tolerance_deg,
+            engine=engine,
+        )
+
     try:
         found, rej, seg = _extract_frame(
             vol,
@@ -607,57 +717,15 @@ def _frame_record(
             min_beads=int(min_beads),
             sampling_um=sampling_um,
             engine=engine,
+            measure=measure,
         )
     except InputError as exc:
         if n_frames == 1:
             raise InputError(exc.message, file=path, key=exc.key, expected=exc.expected) from None
         return dict(error=f"frame {t}: {exc.message}")
-    rows = []
-    for cl, obj in found:
-        fr = chain_frame(cl.points_um, cl.s_um, undeformed_axis=uax, field_direction=fdir)
-        pts, s_o, flipped = orient_centerline(cl.points_um, cl.s_um, fr)
-        if flipped:
-            cl = dataclasses.replace(
-                cl,
-                points_um=pts,
-                s_um=s_o,
-                tips_um=cl.tips_um[::-1].copy(),
-                beads_um=None if cl.beads_um is None else cl.beads_um[::-1].copy(),
-            )
-        row, prof = measure_chain(
-            cl.points_um,
-            cl.s_um,
-            fr,
-            bead_diameter_um=d,
-            straight_tolerance_um=straight_tolerance_um,
-            psi_tolerance_deg=psi_tolerance_deg,
-        )
-        fx = row.pop("frame_x_axis")
-        fy = row.pop("frame_y_axis")
-        row.update(
-            frame_x_axis_x=fx[0],
-            frame_x_axis_y=fx[1],
-            frame_x_axis_z=fx[2],
-            frame_y_axis_x=fy[0],
-            frame_y_axis_y=fy[1],
-            frame_y_axis_z=fy[2],
-        )
-        row.update(
-            length_um=cl.length_um,
-            n_beads=cl.n_beads,
-            n_beads_counted=bool(cl.beads_resolved),
-            length_from_beads_um=cl.n_beads * d if cl.beads_resolved else float("nan"),
-            touches_border=bool(obj.touches_border),
-            border_faces=obj.touches_border,
-            route=cl.route,
-            fit_rms_um=cl.fit_rms_um,
-            bead_spacing_um=cl.bead_spacing_um,
-            object=obj.label,
-            notes="; ".join(cl.notes),
-        )
-        rows.append((row, prof, cl))
-    cur = pd.DataFrame([r for r, _, _ in rows])
-    mapping = _match(prev, cur, match_d) if t > 0 else {}
+    rows = [m for _, _, m in found]  # (row, profiles, oriented Centerline)
+    # the previous frame's chains only matter from the second frame on
+    mapping = _match(prev, pd.DataFrame([r for r, _, _ in rows]), match_d) if t > 0 else {}
     ids = []
     for i in range(len(rows)):
         if i in mapping:
@@ -666,42 +734,35 @@ def _frame_record(
             ids.append(next_id)
             next_id += 1
         next_id = max(next_id, ids[-1] + 1)
-    for (row, prof, cl), cid in zip(rows, ids, strict=True):
+    for (row, _, cl), cid in zip(rows, ids, strict=True):
         row[C.CHAIN] = cid
         if n_frames > 1:
             row[C.FRAME] = t
             row[C.T_S] = t * dt if dt is not None else float("nan")
         out_rows.append(row)
         out_cl[(t, cid)] = cl
-        cols = {
-            C.CHAIN: np.full(cl.s_um.size, cid),
-            C.S_UM: cl.s_um,
-            C.X_UM: cl.points_um[:, 0],
-            C.Y_UM: cl.points_um[:, 1],
-            C.Z_UM: cl.points_um[:, 2],
-        }
-        if n_frames > 1:
-            cols[C.FRAME] = np.full(cl.s_um.size, t)
-        cols["curvature_per_um"] = prof["curvature_per_um"]
-        cols["x_frame_um"] = prof["frame_um"][:, 0]
-        cols["y_frame_um"] = prof["frame_um"][:, 1]
-        cols["z_frame_um"] = prof["frame_um"][:, 2]
-        out_cont.append(cols)
-        if cl.beads_um is not None:
-            nb = cl.beads_um.shape[0]
-            bd = {
-                C.CHAIN: np.full(nb, cid),
-                "bead": np.arange(nb),
-                C.X_UM: cl.beads_um[:, 0],
-                C.Y_UM: cl.beads_um[:, 1],
-                C.Z_UM: cl.beads_um[:, 2],
-            }
-            if n_frames > 1:
-                bd[C.FRAME] = np.full(nb, t)
-            out_beads.append(bd)
-    # one table per frame (the chains' columns joined): the same rows as one per chain
-    out_cont = [_join_columns(out_cont)] if out_cont else []
-    out_beads = [_join_columns(out_beads)] if out_beads else []
+    # one table per frame, each column joined over the chains once
+    if rows:
+        out_cont.append(
+            _frame_columns(
+                ids,
+                [cl.points_um for _, _, cl in rows],
+                t if n_frames > 1 else None,
+                s_um=[cl.s_um for _, _, cl in rows],
+                curvature_per_um=[p["curvature_per_um"] for _, p, _ in rows],
+                frame_um=[p["frame_um"] for _, p, _ in rows],
+            )
+        )
+    with_beads = [(cid, cl.beads_um) for (_, _, cl), cid in zip(rows, ids, strict=True)]
+    with_beads = [(cid, b) for cid, b in with_beads if b is not None]
+    if with_beads:
+        out_beads.append(
+            _frame_columns(
+                [cid for cid, _ in with_beads],
+                [b for _, b in with_beads],
+                t if n_frames > 1 else None,
+            )
+        )
     if len(rej):
         rej = rej.copy()
         if n_frames > 1:

@@ -34,12 +34,22 @@ measures.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from chainshape.shapes import PSI_TOL_DEG, classify_shape, decide
+from chainshape.shapes import (
+    DEFLECTION_TOL_D,
+    FOLD_ALONG_D,
+    FOLD_STEP_D,
+    GAP_TOL_D,
+    PSI_TOL_DEG,
+    ShapeClass,
+    classify_shape,
+    decide,
+)
 
 __all__ = [
     "ChainFrame",
@@ -67,10 +77,21 @@ class ChainFrame:
         return (np.asarray(points_um) - self.origin_um) @ self.axes.T
 
 
+def _norm3(v: np.ndarray) -> float:
+    """np.linalg.norm of a vector (the same sqrt(v . v)), without its overhead."""
+    return math.sqrt(v.dot(v))
+
+
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    n = np.linalg.norm(v)
-    return v / n
+    return v / _norm3(v)
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors (the same products and differences)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _principal_axis(points: np.ndarray) -> np.ndarray:
@@ -103,8 +124,8 @@ def chain_frame(
         source = "given undeformed axis"
     elif field_direction is not None:
         f = _unit(field_direction)
-        ex = np.cross(f, ez_img)
-        if np.linalg.norm(ex) < 1e-6:
+        ex = _cross3(f, ez_img)
+        if _norm3(ex) < 1e-6:
             ex = _principal_axis(points_um)
             source = "principal axis (field along z)"
         else:
@@ -121,13 +142,13 @@ def chain_frame(
     if field_direction is not None:
         fy = _unit(field_direction)
         ey = fy - np.dot(fy, ex) * ex
-        if np.linalg.norm(ey) < 1e-6:
-            ey = np.cross(ez_img, ex)
+        if _norm3(ey) < 1e-6:
+            ey = _cross3(ez_img, ex)
         ey = _unit(ey)
     else:
-        ey = np.cross(ez_img, ex)
-        ey = _unit(ey) if np.linalg.norm(ey) > 1e-6 else _unit(np.cross(ex, [0.0, 1.0, 0.0]))
-    ez = np.cross(ex, ey)
+        ey = _cross3(ez_img, ex)
+        ey = _unit(ey) if _norm3(ey) > 1e-6 else _unit(_cross3(ex, np.array([0.0, 1.0, 0.0])))
+    ez = _cross3(ex, ey)
     mid = np.array([np.interp(0.5 * s_um[-1], s_um, points_um[:, k]) for k in range(3)])
     return ChainFrame(mid, np.stack([ex, ey, ez]), source)
 
@@ -188,6 +209,106 @@ def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     return lam, float(np.hypot(coef[0], coef[1]))
 
 
+def _classify_frame_xy(x_um, y_um, **kw) -> ShapeClass:
+    """:func:`chainshape.shapes.classify_shape` of a centre line in the frame xy plane (frame y
+    is the field direction)."""
+    return classify_shape(x_um, y_um, field_angle_deg=90.0, **kw)
+
+
+def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
+    """np.geomspace(lo, hi, num) for 0 < lo < hi, num >= 2 (the same steps: powers of 10 of
+    the evenly spaced logarithms, the ends exact), without its overhead."""
+    ls, le = np.log10(lo), np.log10(hi)
+    y = np.arange(num, dtype=float)
+    y *= (le - ls) / (num - 1)
+    y += ls
+    y[-1] = le
+    r = np.power(10.0, y)
+    r[0], r[-1] = lo, hi
+    return r
+
+
+def _undulation_numba(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
+    """:func:`undulation` by :func:`chainshape.contour._kernels.undulation_fit` (the same grid,
+    the same Brent steps; the reference decides where a normal matrix is singular)."""
+    from chainshape.contour import _kernels
+
+    s = np.ascontiguousarray(s_um, dtype=float)
+    u = np.ascontiguousarray(u_um, dtype=float)
+    if s.size < 8 or s[-1] <= 0:
+        return float("nan"), float("nan")
+    L = s[-1]
+    lo, hi = 2.0 * bead_diameter_um, 2.0 * L
+    if hi <= lo:
+        hi = lo * 1.01
+    grid = _geomspace(lo, hi, 120)
+    out = np.empty(2)
+    if not _kernels.undulation_fit(s, u, grid, 1e-4 * L, out, np.empty(grid.size)):
+        return undulation(s, u, bead_diameter_um=bead_diameter_um)
+    return float(out[0]), float(out[1])
+
+
+def _shape_class_numba(
+    x_um: np.ndarray,
+    y_um: np.ndarray,
+    *,
+    bead_diameter_um: float,
+    deflection_tolerance_um: float | None,
+    psi_tolerance_deg: float | None,
+) -> ShapeClass:
+    """:func:`chainshape.shapes.classify_shape` with the field along y (``field_angle_deg``
+    90), its measures by :func:`chainshape.contour._kernels.shape_measures`; the reference
+    raises on bad input. ``x_um``, ``y_um``: float64 arrays (views of the frame coordinates)."""
+    from chainshape.contour import _kernels
+
+    d = float(bead_diameter_um)
+    tol = (
+        DEFLECTION_TOL_D * d if deflection_tolerance_um is None else float(deflection_tolerance_um)
+    )
+    psi_tol = PSI_TOL_DEG if psi_tolerance_deg is None else float(psi_tolerance_deg)
+    phi = math.radians(90.0 - 90.0)
+    o = np.empty(9)
+    ok = math.isfinite(d) and d > 0
+    if not (
+        ok
+        and _kernels.shape_measures(
+            x_um,
+            y_um,
+            math.cos(phi),
+            math.sin(phi),
+            d,
+            tol,
+            GAP_TOL_D,
+            FOLD_ALONG_D,
+            FOLD_STEP_D,
+            o,
+        )
+    ):
+        return classify_shape(
+            x_um,
+            y_um,
+            bead_diameter_um=d,
+            field_angle_deg=90.0,
+            deflection_tolerance_um=deflection_tolerance_um,
+            psi_tolerance_deg=psi_tolerance_deg,
+        )
+    psi, umax, n_lobes, turning, e2e, length, n_pieces, max_gap, fold = o.tolist()
+    measures = dict(
+        psi_deg=psi,
+        max_deflection_um=umax,
+        n_lobes=int(n_lobes),
+        turning_deg=turning,
+        end_to_end_um=e2e,
+        length_um=length,
+        n_pieces=int(n_pieces),
+        deflection_tolerance_um=tol,
+        fold_contact_d=fold,
+    )
+    return ShapeClass(
+        shape_class=decide(**measures, psi_tolerance_deg=psi_tol), max_gap_um=max_gap, **measures
+    )
+
+
 def classify(
     *,
     max_deflection_um,
@@ -238,6 +359,30 @@ def measure_chain(
     profiles : dict
         ``curvature_per_um`` (m,), ``deflection_um`` (m,) and ``frame_um`` (m, 3) along s.
     """
+    return _measure(
+        points_um,
+        s_um,
+        frame,
+        bead_diameter_um=bead_diameter_um,
+        straight_tolerance_um=straight_tolerance_um,
+        psi_tolerance_deg=psi_tolerance_deg,
+        engine="python",
+    )
+
+
+def _measure(
+    points_um: np.ndarray,
+    s_um: np.ndarray,
+    frame: ChainFrame,
+    *,
+    bead_diameter_um: float,
+    straight_tolerance_um: float | None,
+    psi_tolerance_deg: float | None,
+    engine: str,
+) -> tuple[dict, dict]:
+    """:func:`measure_chain` with the profiles, class measures and undulation by the numba
+    kernels (``engine="numba"``) or NumPy and :func:`chainshape.shapes.classify_shape`
+    (``"python"``, the reference; the same results to rounding)."""
     P = np.asarray(points_um, dtype=float)
     s = np.asarray(s_um, dtype=float)
     F = frame.to_frame(P)
@@ -246,20 +391,31 @@ def measure_chain(
     e2e = float(np.linalg.norm(e))
     psi = float(np.degrees(np.arctan2(ef[1], ef[0])))
     Lc = float(s[-1])
-    # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
-    rel = P - P[0]
     eh = e / e2e if e2e > 0 else frame.axes[0]
-    perp = rel - np.outer(rel @ eh, eh)
-    dist = np.linalg.norm(perp, axis=1)
     cxy = np.array([ef[0], ef[1]]) / max(np.hypot(ef[0], ef[1]), 1e-12)
-    Fr = F - F[0]
-    u = Fr[:, 0] * (-cxy[1]) + Fr[:, 1] * cxy[0]
-    # curvature (3D) and signed curvature in the frame xy plane
-    ds = np.gradient(s)
-    d1 = np.gradient(P, axis=0) / ds[:, None]
-    d2 = np.gradient(d1, axis=0) / ds[:, None]
-    sp = np.linalg.norm(d1, axis=1)
-    kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
+    numba_path = engine == "numba" and P.shape[0] >= 2
+    if numba_path:
+        from chainshape.contour import _kernels
+
+        P = np.ascontiguousarray(P)
+        u, kappa, o = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(3)
+        _kernels.chain_profiles(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, o)
+        max_defl, max_kappa, kappa_area = float(o[0]), float(o[1]), float(o[2])
+    else:
+        # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
+        rel = P - P[0]
+        perp = rel - np.outer(rel @ eh, eh)
+        dist = np.linalg.norm(perp, axis=1)
+        Fr = F - F[0]
+        u = Fr[:, 0] * (-cxy[1]) + Fr[:, 1] * cxy[0]
+        # curvature (3D)
+        ds = np.gradient(s)
+        d1 = np.gradient(P, axis=0) / ds[:, None]
+        d2 = np.gradient(d1, axis=0) / ds[:, None]
+        sp = np.linalg.norm(d1, axis=1)
+        kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
+        max_defl, max_kappa = float(dist.max()), float(kappa.max())
+        kappa_area = float(np.trapezoid(kappa, s))
     # chain plane
     c = P - P.mean(axis=0)
     _, sv, vt = np.linalg.svd(c, full_matrices=False)
@@ -268,12 +424,10 @@ def measure_chain(
     if planar and normal[2] < 0:
         normal = -normal
     tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")
-    max_defl = float(dist.max())
-    cls = classify_shape(
+    cls = (_shape_class_numba if numba_path else _classify_frame_xy)(
         F[:, 0],
         F[:, 1],
         bead_diameter_um=bead_diameter_um,
-        field_angle_deg=90.0,  # frame y is the field direction
         deflection_tolerance_um=straight_tolerance_um,
         psi_tolerance_deg=psi_tolerance_deg,
     )
@@ -281,7 +435,9 @@ def measure_chain(
     if shape in ("straight", "rotated", "hairpin"):
         lam, amp = float("nan"), float("nan")
     else:
-        lam, amp = undulation(s, u, bead_diameter_um=bead_diameter_um)
+        lam, amp = (_undulation_numba if numba_path else undulation)(
+            s, u, bead_diameter_um=bead_diameter_um
+        )
     row = dict(
         centerline_length_um=Lc,
         end_to_end_um=e2e,
@@ -295,8 +451,8 @@ def measure_chain(
         n_lobes=n_lobes,
         turning_deg=turning,
         fold_contact_d=cls.fold_contact_d,
-        max_curvature_per_um=float(kappa.max()),
-        mean_curvature_per_um=float(np.trapezoid(kappa, s) / Lc) if Lc > 0 else float("nan"),
+        max_curvature_per_um=max_kappa,
+        mean_curvature_per_um=kappa_area / Lc if Lc > 0 else float("nan"),
         center_x_um=float(frame.origin_um[0]),
         center_y_um=float(frame.origin_um[1]),
         center_z_um=float(frame.origin_um[2]),

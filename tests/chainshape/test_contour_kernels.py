@@ -476,3 +476,178 @@ def test_segmentation_distance_is_the_initial_paths_own():
     # a stored transform that does not fit the mask's box is not used
     odd = dataclasses.replace(crop, distance_um=crop.distance_um[:-1])
     np.testing.assert_array_equal(_initial_path(odd, "numba"), _initial_path(bare, "numba"))
+
+
+# --------------------------------------------------------------------------- measures (meas)
+
+
+def _dense_lines():
+    """Centre lines of every shape class, resampled every 0.1 um (linspace arc length, as the
+    extractor's), and one sampled unevenly (exact sines in the undulation kernel)."""
+    from chainshape.contour.centerline import _resample
+
+    d = 1.48
+    truths = [
+        m.straight_chain(10, center_um=(12.9, 12.7, 4.8)),
+        m.straight_chain(8, center_um=(12.9, 12.7, 4.8), angle_deg=17, elevation_deg=20),
+        m.rotated_chain(9, psi_deg=25, center_um=(12.7, 12.9, 5.1)),
+        m.buckled_chain(12, wavelength_um=9, amplitude_um=1.0, center_um=(12.8, 12.8, 5.0)),
+        m.buckled_chain(14, wavelength_um=6, amplitude_um=0.6, center_um=(12.8, 12.8, 5.0)),
+        m.s_shaped_chain(11, slope=0.1, cubic_per_um2=1 / 50, center_um=(12.8, 12.8, 5.0)),
+        m.hairpin_chain(14, bend_radius_um=0.5 * d, center_um=(12.8, 12.8, 5.0)),
+        m.hairpin_chain(14, bend_radius_um=2.0 * d, center_um=(12.8, 12.8, 5.0), angle_deg=40),
+    ]
+    lines = []
+    for t in truths:
+        P, s = _resample(t.curve_um, 0.1)
+        lines.append((P, s))
+    rng = np.random.default_rng(7)
+    P = truths[2].curve_um[::37] + rng.normal(scale=0.01, size=(truths[2].curve_um[::37].shape))
+    lines.append(
+        (P, np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]))
+    )
+    return lines
+
+
+def _bead_sequences():
+    """Bead centres (about d apart), one with a gap (broken), as the simulator's chains."""
+    rng = np.random.default_rng(3)
+    seqs = []
+    for n, gap in [(12, 0.0), (20, 0.0), (9, 0.5)]:
+        ang = np.cumsum(rng.normal(scale=0.25, size=n - 1))
+        steps = 1.48 * np.column_stack([np.cos(ang), np.sin(ang)])
+        steps[n // 2] *= 1 + gap
+        seqs.append(np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)]))
+    return seqs
+
+
+def test_shape_measures_equal_classify_shape():
+    import math
+
+    from chainshape.contour._kernels import shape_measures
+    from chainshape.shapes import (
+        DEFLECTION_TOL_D,
+        FOLD_ALONG_D,
+        FOLD_STEP_D,
+        GAP_TOL_D,
+        classify_shape,
+    )
+
+    d = 1.48
+    chains = [P[:, :2] for P, _ in _dense_lines()] + _bead_sequences()
+    classes = set()
+    for i, xy in enumerate(chains):
+        for field in (90.0, 90.0 + 37.0 * i):
+            ref = classify_shape(xy[:, 0], xy[:, 1], bead_diameter_um=d, field_angle_deg=field)
+            phi = math.radians(field - 90.0)
+            o = np.empty(9)
+            tol = DEFLECTION_TOL_D * d
+            args = (math.cos(phi), math.sin(phi), d, tol, GAP_TOL_D, FOLD_ALONG_D, FOLD_STEP_D, o)
+            assert shape_measures(xy[:, 0].copy(), xy[:, 1].copy(), *args)
+            # the same pairs and the same squares: the closest approach to the bit; counts exact
+            assert o[8] == ref.fold_contact_d
+            assert (int(o[2]), int(o[6])) == (ref.n_lobes, ref.n_pieces)
+            # the rest to rounding (the deflection is a difference of ~L-sized coordinates, the
+            # length a pairwise sum in NumPy)
+            scale = max(ref.length_um, 1.0)
+            np.testing.assert_allclose(o[1], ref.max_deflection_um, rtol=0, atol=1e-13 * scale)
+            want = [ref.psi_deg, ref.turning_deg, ref.end_to_end_um, ref.length_um, ref.max_gap_um]
+            np.testing.assert_allclose(o[[0, 3, 4, 5, 7]], want, rtol=1e-12, atol=1e-12)
+            classes.add(ref.shape_class)
+    assert classes >= {"straight", "rotated", "buckled", "s-shape", "hairpin", "broken"}
+    # bad input: refused (the reference raises)
+    assert not shape_measures(np.array([0.0, np.nan, 1.0]), np.zeros(3), *args)
+    assert not shape_measures(np.zeros(1), np.zeros(1), *args)
+
+
+def test_measure_engines_agree():
+    from chainshape.contour.measure import _measure, chain_frame, measure_chain, orient_centerline
+
+    d = 1.48
+    n_und = 0
+    for P, s in _dense_lines():
+        for kw in (dict(field_direction=np.array([0.0, 1.0, 0.0])), {}):
+            fr = chain_frame(P, s, **kw)
+            P2, s2, _ = orient_centerline(P, s, fr)
+            ra, pa = measure_chain(P2, s2, fr, bead_diameter_um=d)
+            rb, pb = _measure(
+                P2,
+                s2,
+                fr,
+                bead_diameter_um=d,
+                straight_tolerance_um=None,
+                psi_tolerance_deg=None,
+                engine="numba",
+            )
+            assert ra.keys() == rb.keys()
+            for k, va in ra.items():
+                if isinstance(va, (str, tuple, int)):
+                    assert rb[k] == va, k
+                elif k == "max_deflection_um":
+                    # a difference of ~L-sized coordinates: rounding ~ eps L
+                    assert rb[k] == pytest.approx(va, rel=0, abs=1e-13 * s[-1]), k
+                else:
+                    # wavelength and amplitude: Brent's steps from residuals equal to ~1e-15
+                    # (sines rotated over 4 points, normal equations for SciPy's lstsq) land
+                    # within ~1e-13 of the reference's
+                    assert rb[k] == pytest.approx(va, rel=1e-11, nan_ok=True), k
+            n_und += np.isfinite(ra["wavelength_um"])
+            np.testing.assert_array_equal(pb["frame_um"], pa["frame_um"])
+            np.testing.assert_allclose(pb["curvature_per_um"], pa["curvature_per_um"], rtol=1e-12)
+            np.testing.assert_allclose(
+                pb["deflection_um"], pa["deflection_um"], rtol=0, atol=1e-13 * s[-1]
+            )
+    assert n_und >= 4  # the undulation fit ran
+
+
+def _grid_residuals_numpy(s, u, grid):
+    """The reference's residuals on the grid (all fits at once, as in ``undulation``)."""
+    L = s[-1]
+    sc = (s - 0.5 * L) / L
+    k = 2 * np.pi / grid[:, None]
+    A = np.stack(
+        [
+            np.sin(k * s),
+            np.cos(k * s),
+            np.ones((grid.size, s.size)),
+            np.broadcast_to(sc, k.shape * 0 + (grid.size, s.size)),
+        ],
+        axis=1,
+    )
+    AtA = A @ A.transpose(0, 2, 1)
+    coef = np.linalg.solve(AtA + 1e-12 * np.eye(4), (A @ u)[..., None])
+    return np.sum((u[None] - (coef.transpose(0, 2, 1) @ A)[:, 0]) ** 2, axis=1)
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_undulation_fit_equals_reference(uniform, seed):
+    from chainshape.contour._kernels import undulation_fit
+    from chainshape.contour.measure import _geomspace, _undulation_numba, undulation
+
+    rng = np.random.default_rng(seed)
+    d = 1.48
+    L = rng.uniform(6.0, 25.0)
+    n = int(L / 0.1) + 1
+    s = np.linspace(0.0, L, n) if uniform else np.sort(rng.uniform(0, L, n)) - 0.0
+    if not uniform:
+        s[0], s[-1] = 0.0, L
+    lam = rng.uniform(2.5 * d, L)
+    u = (
+        rng.uniform(0.2, 1.0) * np.sin(2 * np.pi * s / lam + rng.uniform(0, 6))
+        + 0.05 * s / L
+        + rng.normal(scale=0.05, size=n)
+    )
+    grid = _geomspace(2 * d, 2 * L, 120)
+    np.testing.assert_array_equal(grid, np.geomspace(2 * d, 2 * L, 120))
+    out, res = np.empty(2), np.empty(120)
+    assert undulation_fit(s, u, grid, 1e-4 * L, out, res)
+    ref = _grid_residuals_numpy(s, u, grid)
+    # the closed-form residual u.u - coef.A^T u rounds to ~n eps u.u; the rotated sines ~n eps
+    np.testing.assert_allclose(res, ref, rtol=0, atol=1e-10 * (u @ u))
+    assert np.argmin(res) == np.argmin(ref)
+    want = undulation(s, u, bead_diameter_um=d)
+    # Brent's steps on residuals that agree to ~1e-15: the minimiser to ~1e-13 (module notes)
+    np.testing.assert_allclose(out, want, rtol=1e-11)
+    np.testing.assert_allclose(_undulation_numba(s, u, bead_diameter_um=d), want, rtol=1e-11)
+    assert abs(want[0] - lam) < 0.1 * lam  # the fit finds the wave (the test means something)

@@ -74,6 +74,7 @@ LOCAL_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {
     ("chainshape.contour.centerline", "chainshape.contour._kernels"): _CONTOUR_KERNELS,
     ("chainshape.contour.segment", "chainshape.contour._kernels"): _CONTOUR_KERNELS,
     ("chainshape.contour.extract", "chainshape.contour._kernels"): _CONTOUR_KERNELS,
+    ("chainshape.contour.measure", "chainshape.contour._kernels"): _CONTOUR_KERNELS,
     ("microrheo.track", "microrheo._locate_fast"): (
         "the fused locate path imports numba and its kernels: loaded only when a call locates"
     ),
