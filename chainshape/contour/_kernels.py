@@ -1085,7 +1085,7 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
 
 
 @njit(cache=True, nogil=True)
-def chain_profiles(P, s, F, eh, cxy, u, kappa, out):
+def chain_profiles(P, s, F, eh, cxy, u, kappa, cen, out):
     """Deflection and curvature profiles of one centre line.
 
     Parameters
@@ -1095,6 +1095,8 @@ def chain_profiles(P, s, F, eh, cxy, u, kappa, out):
     eh : (3,) float64, unit end-to-end vector; cxy : (2,) float64, unit chord in the frame xy
     u : (m,) float64, written: signed deflection from the chord in the frame xy plane, um
     kappa : (m,) float64, written: curvature |r' x r''| / |r'|^3 (np.gradient along s), 1/um
+    cen : (m, 3) float64, written: P less its mean (the mean summed in order, as NumPy's
+        reduction over rows does), um
     out : (3,) float64, written: max 3D distance from the chord (um), max kappa, its
         trapezoid integral over s (1/um * um)
 
@@ -1144,6 +1146,15 @@ def chain_profiles(P, s, F, eh, cxy, u, kappa, out):
     area = 0.0
     for j in range(m - 1):
         area += (s[j + 1] - s[j]) * (kappa[j + 1] + kappa[j]) / 2.0
+    mean = np.zeros(3)
+    for j in range(m):
+        for k in range(3):
+            mean[k] += P[j, k]
+    for k in range(3):
+        mean[k] = mean[k] / m
+    for j in range(m):
+        for k in range(3):
+            cen[j, k] = P[j, k] - mean[k]
     out[0] = best
     out[1] = kmax
     out[2] = area
@@ -1158,6 +1169,19 @@ def _gradient(f, out):
         out[m - 1, c] = f[m - 1, c] - f[m - 2, c]
         for j in range(1, m - 1):
             out[j, c] = (f[j + 1, c] - f[j - 1, c]) / 2.0
+
+
+@njit(cache=True, nogil=True)
+def _first_at_least(v, lo, x):
+    """The first index i >= lo of the non-decreasing v with v[i] >= x (v.size if none)."""
+    hi = v.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if v[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @njit(cache=True, nogil=True)
@@ -1287,9 +1311,10 @@ def shape_measures(x, y, c, sn, d, tol, gap_tol_d, fold_along_d, fold_step_d, ou
     # less than r - best further along can come closer than best (margin for rounding)
     margin = 1e-9 * d
     best2 = np.inf
+    best = np.inf
     for a in range(nk):
         ia = keep[a]
-        b = np.searchsorted(sk, sk[a] + fold_along_d)
+        b = _first_at_least(sk, a + 1, sk[a] + fold_along_d)
         while b > a + 1 and abs(sk[a] - sk[b - 1]) >= fold_along_d:
             b -= 1  # the first partner by the reference's own test (rounding of the sum)
         while b < nk and abs(sk[a] - sk[b]) < fold_along_d:
@@ -1301,9 +1326,10 @@ def shape_measures(x, y, c, sn, d, tol, gap_tol_d, fold_along_d, fold_step_d, ou
             r2 = dx * dx + dy * dy
             if r2 < best2:
                 best2 = r2
-            gap = np.sqrt(r2) - np.sqrt(best2) - margin
+                best = np.sqrt(r2)
+            gap = np.sqrt(r2) - best - margin
             if gap > 0:
-                b = max(b + 1, np.searchsorted(sk, sk[b] + gap / d))
+                b = max(b + 1, _first_at_least(sk, b + 1, sk[b] + gap / d))
             else:
                 b += 1
     out[0] = psi

@@ -61,6 +61,8 @@ __all__ = [
 ]
 
 SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin")
+_EZ = np.array([0.0, 0.0, 1.0])
+_EZ.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,20 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
+def _interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``[np.interp(x, xp, fp[:, k]) for k ...]`` for increasing ``xp`` and finite values: the
+    same bracket and the same slope formula, one search for all columns."""
+    j = int(np.searchsorted(xp, x, side="right")) - 1
+    if j < 0:
+        return fp[0].copy()
+    if j >= xp.size - 1:
+        return fp[-1].copy()
+    if xp[j] == x:
+        return fp[j].copy()
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
 def _principal_axis(points: np.ndarray) -> np.ndarray:
     c = points - points.mean(axis=0)
     _, _, vt = np.linalg.svd(c, full_matrices=False)
@@ -118,7 +134,7 @@ def chain_frame(
     undeformed_axis, field_direction : (3,) ndarray, optional
         Directions in stack coordinates (need not be unit vectors).
     """
-    ez_img = np.array([0.0, 0.0, 1.0])
+    ez_img = _EZ
     if undeformed_axis is not None:
         ex = _unit(undeformed_axis)
         source = "given undeformed axis"
@@ -140,7 +156,7 @@ def chain_frame(
         if np.dot(ex, ref) < 0:
             ex = -ex
     if field_direction is not None:
-        fy = _unit(field_direction)
+        fy = f if undeformed_axis is None else _unit(field_direction)
         ey = fy - np.dot(fy, ex) * ex
         if _norm3(ey) < 1e-6:
             ey = _cross3(ez_img, ex)
@@ -149,8 +165,9 @@ def chain_frame(
         ey = _cross3(ez_img, ex)
         ey = _unit(ey) if _norm3(ey) > 1e-6 else _unit(_cross3(ex, np.array([0.0, 1.0, 0.0])))
     ez = _cross3(ex, ey)
-    mid = np.array([np.interp(0.5 * s_um[-1], s_um, points_um[:, k]) for k in range(3)])
-    return ChainFrame(mid, np.stack([ex, ey, ez]), source)
+    s_um = np.asarray(s_um, dtype=float)
+    mid = _interp_rows(0.5 * s_um[-1], s_um, np.asarray(points_um, dtype=float))
+    return ChainFrame(mid, np.array([ex, ey, ez]), source)
 
 
 def orient_centerline(points_um: np.ndarray, s_um: np.ndarray, frame: ChainFrame):
@@ -388,7 +405,7 @@ def _measure(
     F = frame.to_frame(P)
     e = P[-1] - P[0]
     ef = frame.axes @ e
-    e2e = float(np.linalg.norm(e))
+    e2e = _norm3(e)
     psi = float(np.degrees(np.arctan2(ef[1], ef[0])))
     Lc = float(s[-1])
     eh = e / e2e if e2e > 0 else frame.axes[0]
@@ -398,9 +415,9 @@ def _measure(
         from chainshape.contour import _kernels
 
         P = np.ascontiguousarray(P)
-        u, kappa, o = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(3)
-        _kernels.chain_profiles(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, o)
-        max_defl, max_kappa, kappa_area = float(o[0]), float(o[1]), float(o[2])
+        u, kappa, o, c = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(3), np.empty(P.shape)
+        _kernels.chain_profiles(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, c, o)
+        max_defl, max_kappa, kappa_area = o.tolist()
     else:
         # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
         rel = P - P[0]
@@ -416,8 +433,8 @@ def _measure(
         kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
         max_defl, max_kappa = float(dist.max()), float(kappa.max())
         kappa_area = float(np.trapezoid(kappa, s))
+        c = P - P.mean(axis=0)
     # chain plane
-    c = P - P.mean(axis=0)
     _, sv, vt = np.linalg.svd(c, full_matrices=False)
     planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
     normal = vt[2] if planar else np.full(3, np.nan)
@@ -438,12 +455,15 @@ def _measure(
         lam, amp = (_undulation_numba if numba_path else undulation)(
             s, u, bead_diameter_um=bead_diameter_um
         )
+    ex_, ey_, ez_ = e.tolist()
+    nx_, ny_, nz_ = normal.tolist()
+    cx_, cy_, cz_ = np.asarray(frame.origin_um, dtype=float).tolist()
     row = dict(
         centerline_length_um=Lc,
         end_to_end_um=e2e,
-        end_to_end_x_um=float(e[0]),
-        end_to_end_y_um=float(e[1]),
-        end_to_end_z_um=float(e[2]),
+        end_to_end_x_um=ex_,
+        end_to_end_y_um=ey_,
+        end_to_end_z_um=ez_,
         psi_deg=psi,
         max_deflection_um=max_defl,
         wavelength_um=lam,
@@ -453,15 +473,15 @@ def _measure(
         fold_contact_d=cls.fold_contact_d,
         max_curvature_per_um=max_kappa,
         mean_curvature_per_um=kappa_area / Lc if Lc > 0 else float("nan"),
-        center_x_um=float(frame.origin_um[0]),
-        center_y_um=float(frame.origin_um[1]),
-        center_z_um=float(frame.origin_um[2]),
-        frame_x_axis=tuple(float(v) for v in frame.axes[0]),
-        frame_y_axis=tuple(float(v) for v in frame.axes[1]),
+        center_x_um=cx_,
+        center_y_um=cy_,
+        center_z_um=cz_,
+        frame_x_axis=tuple(frame.axes[0].tolist()),
+        frame_y_axis=tuple(frame.axes[1].tolist()),
         frame_source=frame.source,
-        plane_normal_x=float(normal[0]),
-        plane_normal_y=float(normal[1]),
-        plane_normal_z=float(normal[2]),
+        plane_normal_x=nx_,
+        plane_normal_y=ny_,
+        plane_normal_z=nz_,
         plane_tilt_deg=tilt,
         shape_class=shape,
     )
