@@ -1345,6 +1345,37 @@ def shape_measures(x, y, c, sn, d, tol, gap_tol_d, fold_along_d, fold_step_d, ou
 
 
 @njit(cache=True, nogil=True)
+def chain_measures(
+    P,
+    s,
+    F,
+    eh,
+    cxy,
+    u,
+    kappa,
+    cen,
+    out,
+    c,
+    sn,
+    d,
+    tol,
+    gap_tol_d,
+    fold_along_d,
+    fold_step_d,
+    out_shape,
+):
+    """:func:`chain_profiles` (arguments up to ``out``) and :func:`shape_measures` of the frame
+    coordinates ``F[:, 0], F[:, 1]`` (arguments from ``c``) in one call; returns the latter's
+    flag (nothing written to ``out_shape`` for non-finite points)."""
+    if not shape_measures(
+        F[:, 0], F[:, 1], c, sn, d, tol, gap_tol_d, fold_along_d, fold_step_d, out_shape
+    ):
+        return False
+    chain_profiles(P, s, F, eh, cxy, u, kappa, cen, out)
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _solve4(M, v, x, floor):
     """Solve the 4 x 4 system M x = v by Gaussian elimination with partial pivoting (M and v
     overwritten); False when a pivot is not above ``floor`` (singular to working accuracy)."""

@@ -62,7 +62,13 @@ from chainshape.contour.centerline import (
     resolve_engine,
     ridge_centerline,
 )
-from chainshape.contour.measure import _measure, chain_frame, orient_centerline
+from chainshape.contour.measure import (
+    _frame_at_middle,
+    _frame_axes,
+    _measure,
+    chain_frame,
+    orient_centerline,
+)
 from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
@@ -619,11 +625,24 @@ def _frame_columns(
 
 
 def _measure_found(
-    cl: Centerline, obj, *, d, uax, fdir, straight_tolerance_um, psi_tolerance_deg, engine
+    cl: Centerline,
+    obj,
+    *,
+    d,
+    uax,
+    fdir,
+    axes,
+    straight_tolerance_um,
+    psi_tolerance_deg,
+    engine,
 ) -> tuple[dict, dict, Centerline]:
     """One chain's row of chains.csv (without its id) and profiles, and its centre line turned
-    to run towards the frame's +x (:mod:`chainshape.contour.measure`)."""
-    fr = chain_frame(cl.points_um, cl.s_um, undeformed_axis=uax, field_direction=fdir)
+    to run towards the frame's +x (:mod:`chainshape.contour.measure`). ``axes``: the frame's
+    ``(axes, source)`` when they do not depend on the chain, else None."""
+    if axes is None:
+        fr = chain_frame(cl.points_um, cl.s_um, undeformed_axis=uax, field_direction=fdir)
+    else:
+        fr = _frame_at_middle(cl.points_um, cl.s_um, *axes)
     pts, s_o, flipped = orient_centerline(cl.points_um, cl.s_um, fr)
     if flipped:
         cl = dataclasses.replace(
@@ -693,6 +712,7 @@ def _frame_record(
 ) -> dict:
     """Everything found in one frame (a plain dict, also what a checkpoint stores)."""
     out_rows, out_cont, out_beads, out_cl = [], [], [], {}
+    axes = _frame_axes(None, uax, fdir)  # the same for every chain, unless a principal axis
 
     def measure(cl, obj):
         return _measure_found(
@@ -701,6 +721,7 @@ def _frame_record(
             d=d,
             uax=uax,
             fdir=fdir,
+            axes=axes,
             straight_tolerance_um=straight_tolerance_um,
             psi_tolerance_deg=psi_tolerance_deg,
             engine=engine,

@@ -34,7 +34,9 @@ measures.
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +48,6 @@ from chainshape.shapes import (
     FOLD_STEP_D,
     GAP_TOL_D,
     PSI_TOL_DEG,
-    ShapeClass,
     classify_shape,
     decide,
 )
@@ -61,6 +62,12 @@ __all__ = [
 ]
 
 SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin")
+try:  # NumPy's SVD gufunc (np.linalg.svd without its wrapper), see _svd
+    from numpy.linalg import _umath_linalg
+
+    _SVD_S = _umath_linalg.svd_s
+except (ImportError, AttributeError):  # pragma: no cover - another NumPy layout
+    _SVD_S = None
 _EZ = np.array([0.0, 0.0, 1.0])
 _EZ.flags.writeable = False
 
@@ -98,16 +105,17 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """``[np.interp(x, xp, fp[:, k]) for k ...]`` for increasing ``xp`` and finite values: the
-    same bracket and the same slope formula, one search for all columns."""
+    same bracket and the same slope formula (in double precision), one search for all columns."""
     j = int(np.searchsorted(xp, x, side="right")) - 1
     if j < 0:
         return fp[0].copy()
     if j >= xp.size - 1:
         return fp[-1].copy()
-    if xp[j] == x:
+    x0, x1 = float(xp[j]), float(xp[j + 1])
+    if x0 == x:
         return fp[j].copy()
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    return slope * (x - xp[j]) + fp[j]
+    a, b = fp[j].tolist(), fp[j + 1].tolist()
+    return np.array([(bk - ak) / (x1 - x0) * (x - x0) + ak for ak, bk in zip(a, b, strict=True)])
 
 
 def _principal_axis(points: np.ndarray) -> np.ndarray:
@@ -134,6 +142,13 @@ def chain_frame(
     undeformed_axis, field_direction : (3,) ndarray, optional
         Directions in stack coordinates (need not be unit vectors).
     """
+    axes, source = _frame_axes(points_um, undeformed_axis, field_direction)
+    return _frame_at_middle(points_um, s_um, axes, source)
+
+
+def _frame_axes(points_um, undeformed_axis, field_direction) -> tuple[np.ndarray, str] | None:
+    """The axes (rows x, y, z) and source of :func:`chain_frame`; ``points_um`` None: those
+    that do not depend on the chain (an axis, or a field not along z, given), else None."""
     ez_img = _EZ
     if undeformed_axis is not None:
         ex = _unit(undeformed_axis)
@@ -142,12 +157,16 @@ def chain_frame(
         f = _unit(field_direction)
         ex = _cross3(f, ez_img)
         if _norm3(ex) < 1e-6:
+            if points_um is None:
+                return None
             ex = _principal_axis(points_um)
             source = "principal axis (field along z)"
         else:
             ex = _unit(ex)
             source = "perpendicular to the field in the image plane"
     else:
+        if points_um is None:
+            return None
         ex = _principal_axis(points_um)
         source = "principal axis of the chain"
     if undeformed_axis is None and field_direction is None:
@@ -165,9 +184,17 @@ def chain_frame(
         ey = _cross3(ez_img, ex)
         ey = _unit(ey) if _norm3(ey) > 1e-6 else _unit(_cross3(ex, np.array([0.0, 1.0, 0.0])))
     ez = _cross3(ex, ey)
-    s_um = np.asarray(s_um, dtype=float)
-    mid = _interp_rows(0.5 * s_um[-1], s_um, np.asarray(points_um, dtype=float))
-    return ChainFrame(mid, np.array([ex, ey, ez]), source)
+    axes = np.array([ex, ey, ez])
+    axes.flags.writeable = False  # shared by the chains of a frame
+    return axes, source
+
+
+def _frame_at_middle(points_um, s_um, axes: np.ndarray, source: str) -> ChainFrame:
+    """The chain frame with these axes, its origin the middle of the centre line by arc length."""
+    s = np.asarray(s_um, dtype=float)
+    return ChainFrame(
+        _interp_rows(0.5 * s[-1], s, np.asarray(points_um, dtype=float)), axes, source
+    )
 
 
 def orient_centerline(points_um: np.ndarray, s_um: np.ndarray, frame: ChainFrame):
@@ -226,10 +253,25 @@ def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     return lam, float(np.hypot(coef[0], coef[1]))
 
 
-def _classify_frame_xy(x_um, y_um, **kw) -> ShapeClass:
-    """:func:`chainshape.shapes.classify_shape` of a centre line in the frame xy plane (frame y
-    is the field direction)."""
-    return classify_shape(x_um, y_um, field_angle_deg=90.0, **kw)
+@functools.cache
+def _numba_kernels():
+    """:mod:`chainshape.contour._kernels`, imported on first use (numba's import, compilation)."""
+    from chainshape.contour import _kernels
+
+    return _kernels
+
+
+def _svd(c: np.ndarray):
+    """``np.linalg.svd(c, full_matrices=False)`` of an (m, 3) float64 array: NumPy's own LAPACK
+    gufunc without its wrapper's checks (the same arrays), or the wrapper itself where the
+    gufunc is not there or the result is not finite (it raises as the wrapper does)."""
+    if _SVD_S is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            u, sv, vt = _SVD_S(c, signature="d->ddd")
+        if np.isfinite(sv).all():
+            return u, sv, vt
+    return np.linalg.svd(c, full_matrices=False)
 
 
 def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
@@ -248,8 +290,6 @@ def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
 def _undulation_numba(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     """:func:`undulation` by :func:`chainshape.contour._kernels.undulation_fit` (the same grid,
     the same Brent steps; the reference decides where a normal matrix is singular)."""
-    from chainshape.contour import _kernels
-
     s = np.ascontiguousarray(s_um, dtype=float)
     u = np.ascontiguousarray(u_um, dtype=float)
     if s.size < 8 or s[-1] <= 0:
@@ -260,70 +300,9 @@ def _undulation_numba(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: f
         hi = lo * 1.01
     grid = _geomspace(lo, hi, 120)
     out = np.empty(2)
-    if not _kernels.undulation_fit(s, u, grid, 1e-4 * L, out, np.empty(grid.size)):
+    if not _numba_kernels().undulation_fit(s, u, grid, 1e-4 * L, out, np.empty(grid.size)):
         return undulation(s, u, bead_diameter_um=bead_diameter_um)
     return float(out[0]), float(out[1])
-
-
-def _shape_class_numba(
-    x_um: np.ndarray,
-    y_um: np.ndarray,
-    *,
-    bead_diameter_um: float,
-    deflection_tolerance_um: float | None,
-    psi_tolerance_deg: float | None,
-) -> ShapeClass:
-    """:func:`chainshape.shapes.classify_shape` with the field along y (``field_angle_deg``
-    90), its measures by :func:`chainshape.contour._kernels.shape_measures`; the reference
-    raises on bad input. ``x_um``, ``y_um``: float64 arrays (views of the frame coordinates)."""
-    from chainshape.contour import _kernels
-
-    d = float(bead_diameter_um)
-    tol = (
-        DEFLECTION_TOL_D * d if deflection_tolerance_um is None else float(deflection_tolerance_um)
-    )
-    psi_tol = PSI_TOL_DEG if psi_tolerance_deg is None else float(psi_tolerance_deg)
-    phi = math.radians(90.0 - 90.0)
-    o = np.empty(9)
-    ok = math.isfinite(d) and d > 0
-    if not (
-        ok
-        and _kernels.shape_measures(
-            x_um,
-            y_um,
-            math.cos(phi),
-            math.sin(phi),
-            d,
-            tol,
-            GAP_TOL_D,
-            FOLD_ALONG_D,
-            FOLD_STEP_D,
-            o,
-        )
-    ):
-        return classify_shape(
-            x_um,
-            y_um,
-            bead_diameter_um=d,
-            field_angle_deg=90.0,
-            deflection_tolerance_um=deflection_tolerance_um,
-            psi_tolerance_deg=psi_tolerance_deg,
-        )
-    psi, umax, n_lobes, turning, e2e, length, n_pieces, max_gap, fold = o.tolist()
-    measures = dict(
-        psi_deg=psi,
-        max_deflection_um=umax,
-        n_lobes=int(n_lobes),
-        turning_deg=turning,
-        end_to_end_um=e2e,
-        length_um=length,
-        n_pieces=int(n_pieces),
-        deflection_tolerance_um=tol,
-        fold_contact_d=fold,
-    )
-    return ShapeClass(
-        shape_class=decide(**measures, psi_tolerance_deg=psi_tol), max_gap_um=max_gap, **measures
-    )
 
 
 def classify(
@@ -410,15 +389,39 @@ def _measure(
     Lc = float(s[-1])
     eh = e / e2e if e2e > 0 else frame.axes[0]
     cxy = np.array([ef[0], ef[1]]) / max(np.hypot(ef[0], ef[1]), 1e-12)
-    numba_path = engine == "numba" and P.shape[0] >= 2
+    d = float(bead_diameter_um)
+    numba_path = engine == "numba" and P.shape[0] >= 2 and math.isfinite(d) and d > 0
+    cls = None
     if numba_path:
-        from chainshape.contour import _kernels
-
+        K = _numba_kernels()
         P = np.ascontiguousarray(P)
-        u, kappa, o, c = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(3), np.empty(P.shape)
-        _kernels.chain_profiles(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, c, o)
-        max_defl, max_kappa, kappa_area = o.tolist()
-    else:
+        u, kappa, c = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(P.shape)
+        o, om = np.empty(3), np.empty(9)
+        tol = (
+            DEFLECTION_TOL_D * d if straight_tolerance_um is None else float(straight_tolerance_um)
+        )
+        psi_tol = PSI_TOL_DEG if psi_tolerance_deg is None else float(psi_tolerance_deg)
+        # frame y is the field direction: classify_shape's rotation is the identity
+        args = (1.0, 0.0, d, tol, GAP_TOL_D, FOLD_ALONG_D, FOLD_STEP_D)
+        if K.chain_measures(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, c, o, *args, om):
+            max_defl, max_kappa, kappa_area = o.tolist()
+            psi_xy, umax, n_lobes, turning, e2e_xy, len_xy, n_pieces, _, fold = om.tolist()
+            n_lobes = int(n_lobes)
+            shape = decide(
+                psi_deg=psi_xy,
+                max_deflection_um=umax,
+                n_lobes=n_lobes,
+                turning_deg=turning,
+                end_to_end_um=e2e_xy,
+                length_um=len_xy,
+                n_pieces=int(n_pieces),
+                deflection_tolerance_um=tol,
+                fold_contact_d=fold,
+                psi_tolerance_deg=psi_tol,
+            )
+        else:  # non-finite points: the reference raises
+            numba_path = False
+    if not numba_path:
         # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
         rel = P - P[0]
         perp = rel - np.outer(rel @ eh, eh)
@@ -434,21 +437,27 @@ def _measure(
         max_defl, max_kappa = float(dist.max()), float(kappa.max())
         kappa_area = float(np.trapezoid(kappa, s))
         c = P - P.mean(axis=0)
+        cls = classify_shape(
+            F[:, 0],
+            F[:, 1],
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=90.0,  # frame y is the field direction
+            deflection_tolerance_um=straight_tolerance_um,
+            psi_tolerance_deg=psi_tolerance_deg,
+        )
+        shape, n_lobes, turning, fold = (
+            cls.shape_class,
+            cls.n_lobes,
+            cls.turning_deg,
+            cls.fold_contact_d,
+        )
     # chain plane
-    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    _, sv, vt = _svd(c)
     planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
     normal = vt[2] if planar else np.full(3, np.nan)
     if planar and normal[2] < 0:
         normal = -normal
     tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")
-    cls = (_shape_class_numba if numba_path else _classify_frame_xy)(
-        F[:, 0],
-        F[:, 1],
-        bead_diameter_um=bead_diameter_um,
-        deflection_tolerance_um=straight_tolerance_um,
-        psi_tolerance_deg=psi_tolerance_deg,
-    )
-    shape, n_lobes, turning = cls.shape_class, cls.n_lobes, cls.turning_deg
     if shape in ("straight", "rotated", "hairpin"):
         lam, amp = float("nan"), float("nan")
     else:
@@ -470,7 +479,7 @@ def _measure(
         amplitude_um=amp,
         n_lobes=n_lobes,
         turning_deg=turning,
-        fold_contact_d=cls.fold_contact_d,
+        fold_contact_d=fold,
         max_curvature_per_um=max_kappa,
         mean_curvature_per_um=kappa_area / Lc if Lc > 0 else float("nan"),
         center_x_um=cx_,
