@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import functools
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -266,8 +265,7 @@ def _svd(c: np.ndarray):
     gufunc without its wrapper's checks (the same arrays), or the wrapper itself where the
     gufunc is not there or the result is not finite (it raises as the wrapper does)."""
     if _SVD_S is not None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
+        with np.errstate(all="ignore"):  # LAPACK's own flags; a failure gives NaN, see below
             u, sv, vt = _SVD_S(c, signature="d->ddd")
         if np.isfinite(sv).all():
             return u, sv, vt

@@ -6,9 +6,23 @@ import numpy as np
 import pytest
 
 from chainshape.contour import calibrate_z_scale, parse_direction
+from chainshape.contour import measure as M
 from chainshape.contour.centerline import link_beads
-from chainshape.contour.measure import chain_frame, measure_chain, orient_centerline, undulation
+from chainshape.contour.measure import chain_frame, orient_centerline, undulation
 from labframe.errors import InputError
+
+try:
+    import numba  # noqa: F401
+
+    ENGINES = ["python", "numba"]
+except ImportError:  # pragma: no cover
+    ENGINES = ["python"]
+
+
+@pytest.fixture(params=ENGINES)
+def engine(request):
+    """The measures by the NumPy reference and by the numba kernels: both meet the oracles."""
+    return request.param
 
 
 def _curve(x, y, z=None):
@@ -17,12 +31,24 @@ def _curve(x, y, z=None):
     return P, s
 
 
+_ENGINE = {"name": "python"}
+
+
+@pytest.fixture(autouse=True)
+def _use_engine(engine):
+    _ENGINE["name"] = engine
+
+
 def _measure(P, s, **kw):
     fr = chain_frame(
         P, s, undeformed_axis=kw.pop("ux", [1, 0, 0]), field_direction=kw.pop("fy", [0, 1, 0])
     )
     P, s, _ = orient_centerline(P, s, fr)
-    return measure_chain(P, s, fr, bead_diameter_um=1.48, **kw)
+    kw.setdefault("straight_tolerance_um", None)
+    kw.setdefault("psi_tolerance_deg", None)
+    if _ENGINE["name"] == "python":
+        return M.measure_chain(P, s, fr, bead_diameter_um=1.48, **kw)
+    return M._measure(P, s, fr, bead_diameter_um=1.48, engine=_ENGINE["name"], **kw)
 
 
 @pytest.mark.parametrize("psi", [-60.0, -5.0, 0.0, 12.5, 45.0, 89.0])
@@ -165,3 +191,30 @@ def test_parse_direction():
         parse_direction("north", name="f")
     with pytest.raises(InputError):
         parse_direction([0, 0, 0], name="f")
+
+
+def test_frame_helpers_equal_numpy():
+    """The measures' shortcuts give NumPy's own values: np.interp per column, np.linalg.svd,
+    np.geomspace, and chain_frame's axes computed once for the frame."""
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 40, 333):
+        P = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+        for x in (0.5 * s[-1], s[n // 2], 0.0, s[-1], rng.uniform(0, s[-1])):
+            want = [np.interp(x, s, P[:, k]) for k in range(3)]
+            np.testing.assert_array_equal(M._interp_rows(x, s, P), want)
+        c = P - P.mean(axis=0)
+        for a, b in zip(M._svd(c), np.linalg.svd(c, full_matrices=False), strict=True):
+            np.testing.assert_array_equal(a, b)
+        for ux, fy in [(None, [0.3, 1.0, 0.1]), ([1.0, 0.2, 0.0], None), ([1, 0, 0], [0, 1, 0])]:
+            ux = None if ux is None else np.asarray(ux, dtype=float)
+            fy = None if fy is None else np.asarray(fy, dtype=float)
+            ref = chain_frame(P, s, undeformed_axis=ux, field_direction=fy)
+            fr = M._frame_at_middle(P, s, *M._frame_axes(None, ux, fy))
+            np.testing.assert_array_equal(fr.axes, ref.axes)
+            np.testing.assert_array_equal(fr.origin_um, ref.origin_um)
+            assert fr.source == ref.source
+    # the principal axis depends on the chain: no frame-wide axes
+    assert M._frame_axes(None, None, None) is None
+    assert M._frame_axes(None, None, np.array([0.0, 0.0, 1.0])) is None
+    np.testing.assert_array_equal(M._geomspace(2.96, 31.0, 120), np.geomspace(2.96, 31.0, 120))
