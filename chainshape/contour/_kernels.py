@@ -8,7 +8,9 @@ checks it against: in :mod:`chainshape.contour.centerline` (``_ridge_moments_pyt
 :func:`lateral_half_widths`), :mod:`chainshape.contour.extract` (``_branched(...,
 "python")``, a k-d tree, for :func:`far_fraction`) and :mod:`chainshape.contour.segment`
 (``_bilinear_python``, ``_bin_python``, ``_gaussian_python``, ``_hysteresis_python``,
-``_upsample_python``).
+``_upsample_python``); the measures' kernels (banner "measures") against
+:func:`chainshape.shapes.classify_shape`, :func:`chainshape.contour.measure.undulation` and
+``measure._measure(..., engine="python")``.
 
 The whole-stack kernels of the segmentation are ``parallel`` (numba threads); the per-object
 kernels are serial and release the GIL, so that objects can run in threads (never call a

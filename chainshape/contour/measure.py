@@ -67,6 +67,18 @@ try:  # NumPy's SVD gufunc (np.linalg.svd without its wrapper), see _svd
     _SVD_S = _umath_linalg.svd_s
 except (ImportError, AttributeError):  # pragma: no cover - another NumPy layout
     _SVD_S = None
+#: the measures written by _kernels.shape_measures, in its order
+_SHAPE_MEASURES = (
+    "psi_deg",
+    "max_deflection_um",
+    "n_lobes",
+    "turning_deg",
+    "end_to_end_um",
+    "length_um",
+    "n_pieces",
+    "max_gap_um",
+    "fold_contact_d",
+)
 _EZ = np.array([0.0, 0.0, 1.0])
 _EZ.flags.writeable = False
 
@@ -403,20 +415,11 @@ def _measure(
         args = (1.0, 0.0, d, tol, GAP_TOL_D, FOLD_ALONG_D, FOLD_STEP_D)
         if K.chain_measures(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, c, o, *args, om):
             max_defl, max_kappa, kappa_area = o.tolist()
-            psi_xy, umax, n_lobes, turning, e2e_xy, len_xy, n_pieces, _, fold = om.tolist()
-            n_lobes = int(n_lobes)
-            shape = decide(
-                psi_deg=psi_xy,
-                max_deflection_um=umax,
-                n_lobes=n_lobes,
-                turning_deg=turning,
-                end_to_end_um=e2e_xy,
-                length_um=len_xy,
-                n_pieces=int(n_pieces),
-                deflection_tolerance_um=tol,
-                fold_contact_d=fold,
-                psi_tolerance_deg=psi_tol,
-            )
+            m = dict(zip(_SHAPE_MEASURES, om.tolist(), strict=True))
+            del m["max_gap_um"]
+            m["n_lobes"], m["n_pieces"] = int(m["n_lobes"]), int(m["n_pieces"])
+            n_lobes, turning, fold = m["n_lobes"], m["turning_deg"], m["fold_contact_d"]
+            shape = decide(**m, deflection_tolerance_um=tol, psi_tolerance_deg=psi_tol)
         else:  # non-finite points: the reference raises
             numba_path = False
     if not numba_path:
