@@ -784,10 +784,9 @@ def _frame_record(
                 t if n_frames > 1 else None,
             )
         )
-    if len(rej):
-        rej = rej.copy()
-        if n_frames > 1:
-            rej[C.FRAME] = t
+    if len(rej) and n_frames > 1:
+        rej = rej.copy()  # the segmentation's own table stays as it was
+        rej[C.FRAME] = t
     return dict(
         error=None,
         rows=out_rows,
