@@ -196,7 +196,8 @@ def _frame_axes(points_um, undeformed_axis, field_direction) -> tuple[np.ndarray
         ey = _unit(ey) if _norm3(ey) > 1e-6 else _unit(_cross3(ex, np.array([0.0, 1.0, 0.0])))
     ez = _cross3(ex, ey)
     axes = np.array([ex, ey, ez])
-    axes.flags.writeable = False  # shared by the chains of a frame
+    if points_um is None:
+        axes.flags.writeable = False  # shared by the chains of a frame
     return axes, source
 
 
@@ -401,7 +402,6 @@ def _measure(
     cxy = np.array([ef[0], ef[1]]) / max(np.hypot(ef[0], ef[1]), 1e-12)
     d = float(bead_diameter_um)
     numba_path = engine == "numba" and P.shape[0] >= 2 and math.isfinite(d) and d > 0
-    cls = None
     if numba_path:
         K = _numba_kernels()
         P = np.ascontiguousarray(P)
@@ -453,7 +453,7 @@ def _measure(
             cls.fold_contact_d,
         )
     # chain plane
-    _, sv, vt = _svd(c)
+    _, sv, vt = _svd(c) if numba_path else np.linalg.svd(c, full_matrices=False)
     planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
     normal = vt[2] if planar else np.full(3, np.nan)
     if planar and normal[2] < 0:
