@@ -34,12 +34,22 @@ measures.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from chainshape.shapes import PSI_TOL_DEG, classify_shape, decide
+from chainshape.shapes import (
+    DEFLECTION_TOL_D,
+    FOLD_ALONG_D,
+    FOLD_STEP_D,
+    GAP_TOL_D,
+    PSI_TOL_DEG,
+    classify_shape,
+    decide,
+)
 
 __all__ = [
     "ChainFrame",
@@ -51,6 +61,26 @@ __all__ = [
 ]
 
 SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin")
+try:  # NumPy's SVD gufunc (np.linalg.svd without its wrapper), see _svd
+    from numpy.linalg import _umath_linalg
+
+    _SVD_S = _umath_linalg.svd_s
+except (ImportError, AttributeError):  # pragma: no cover - another NumPy layout
+    _SVD_S = None
+#: the measures written by _kernels.shape_measures, in its order
+_SHAPE_MEASURES = (
+    "psi_deg",
+    "max_deflection_um",
+    "n_lobes",
+    "turning_deg",
+    "end_to_end_um",
+    "length_um",
+    "n_pieces",
+    "max_gap_um",
+    "fold_contact_d",
+)
+_EZ = np.array([0.0, 0.0, 1.0])
+_EZ.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -67,10 +97,36 @@ class ChainFrame:
         return (np.asarray(points_um) - self.origin_um) @ self.axes.T
 
 
+def _norm3(v: np.ndarray) -> float:
+    """np.linalg.norm of a vector (the same sqrt(v . v)), without its overhead."""
+    return math.sqrt(v.dot(v))
+
+
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    n = np.linalg.norm(v)
-    return v / n
+    return v / _norm3(v)
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors (the same products and differences)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``[np.interp(x, xp, fp[:, k]) for k ...]`` for increasing ``xp`` and finite values: the
+    same bracket and the same slope formula (in double precision), one search for all columns."""
+    j = int(np.searchsorted(xp, x, side="right")) - 1
+    if j < 0:
+        return fp[0].copy()
+    if j >= xp.size - 1:
+        return fp[-1].copy()
+    x0, x1 = float(xp[j]), float(xp[j + 1])
+    if x0 == x:
+        return fp[j].copy()
+    a, b = fp[j].tolist(), fp[j + 1].tolist()
+    return np.array([(bk - ak) / (x1 - x0) * (x - x0) + ak for ak, bk in zip(a, b, strict=True)])
 
 
 def _principal_axis(points: np.ndarray) -> np.ndarray:
@@ -97,20 +153,31 @@ def chain_frame(
     undeformed_axis, field_direction : (3,) ndarray, optional
         Directions in stack coordinates (need not be unit vectors).
     """
-    ez_img = np.array([0.0, 0.0, 1.0])
+    axes, source = _frame_axes(points_um, undeformed_axis, field_direction)
+    return _frame_at_middle(points_um, s_um, axes, source)
+
+
+def _frame_axes(points_um, undeformed_axis, field_direction) -> tuple[np.ndarray, str] | None:
+    """The axes (rows x, y, z) and source of :func:`chain_frame`; ``points_um`` None: those
+    that do not depend on the chain (an axis, or a field not along z, given), else None."""
+    ez_img = _EZ
     if undeformed_axis is not None:
         ex = _unit(undeformed_axis)
         source = "given undeformed axis"
     elif field_direction is not None:
         f = _unit(field_direction)
-        ex = np.cross(f, ez_img)
-        if np.linalg.norm(ex) < 1e-6:
+        ex = _cross3(f, ez_img)
+        if _norm3(ex) < 1e-6:
+            if points_um is None:
+                return None
             ex = _principal_axis(points_um)
             source = "principal axis (field along z)"
         else:
             ex = _unit(ex)
             source = "perpendicular to the field in the image plane"
     else:
+        if points_um is None:
+            return None
         ex = _principal_axis(points_um)
         source = "principal axis of the chain"
     if undeformed_axis is None and field_direction is None:
@@ -119,17 +186,27 @@ def chain_frame(
         if np.dot(ex, ref) < 0:
             ex = -ex
     if field_direction is not None:
-        fy = _unit(field_direction)
+        fy = f if undeformed_axis is None else _unit(field_direction)
         ey = fy - np.dot(fy, ex) * ex
-        if np.linalg.norm(ey) < 1e-6:
-            ey = np.cross(ez_img, ex)
+        if _norm3(ey) < 1e-6:
+            ey = _cross3(ez_img, ex)
         ey = _unit(ey)
     else:
-        ey = np.cross(ez_img, ex)
-        ey = _unit(ey) if np.linalg.norm(ey) > 1e-6 else _unit(np.cross(ex, [0.0, 1.0, 0.0]))
-    ez = np.cross(ex, ey)
-    mid = np.array([np.interp(0.5 * s_um[-1], s_um, points_um[:, k]) for k in range(3)])
-    return ChainFrame(mid, np.stack([ex, ey, ez]), source)
+        ey = _cross3(ez_img, ex)
+        ey = _unit(ey) if _norm3(ey) > 1e-6 else _unit(_cross3(ex, np.array([0.0, 1.0, 0.0])))
+    ez = _cross3(ex, ey)
+    axes = np.array([ex, ey, ez])
+    if points_um is None:
+        axes.flags.writeable = False  # shared by the chains of a frame
+    return axes, source
+
+
+def _frame_at_middle(points_um, s_um, axes: np.ndarray, source: str) -> ChainFrame:
+    """The chain frame with these axes, its origin the middle of the centre line by arc length."""
+    s = np.asarray(s_um, dtype=float)
+    return ChainFrame(
+        _interp_rows(0.5 * s[-1], s, np.asarray(points_um, dtype=float)), axes, source
+    )
 
 
 def orient_centerline(points_um: np.ndarray, s_um: np.ndarray, frame: ChainFrame):
@@ -188,6 +265,57 @@ def undulation(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
     return lam, float(np.hypot(coef[0], coef[1]))
 
 
+@functools.cache
+def _numba_kernels():
+    """:mod:`chainshape.contour._kernels`, imported on first use (numba's import, compilation)."""
+    from chainshape.contour import _kernels
+
+    return _kernels
+
+
+def _svd(c: np.ndarray):
+    """``np.linalg.svd(c, full_matrices=False)`` of an (m, 3) float64 array: NumPy's own LAPACK
+    gufunc without its wrapper's checks (the same arrays), or the wrapper itself where the
+    gufunc is not there or the result is not finite (it raises as the wrapper does)."""
+    if _SVD_S is not None:
+        with np.errstate(all="ignore"):  # LAPACK's own flags; a failure gives NaN, see below
+            u, sv, vt = _SVD_S(c, signature="d->ddd")
+        if np.isfinite(sv).all():
+            return u, sv, vt
+    return np.linalg.svd(c, full_matrices=False)
+
+
+def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
+    """np.geomspace(lo, hi, num) for 0 < lo < hi, num >= 2 (the same steps: powers of 10 of
+    the evenly spaced logarithms, the ends exact), without its overhead."""
+    ls, le = np.log10(lo), np.log10(hi)
+    y = np.arange(num, dtype=float)
+    y *= (le - ls) / (num - 1)
+    y += ls
+    y[-1] = le
+    r = np.power(10.0, y)
+    r[0], r[-1] = lo, hi
+    return r
+
+
+def _undulation_numba(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
+    """:func:`undulation` by :func:`chainshape.contour._kernels.undulation_fit` (the same grid,
+    the same Brent steps; the reference decides where a normal matrix is singular)."""
+    s = np.ascontiguousarray(s_um, dtype=float)
+    u = np.ascontiguousarray(u_um, dtype=float)
+    if s.size < 8 or s[-1] <= 0:
+        return float("nan"), float("nan")
+    L = s[-1]
+    lo, hi = 2.0 * bead_diameter_um, 2.0 * L
+    if hi <= lo:
+        hi = lo * 1.01
+    grid = _geomspace(lo, hi, 120)
+    out = np.empty(2)
+    if not _numba_kernels().undulation_fit(s, u, grid, 1e-4 * L, out, np.empty(grid.size)):
+        return undulation(s, u, bead_diameter_um=bead_diameter_um)
+    return float(out[0]), float(out[1])
+
+
 def classify(
     *,
     max_deflection_um,
@@ -238,74 +366,132 @@ def measure_chain(
     profiles : dict
         ``curvature_per_um`` (m,), ``deflection_um`` (m,) and ``frame_um`` (m, 3) along s.
     """
+    return _measure(
+        points_um,
+        s_um,
+        frame,
+        bead_diameter_um=bead_diameter_um,
+        straight_tolerance_um=straight_tolerance_um,
+        psi_tolerance_deg=psi_tolerance_deg,
+        engine="python",
+    )
+
+
+def _measure(
+    points_um: np.ndarray,
+    s_um: np.ndarray,
+    frame: ChainFrame,
+    *,
+    bead_diameter_um: float,
+    straight_tolerance_um: float | None,
+    psi_tolerance_deg: float | None,
+    engine: str,
+) -> tuple[dict, dict]:
+    """:func:`measure_chain` with the profiles, class measures and undulation by the numba
+    kernels (``engine="numba"``) or NumPy and :func:`chainshape.shapes.classify_shape`
+    (``"python"``, the reference; the same results to rounding)."""
     P = np.asarray(points_um, dtype=float)
     s = np.asarray(s_um, dtype=float)
     F = frame.to_frame(P)
     e = P[-1] - P[0]
     ef = frame.axes @ e
-    e2e = float(np.linalg.norm(e))
+    e2e = _norm3(e)
     psi = float(np.degrees(np.arctan2(ef[1], ef[0])))
     Lc = float(s[-1])
-    # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
-    rel = P - P[0]
     eh = e / e2e if e2e > 0 else frame.axes[0]
-    perp = rel - np.outer(rel @ eh, eh)
-    dist = np.linalg.norm(perp, axis=1)
     cxy = np.array([ef[0], ef[1]]) / max(np.hypot(ef[0], ef[1]), 1e-12)
-    Fr = F - F[0]
-    u = Fr[:, 0] * (-cxy[1]) + Fr[:, 1] * cxy[0]
-    # curvature (3D) and signed curvature in the frame xy plane
-    ds = np.gradient(s)
-    d1 = np.gradient(P, axis=0) / ds[:, None]
-    d2 = np.gradient(d1, axis=0) / ds[:, None]
-    sp = np.linalg.norm(d1, axis=1)
-    kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
+    d = float(bead_diameter_um)
+    numba_path = engine == "numba" and P.shape[0] >= 2 and math.isfinite(d) and d > 0
+    if numba_path:
+        K = _numba_kernels()
+        P = np.ascontiguousarray(P)
+        u, kappa, c = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty(P.shape)
+        o, om = np.empty(3), np.empty(9)
+        tol = (
+            DEFLECTION_TOL_D * d if straight_tolerance_um is None else float(straight_tolerance_um)
+        )
+        psi_tol = PSI_TOL_DEG if psi_tolerance_deg is None else float(psi_tolerance_deg)
+        # frame y is the field direction: classify_shape's rotation is the identity
+        args = (1.0, 0.0, d, tol, GAP_TOL_D, FOLD_ALONG_D, FOLD_STEP_D)
+        if K.chain_measures(P, np.ascontiguousarray(s), F, eh, cxy, u, kappa, c, o, *args, om):
+            max_defl, max_kappa, kappa_area = o.tolist()
+            m = dict(zip(_SHAPE_MEASURES, om.tolist(), strict=True))
+            del m["max_gap_um"]
+            m["n_lobes"], m["n_pieces"] = int(m["n_lobes"]), int(m["n_pieces"])
+            n_lobes, turning, fold = m["n_lobes"], m["turning_deg"], m["fold_contact_d"]
+            shape = decide(**m, deflection_tolerance_um=tol, psi_tolerance_deg=psi_tol)
+        else:  # non-finite points: the reference raises
+            numba_path = False
+    if not numba_path:
+        # signed deflection from the chord in the frame xy plane; 3D distance for the maximum
+        rel = P - P[0]
+        perp = rel - np.outer(rel @ eh, eh)
+        dist = np.linalg.norm(perp, axis=1)
+        Fr = F - F[0]
+        u = Fr[:, 0] * (-cxy[1]) + Fr[:, 1] * cxy[0]
+        # curvature (3D)
+        ds = np.gradient(s)
+        d1 = np.gradient(P, axis=0) / ds[:, None]
+        d2 = np.gradient(d1, axis=0) / ds[:, None]
+        sp = np.linalg.norm(d1, axis=1)
+        kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(sp, 1e-12) ** 3
+        max_defl, max_kappa = float(dist.max()), float(kappa.max())
+        kappa_area = float(np.trapezoid(kappa, s))
+        c = P - P.mean(axis=0)
+        cls = classify_shape(
+            F[:, 0],
+            F[:, 1],
+            bead_diameter_um=bead_diameter_um,
+            field_angle_deg=90.0,  # frame y is the field direction
+            deflection_tolerance_um=straight_tolerance_um,
+            psi_tolerance_deg=psi_tolerance_deg,
+        )
+        shape, n_lobes, turning, fold = (
+            cls.shape_class,
+            cls.n_lobes,
+            cls.turning_deg,
+            cls.fold_contact_d,
+        )
     # chain plane
-    c = P - P.mean(axis=0)
-    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    _, sv, vt = _svd(c) if numba_path else np.linalg.svd(c, full_matrices=False)
     planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
     normal = vt[2] if planar else np.full(3, np.nan)
     if planar and normal[2] < 0:
         normal = -normal
     tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")
-    max_defl = float(dist.max())
-    cls = classify_shape(
-        F[:, 0],
-        F[:, 1],
-        bead_diameter_um=bead_diameter_um,
-        field_angle_deg=90.0,  # frame y is the field direction
-        deflection_tolerance_um=straight_tolerance_um,
-        psi_tolerance_deg=psi_tolerance_deg,
-    )
-    shape, n_lobes, turning = cls.shape_class, cls.n_lobes, cls.turning_deg
     if shape in ("straight", "rotated", "hairpin"):
         lam, amp = float("nan"), float("nan")
     else:
-        lam, amp = undulation(s, u, bead_diameter_um=bead_diameter_um)
+        lam, amp = (_undulation_numba if numba_path else undulation)(
+            s, u, bead_diameter_um=bead_diameter_um
+        )
+    ex_, ey_, ez_ = e.tolist()
+    nx_, ny_, nz_ = normal.tolist()
+    cx_, cy_, cz_ = np.asarray(frame.origin_um, dtype=float).tolist()
     row = dict(
         centerline_length_um=Lc,
         end_to_end_um=e2e,
-        end_to_end_x_um=float(e[0]),
-        end_to_end_y_um=float(e[1]),
-        end_to_end_z_um=float(e[2]),
+        end_to_end_x_um=ex_,
+        end_to_end_y_um=ey_,
+        end_to_end_z_um=ez_,
         psi_deg=psi,
         max_deflection_um=max_defl,
         wavelength_um=lam,
         amplitude_um=amp,
         n_lobes=n_lobes,
         turning_deg=turning,
-        fold_contact_d=cls.fold_contact_d,
-        max_curvature_per_um=float(kappa.max()),
-        mean_curvature_per_um=float(np.trapezoid(kappa, s) / Lc) if Lc > 0 else float("nan"),
-        center_x_um=float(frame.origin_um[0]),
-        center_y_um=float(frame.origin_um[1]),
-        center_z_um=float(frame.origin_um[2]),
-        frame_x_axis=tuple(float(v) for v in frame.axes[0]),
-        frame_y_axis=tuple(float(v) for v in frame.axes[1]),
+        fold_contact_d=fold,
+        max_curvature_per_um=max_kappa,
+        mean_curvature_per_um=kappa_area / Lc if Lc > 0 else float("nan"),
+        center_x_um=cx_,
+        center_y_um=cy_,
+        center_z_um=cz_,
+        frame_x_axis=tuple(frame.axes[0].tolist()),
+        frame_y_axis=tuple(frame.axes[1].tolist()),
         frame_source=frame.source,
-        plane_normal_x=float(normal[0]),
-        plane_normal_y=float(normal[1]),
-        plane_normal_z=float(normal[2]),
+        plane_normal_x=nx_,
+        plane_normal_y=ny_,
+        plane_normal_z=nz_,
         plane_tilt_deg=tilt,
         shape_class=shape,
     )
