@@ -1132,7 +1132,8 @@ def extract_chains(
                 rej_all.append(rec["rejected"])
             centerlines.update(rec["centerlines"])
             next_id = rec["next_id"]
-            prev = pd.DataFrame(rec["rows"])
+            if t + 1 < n_frames:  # the next frame's chains are matched to these
+                prev = pd.DataFrame(rec["rows"])
         if progress is not None:
             progress(t + 1, n_frames)
     warns.extend(sorted(seg_warn))
