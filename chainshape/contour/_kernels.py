@@ -1012,6 +1012,78 @@ def _tip_pair(smooth, origin_vox, voxel_um, ext, se, s_a, s_b, d):
 
 
 @njit(cache=True, nogil=True)
+def beads_on_ridge(beads, full, d, on_d, off_d, length_um):
+    """The hybrid route's tests of bead maxima against a ridge curve
+    (``centerline._beads_on_ridge`` is the reference).
+
+    Parameters
+    ----------
+    beads : (n, 3) float64 um; full : (m, 3) float64 um, the ridge from tip to tip
+    d : float, bead diameter, um; on_d, off_d : float, on-line and off-line distances, in d
+    length_um : float, the ridge's length
+
+    Returns
+    -------
+    n_off : int, maxima farther than ``off_d`` d from the ridge's vertices
+    sel : (k,) int64, the maxima within ``on_d`` d, in order of their nearest vertex (stable)
+    spacing : float, median gap of ``sel`` where there are >= 3 with std < 0.1 mean, else NaN
+    regular : bool, the gaps at contact (0.75-1.3 d) and the count within 0.75 of L / d
+    rms : float, RMS distance of ``sel`` from every second vertex of ``full`` (NaN for none)
+    """
+    n = beads.shape[0]
+    m = full.shape[0]
+    s = np.empty(m)
+    _arclength(full, s)
+    dist = np.empty(n)
+    idx = np.empty(n, dtype=np.int64)
+    nearest_vertices(beads, full, dist, idx)
+    n_off = 0
+    k = 0
+    for i in range(n):
+        if dist[i] > off_d * d:
+            n_off += 1
+        if dist[i] < on_d * d:
+            k += 1
+    cand = np.empty(k, dtype=np.int64)
+    s_sel = np.empty(k)
+    k = 0
+    for i in range(n):
+        if dist[i] < on_d * d:
+            cand[k] = i
+            s_sel[k] = s[idx[i]]
+            k += 1
+    sel = cand[np.argsort(s_sel, kind="mergesort")]
+    gaps = np.empty(max(k - 1, 0))
+    for i in range(k - 1):
+        a = sel[i]
+        b = sel[i + 1]
+        dx = beads[b, 0] - beads[a, 0]
+        dy = beads[b, 1] - beads[a, 1]
+        dz = beads[b, 2] - beads[a, 2]
+        gaps[i] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    spacing = np.nan
+    if k >= 3 and np.std(gaps) < 0.1 * np.mean(gaps):
+        spacing = np.median(gaps)
+    regular = k >= 2
+    for i in range(k - 1):
+        if gaps[i] < 0.75 * d or gaps[i] > 1.3 * d:
+            regular = False
+    if regular and abs(k - length_um / d) > 0.75:
+        regular = False
+    rms = np.nan
+    if k > 0:
+        half = full[::2].copy()
+        pts = np.empty((k, 3))
+        for i in range(k):
+            pts[i] = beads[sel[i]]
+        dd = np.empty(k)
+        ii = np.empty(k, dtype=np.int64)
+        nearest_vertices(pts, half, dd, ii)
+        rms = np.sqrt(np.mean(dd**2))
+    return n_off, sel, spacing, regular, rms
+
+
+@njit(cache=True, nogil=True)
 def ridge_core(path, d, knot_um, step_um, dense_um):
     """The start curve of the ridge refinement (``centerline.RidgeFit``): the least-squares
     spline through the voxel path (:func:`_lsq_dense`), its ends trimmed by min(d/2, 0.3 L),

@@ -1342,6 +1342,43 @@ def _ring_like_between(crop: _Crop, beads: np.ndarray, d: float, engine: str = "
     return bool(_ring_median_ratio(crop, beads, d, engine) < 0.7)
 
 
+def _beads_on_ridge(
+    beads: np.ndarray, full: np.ndarray, d: float, length_um: float, engine: str = "python"
+) -> tuple[int, np.ndarray, float, bool, float]:
+    """The hybrid route's tests of the bead maxima (n, 3) um against the ridge ``full`` (its
+    points from tip to tip): (number of maxima off the line, the maxima on it in order along
+    it, their spacing (NaN unless regular), whether they are regular at contact and their
+    number fits ``length_um``, their RMS distance from the ridge um).
+
+    ``engine="numba"``: by the kernel :func:`_kernels.beads_on_ridge`; this is its reference.
+    """
+    if engine == "numba":
+        from chainshape.contour._kernels import beads_on_ridge
+
+        n_off, idx, spacing, regular, rms = beads_on_ridge(
+            np.ascontiguousarray(beads, dtype=np.float64),
+            np.ascontiguousarray(full, dtype=np.float64),
+            d,
+            0.35,
+            OFF_LINE_D,
+            float(length_um),
+        )
+        return int(n_off), beads[idx], float(spacing), bool(regular), float(rms)
+    dist, s = _project(beads, full)
+    on = dist < 0.35 * d
+    # a maximum inside a single chain's mask lies within its half-width (~d/2 plus blur) of the
+    # centre line; one beyond OFF_LINE_D d belongs to a second chain lying against this one
+    n_off = int(np.count_nonzero(dist > OFF_LINE_D * d))
+    sel = beads[on][np.argsort(s[on], kind="stable")]
+    spacing = float("nan")
+    if sel.shape[0] >= 3:
+        gaps = np.linalg.norm(np.diff(sel, axis=0), axis=1)
+        if np.std(gaps) < 0.1 * np.mean(gaps):
+            spacing = float(np.median(gaps))
+    regular = beads_regular(sel, d, length_um)
+    return n_off, sel, spacing, regular, _rms_to_curve(sel, full)
+
+
 def hybrid_centerline(
     crop: _Crop,
     *,
@@ -1378,19 +1415,8 @@ def hybrid_centerline(
         return ridge_result("beads not resolved: fewer than two found")
     # the ridge curve from tip to tip
     full = np.concatenate([ridge.tips_um[:1], ridge.points_um, ridge.tips_um[1:]])
-    dist, s = _project(beads, full, engine)
-    on = dist < 0.35 * d
-    # a maximum inside a single chain's mask lies within its half-width (~d/2 plus blur) of the
-    # centre line; one beyond OFF_LINE_D d belongs to a second chain lying against this one
-    n_off = int(np.count_nonzero(dist > OFF_LINE_D * d))
-    sel, s_sel = beads[on], s[on]
-    order = np.argsort(s_sel)
-    sel = sel[order]
-    if sel.shape[0] >= 3:
-        gaps = np.linalg.norm(np.diff(sel, axis=0), axis=1)
-        if np.std(gaps) < 0.1 * np.mean(gaps):
-            spacing = float(np.median(gaps))
-    if not beads_regular(sel, d, ridge.length_um):
+    n_off, sel, spacing, regular, rms = _beads_on_ridge(beads, full, d, ridge.length_um, engine)
+    if not regular:
         return ridge_result("beads not resolved: irregular spacing or count")
     if _ring_like_between(crop, sel, d, engine):
         return ridge_result(
@@ -1398,7 +1424,6 @@ def hybrid_centerline(
             "(ring-labelled beads; the maxima are the contacts)"
         )
     cl = _bead_centerline(sel, d, sampling_um, "hybrid", list(ridge.notes), engine)
-    rms = _rms_to_curve(sel, full, engine)
     return Centerline(
         cl.points_um,
         cl.s_um,

@@ -1074,3 +1074,29 @@ def test_undulation_fit_equals_reference(uniform, seed):
     np.testing.assert_allclose(out, want, rtol=1e-11)
     np.testing.assert_allclose(_undulation_numba(s, u, bead_diameter_um=d), want, rtol=1e-11)
     assert abs(want[0] - lam) < 0.1 * lam  # the fit finds the wave (the test means something)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_beads_on_ridge_kernel_equals_the_reference(seed):
+    from chainshape.contour.centerline import _beads_on_ridge
+
+    rng = np.random.default_rng(seed)
+    d = 1.48
+    # a gently bent ridge and bead maxima near it (some in order, jittered; one off the line,
+    # one between two beads on some seeds)
+    t = np.linspace(0, 12 * d, 1200)
+    full = np.column_stack([t, 0.8 * np.sin(t / 6.0), np.full_like(t, 5.0)])
+    centres = full[np.linspace(60, 1140, 11).astype(int)] + rng.normal(0, 0.03, (11, 3))
+    extra = [full[600] + [0.0, 1.4 * d, 0.0]]
+    if seed == 1:
+        extra.append(0.5 * (centres[3] + centres[4]))
+    beads = np.concatenate([centres, np.array(extra)])[rng.permutation(11 + len(extra))]
+    for length in (11 * d, 13.5 * d):
+        a = _beads_on_ridge(beads, full, d, length, "python")
+        b = _beads_on_ridge(beads, full, d, length, "numba")
+        assert a[0] == b[0] == 1  # the maximum 1.4 d off the line
+        np.testing.assert_array_equal(b[1], a[1])  # the same maxima in the same order
+        # the same gaps summed the same way: equal to rounding (std vs 0.1 mean far apart)
+        np.testing.assert_allclose(b[2], a[2], rtol=1e-12)
+        assert a[3] == b[3] == (seed != 1 and length == 11 * d)
+        assert b[4] == pytest.approx(a[4], rel=1e-12)
