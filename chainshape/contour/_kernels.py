@@ -1123,6 +1123,8 @@ def ridge_tail(
     is2d,
     sampling_um,
     u_lat,
+    lat_step_um,
+    want_rms,
 ):
     """``centerline._ridge_result`` after the first refinement pass, in one call: ``passes``
     rounds of (tips, ``pass_iter`` refinement iterations between them), then the tips, their
@@ -1140,6 +1142,8 @@ def ridge_tail(
     is2d : bool
     sampling_um : float, spacing of the output points
     u_lat : (k,) float64, offsets of the lateral profiles, um
+    lat_step_um : float, spacing of the lateral profiles along the chain, um
+    want_rms : bool, compute the fit residual (else NaN)
 
     Returns
     -------
@@ -1187,7 +1191,7 @@ def ridge_tail(
     _arclength(ext, se)
     send = se[se.size - 1]
     tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, send - 2.0 * d, d)
-    w = lateral_half_widths(smooth, origin_vox, voxel_um, dense, step_um, u_lat, is2d)
+    w = lateral_half_widths(smooth, origin_vox, voxel_um, dense, lat_step_um, u_lat, is2d)
     w = w[np.isfinite(w)]
     half_w = np.percentile(w, 80.0) if w.size else np.nan
     corr = min(max(0.5 * d - half_w, -0.25 * d), 0.25 * d) if np.isfinite(half_w) else 0.0
@@ -1201,12 +1205,14 @@ def ridge_tail(
     if length <= d:
         return 2, empty2, empty1, tips, length, np.nan, half_w, corr
     points, s_out = _resample_range(ext, se, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
-    # the fit residual: the refined points' distances to every second vertex of ext
-    half = ext[::2].copy()
-    dist = np.empty(pts.shape[0])
-    idx = np.empty(pts.shape[0], dtype=np.int64)
-    nearest_vertices(pts, half, dist, idx)
-    rms = np.sqrt(np.mean(dist**2)) if dist.size else np.nan
+    rms = np.nan
+    if want_rms and pts.shape[0] > 0:
+        # the fit residual: the refined points' distances to every second vertex of ext
+        half = ext[::2].copy()
+        dist = np.empty(pts.shape[0])
+        idx = np.empty(pts.shape[0], dtype=np.int64)
+        nearest_vertices(pts, half, dist, idx)
+        rms = np.sqrt(np.mean(dist**2))
     return 0, points, s_out, tips, length, rms, half_w, corr
 
 

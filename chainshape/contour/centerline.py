@@ -649,31 +649,45 @@ def _find_tip(
     return float(tip)
 
 
-def _lateral_offsets(d: float) -> np.ndarray:
-    """Offsets (um) of the lateral intensity profiles across the chain."""
-    return np.arange(-1.2 * d, 1.2 * d + 1e-9, 0.02)
+#: the lateral profiles (tip calibration): spacing along the chain, um, and across it, um;
+#: the provisional ridge's (only its bead count test reads its tips) 2 x coarser each way
+_LATERAL_STEP_UM = (_REFINE_STEP_UM, 2 * _REFINE_STEP_UM)
+_LATERAL_DU_UM = (0.02, 0.04)
 
 
-def _lateral_half_width(crop: _Crop, dense: np.ndarray, d: float, engine: str = "python") -> float:
+def _lateral_offsets(d: float, du: float = 0.02) -> np.ndarray:
+    """Offsets (um) of the lateral intensity profiles across the chain, every ``du`` um."""
+    return np.arange(-1.2 * d, 1.2 * d + 1e-9, du)
+
+
+def _lateral_half_width(
+    crop: _Crop,
+    dense: np.ndarray,
+    d: float,
+    engine: str = "python",
+    step_um: float = _REFINE_STEP_UM,
+    du_um: float = 0.02,
+) -> float:
     """Half width at half maximum of the chain across its axis (in-plane normal), at the
-    widest places (the bead centres): 80th percentile along the chain, um.
+    widest places (the bead centres): 80th percentile along the chain, um; profiles every
+    ``step_um`` along the chain, sampled every ``du_um`` across it.
 
     ``engine="numba"``: the profiles by the kernel :func:`_kernels.lateral_half_widths`
     (this function is its reference)."""
-    u = _lateral_offsets(d)
+    u = _lateral_offsets(d, du_um)
     if engine == "numba":
         from chainshape.contour._kernels import lateral_half_widths
 
         w = lateral_half_widths(
             *crop.kernel_args("smooth"),
             np.ascontiguousarray(dense[:, :3], dtype=np.float64),
-            _REFINE_STEP_UM,
+            step_um,
             u,
             bool(crop.is2d),
         )
         w = w[np.isfinite(w)]
         return float(np.percentile(w, 80)) if w.size else float("nan")
-    P, _ = _resample(dense, _REFINE_STEP_UM)
+    P, _ = _resample(dense, step_um)
     if P.shape[0] < 3:
         return float("nan")
     T = _tangents(P)
@@ -709,10 +723,14 @@ def _ridge_result(
     engine: str,
     passes: int,
     pass_iter: int = 2,
+    coarse: bool = False,
 ) -> Centerline:
     """The ridge centre line from refined points and their spline: ``passes`` rounds of
     (tips, ``pass_iter`` refinement iterations between them), then the tips, calibrated by the
     lateral half width.
+
+    ``coarse`` (the provisional ridge): the lateral profiles 2 x coarser along and across the
+    chain (``_LATERAL_STEP_UM``, ``_LATERAL_DU_UM``), no fit residual (``fit_rms_um`` NaN).
 
     ``engine="numba"``: by the kernel :func:`_kernels.ridge_tail` (this function is its
     reference), except where it declines a spline fit."""
@@ -739,7 +757,9 @@ def _ridge_result(
             W,
             bool(crop.is2d),
             float(sampling_um),
-            _lateral_offsets(d),
+            _lateral_offsets(d, _LATERAL_DU_UM[coarse]),
+            _LATERAL_STEP_UM[coarse],
+            not coarse,
         )
         if status == 1:
             raise ValueError("tips closer than one bead diameter")
@@ -769,7 +789,9 @@ def _ridge_result(
     # the half maximum lies inside the bead surface by an amount set by the PSF and the bead
     # curvature; the same offset shows in the lateral half width of the chain at the bead
     # centres, so the lateral half width calibrates the tips (beads are spheres)
-    half_w = _lateral_half_width(crop, dense, d, engine)
+    half_w = _lateral_half_width(
+        crop, dense, d, engine, _LATERAL_STEP_UM[coarse], _LATERAL_DU_UM[coarse]
+    )
     corr = float(np.clip(0.5 * d - half_w, -0.25 * d, 0.25 * d)) if np.isfinite(half_w) else 0.0
     notes.append(f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)")
     tip_a, tip_b = max(tip_a - corr, 0.0), min(tip_b + corr, se[-1])
@@ -778,7 +800,7 @@ def _ridge_result(
     if length <= d:
         raise ValueError("chain shorter than one bead diameter")
     points, s_out = _resample(ext, sampling_um, tip_a + 0.5 * d, tip_b - 0.5 * d)
-    rms = _rms_to_curve(pts, ext, engine)
+    rms = float("nan") if coarse else _rms_to_curve(pts, ext, engine)
     n_est = max(int(np.round(length / d)), 1)
     return Centerline(points, s_out, tips, float(length), None, n_est, False, "ridge", rms, notes)
 
@@ -855,7 +877,7 @@ class RidgeFit:
             )
         self._done = max(self._done, n)
 
-    def _result(self, passes: int, pass_iter: int = 2) -> Centerline:
+    def _result(self, passes: int, pass_iter: int = 2, coarse: bool = False) -> Centerline:
         return _ridge_result(
             self.crop,
             self._pts,
@@ -866,6 +888,7 @@ class RidgeFit:
             engine=self.engine,
             passes=passes,
             pass_iter=pass_iter,
+            coarse=coarse,
         )
 
     def provisional(self) -> Centerline:
@@ -873,7 +896,7 @@ class RidgeFit:
         if self._final is not None:
             return self._final
         self._first_pass(_PROVISIONAL_ITER)
-        return self._result(_PROVISIONAL_PASSES, _PROVISIONAL_PASS_ITER)
+        return self._result(_PROVISIONAL_PASSES, _PROVISIONAL_PASS_ITER, coarse=True)
 
     def final(self) -> Centerline:
         """The ridge route's centre line (:func:`ridge_centerline`)."""

@@ -538,8 +538,10 @@ def test_refinement_continued_equals_one_run():
         np.testing.assert_array_equal(d22, d4)
 
 
-@pytest.mark.parametrize(("passes", "pass_iter"), [(0, 2), (1, 1), (2, 2)])
-def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter):
+@pytest.mark.parametrize(
+    ("passes", "pass_iter", "coarse"), [(0, 2, False), (1, 1, True), (2, 2, False)]
+)
+def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter, coarse):
     from chainshape.contour.centerline import (
         _initial_path,
         _lsq_curve,
@@ -550,7 +552,7 @@ def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter):
     crop, ch = _object_crop(seed=23)
     core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
     pts, dense = _refine_points(crop, core, 1.48, 2, 1.48, "numba")
-    kw = dict(d=1.48, knot=1.48, sampling_um=0.1, passes=passes, pass_iter=pass_iter)
+    kw = dict(d=1.48, knot=1.48, sampling_um=0.1, passes=passes, pass_iter=pass_iter, coarse=coarse)
     a = _ridge_result(crop, pts, dense, engine="python", **kw)
     b = _ridge_result(crop, pts, dense, engine="numba", **kw)
     assert b.points_um.shape == a.points_um.shape
@@ -561,7 +563,11 @@ def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter):
     np.testing.assert_allclose(b.s_um, a.s_um, atol=1e-6)
     np.testing.assert_allclose(b.tips_um, a.tips_um, atol=1e-6)
     assert b.length_um == pytest.approx(a.length_um, abs=1e-6)
-    assert b.fit_rms_um == pytest.approx(a.fit_rms_um, abs=1e-9)
+    if coarse:  # the provisional ridge has no fit residual
+        assert np.isnan(a.fit_rms_um)
+        assert np.isnan(b.fit_rms_um)
+    else:
+        assert b.fit_rms_um == pytest.approx(a.fit_rms_um, abs=1e-9)
     assert b.n_beads == a.n_beads
     # and the result is the chain: its length within the ridge route's 2 % of the truth
     assert a.length_um == pytest.approx(ch.length_um, rel=0.02)
