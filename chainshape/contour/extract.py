@@ -747,6 +747,16 @@ def _measure_found(
     return row, prof, cl
 
 
+def _sorted(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """``table.sort_values(keys, kind="stable").reset_index(drop=True)``, without the sort
+    where the rows are in that order already (each frame's tables are built in chain order)."""
+    if len(table) > 1:
+        order = np.lexsort([table[k].to_numpy() for k in keys[::-1]])
+        if np.any(order != np.arange(len(table))):
+            return table.sort_values(keys, kind="stable").reset_index(drop=True)
+    return table.reset_index(drop=True)
+
+
 def _frame_record(
     vol,
     t,
@@ -1149,16 +1159,16 @@ def extract_chains(
             key="stack",
             expected="chains of at least min_beads beads",
         )
-    chains = pd.DataFrame(rows_all)
     lead = CHAINS_COLUMNS + ([C.FRAME, C.T_S] if n_frames > 1 else [])
     lead += ["amplitude_um", "end_to_end_um", "centerline_length_um", "touches_border"]
-    chains = chains[lead + [c for c in chains.columns if c not in lead]]
+    keys = list(dict.fromkeys(k for row in rows_all for k in row))  # first seen, in order
+    chains = pd.DataFrame(rows_all, columns=lead + [c for c in keys if c not in lead])
     sort = [C.FRAME, C.CHAIN] if n_frames > 1 else [C.CHAIN]
-    chains = chains.sort_values(sort).reset_index(drop=True)
-    contours = pd.concat(cont_all, ignore_index=True)
+    chains = _sorted(chains, sort)
     ccols = CONTOURS_COLUMNS + ([C.FRAME] if n_frames > 1 else [])
+    contours = cont_all[0] if len(cont_all) == 1 else pd.concat(cont_all, ignore_index=True)
     contours = contours[ccols + [c for c in contours.columns if c not in ccols]]
-    contours = contours.sort_values(sort + [C.S_UM], kind="stable").reset_index(drop=True)
+    contours = _sorted(contours, sort + [C.S_UM])
     bcols = [C.CHAIN, "bead", C.X_UM, C.Y_UM, C.Z_UM] + ([C.FRAME] if n_frames > 1 else [])
     beads = (
         pd.concat(bead_all, ignore_index=True)[bcols] if bead_all else pd.DataFrame(columns=bcols)
