@@ -533,14 +533,39 @@ def lsq_cubic_spline(x, y, t, q, out):
             for p in range(i + 1, n):
                 s -= L[p, i] * coef[p, d]
             coef[i, d] = s / L[i, i]
-    for i in range(q.size):
+    # evaluation, q increasing: per knot span, the cubic through the spline's values at 4
+    # evenly spaced points of the span (Newton's divided differences: exact for a cubic, to
+    # rounding), then Horner's scheme at each q of the span (a few flops instead of the basis)
+    vals = np.empty((4, c))
+    cn = np.empty((4, c))
+    i = 0
+    while i < q.size:
         span = _interval(t, n, q[i])
-        _cubic_basis(t, span, q[i], N, left, right)
+        a0 = t[span]
+        h = (t[span + 1] - a0) / 3.0
+        for k in range(4):
+            xk = a0 + k * h
+            _cubic_basis(t, span, xk, N, left, right)
+            for d in range(c):
+                acc = 0.0
+                for a in range(4):
+                    acc += N[a] * coef[span - 3 + a, d]
+                vals[k, d] = acc
         for d in range(c):
-            s = 0.0
-            for a in range(4):
-                s += N[a] * coef[span - 3 + a, d]
-            out[i, d] = s
+            v0, v1, v2, v3 = vals[0, d], vals[1, d], vals[2, d], vals[3, d]
+            cn[0, d] = v0
+            cn[1, d] = (v1 - v0) / h
+            cn[2, d] = (v2 - 2.0 * v1 + v0) / (2.0 * h * h)
+            cn[3, d] = (v3 - 3.0 * v2 + 3.0 * v1 - v0) / (6.0 * h * h * h)
+        end = t[span + 1]
+        while i < q.size and (q[i] < end or span == n - 1):
+            x = q[i]
+            dx0 = x - a0
+            dx1 = dx0 - h
+            dx2 = dx1 - h
+            for d in range(c):
+                out[i, d] = cn[0, d] + dx0 * (cn[1, d] + dx1 * (cn[2, d] + dx2 * cn[3, d]))
+            i += 1
     return True
 
 
