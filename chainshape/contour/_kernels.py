@@ -1242,6 +1242,22 @@ def ridge_tail(
 
 
 @njit(cache=True, nogil=True)
+def subdivided(line, k):
+    """The polyline (n, 3) with ``k`` points per segment (its start and k - 1 evenly spaced
+    ones), then the last vertex: ((n - 1) k + 1, 3), as ``extract._branched`` builds it."""
+    n = line.shape[0]
+    out = np.empty(((n - 1) * k + 1, 3))
+    for i in range(n - 1):
+        for j in range(k):
+            f = j / k
+            for c in range(3):
+                out[i * k + j, c] = line[i, c] + f * (line[i + 1, c] - line[i, c])
+    for c in range(3):
+        out[(n - 1) * k, c] = line[n - 1, c]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     """Fraction of the voxels of ``mask`` farther than ``r`` from every vertex of ``line``.
 

@@ -142,13 +142,17 @@ class _Crop:
         return np.stack([z, y, x])
 
     def kernel_args(self, which: str = "img") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(image, origin_vox, voxel_um) as the kernels take them: float32 C-ordered, float64."""
-        arr = self.img if which == "img" else self.smooth
-        return (
-            np.ascontiguousarray(arr, dtype=np.float32),
-            self.origin_vox.astype(np.float64),
-            self.voxel_um.astype(np.float64),
-        )
+        """(image, origin_vox, voxel_um) as the kernels take them: float32 C-ordered, float64
+        (made once per crop and image: the kernels only read them)."""
+        cache = self.__dict__.setdefault("_kernel_args", {})
+        if which not in cache:
+            arr = self.img if which == "img" else self.smooth
+            cache[which] = (
+                np.ascontiguousarray(arr, dtype=np.float32),
+                self.origin_vox.astype(np.float64),
+                self.voxel_um.astype(np.float64),
+            )
+        return cache[which]
 
     def sample(self, xyz: np.ndarray, which: str = "img") -> np.ndarray:
         arr = self.img if which == "img" else self.smooth
@@ -320,7 +324,14 @@ def _initial_path(crop: _Crop, engine: str = "python", d: float | None = None) -
 
 def _object_box(crop: _Crop) -> tuple | None:
     """The box (slices of the crop) of the segmentation's distance transform when it holds all
-    of the object's voxels, else None (the transform is then not the crop mask's own)."""
+    of the object's voxels, else None (the transform is then not the crop mask's own); found
+    once per crop."""
+    if "_object_box" not in crop.__dict__:
+        crop.__dict__["_object_box"] = _find_object_box(crop)
+    return crop.__dict__["_object_box"]
+
+
+def _find_object_box(crop: _Crop) -> tuple | None:
     dt = crop.distance_um
     if dt is None or crop.distance_origin_vox is None or dt.ndim != 3:
         return None
@@ -655,9 +666,13 @@ _LATERAL_STEP_UM = (_REFINE_STEP_UM, 2 * _REFINE_STEP_UM)
 _LATERAL_DU_UM = (0.02, 0.04)
 
 
+@functools.lru_cache(maxsize=16)
 def _lateral_offsets(d: float, du: float = 0.02) -> np.ndarray:
-    """Offsets (um) of the lateral intensity profiles across the chain, every ``du`` um."""
-    return np.arange(-1.2 * d, 1.2 * d + 1e-9, du)
+    """Offsets (um) of the lateral intensity profiles across the chain, every ``du`` um
+    (cached, read-only)."""
+    u = np.arange(-1.2 * d, 1.2 * d + 1e-9, du)
+    u.flags.writeable = False
+    return u
 
 
 def _lateral_half_width(

@@ -394,14 +394,11 @@ def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> 
     ``engine="numba"``: by the kernel :func:`_kernels.far_fraction`; else a k-d tree (the
     reference)."""
     line = np.concatenate([cl.tips_um[:1], cl.points_um, cl.tips_um[1:]])
-    # 5 points per segment (start included), then the last point
-    f = np.arange(5) / 5.0
-    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
-    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
     v = crop.voxel_um
     if engine == "numba":
-        from chainshape.contour._kernels import far_fraction
+        from chainshape.contour._kernels import far_fraction, subdivided
 
+        dense = subdivided(np.ascontiguousarray(line, dtype=np.float64), 5)  # 5 per segment
         # the object's own box (its voxels in the same raster order), where it is known
         box = _object_box(crop)
         mask = crop.mask if box is None else crop.mask[box]
@@ -421,6 +418,10 @@ def _branched(crop: _Crop, cl: Centerline, d: float, engine: str = "python") -> 
                 float(dense[0, 2]) if crop.is2d else float("nan"),
             )
         )
+    # 5 points per segment (start included), then the last point
+    f = np.arange(5) / 5.0
+    seg = line[:-1, None, :] + f[None, :, None] * np.diff(line, axis=0)[:, None, :]
+    dense = np.concatenate([seg.reshape(-1, 3), line[-1:]])
     n = int(np.count_nonzero(crop.mask))
     stride = n // 20000 + 1 if n > 20000 else 1
     vox = np.argwhere(crop.mask)[::stride]
