@@ -2884,9 +2884,9 @@ def undulation_fit(s, u, grid, xatol, out, res):
     """Undulation wavelength and amplitude of u(s) (:func:`chainshape.contour.measure.undulation`).
 
     The residual of the fit ``u ~ a sin(2 pi s / lam) + b cos(..) + c + e (s - L/2) / L`` on
-    the wavelength grid (:func:`_grid_residuals`), then Brent's bounded minimisation (golden
-    section and parabolic steps, as SciPy's ``minimize_scalar(method="bounded")`` takes them)
-    between the grid neighbours of the best one, and the fit there.
+    the wavelength grid (:func:`_grid_residuals`), then a golden-section search
+    (:func:`_golden_section`, to ``xatol``, the tolerance the reference gives SciPy's bounded
+    minimiser) between the grid neighbours of the best one, and the fit there.
 
     Parameters
     ----------
@@ -2902,8 +2902,9 @@ def undulation_fit(s, u, grid, xatol, out, res):
     Notes
     -----
     The fits of the minimisation rotate their sines over at most 4 points (uniform s): their
-    residuals, and so Brent's steps, agree with the reference's least squares to ~1e-15, the
-    wavelength and amplitude to ~1e-13 (relative).
+    residuals agree with the reference's least squares to ~1e-15. The minimisers differ
+    (golden section here, SciPy's bounded Brent there), both stopped at ``xatol``: the
+    wavelengths agree to ~xatol, not to rounding.
     """
     n = s.size
     L = s[n - 1]
@@ -2936,7 +2937,7 @@ def undulation_fit(s, u, grid, xatol, out, res):
     a = grid[max(ibest - 1, 0)]
     b = grid[min(ibest + 1, G - 1)]
     if b > a:
-        lam = _brent_bounded(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period)
+        lam = _golden_section(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period)
     else:
         lam = grid[ibest]
     if not lam == lam:
@@ -2950,78 +2951,32 @@ def undulation_fit(s, u, grid, xatol, out, res):
 
 
 @njit(cache=True, nogil=True)
-def _brent_bounded(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period):
-    """Brent's minimisation of the fit residual over [a, b] (golden section with parabolic
-    interpolation, Forsythe, Malcolm & Moler's fmin), with SciPy's tolerances (sqrt(eps) |x|
-    + xatol / 3) and its 500 evaluations at most. Returns the best wavelength (NaN when a fit
-    was singular)."""
-    sqrt_eps = math.sqrt(2.2e-16)
-    gold = 0.5 * (3.0 - math.sqrt(5.0))
-    v = a + gold * (b - a)  # third-best point
-    w = v  # second best
-    x = v  # best
-    fx = _sine_fit(s, u, sc, fixed, 2 * np.pi / x, period, sn, cs, coef)
-    if not fx == fx:
+def _golden_section(s, u, sc, fixed, sn, cs, coef, a, b, xatol, period):
+    """The wavelength in [a, b] of least fit residual by golden-section search (Kiefer 1953:
+    the bracket shrinks by 1 / phi per evaluation, keeping the better interior point), until
+    the bracket is narrower than 2 ``xatol``; the best point evaluated. NaN where a fit was
+    singular. (SciPy's bounded Brent, the reference's, stops at the same tolerance: the two
+    minima agree to about ``xatol``.)"""
+    g = 0.5 * (math.sqrt(5.0) - 1.0)  # 1 / phi
+    c = b - g * (b - a)
+    e = a + g * (b - a)
+    fc = _sine_fit(s, u, sc, fixed, 2 * np.pi / c, period, sn, cs, coef)
+    fe = _sine_fit(s, u, sc, fixed, 2 * np.pi / e, period, sn, cs, coef)
+    if not (fc == fc and fe == fe):
         return np.nan
-    fv = fx
-    fw = fx
-    step = 0.0  # the step taken, d
-    prev = 0.0  # the step before it, e
-    nf = 1
-    m = 0.5 * (a + b)
-    tol1 = sqrt_eps * abs(x) + xatol / 3.0
-    tol2 = 2.0 * tol1
-    while abs(x - m) > tol2 - 0.5 * (b - a):
-        golden = True
-        if abs(prev) > tol1:
-            golden = False
-            r = (x - w) * (fx - fv)
-            q = (x - v) * (fx - fw)
-            p = (x - v) * q - (x - w) * r
-            q = 2.0 * (q - r)
-            if q > 0.0:
-                p = -p
-            q = abs(q)
-            r = prev
-            prev = step
-            if abs(p) < abs(0.5 * q * r) and p > q * (a - x) and p < q * (b - x):
-                step = (p + 0.0) / q
-                t = x + step
-                if (t - a) < tol2 or (b - t) < tol2:
-                    sg = np.sign(m - x) + (1.0 if m - x == 0 else 0.0)
-                    step = tol1 * sg
-            else:
-                golden = True
-        if golden:
-            prev = (a - x) if x >= m else (b - x)
-            step = gold * prev
-        sg = np.sign(step) + (1.0 if step == 0 else 0.0)
-        t = x + sg * max(abs(step), tol1)
-        ft = _sine_fit(s, u, sc, fixed, 2 * np.pi / t, period, sn, cs, coef)
-        if not ft == ft:
-            return np.nan
-        nf += 1
-        if ft <= fx:
-            if t >= x:
-                a = x
-            else:
-                b = x
-            v, fv = w, fw
-            w, fw = x, fx
-            x, fx = t, ft
-        else:
-            if t < x:
-                a = t
-            else:
-                b = t
-            if ft <= fw or w == x:
-                v, fv = w, fw
-                w, fw = t, ft
-            elif ft <= fv or v == x or v == w:
-                v, fv = t, ft
-        m = 0.5 * (a + b)
-        tol1 = sqrt_eps * abs(x) + xatol / 3.0
-        tol2 = 2.0 * tol1
-        if nf >= 500:
+    for _ in range(200):
+        if b - a <= 2.0 * xatol:
             break
-    return x
+        if fc <= fe:  # the minimum lies in [a, e]
+            b, e, fe = e, c, fc
+            c = b - g * (b - a)
+            fc = _sine_fit(s, u, sc, fixed, 2 * np.pi / c, period, sn, cs, coef)
+            if not fc == fc:
+                return np.nan
+        else:  # in [c, b]
+            a, c, fc = c, e, fe
+            e = a + g * (b - a)
+            fe = _sine_fit(s, u, sc, fixed, 2 * np.pi / e, period, sn, cs, coef)
+            if not fe == fe:
+                return np.nan
+    return c if fc <= fe else e

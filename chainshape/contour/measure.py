@@ -61,12 +61,6 @@ __all__ = [
 ]
 
 SHAPE_CLASSES = ("straight", "rotated", "buckled", "s-shape", "hairpin")
-try:  # NumPy's SVD gufunc (np.linalg.svd without its wrapper), see _svd
-    from numpy.linalg import _umath_linalg
-
-    _SVD_S = _umath_linalg.svd_s
-except (ImportError, AttributeError):  # pragma: no cover - another NumPy layout
-    _SVD_S = None
 #: the measures written by _kernels.shape_measures, in its order
 _SHAPE_MEASURES = (
     "psi_deg",
@@ -273,18 +267,6 @@ def _numba_kernels():
     return _kernels
 
 
-def _svd(c: np.ndarray):
-    """``np.linalg.svd(c, full_matrices=False)`` of an (m, 3) float64 array: NumPy's own LAPACK
-    gufunc without its wrapper's checks (the same arrays), or the wrapper itself where the
-    gufunc is not there or the result is not finite (it raises as the wrapper does)."""
-    if _SVD_S is not None:
-        with np.errstate(all="ignore"):  # LAPACK's own flags; a failure gives NaN, see below
-            u, sv, vt = _SVD_S(c, signature="d->ddd")
-        if np.isfinite(sv).all():
-            return u, sv, vt
-    return np.linalg.svd(c, full_matrices=False)
-
-
 def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
     """np.geomspace(lo, hi, num) for 0 < lo < hi, num >= 2 (the same steps: powers of 10 of
     the evenly spaced logarithms, the ends exact), without its overhead."""
@@ -299,8 +281,10 @@ def _geomspace(lo: float, hi: float, num: int) -> np.ndarray:
 
 
 def _undulation_numba(s_um: np.ndarray, u_um: np.ndarray, *, bead_diameter_um: float):
-    """:func:`undulation` by :func:`chainshape.contour._kernels.undulation_fit` (the same grid,
-    the same Brent steps; the reference decides where a normal matrix is singular)."""
+    """:func:`undulation` by :func:`chainshape.contour._kernels.undulation_fit` (the same grid
+    and fits; a golden-section search to the same tolerance instead of SciPy's bounded Brent,
+    so the wavelength agrees to ~1e-4 L; the reference decides where a normal matrix is
+    singular)."""
     s = np.ascontiguousarray(s_um, dtype=float)
     u = np.ascontiguousarray(u_um, dtype=float)
     if s.size < 8 or s[-1] <= 0:
@@ -453,7 +437,7 @@ def _measure(
             cls.fold_contact_d,
         )
     # chain plane
-    _, sv, vt = _svd(c) if numba_path else np.linalg.svd(c, full_matrices=False)
+    _, sv, vt = np.linalg.svd(c, full_matrices=False)
     planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
     normal = vt[2] if planar else np.full(3, np.nan)
     if planar and normal[2] < 0:

@@ -1015,10 +1015,23 @@ def test_measure_engines_agree():
                 elif k == "max_deflection_um":
                     # a difference of ~L-sized coordinates: rounding ~ eps L
                     assert rb[k] == pytest.approx(va, rel=0, abs=1e-13 * s[-1]), k
+                elif k == "wavelength_um":
+                    # the minimisers (golden section vs SciPy's bounded Brent) stop at
+                    # xatol = 1e-4 L: see _assert_same_undulation
+                    assert rb[k] == pytest.approx(va, abs=3e-4 * s[-1], nan_ok=True), k
+                elif k == "amplitude_um":
+                    if np.isfinite(va):
+                        u_ = pa["deflection_um"]
+                        _assert_same_undulation(
+                            s2,
+                            u_,
+                            (rb["wavelength_um"], rb[k]),
+                            (ra["wavelength_um"], va),
+                            xatol=1e-4 * s2[-1],
+                        )
+                    else:
+                        assert np.isnan(rb[k]), k
                 else:
-                    # wavelength and amplitude: Brent's steps from residuals equal to ~1e-15
-                    # (sines rotated over 4 points, normal equations for SciPy's lstsq) land
-                    # within ~1e-13 of the reference's
                     assert rb[k] == pytest.approx(va, rel=1e-11, nan_ok=True), k
             n_und += np.isfinite(ra["wavelength_um"])
             np.testing.assert_array_equal(pb["frame_um"], pa["frame_um"])
@@ -1076,10 +1089,30 @@ def test_undulation_fit_equals_reference(uniform, seed):
     np.testing.assert_allclose(res, ref, rtol=0, atol=1e-10 * (u @ u))
     assert np.argmin(res) == np.argmin(ref)
     want = undulation(s, u, bead_diameter_um=d)
-    # Brent's steps on residuals that agree to ~1e-15: the minimiser to ~1e-13 (module notes)
-    np.testing.assert_allclose(out, want, rtol=1e-11)
-    np.testing.assert_allclose(_undulation_numba(s, u, bead_diameter_um=d), want, rtol=1e-11)
+    for got in (out, _undulation_numba(s, u, bead_diameter_um=d)):
+        _assert_same_undulation(s, u, got, want, xatol=1e-4 * L)
     assert abs(want[0] - lam) < 0.1 * lam  # the fit finds the wave (the test means something)
+
+
+def _amplitude_at(s, u, lam):
+    """The reference's fit at one wavelength: amplitude of u ~ a sin + b cos + c + e s'."""
+    k = 2 * np.pi / lam
+    L = s[-1]
+    A = np.column_stack([np.sin(k * s), np.cos(k * s), np.ones_like(s), (s - 0.5 * L) / L])
+    coef = np.linalg.lstsq(A, u, rcond=None)[0]
+    return float(np.hypot(coef[0], coef[1]))
+
+
+def _assert_same_undulation(s, u, got, want, *, xatol):
+    """Kernel (golden section) vs reference (SciPy's bounded Brent), both stopped at ``xatol``:
+    each lies within ~xatol of the residual's minimum in the same bracket (golden section:
+    the final bracket < 2 xatol; Brent: ~2 (xatol / 3 + sqrt(eps) lam)), so the wavelengths
+    agree to 3 xatol; the amplitude then within the range the reference's fit spans over
+    wavelengths that far apart (plus rounding)."""
+    assert got[0] == pytest.approx(want[0], abs=3 * xatol)
+    amps = [_amplitude_at(s, u, want[0] + f * xatol) for f in (-3.0, 0.0, 3.0)]
+    slack = 1e-9 * max(amps)
+    assert min(amps) - slack <= got[1] <= max(amps) + slack
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

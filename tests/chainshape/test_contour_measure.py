@@ -194,8 +194,8 @@ def test_parse_direction():
 
 
 def test_frame_helpers_equal_numpy():
-    """The measures' shortcuts give NumPy's own values: np.interp per column, np.linalg.svd,
-    np.geomspace, and chain_frame's axes computed once for the frame."""
+    """The measures' shortcuts give NumPy's own values: np.interp per column, np.geomspace,
+    and chain_frame's axes computed once for the frame."""
     rng = np.random.default_rng(5)
     for n in (2, 3, 40, 333):
         P = np.cumsum(rng.normal(size=(n, 3)), axis=0)
@@ -203,9 +203,6 @@ def test_frame_helpers_equal_numpy():
         for x in (0.5 * s[-1], s[n // 2], 0.0, s[-1], rng.uniform(0, s[-1])):
             want = [np.interp(x, s, P[:, k]) for k in range(3)]
             np.testing.assert_array_equal(M._interp_rows(x, s, P), want)
-        c = P - P.mean(axis=0)
-        for a, b in zip(M._svd(c), np.linalg.svd(c, full_matrices=False), strict=True):
-            np.testing.assert_array_equal(a, b)
         for ux, fy in [(None, [0.3, 1.0, 0.1]), ([1.0, 0.2, 0.0], None), ([1, 0, 0], [0, 1, 0])]:
             ux = None if ux is None else np.asarray(ux, dtype=float)
             fy = None if fy is None else np.asarray(fy, dtype=float)
