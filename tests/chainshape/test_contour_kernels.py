@@ -442,6 +442,15 @@ def _object_crop(seed=21, n_beads=10, amplitude_um=0.8):
     return _crop(seg, seg.candidates[0], vox, 1.48, False, "numba"), ch
 
 
+def _object_core(seed):
+    """A segmented buckled chain's crop, the chain, and the start curve of the refinement: its
+    smoothed initial path, ends dropped."""
+    from chainshape.contour.centerline import _initial_path, _lsq_curve
+
+    crop, ch = _object_crop(seed=seed)
+    return crop, ch, _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+
+
 def test_refine_ridge_equals_the_reference_loop():
     from chainshape.contour.centerline import _initial_path, _lsq_curve, _refine_points
 
@@ -493,15 +502,12 @@ def test_find_tip_and_half_width_kernels_equal_numpy():
     from chainshape.contour.centerline import (
         _end_extension,
         _find_tip,
-        _initial_path,
         _lateral_half_width,
-        _lsq_curve,
         _refine_points,
     )
     from chainshape.curves import arclength
 
-    crop, ch = _object_crop(seed=22)
-    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    crop, ch, core = _object_core(22)
     dense = _refine_points(crop, core, 1.48, 4, 1.48, "numba")[1]  # a centred curve
     ext = _end_extension(dense, 1.48, 2.96)
     se = arclength(ext)
@@ -524,10 +530,9 @@ def test_find_tip_and_half_width_kernels_equal_numpy():
 
 
 def test_refinement_continued_equals_one_run():
-    from chainshape.contour.centerline import _initial_path, _lsq_curve, _refine_points
+    from chainshape.contour.centerline import _refine_points
 
-    crop, _ = _object_crop()
-    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    crop, _, core = _object_core(21)
     for engine in ("python", "numba"):
         p4, d4 = _refine_points(crop, core, 1.48, 4, 1.48, engine)
         p2, _ = _refine_points(crop, core, 1.48, 2, 1.48, engine)
@@ -543,14 +548,11 @@ def test_refinement_continued_equals_one_run():
 )
 def test_ridge_tail_kernel_equals_the_reference(passes, pass_iter, coarse):
     from chainshape.contour.centerline import (
-        _initial_path,
-        _lsq_curve,
         _refine_points,
         _ridge_result,
     )
 
-    crop, ch = _object_crop(seed=23)
-    core = _lsq_curve(_initial_path(crop, "numba"), 1.48, "numba")[100:-100]
+    crop, ch, core = _object_core(23)
     pts, dense = _refine_points(crop, core, 1.48, 2, 1.48, "numba")
     kw = dict(d=1.48, knot=1.48, sampling_um=0.1, passes=passes, pass_iter=pass_iter, coarse=coarse)
     a = _ridge_result(crop, pts, dense, engine="python", **kw)
