@@ -1077,7 +1077,18 @@ def beads_on_ridge(beads, full, d, on_d, off_d, length_um):
             cand[k] = i
             s_sel[k] = s[idx[i]]
             k += 1
-    sel = cand[np.argsort(s_sel, kind="mergesort")]
+    # stable insertion sort by the arc length (a few dozen maxima at most)
+    sel = cand.copy()
+    for i in range(1, k):
+        key_s = s_sel[i]
+        key_i = sel[i]
+        j = i - 1
+        while j >= 0 and s_sel[j] > key_s:
+            s_sel[j + 1] = s_sel[j]
+            sel[j + 1] = sel[j]
+            j -= 1
+        s_sel[j + 1] = key_s
+        sel[j + 1] = key_i
     gaps = np.empty(max(k - 1, 0))
     for i in range(k - 1):
         a = sel[i]
@@ -1087,8 +1098,25 @@ def beads_on_ridge(beads, full, d, on_d, off_d, length_um):
         dz = beads[b, 2] - beads[a, 2]
         gaps[i] = np.sqrt(dx * dx + dy * dy + dz * dz)
     spacing = np.nan
-    if k >= 3 and np.std(gaps) < 0.1 * np.mean(gaps):
-        spacing = np.median(gaps)
+    if k >= 3:
+        g = k - 1
+        mean = 0.0
+        for i in range(g):
+            mean += gaps[i]
+        mean /= g
+        var = 0.0
+        for i in range(g):
+            var += (gaps[i] - mean) ** 2
+        if np.sqrt(var / g) < 0.1 * mean:
+            srt = gaps.copy()
+            for i in range(1, g):  # insertion sort for the median
+                x = srt[i]
+                j = i - 1
+                while j >= 0 and srt[j] > x:
+                    srt[j + 1] = srt[j]
+                    j -= 1
+                srt[j + 1] = x
+            spacing = srt[g // 2] if g % 2 else 0.5 * (srt[g // 2 - 1] + srt[g // 2])
     regular = k >= 2
     for i in range(k - 1):
         if gaps[i] < 0.75 * d or gaps[i] > 1.3 * d:
@@ -1104,7 +1132,10 @@ def beads_on_ridge(beads, full, d, on_d, off_d, length_um):
         dd = np.empty(k)
         ii = np.empty(k, dtype=np.int64)
         nearest_vertices(pts, half, dd, ii)
-        rms = np.sqrt(np.mean(dd**2))
+        acc = 0.0
+        for i in range(k):
+            acc += dd[i] * dd[i]
+        rms = np.sqrt(acc / k)
     return n_off, sel, spacing, regular, rms
 
 
@@ -1129,41 +1160,76 @@ def ridge_core(path, d, knot_um, step_um, dense_um):
 
 
 @njit(cache=True, nogil=True)
+def _percentile_finite(x, q):
+    """``np.percentile(x[np.isfinite(x)], q)`` (NumPy's default linear rule, its lerp), NaN
+    for no finite value; x : (n,) float64 (a few dozen values: insertion sort)."""
+    v = np.empty(x.size)
+    n = 0
+    for i in range(x.size):
+        if np.isfinite(x[i]):
+            y = x[i]
+            j = n - 1
+            while j >= 0 and v[j] > y:
+                v[j + 1] = v[j]
+                j -= 1
+            v[j + 1] = y
+            n += 1
+    if n == 0:
+        return np.nan
+    pos = (n - 1) * (q / 100.0)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, n - 1)
+    t = pos - lo
+    a, b = v[lo], v[hi]
+    diff = b - a
+    return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
+
+
+@njit(cache=True, nogil=True)
+def round_segment(smooth, origin_vox, voxel_um, dense, d, step_um, dense_um):
+    """One round of ``centerline._ridge_result`` before its refinement: the tips of the
+    extended curve, and the curve between them (0.3 d inside), resampled every ``step_um``.
+
+    smooth : the lightly smoothed crop, float32 C-ordered; dense : (p, 3) float64, p >= 3.
+    Returns (status, segment (m, 3)): status 1 where the tips lie closer than 0.9 d.
+    """
+    ext = _end_extension(dense, d, 2.0 * d, dense_um)
+    se = np.empty(ext.shape[0])
+    _arclength(ext, se)
+    tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, se[se.size - 1] - 2.0 * d, d)
+    if tp[1] - tp[0] < 0.9 * d:
+        return 1, np.empty((0, 3))
+    seg, _ = _resample_range(ext, se, step_um, tp[0] + 0.3 * d, tp[1] - 0.3 * d)
+    return 0, seg
+
+
+@njit(cache=True, nogil=True)
 def ridge_tail(
-    img,
     smooth,
     origin_vox,
     voxel_um,
     pts,
     dense,
-    passes,
-    pass_iter,
     d,
-    knot_um,
     step_um,
     dense_um,
-    u,
-    v,
-    W,
     is2d,
     sampling_um,
     u_lat,
     lat_step_um,
     want_rms,
 ):
-    """``centerline._ridge_result`` after the first refinement pass, in one call: ``passes``
-    rounds of (tips, ``pass_iter`` refinement iterations between them), then the tips, their
-    lateral-half-width correction, the output points and the fit residual.
+    """The end of ``centerline._ridge_result`` (after its rounds, :func:`round_segment` and
+    :func:`refine_ridge`), in one call: the tips, their lateral-half-width correction, the
+    output points and the fit residual.
 
     Parameters
     ----------
-    img, smooth : (nz, ny, nx) float32, the crop and its lightly smoothed copy, C-ordered
+    smooth : (nz, ny, nx) float32, the lightly smoothed crop, C-ordered
     origin_vox, voxel_um : (3,) float64, as :func:`ridge_moments`
     pts : (m, 3) float64, refined points; dense : (p, 3) float64, p >= 3, their spline
-    passes, pass_iter : int
-    d, knot_um, step_um, dense_um : float, bead diameter, knot spacing, point spacing of the
-        refinement, dense sampling, um
-    u, v, W : the normal-plane stencil (:func:`ridge_moments`)
+    d, step_um, dense_um : float, bead diameter, point spacing of the refinement, dense
+        sampling, um
     is2d : bool
     sampling_um : float, spacing of the output points
     u_lat : (k,) float64, offsets of the lateral profiles, um
@@ -1172,9 +1238,7 @@ def ridge_tail(
 
     Returns
     -------
-    status : int
-        0 done; 1 tips closer than 0.9 d in a round; 2 length not above d; 3 a spline fit
-        declined (the caller runs the reference).
+    status : int, 0 done, 2 length not above d
     points : (q, 3) float64, um; s_out : (q,) float64, um, from the first point
     tips : (2, 3) float64, um
     length : float, um
@@ -1185,40 +1249,13 @@ def ridge_tail(
     empty2 = np.empty((0, 3))
     empty1 = np.empty(0)
     tips = np.zeros((2, 3))
-    for _ in range(passes):
-        ext = _end_extension(dense, d, 2.0 * d, dense_um)
-        se = np.empty(ext.shape[0])
-        _arclength(ext, se)
-        tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, se[se.size - 1] - 2.0 * d, d)
-        if tp[1] - tp[0] < 0.9 * d:
-            return 1, empty2, empty1, tips, np.nan, np.nan, np.nan, np.nan
-        seg, _ = _resample_range(ext, se, step_um, tp[0] + 0.3 * d, tp[1] - 0.3 * d)
-        ok, pts, dense = refine_ridge(
-            img,
-            origin_vox,
-            voxel_um,
-            seg,
-            pass_iter,
-            knot_um,
-            step_um,
-            dense_um,
-            u,
-            v,
-            W,
-            0.4 * d,
-            is2d,
-            True,
-        )
-        if not ok or dense.shape[0] < 3:
-            return 3, empty2, empty1, tips, np.nan, np.nan, np.nan, np.nan
     ext = _end_extension(dense, d, 2.0 * d, dense_um)
     se = np.empty(ext.shape[0])
     _arclength(ext, se)
     send = se[se.size - 1]
     tp = _tip_pair(smooth, origin_vox, voxel_um, ext, se, 2.0 * d, send - 2.0 * d, d)
     w = lateral_half_widths(smooth, origin_vox, voxel_um, dense, lat_step_um, u_lat, is2d)
-    w = w[np.isfinite(w)]
-    half_w = np.percentile(w, 80.0) if w.size else np.nan
+    half_w = _percentile_finite(w, 80.0)
     corr = min(max(0.5 * d - half_w, -0.25 * d), 0.25 * d) if np.isfinite(half_w) else 0.0
     tip_a = max(tp[0] - corr, 0.0)
     tip_b = min(tp[1] + corr, send)

@@ -747,45 +747,50 @@ def _ridge_result(
     ``coarse`` (the provisional ridge): the lateral profiles 2 x coarser along and across the
     chain (``_LATERAL_STEP_UM``, ``_LATERAL_DU_UM``), no fit residual (``fit_rms_um`` NaN).
 
-    ``engine="numba"``: by the kernel :func:`_kernels.ridge_tail` (this function is its
-    reference), except where it declines a spline fit."""
-    if engine == "numba" and dense.shape[0] >= 3:
-        from chainshape.contour._kernels import ridge_tail
+    ``engine="numba"``: the rounds by :func:`_kernels.round_segment` and the refinement
+    kernel, the end by :func:`_kernels.ridge_tail` (this function is their reference; it takes
+    over where a spline fit leaves fewer than 3 points)."""
+    if engine == "numba":
+        from chainshape.contour._kernels import ridge_tail, round_segment
 
-        img, origin, voxel = crop.kernel_args("img")
-        u, v, W = _stencil(d, crop.is2d)
+        sm, origin, voxel = crop.kernel_args("smooth")
+        while passes > 0 and dense.shape[0] >= 3:
+            status, seg = round_segment(
+                sm,
+                origin,
+                voxel,
+                np.ascontiguousarray(dense[:, :3], dtype=np.float64),
+                float(d),
+                _REFINE_STEP_UM,
+                _DENSE_UM,
+            )
+            if status == 1:
+                raise ValueError("tips closer than one bead diameter")
+            pts, dense = _refine_points(crop, seg, d, pass_iter, knot, engine)
+            passes -= 1
+    if engine == "numba" and passes == 0 and dense.shape[0] >= 3:
         status, points, s_out, tips, length, rms, half_w, corr = ridge_tail(
-            img,
-            crop.kernel_args("smooth")[0],
+            sm,
             origin,
             voxel,
             np.ascontiguousarray(pts[:, :3], dtype=np.float64),
             np.ascontiguousarray(dense[:, :3], dtype=np.float64),
-            int(passes),
-            int(pass_iter),
             float(d),
-            float(knot),
             _REFINE_STEP_UM,
             _DENSE_UM,
-            u,
-            v,
-            W,
             bool(crop.is2d),
             float(sampling_um),
             _lateral_offsets(d, _LATERAL_DU_UM[coarse]),
             _LATERAL_STEP_UM[coarse],
             not coarse,
         )
-        if status == 1:
-            raise ValueError("tips closer than one bead diameter")
         if status == 2:
             raise ValueError("chain shorter than one bead diameter")
-        if status == 0:
-            notes = [f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)"]
-            n_est = max(int(np.round(length / d)), 1)
-            return Centerline(
-                points, s_out, tips, float(length), None, n_est, False, "ridge", float(rms), notes
-            )
+        notes = [f"tip correction {corr:+.3f} um (lateral half width {half_w:.3f} um)"]
+        n_est = max(int(np.round(length / d)), 1)
+        return Centerline(
+            points, s_out, tips, float(length), None, n_est, False, "ridge", float(rms), notes
+        )
     notes: list[str] = []
     for _ in range(passes):
         ext = _end_extension(dense, d, 2.0 * d)

@@ -1141,3 +1141,19 @@ def test_beads_on_ridge_kernel_equals_the_reference(seed):
         np.testing.assert_allclose(b[2], a[2], rtol=1e-12)
         assert a[3] == b[3] == (seed != 1 and length == 11 * d)
         assert b[4] == pytest.approx(a[4], rel=1e-12)
+
+
+def test_percentile_finite_equals_numpy():
+    from chainshape.contour._kernels import _percentile_finite
+
+    rng = np.random.default_rng(9)
+    for n in range(0, 40):
+        for _ in range(5):
+            x = rng.normal(0.6, 0.05, n)
+            x[rng.random(n) < 0.2] = np.nan
+            f = x[np.isfinite(x)]
+            got = _percentile_finite(x, 80.0)
+            if f.size == 0:
+                assert np.isnan(got)
+            else:  # the same order statistics and NumPy's lerp: equal to the bit
+                assert got == np.percentile(f, 80)
