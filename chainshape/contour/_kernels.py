@@ -1108,14 +1108,7 @@ def beads_on_ridge(beads, full, d, on_d, off_d, length_um):
         for i in range(g):
             var += (gaps[i] - mean) ** 2
         if np.sqrt(var / g) < 0.1 * mean:
-            srt = gaps.copy()
-            for i in range(1, g):  # insertion sort for the median
-                x = srt[i]
-                j = i - 1
-                while j >= 0 and srt[j] > x:
-                    srt[j + 1] = srt[j]
-                    j -= 1
-                srt[j + 1] = x
+            srt, _ = _sorted_finite(gaps)  # distances: all finite
             spacing = srt[g // 2] if g % 2 else 0.5 * (srt[g // 2 - 1] + srt[g // 2])
     regular = k >= 2
     for i in range(k - 1):
@@ -1160,9 +1153,9 @@ def ridge_core(path, d, knot_um, step_um, dense_um):
 
 
 @njit(cache=True, nogil=True)
-def _percentile_finite(x, q):
-    """``np.percentile(x[np.isfinite(x)], q)`` (NumPy's default linear rule, its lerp), NaN
-    for no finite value; x : (n,) float64 (a few dozen values: insertion sort)."""
+def _sorted_finite(x):
+    """The finite values of x (n,) float64 in increasing order, by insertion (a few dozen
+    values): (array whose first ``count`` entries hold them, count)."""
     v = np.empty(x.size)
     n = 0
     for i in range(x.size):
@@ -1174,6 +1167,14 @@ def _percentile_finite(x, q):
                 j -= 1
             v[j + 1] = y
             n += 1
+    return v, n
+
+
+@njit(cache=True, nogil=True)
+def _percentile_finite(x, q):
+    """``np.percentile(x[np.isfinite(x)], q)`` (NumPy's default linear rule, its lerp), NaN
+    for no finite value; x : (n,) float64 (a few dozen values: insertion sort)."""
+    v, n = _sorted_finite(x)
     if n == 0:
         return np.nan
     pos = (n - 1) * (q / 100.0)
