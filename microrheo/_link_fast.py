@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from labframe.kernel_cache import announce_compilation
 from microrheo import _link_kernels as K
 
 #: trackpy's ``Linker.MAX_SUB_NET_SIZE``: the most sources of a subnetwork it solves
@@ -48,6 +49,7 @@ class FastLinker:
     """
 
     def __init__(self, search_range, ndim: int, memory: int = 0):
+        announce_compilation(K, "linking")
         sr = np.atleast_1d(np.asarray(search_range, dtype=np.float64))
         if ndim not in (2, 3):
             raise ValueError(f"ndim {ndim}: positions must be 2D or 3D")

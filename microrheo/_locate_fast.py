@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from labframe.kernel_cache import announce_compilation
 from microrheo import _locate_kernels as K
 
 #: frame dtypes the fast path reads (trackpy's arithmetic for them is reproduced exactly)
@@ -104,6 +105,7 @@ class FastLocator:
         why = fast_path_refusal(2, dtype, diameter, separation)
         if why is not None:
             raise ValueError(f"the fast locate path does not cover {why}")
+        announce_compilation(K, "feature-location")
         diameter = int(diameter if np.isscalar(diameter) else diameter[0])
         if separation is not None and not np.isscalar(separation):
             separation = separation[0]

@@ -76,6 +76,7 @@ from chainshape.contour.measure import (
 from chainshape.contour.segment import REJECTED_COLUMNS, segment
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
+from labframe.kernel_cache import announce_compilation
 from labframe.plausibility import check_plausible
 from labframe.records import atomic_write_bytes
 from microrheo.io import read_stack
@@ -1033,6 +1034,10 @@ def extract_chains(
         stack_or_array, voxel_um=voxel_um, axes=axes, channel=channel
     )
     dt = frame_interval_s if frame_interval_s is not None else dt_meta
+    if engine == "numba":
+        from chainshape.contour import _kernels
+
+        announce_compilation(_kernels, "contour")
     warns: list[str] = []
     zs_auto = isinstance(z_scale, str)
     if zs_auto and z_scale.lower() != "auto":

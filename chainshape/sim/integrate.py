@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from labframe.kernel_cache import announce_compilation
+
 from . import _kernels as K
 from .mesh import OFFSETS_EVEN, OFFSETS_ODD
 from .system import (
@@ -239,6 +241,7 @@ def advance(
         return _advance_python(system, n_steps, field_fn)
     if engine != "numba":
         raise ValueError(f"engine must be 'numba', 'python' or 'auto', got {engine!r}")
+    announce_compilation(K, "simulation")
     s = system
     ws = workspace or Workspace.for_system(s)
     ws.x_b[:] = s.positions
