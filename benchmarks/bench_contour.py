@@ -10,7 +10,9 @@ by
   ``skan.summarize(skan.Skeleton(skimage.morphology.skeletonize(labels > 0)))``;
 * peer A', the same with ``skeletonize`` run on each candidate's bounding box (+ 1 voxel)
   instead of the whole stack (the same skeleton: thinning is local; scikit-image's 3D
-  thinning scans the whole array in every pass, so on boxes it is several times faster);
+  thinning scans the whole array in every pass, so on boxes it is several times faster), each
+  box's labels taken from the segmentation grid (``Segmentation.labels_in``) rather than from
+  the whole stack's labels at full resolution;
 * peer B, scikit-image throughout + skan: ``filters.gaussian`` (the same 0.12 d smoothing, at full
   resolution), ``filters.apply_hysteresis_threshold`` (given our thresholds plus the stack's
   median, computed before timing), ``measure.label``, then skeletonize + skan as in A;
@@ -293,13 +295,15 @@ def main() -> None:
         seg = clock.run("a2_segment", lambda: segment(stack, voxel_um=vox, bead_diameter_um=d))
 
         def skeleton_in_boxes():
-            lab = seg.labels
-            sk = np.zeros(lab.shape, dtype=bool)
+            # each box's labels from the segmentation grid (Segmentation.labels_in), without
+            # the whole stack's labels at full resolution
+            sk = np.zeros(seg.residual.shape, dtype=bool)
             for obj in seg.candidates:
                 bb = tuple(
-                    slice(max(s.start - 1, 0), s.stop + 1) for s in obj.bbox
+                    slice(max(s.start - 1, 0), min(s.stop + 1, n))
+                    for s, n in zip(obj.bbox, sk.shape, strict=True)
                 )  # one voxel of background around the object
-                sk[bb] |= skeletonize(lab[bb] == obj.label)
+                sk[bb] |= skeletonize(seg.labels_in(bb) == obj.label)
             return sk
 
         sk = clock.run("a2_skeletonize", skeleton_in_boxes)
