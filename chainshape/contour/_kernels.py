@@ -1953,8 +1953,7 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
 # --------------------------------------------------------------------------- path: object crop,
 # distance transform and initial path of the ridge route (the "path" part of issue 14).
 # References: distance_inside and object_mask_distance, segment._distance_python (SciPy's
-# distance_transform_edt) and segment._labels_window; mark_object and smooth_nearest,
-# extract._crop(..., engine="python") and gaussian_separable; medial_path (stride 1),
+# distance_transform_edt) and segment._labels_window; medial_path (stride 1),
 # centerline._geodesic_python (SciPy's dijkstra); far_fraction, above, a k-d tree.
 
 
@@ -2092,39 +2091,6 @@ def _binned_index(x0, n, b, m):
     for i in range(n):
         out[i] = min((x0 + i) // b, m - 1)
     return out
-
-
-@njit(cache=True, nogil=True)
-def mark_object(labels, b, z0, y0, x0, label, img, mask):
-    """In a box of the full grid: zero the voxels of the other objects in ``img`` and mark the
-    object's voxels in ``mask``, from labels on a laterally b x b binned grid (edge rows /
-    columns repeated).
-
-    labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int, the box's
-    first voxel on the full grid; label : int; img : (bz, by, bx) float32, a copy of the box of
-    the residual, changed in place; mask : (bz, by, bx) bool, all False on entry, written.
-    Lines of the box without any labelled voxel are skipped.
-    """
-    bz, by, bx = img.shape
-    my, mx = labels.shape[1], labels.shape[2]
-    ii = _binned_index(x0, bx, b, mx)
-    c0, c1 = ii[0], ii[bx - 1] + 1
-    for k in range(bz):
-        for j in range(by):
-            row = labels[z0 + k, min((y0 + j) // b, my - 1)]
-            empty = True
-            for c in range(c0, c1):
-                if row[c] != 0:
-                    empty = False
-                    break
-            if empty:
-                continue
-            for i in range(bx):
-                lab = row[ii[i]]
-                if lab == label:
-                    mask[k, j, i] = True
-                elif lab != 0:
-                    img[k, j, i] = 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -2382,86 +2348,188 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
     return m
 
 
+# =========================================================================== object crop (crop2)
+# The crop of one object for the contour stage: the box of the residual with the other objects
+# zeroed and the object's voxels marked (object_crop), and its light smoothing
+# (smooth_nearest). Reference: extract._crop(..., engine="python") (the labels' window and
+# SciPy's gaussian_filter, mode="nearest") and gaussian_separable(..., parallel=False); the
+# smoothing's sums are those of _correlate_x / _correlate_zy term by term (float64, SciPy's
+# order, float32 between the passes), taken over long runs of the flattened crop so that
+# the inner loops are plain vectorisable sweeps.
+
+_TAPS_CHUNK = 512  # float64 accumulators of one sweep (4 KiB: they stay in L1)
+
+
 @njit(cache=True, nogil=True)
-def _smooth_pass(src, w, axis, dst, line, acc, plane):
-    """One pass of :func:`smooth_nearest` along ``axis`` (1 or 2: ``dst`` may be ``src``): the
-    sums of :func:`_correlate_x` and :func:`_correlate_zy` (edges extended), term by term in the
-    same order, with preallocated work arrays ``line`` (at least nx + 2 r float64), ``acc`` (nx
-    float64) and ``plane`` ((ny, nx) float32, a copy of each source plane along y)."""
-    nz, ny, nx = src.shape
-    r = (w.size - 1) // 2
-    if axis == 2:
-        for k in range(nz):
-            for j in range(ny):
-                s = src[k, j]
-                d = dst[k, j]
-                for q in range(nx):
-                    line[q + r] = s[q]
-                for q in range(r):
-                    line[q] = line[r]
-                    line[nx + r + q] = line[nx + r - 1]
-                wr = w[r]
-                for q in range(nx):
-                    acc[q] = line[q + r] * wr
-                for m in range(r, 0, -1):
-                    wm = w[r - m]
-                    a = line[r - m : r - m + nx]
-                    b = line[r + m : r + m + nx]
-                    for q in range(nx):
-                        acc[q] += (a[q] + b[q]) * wm
-                for q in range(nx):
-                    d[q] = acc[q]
+def _taps_run(src, c, lo, hi, w, dst, o, n, acc):
+    """``dst[o + t] = float32(src[c + t] w[r] + sum over m = r .. 1 of (src[lo[r - m] + t] +
+    src[hi[r - m] + t]) w[r - m])`` for t in 0 .. n - 1, the float64 sum in that order (SciPy's
+    for a symmetric kernel). src, dst : 1D float32 (not the same array); c, o : int; lo, hi :
+    (r,) int64, the starts of the neighbours' runs; w : (2 r + 1,) float64; acc : 1D float64,
+    work (its size is the chunk)."""
+    r = lo.size
+    wr = w[r]
+    if r == 2:
+        # the crops' kernel (sigma 0.5 voxel, truncate 4): the same sum with the taps unrolled
+        w0, w1 = w[0], w[1]
+        s = src[c : c + n]
+        a0, b0_ = src[lo[0] : lo[0] + n], src[hi[0] : hi[0] + n]
+        a1, b1 = src[lo[1] : lo[1] + n], src[hi[1] : hi[1] + n]
+        d = dst[o : o + n]
+        for t in range(n):
+            v = np.float64(s[t]) * wr
+            v += (np.float64(a0[t]) + np.float64(b0_[t])) * w0
+            v += (np.float64(a1[t]) + np.float64(b1[t])) * w1
+            d[t] = np.float32(v)
         return
-    if axis == 1:
+    b0 = 0
+    while b0 < n:
+        m = min(acc.size, n - b0)
+        s = src[c + b0 : c + b0 + m]
+        for t in range(m):
+            acc[t] = np.float64(s[t]) * wr
+        for q in range(r):
+            a = src[lo[q] + b0 : lo[q] + b0 + m]
+            b = src[hi[q] + b0 : hi[q] + b0 + m]
+            wq = w[q]
+            for t in range(m):
+                acc[t] += (np.float64(a[t]) + np.float64(b[t])) * wq
+        d = dst[o + b0 : o + b0 + m]
+        for t in range(m):
+            d[t] = np.float32(acc[t])
+        b0 += m
+
+
+@njit(cache=True, nogil=True)
+def _pass_zy(src, w, axis, shape, dst, lo, hi, acc):
+    """One pass along z (axis 0) or y (axis 1) of :func:`smooth_nearest` on flattened arrays
+    (edges extended): along z plane by plane, along y the inner rows of a plane in one run and
+    the ``r`` rows at either edge one by one."""
+    nz, ny, nx = shape
+    r = (w.size - 1) // 2
+    plane = ny * nx
+    if axis == 0:
         for k in range(nz):
-            plane[:, :] = src[k]
-            for j in range(ny):
-                for i in range(nx):
-                    acc[i] = np.float64(plane[j, i]) * w[r]
-                for m in range(r, 0, -1):
-                    lo = plane[max(j - m, 0)]
-                    hi = plane[min(j + m, ny - 1)]
-                    wm = w[r - m]
-                    for i in range(nx):
-                        acc[i] += (np.float64(lo[i]) + np.float64(hi[i])) * wm
-                for i in range(nx):
-                    dst[k, j, i] = acc[i]
+            for q in range(r):
+                m = r - q
+                lo[q] = max(k - m, 0) * plane
+                hi[q] = min(k + m, nz - 1) * plane
+            _taps_run(src, k * plane, lo, hi, w, dst, k * plane, plane, acc)
         return
     for k in range(nz):
+        base = k * plane
+        if ny > 2 * r:
+            for q in range(r):
+                m = r - q
+                lo[q] = base + (r - m) * nx
+                hi[q] = base + (r + m) * nx
+            _taps_run(src, base + r * nx, lo, hi, w, dst, base + r * nx, (ny - 2 * r) * nx, acc)
         for j in range(ny):
-            for i in range(nx):
-                acc[i] = np.float64(src[k, j, i]) * w[r]
+            if r <= j < ny - r:
+                continue
+            for q in range(r):
+                m = r - q
+                lo[q] = base + max(j - m, 0) * nx
+                hi[q] = base + min(j + m, ny - 1) * nx
+            _taps_run(src, base + j * nx, lo, hi, w, dst, base + j * nx, nx, acc)
+
+
+@njit(cache=True, nogil=True)
+def _pass_x(src, w, nx, dst, lo, hi, acc):
+    """One pass along x of :func:`smooth_nearest` on flattened arrays (rows of ``nx``, edges
+    extended): the whole array as one run, then the ``r`` voxels at either end of each row
+    (which that run took from the neighbouring rows) again with their own edge's values."""
+    n = src.size
+    r = (w.size - 1) // 2
+    if n > 2 * r:
+        for q in range(r):
+            lo[q] = q
+            hi[q] = 2 * r - q
+        _taps_run(src, r, lo, hi, w, dst, r, n - 2 * r, acc)
+    n_edge = min(2 * r, nx)
+    for base in range(0, n, nx):
+        for e in range(n_edge):
+            i = e if e < r or nx <= 2 * r else nx - 2 * r + e
+            s = np.float64(src[base + i]) * w[r]
             for m in range(r, 0, -1):
-                lo = max(k - m, 0)
-                hi = min(k + m, nz - 1)
-                wm = w[r - m]
-                for i in range(nx):
-                    acc[i] += (np.float64(src[lo, j, i]) + np.float64(src[hi, j, i])) * wm
-            for i in range(nx):
-                dst[k, j, i] = acc[i]
+                a = np.float64(src[base + max(i - m, 0)])
+                b = np.float64(src[base + min(i + m, nx - 1)])
+                s += (a + b) * w[r - m]
+            dst[base + i] = np.float32(s)
 
 
 @njit(cache=True, nogil=True)
 def smooth_nearest(img, wz, wy, wx, out):
     """Separable Gaussian of a float32 crop, edges extended (SciPy ``mode="nearest"``): the
-    values of :func:`gaussian_separable` (serial), with no per-line allocations and the passes
-    after the first in place.
+    values of :func:`gaussian_separable` (serial), to the bit.
 
-    img : (nz, ny, nx) float32; wz, wy, wx : (2 r + 1,) float64 weights, an empty array to skip
-    an axis; out : (nz, ny, nx) float32, written. Each pass rounds to float32.
+    img : (nz, ny, nx) float32, C-ordered; wz, wy, wx : (2 r + 1,) float64 weights, an empty
+    array to skip an axis; out : (nz, ny, nx) float32, C-ordered, written. Each pass rounds
+    to float32.
     """
-    nz, ny, nx = img.shape
-    r_max = max(wz.size, wy.size, wx.size)
-    line = np.empty(nx + r_max)
-    acc = np.empty(nx)
-    plane = np.empty((ny, nx), dtype=np.float32)
-    if wz.size == 0:
-        out[...] = img  # the y and x passes work in place
+    shape = img.shape
+    src = img.ravel()
+    res = out.ravel()
+    n_pass = (wz.size > 0) + (wy.size > 0) + (wx.size > 0)
+    if n_pass == 0:
+        res[:] = src
+        return
+    r_max = max(wz.size, wy.size, wx.size) // 2
+    lo = np.empty(r_max, dtype=np.int64)
+    hi = np.empty(r_max, dtype=np.int64)
+    acc = np.empty(_TAPS_CHUNK)
+    tmp = np.empty(src.size, dtype=np.float32) if n_pass > 1 else res
+    done = 0
     for axis in range(3):
         w = wz if axis == 0 else (wy if axis == 1 else wx)
         if w.size == 0:
             continue
-        _smooth_pass(img if axis == 0 else out, w, axis, out, line, acc, plane)
+        r = w.size // 2
+        # alternate between out and tmp so that the last pass writes into out
+        dst = res if (n_pass - done) % 2 == 1 else tmp
+        if axis == 2:
+            _pass_x(src, w, shape[2], dst, lo[:r], hi[:r], acc)
+        else:
+            _pass_zy(src, w, axis, shape, dst, lo[:r], hi[:r], acc)
+        src = dst
+        done += 1
+
+
+@njit(cache=True, nogil=True)
+def object_crop(residual, labels, b, z0, y0, x0, label, img, mask):
+    """The box of ``residual`` whose first voxel is (z0, y0, x0), with the voxels of the other
+    objects zeroed (``img``) and the object's voxels marked (``mask``), from labels on a
+    laterally b x b binned grid (edge rows / columns repeated).
+
+    residual : (nz, ny, nx) float32; labels : (nz, my, mx) int32, the binned grid's labels;
+    b : int; z0, y0, x0 : int; label : int; img : (bz, by, bx) float32, written; mask : (bz,
+    by, bx) bool, all False on entry, written. Each binned label covers a run of up to ``b``
+    voxels of a line (the last column all the rest): the runs are written whole.
+    """
+    bz, by, bx = img.shape
+    my, mx = labels.shape[1], labels.shape[2]
+    c0 = min(x0 // b, mx - 1)
+    c1 = min((x0 + bx - 1) // b, mx - 1) + 1
+    for k in range(bz):
+        for j in range(by):
+            src = residual[z0 + k, y0 + j, x0 : x0 + bx]
+            dst = img[k, j]
+            for i in range(bx):
+                dst[i] = src[i]
+            row = labels[z0 + k, min((y0 + j) // b, my - 1)]
+            m = mask[k, j]
+            for c in range(c0, c1):
+                lab = row[c]
+                if lab == 0:
+                    continue
+                i0 = max(c * b - x0, 0)
+                i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
+                if lab == label:
+                    for i in range(i0, i1):
+                        m[i] = True
+                else:
+                    for i in range(i0, i1):
+                        dst[i] = 0.0
 
 
 # =========================================================================== measures (meas)

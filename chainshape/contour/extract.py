@@ -354,13 +354,16 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
     )
     sigma = [0.0 if is2d else 0.5, 0.5, 0.5]
     if engine == "numba" and seg.residual.dtype == np.float32:
-        # the box of the residual, other objects zeroed and the object's voxels marked in one
-        # pass over the labels, then the three smoothing passes: the same values as below
-        from chainshape.contour._kernels import mark_object, smooth_nearest
+        # the box of the residual with the other objects zeroed and the object's voxels marked
+        # in one pass over the binned labels, then the three smoothing passes: the same values
+        # as below
+        from chainshape.contour._kernels import object_crop, smooth_nearest
 
-        img = seg.residual[bb].copy()
-        mask = np.zeros(img.shape, dtype=bool)
-        mark_object(
+        shape = tuple(s.stop - s.start for s in bb)
+        img = np.empty(shape, dtype=np.float32)
+        mask = np.zeros(shape, dtype=bool)
+        object_crop(
+            np.ascontiguousarray(seg.residual),
             np.ascontiguousarray(seg.grid_labels, dtype=np.int32),
             seg.grid_bin,
             *(s.start for s in bb),
