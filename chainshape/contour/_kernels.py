@@ -2401,37 +2401,22 @@ def _taps_run(src, c, lo, hi, w, dst, o, n, acc):
 
 
 @njit(cache=True, nogil=True)
-def _pass_zy(src, w, axis, shape, dst, lo, hi, acc):
-    """One pass along z (axis 0) or y (axis 1) of :func:`smooth_nearest` on flattened arrays
-    (edges extended): along z plane by plane, along y the inner rows of a plane in one run and
-    the ``r`` rows at either edge one by one."""
-    nz, ny, nx = shape
+def _plane_y(src, w, ny, nx, dst, lo, hi, acc):
+    """The y pass of :func:`smooth_nearest` on one flattened plane (edges extended): its inner
+    rows in one run, then the ``r`` rows at either edge one by one."""
     r = (w.size - 1) // 2
-    plane = ny * nx
-    if axis == 0:
-        for k in range(nz):
-            for q in range(r):
-                m = r - q
-                lo[q] = max(k - m, 0) * plane
-                hi[q] = min(k + m, nz - 1) * plane
-            _taps_run(src, k * plane, lo, hi, w, dst, k * plane, plane, acc)
-        return
-    for k in range(nz):
-        base = k * plane
-        if ny > 2 * r:
-            for q in range(r):
-                m = r - q
-                lo[q] = base + (r - m) * nx
-                hi[q] = base + (r + m) * nx
-            _taps_run(src, base + r * nx, lo, hi, w, dst, base + r * nx, (ny - 2 * r) * nx, acc)
-        for j in range(ny):
-            if r <= j < ny - r:
-                continue
-            for q in range(r):
-                m = r - q
-                lo[q] = base + max(j - m, 0) * nx
-                hi[q] = base + min(j + m, ny - 1) * nx
-            _taps_run(src, base + j * nx, lo, hi, w, dst, base + j * nx, nx, acc)
+    if ny > 2 * r:
+        for q in range(r):
+            lo[q] = q * nx
+            hi[q] = (2 * r - q) * nx
+        _taps_run(src, r * nx, lo, hi, w, dst, r * nx, (ny - 2 * r) * nx, acc)
+    for e in range(min(2 * r, ny)):
+        j = e if e < r or ny <= 2 * r else ny - 2 * r + e
+        for q in range(r):
+            m = r - q
+            lo[q] = max(j - m, 0) * nx
+            hi[q] = min(j + m, ny - 1) * nx
+        _taps_run(src, j * nx, lo, hi, w, dst, j * nx, nx, acc)
 
 
 @njit(cache=True, nogil=True)
@@ -2466,33 +2451,45 @@ def smooth_nearest(img, wz, wy, wx, out):
     img : (nz, ny, nx) float32, C-ordered; wz, wy, wx : (2 r + 1,) float64 weights, an empty
     array to skip an axis; out : (nz, ny, nx) float32, C-ordered, written. Each pass rounds
     to float32.
+
+    Notes
+    -----
+    Plane by plane: the z pass of plane k (from the planes k - r .. k + r of ``img``), then
+    its y and x passes, the passes between kept in two float64 planes (cache-resident; they
+    hold the float32-rounded values exactly, so the next pass needs no conversion).
     """
-    shape = img.shape
+    nz, ny, nx = img.shape
+    plane = ny * nx
     src = img.ravel()
     res = out.ravel()
-    n_pass = (wz.size > 0) + (wy.size > 0) + (wx.size > 0)
-    if n_pass == 0:
-        res[:] = src
-        return
     r_max = max(wz.size, wy.size, wx.size) // 2
     lo = np.empty(r_max, dtype=np.int64)
     hi = np.empty(r_max, dtype=np.int64)
     acc = np.empty(_TAPS_CHUNK)
-    tmp = np.empty(src.size, dtype=np.float32) if n_pass > 1 else res
-    done = 0
-    for axis in range(3):
-        w = wz if axis == 0 else (wy if axis == 1 else wx)
-        if w.size == 0:
-            continue
-        r = w.size // 2
-        # alternate between out and tmp so that the last pass writes into out
-        dst = res if (n_pass - done) % 2 == 1 else tmp
-        if axis == 2:
-            _pass_x(src, w, shape[2], dst, lo[:r], hi[:r], acc)
+    p1 = np.empty(plane)
+    p2 = np.empty(plane)
+    rz, ry, rx = wz.size // 2, wy.size // 2, wx.size // 2
+    for k in range(nz):
+        base = k * plane
+        if wz.size > 0:
+            for q in range(rz):
+                m = rz - q
+                lo[q] = max(k - m, 0) * plane
+                hi[q] = min(k + m, nz - 1) * plane
+            _taps_run(src, base, lo[:rz], hi[:rz], wz, p1, 0, plane, acc)
         else:
-            _pass_zy(src, w, axis, shape, dst, lo[:r], hi[:r], acc)
-        src = dst
-        done += 1
+            for t in range(plane):
+                p1[t] = src[base + t]
+        a = p1
+        if wy.size > 0:
+            _plane_y(p1, wy, ny, nx, p2, lo[:ry], hi[:ry], acc)
+            a = p2
+        o = res[base : base + plane]
+        if wx.size > 0:
+            _pass_x(a, wx, nx, o, lo[:rx], hi[:rx], acc)
+        else:
+            for t in range(plane):
+                o[t] = a[t]
 
 
 @njit(cache=True, nogil=True)
@@ -2510,20 +2507,29 @@ def object_crop(residual, labels, b, z0, y0, x0, label, img, mask):
     my, mx = labels.shape[1], labels.shape[2]
     c0 = min(x0 // b, mx - 1)
     c1 = min((x0 + bx - 1) // b, mx - 1) + 1
+    # the copy first, then the labels (two streams through memory, not one interleaved)
     for k in range(bz):
         for j in range(by):
             src = residual[z0 + k, y0 + j, x0 : x0 + bx]
             dst = img[k, j]
             for i in range(bx):
                 dst[i] = src[i]
-            row = labels[z0 + k, min((y0 + j) // b, my - 1)]
+    for k in range(bz):
+        for j in range(by):
+            row = labels[z0 + k, min((y0 + j) // b, my - 1), c0:c1]
+            n_lab = 0
+            for c in range(row.size):
+                n_lab += row[c] != 0
+            if n_lab == 0:
+                continue
             m = mask[k, j]
-            for c in range(c0, c1):
+            dst = img[k, j]
+            for c in range(row.size):
                 lab = row[c]
                 if lab == 0:
                     continue
-                i0 = max(c * b - x0, 0)
-                i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
+                i0 = max((c0 + c) * b - x0, 0)
+                i1 = bx if c0 + c == mx - 1 else min((c0 + c + 1) * b - x0, bx)
                 if lab == label:
                     for i in range(i0, i1):
                         m[i] = True
