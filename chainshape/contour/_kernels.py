@@ -2505,37 +2505,40 @@ def object_crop(residual, labels, b, z0, y0, x0, label, img, mask):
     """
     bz, by, bx = img.shape
     my, mx = labels.shape[1], labels.shape[2]
-    c0 = min(x0 // b, mx - 1)
+    # indices known to be >= 0 (numba then drops its negative-index wrap, so that the inner
+    # loops vectorise); no array views per line (each costs two reference-count updates)
+    z0, y0, x0 = max(z0, 0), max(y0, 0), max(x0, 0)
+    c0 = max(min(x0 // b, mx - 1), 0)
     c1 = min((x0 + bx - 1) // b, mx - 1) + 1
     # the copy first, then the labels (two streams through memory, not one interleaved)
     for k in range(bz):
         for j in range(by):
-            src = residual[z0 + k, y0 + j, x0 : x0 + bx]
-            dst = img[k, j]
             for i in range(bx):
-                dst[i] = src[i]
+                img[k, j, i] = residual[z0 + k, y0 + j, x0 + i]
     for k in range(bz):
+        jb_last = -1
+        n_lab = 0
         for j in range(by):
-            row = labels[z0 + k, min((y0 + j) // b, my - 1), c0:c1]
-            n_lab = 0
-            for c in range(row.size):
-                n_lab += row[c] != 0
+            jb = min((y0 + j) // b, my - 1)
+            if jb != jb_last:  # up to b lines of the box share a row of labels
+                n_lab = 0
+                for c in range(c0, c1):
+                    n_lab += labels[z0 + k, jb, c] != 0
+                jb_last = jb
             if n_lab == 0:
                 continue
-            m = mask[k, j]
-            dst = img[k, j]
-            for c in range(row.size):
-                lab = row[c]
+            for c in range(c0, c1):
+                lab = labels[z0 + k, jb, c]
                 if lab == 0:
                     continue
-                i0 = max((c0 + c) * b - x0, 0)
-                i1 = bx if c0 + c == mx - 1 else min((c0 + c + 1) * b - x0, bx)
+                i0 = max(c * b - x0, 0)
+                i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
                 if lab == label:
                     for i in range(i0, i1):
-                        m[i] = True
+                        mask[k, j, i] = True
                 else:
                     for i in range(i0, i1):
-                        dst[i] = 0.0
+                        img[k, j, i] = 0.0
 
 
 # =========================================================================== measures (meas)
