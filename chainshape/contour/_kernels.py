@@ -2444,6 +2444,51 @@ def _pass_x(src, w, nx, dst, lo, hi, acc):
 
 
 @njit(cache=True, nogil=True)
+def _smooth_plane(src, wz, wy, wx, shape, k, res, p1, p2, lo, hi, acc):
+    """Plane k of :func:`smooth_nearest` (flattened ``src`` and ``res``): its z pass from the
+    planes k - r .. k + r of ``src`` into ``p1``, the y pass into ``p2``, the x pass into
+    ``res``; p1, p2 : (ny nx,) float64 (they hold float32-rounded values exactly, so the next
+    pass needs no conversion)."""
+    nz, ny, nx = shape
+    plane = ny * nx
+    base = k * plane
+    rz, ry, rx = wz.size // 2, wy.size // 2, wx.size // 2
+    if wz.size > 0:
+        for q in range(rz):
+            m = rz - q
+            lo[q] = max(k - m, 0) * plane
+            hi[q] = min(k + m, nz - 1) * plane
+        _taps_run(src, base, lo[:rz], hi[:rz], wz, p1, 0, plane, acc)
+    else:
+        s = src[base : base + plane]
+        for t in range(plane):
+            p1[t] = s[t]
+    a = p1
+    if wy.size > 0:
+        _plane_y(p1, wy, ny, nx, p2, lo[:ry], hi[:ry], acc)
+        a = p2
+    o = res[base : base + plane]
+    if wx.size > 0:
+        _pass_x(a, wx, nx, o, lo[:rx], hi[:rx], acc)
+    else:
+        for t in range(plane):
+            o[t] = a[t]
+
+
+@njit(cache=True, nogil=True)
+def _smooth_work(wz, wy, wx, plane):
+    """Work arrays of :func:`_smooth_plane`: lo, hi, acc, p1, p2."""
+    r_max = max(wz.size, wy.size, wx.size) // 2
+    return (
+        np.empty(r_max, dtype=np.int64),
+        np.empty(r_max, dtype=np.int64),
+        np.empty(_TAPS_CHUNK),
+        np.empty(plane),
+        np.empty(plane),
+    )
+
+
+@njit(cache=True, nogil=True)
 def smooth_nearest(img, wz, wy, wx, out):
     """Separable Gaussian of a float32 crop, edges extended (SciPy ``mode="nearest"``): the
     values of :func:`gaussian_separable` (serial), to the bit.
@@ -2454,91 +2499,84 @@ def smooth_nearest(img, wz, wy, wx, out):
 
     Notes
     -----
-    Plane by plane: the z pass of plane k (from the planes k - r .. k + r of ``img``), then
-    its y and x passes, the passes between kept in two float64 planes (cache-resident; they
-    hold the float32-rounded values exactly, so the next pass needs no conversion).
+    Plane by plane (:func:`_smooth_plane`): the z pass of plane k, then its y and x passes,
+    the passes between kept in two cache-resident float64 planes.
     """
     nz, ny, nx = img.shape
-    plane = ny * nx
-    src = img.ravel()
-    res = out.ravel()
-    r_max = max(wz.size, wy.size, wx.size) // 2
-    lo = np.empty(r_max, dtype=np.int64)
-    hi = np.empty(r_max, dtype=np.int64)
-    acc = np.empty(_TAPS_CHUNK)
-    p1 = np.empty(plane)
-    p2 = np.empty(plane)
-    rz, ry, rx = wz.size // 2, wy.size // 2, wx.size // 2
+    lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, ny * nx)
+    src, res = img.ravel(), out.ravel()
     for k in range(nz):
-        base = k * plane
-        if wz.size > 0:
-            for q in range(rz):
-                m = rz - q
-                lo[q] = max(k - m, 0) * plane
-                hi[q] = min(k + m, nz - 1) * plane
-            _taps_run(src, base, lo[:rz], hi[:rz], wz, p1, 0, plane, acc)
-        else:
-            for t in range(plane):
-                p1[t] = src[base + t]
-        a = p1
-        if wy.size > 0:
-            _plane_y(p1, wy, ny, nx, p2, lo[:ry], hi[:ry], acc)
-            a = p2
-        o = res[base : base + plane]
-        if wx.size > 0:
-            _pass_x(a, wx, nx, o, lo[:rx], hi[:rx], acc)
-        else:
-            for t in range(plane):
-                o[t] = a[t]
+        _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 
 
 @njit(cache=True, nogil=True)
-def object_crop(residual, labels, b, z0, y0, x0, label, img, mask):
-    """The box of ``residual`` whose first voxel is (z0, y0, x0), with the voxels of the other
-    objects zeroed (``img``) and the object's voxels marked (``mask``), from labels on a
-    laterally b x b binned grid (edge rows / columns repeated).
-
-    residual : (nz, ny, nx) float32; labels : (nz, my, mx) int32, the binned grid's labels;
-    b : int; z0, y0, x0 : int; label : int; img : (bz, by, bx) float32, written; mask : (bz,
-    by, bx) bool, all False on entry, written. Each binned label covers a run of up to ``b``
-    voxels of a line (the last column all the rest): the runs are written whole.
-    """
+def _mark_plane(residual, labels, b, z0, y0, x0, label, k, img, mask):
+    """Plane k of :func:`object_crop`."""
     bz, by, bx = img.shape
-    my, mx = labels.shape[1], labels.shape[2]
     # indices known to be >= 0 (numba then drops its negative-index wrap, so that the inner
     # loops vectorise); no array views per line (each costs two reference-count updates)
-    z0, y0, x0 = max(z0, 0), max(y0, 0), max(x0, 0)
+    z0, y0, x0, k = max(z0, 0), max(y0, 0), max(x0, 0), max(k, 0)
+    my, mx = labels.shape[1], labels.shape[2]
     c0 = max(min(x0 // b, mx - 1), 0)
     c1 = min((x0 + bx - 1) // b, mx - 1) + 1
     # the copy first, then the labels (two streams through memory, not one interleaved)
-    for k in range(bz):
-        for j in range(by):
-            for i in range(bx):
-                img[k, j, i] = residual[z0 + k, y0 + j, x0 + i]
-    for k in range(bz):
-        jb_last = -1
-        n_lab = 0
-        for j in range(by):
-            jb = min((y0 + j) // b, my - 1)
-            if jb != jb_last:  # up to b lines of the box share a row of labels
-                n_lab = 0
-                for c in range(c0, c1):
-                    n_lab += labels[z0 + k, jb, c] != 0
-                jb_last = jb
-            if n_lab == 0:
-                continue
+    for j in range(by):
+        for i in range(bx):
+            img[k, j, i] = residual[z0 + k, y0 + j, x0 + i]
+    jb_last = -1
+    n_lab = 0
+    for j in range(by):
+        jb = min((y0 + j) // b, my - 1)
+        if jb != jb_last:  # up to b lines of the box share a row of labels
+            n_lab = 0
             for c in range(c0, c1):
-                lab = labels[z0 + k, jb, c]
-                if lab == 0:
-                    continue
-                i0 = max(c * b - x0, 0)
-                i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
-                if lab == label:
-                    for i in range(i0, i1):
-                        mask[k, j, i] = True
-                else:
-                    for i in range(i0, i1):
-                        img[k, j, i] = 0.0
+                n_lab += labels[z0 + k, jb, c] != 0
+            jb_last = jb
+        if n_lab == 0:
+            continue
+        for c in range(c0, c1):
+            lab = labels[z0 + k, jb, c]
+            if lab == 0:
+                continue
+            i0 = max(c * b - x0, 0)
+            i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
+            if lab == label:
+                for i in range(i0, i1):
+                    mask[k, j, i] = True
+            else:
+                for i in range(i0, i1):
+                    img[k, j, i] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def object_crop(residual, labels, b, z0, y0, x0, label, wz, wy, wx, img, mask, smooth):
+    """The crop of one object: the box of ``residual`` whose first voxel is (z0, y0, x0) with
+    the voxels of the other objects zeroed (``img``), the object's voxels marked (``mask``),
+    from labels on a laterally b x b binned grid (edge rows / columns repeated), and
+    :func:`smooth_nearest` of ``img`` (``smooth``).
+
+    residual : (nz, ny, nx) float32; labels : (nz, my, mx) int32, the binned grid's labels;
+    b : int; z0, y0, x0 : int; label : int; wz, wy, wx : as :func:`smooth_nearest`; img :
+    (bz, by, bx) float32, written; mask : (bz, by, bx) bool, all False on entry, written;
+    smooth : (bz, by, bx) float32, written.
+
+    Notes
+    -----
+    Each binned label covers a run of up to ``b`` voxels of a line (the last column all the
+    rest): the runs are written whole. The planes of ``img`` are made just before the
+    smoothing of plane k reads them (k + r), so that the copy's memory reads overlap the
+    smoothing's arithmetic.
+    """
+    bz, by, bx = img.shape
+    lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, by * bx)
+    src, res = img.ravel(), smooth.ravel()
+    rz = wz.size // 2
+    done = 0
+    for k in range(bz):
+        while done <= min(k + rz, bz - 1):
+            _mark_plane(residual, labels, b, z0, y0, x0, label, done, img, mask)
+            done += 1
+        _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 
 
 # =========================================================================== measures (meas)

@@ -355,24 +355,25 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
     sigma = [0.0 if is2d else 0.5, 0.5, 0.5]
     if engine == "numba" and seg.residual.dtype == np.float32:
         # the box of the residual with the other objects zeroed and the object's voxels marked
-        # in one pass over the binned labels, then the three smoothing passes: the same values
-        # as below
-        from chainshape.contour._kernels import object_crop, smooth_nearest
+        # in one pass over the binned labels, and its smoothing (plane by plane, each plane
+        # of the box made just before the smoothing reads it): the same values as below
+        from chainshape.contour._kernels import object_crop
 
         shape = tuple(s.stop - s.start for s in bb)
         img = np.empty(shape, dtype=np.float32)
         mask = np.zeros(shape, dtype=bool)
+        sm = np.empty(shape, dtype=np.float32)
         object_crop(
             np.ascontiguousarray(seg.residual),
             np.ascontiguousarray(seg.grid_labels, dtype=np.int32),
             seg.grid_bin,
             *(s.start for s in bb),
             obj.label,
+            *_crop_weights(is2d),
             img,
             mask,
+            sm,
         )
-        sm = np.empty_like(img)
-        smooth_nearest(img, *_crop_weights(is2d), sm)
     else:
         lab = seg.labels_in(bb)
         img = seg.residual[bb].copy()

@@ -890,23 +890,73 @@ def test_crop_kernels_equal_the_numpy_crop():
         assert ((b.img == 0) & ~b.mask).sum() > 100
         np.testing.assert_array_equal(a.img, b.img)
         np.testing.assert_array_equal(a.mask, b.mask)
-        # the same float64 sums in the same order, float32 between the passes (SciPy's)
-        np.testing.assert_allclose(a.smooth, b.smooth, rtol=1e-6, atol=1e-6)
+        # the same float64 sums in the same order, float32 between the passes (SciPy's):
+        # equal to the bit
+        np.testing.assert_array_equal(a.smooth, b.smooth)
+
+
+def test_object_crop_equals_the_upsampled_labels():
+    from chainshape.contour._kernels import gaussian_separable, object_crop
+    from chainshape.contour.extract import _crop_weights
+
+    rng = np.random.default_rng(46)
+    b = 2
+    # an odd full grid: its last column and row lie beyond the binned grid (edge repeated)
+    full = (7, 23, 31)
+    labels = rng.integers(0, 4, size=(7, 11, 15)).astype(np.int32)
+    labels[rng.random(labels.shape) < 0.5] = 0
+    up = np.repeat(np.repeat(labels, b, axis=1), b, axis=2)
+    up = np.pad(up, ((0, 0), (0, max(full[1] - up.shape[1], 0)), (0, 0)), mode="edge")
+    up = np.pad(up, ((0, 0), (0, 0), (0, max(full[2] - up.shape[2], 0))), mode="edge")
+    up = up[:, : full[1], : full[2]]
+    residual = rng.normal(size=full).astype(np.float32)
+    # boxes inside, at the first and at the last voxels of every axis, one voxel wide
+    for z0, z1, y0, y1, x0, x1 in [
+        (1, 6, 3, 17, 5, 26),
+        (0, 7, 0, 23, 0, 31),
+        (2, 3, 20, 23, 29, 31),
+        (0, 2, 0, 1, 30, 31),
+    ]:
+        for label in (1, 3):
+            shp = (z1 - z0, y1 - y0, x1 - x0)
+            img = np.empty(shp, dtype=np.float32)
+            mask = np.zeros(shp, dtype=bool)
+            sm = np.empty(shp, dtype=np.float32)
+            w = _crop_weights(False)
+            object_crop(residual, labels, b, z0, y0, x0, label, *w, img, mask, sm)
+            lab = up[z0:z1, y0:y1, x0:x1]
+            ref = residual[z0:z1, y0:y1, x0:x1].copy()
+            ref[(lab != 0) & (lab != label)] = 0.0
+            np.testing.assert_array_equal(mask, lab == label)
+            np.testing.assert_array_equal(img, ref)
+            # each plane made before the smoothing reads it: the smoothing of the whole img
+            # (the same sums in the same order: equal to the bit)
+            sm_ref, tmp = np.empty_like(ref), np.empty_like(ref)
+            gaussian_separable(ref, list(w), sm_ref, tmp, parallel=False)
+            np.testing.assert_array_equal(sm, sm_ref)
 
 
 def test_smooth_nearest_equals_the_separable_gaussian():
     from chainshape.contour._kernels import gaussian_separable, smooth_nearest
     from chainshape.contour.centerline import _gaussian_weights
 
-    img = np.random.default_rng(45).normal(size=(6, 17, 23)).astype(np.float32)
-    for sigma, truncate in (((0.5, 0.5, 0.5), 4.0), ((0.0, 0.5, 0.5), 4.0), ((1.2, 0.7, 2.0), 3)):
-        w = [_gaussian_weights(s, truncate) for s in sigma]
-        out = np.empty_like(img)
-        smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), out)
-        ref, tmp2 = np.empty_like(img), np.empty_like(img)
-        gaussian_separable(img, w, ref, tmp2, parallel=False)
-        # the same terms in the same order: equal to the bit
-        np.testing.assert_array_equal(out, ref)
+    rng = np.random.default_rng(45)
+    # the crops' shapes and ones thinner than the kernel along each axis (edges overlapping)
+    for shape in ((6, 17, 23), (1, 9, 8), (3, 2, 11), (4, 13, 3), (2, 1, 1)):
+        img = rng.normal(size=shape).astype(np.float32)
+        for sigma, truncate in (
+            ((0.5, 0.5, 0.5), 4.0),
+            ((0.0, 0.5, 0.5), 4.0),
+            ((1.2, 0.7, 2.0), 3),
+            ((0.0, 0.0, 0.0), 4.0),
+        ):
+            w = [_gaussian_weights(s, truncate) for s in sigma]
+            out = np.empty_like(img)
+            smooth_nearest(img, *(np.empty(0) if x is None else x for x in w), out)
+            ref, tmp2 = np.empty_like(img), np.empty_like(img)
+            gaussian_separable(img, w, ref, tmp2, parallel=False)
+            # the same terms in the same order: equal to the bit
+            np.testing.assert_array_equal(out, ref)
 
 
 # --------------------------------------------------------------------------- measures (meas)
