@@ -2364,9 +2364,10 @@ _TAPS_CHUNK = 512  # float64 accumulators of one sweep (4 KiB: they stay in L1)
 def _taps_run(src, c, lo, hi, w, dst, o, n, acc):
     """``dst[o + t] = float32(src[c + t] w[r] + sum over m = r .. 1 of (src[lo[r - m] + t] +
     src[hi[r - m] + t]) w[r - m])`` for t in 0 .. n - 1, the float64 sum in that order (SciPy's
-    for a symmetric kernel). src, dst : 1D float32 (not the same array); c, o : int; lo, hi :
+    for a symmetric kernel). src : 1D float32, or float64 holding float32 values; dst : 1D
+    float32 or float64 (float32-rounded values either way), not ``src``; c, o : int; lo, hi :
     (r,) int64, the starts of the neighbours' runs; w : (2 r + 1,) float64; acc : 1D float64,
-    work (its size is the chunk)."""
+    work (its size is the chunk; unused for r = 2)."""
     r = lo.size
     wr = w[r]
     if r == 2:

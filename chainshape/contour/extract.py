@@ -334,7 +334,7 @@ def _load(source, *, voxel_um, axes, channel):
 
 @functools.cache
 def _crop_weights(is2d: bool) -> tuple:
-    """The crop's smoothing weights (z, y, x) for :func:`_kernels.smooth_nearest` (computed
+    """The crop's smoothing weights (z, y, x) for :func:`_kernels.object_crop` (computed
     once; read-only, shared by the object threads)."""
     out = []
     for s in (0.0 if is2d else 0.5, 0.5, 0.5):
