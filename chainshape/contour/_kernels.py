@@ -1493,13 +1493,35 @@ def masked_maxima(G, mask, lo, roi, off):
 
 
 @njit(cache=True, nogil=True)
+def _gauss_row(w, f, alpha, tab, out):
+    """``out[k + w] = exp(-alpha (k - f)^2)`` for k = -w..w from ``tab[k + w] = exp(-alpha
+    k^2)`` and three exponentials (exp(-alpha f^2) exp(2 alpha f)^k: a few ulp from the
+    direct value)."""
+    e0 = np.exp(-alpha * f * f)
+    up = np.exp(2.0 * alpha * f)
+    dn = 1.0 / up
+    out[w] = tab[w] * e0
+    p = e0
+    m = e0
+    for k in range(1, w + 1):
+        p *= up
+        m *= dn
+        out[w + k] = tab[w + k] * p
+        out[w - k] = tab[w - k] * m
+
+
+@njit(cache=True, nogil=True)
 def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c):
     """Gaussian-weighted, laterally tapered mean shift of bead centres (in place).
 
     The weights of ``centerline._bead_mean_shift_python`` (the reference): a window of
     ``2 win + 1`` voxels per axis around the voxel nearest the centre, zero beyond the crop,
-    negative intensities as zero; the Gaussian's lateral and axial factors and the taper are
-    tabulated once per iteration (the same weights to rounding).
+    negative intensities as zero; each iteration moves a centre to the weighted mean (a step
+    of at most 0.3 d per axis, kept inside the crop), until it moves less than 1e-3 voxels or
+    ``n_iter`` times. The Gaussian's factors per axis are tabulated once per iteration
+    (:func:`_gauss_row`), the lateral weights only where the taper is non-zero, and the sums
+    are taken about the window's centre voxel, over z first per lateral voxel: the same
+    weights and the same sums to rounding (~1e-15 relative).
 
     Parameters
     ----------
@@ -1514,69 +1536,76 @@ def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c
     """
     nz, ny, nx = img.shape
     wz, wy, wx = win[0], win[1], win[2]
-    ez = np.empty(2 * wz + 1)
-    eyx = np.empty((2 * wy + 1, 2 * wx + 1))
-    ex = np.empty(2 * wx + 1)
-    # per window row, the first and last column (crop indices) with a non-zero taper
-    x_lo = np.empty(2 * wy + 1, dtype=np.int64)
-    x_hi = np.empty(2 * wy + 1, dtype=np.int64)
+    vz, vy, vx = voxel_um[0], voxel_um[1], voxel_um[2]
+    az = vz * vz / (2.0 * sz * sz)
+    ay = vy * vy / (2.0 * sl * sl)
+    ax_ = vx * vx / (2.0 * sl * sl)
+    tz, ty, tx = np.empty(2 * wz + 1), np.empty(2 * wy + 1), np.empty(2 * wx + 1)
+    for k in range(-wz, wz + 1):
+        tz[k + wz] = np.exp(-az * k * k)
+    for k in range(-wy, wy + 1):
+        ty[k + wy] = np.exp(-ay * k * k)
+    for k in range(-wx, wx + 1):
+        tx[k + wx] = np.exp(-ax_ * k * k)
+    ez, ey, ex = np.empty(2 * wz + 1), np.empty(2 * wy + 1), np.empty(2 * wx + 1)
     limits = (nz - 1.0, ny - 1.0, nx - 1.0)
     big_r = taper_out * d
+    big_r2 = big_r * big_r
+    inv_tw = 1.0 / (taper_w * d)
     for q in range(c.shape[0]):
         for _ in range(n_iter):
             b0 = int(np.rint(c[q, 0]))
             b1 = int(np.rint(c[q, 1]))
             b2 = int(np.rint(c[q, 2]))
-            for a in range(2 * wz + 1):
-                dz = (b0 - wz + a - c[q, 0]) * voxel_um[0]
-                ez[a] = np.exp(-(dz * dz) / (2 * sz * sz))
-            for b in range(2 * wx + 1):
-                dx = (b2 - wx + b - c[q, 2]) * voxel_um[2]
-                ex[b] = np.exp(-(dx * dx) / (2 * sl * sl))
-            j_lo = max(b1 - wy, 0)
-            j_hi = min(b1 + wy, ny - 1)
-            for i1 in range(j_lo, j_hi + 1):
-                a = i1 - b1 + wy
-                dy = (i1 - c[q, 1]) * voxel_um[1]
-                ey = np.exp(-(dy * dy) / (2 * sl * sl))
-                # the taper is zero beyond big_r laterally: only the columns within it (one
-                # voxel of margin; each weight still tested)
-                half = np.sqrt(max(big_r * big_r - dy * dy, 0.0)) / voxel_um[2] + 1.0
-                lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
-                hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
-                if abs(dy) > big_r * (1.0 + 1e-9):
-                    hi_x = lo_x - 1
-                x_lo[a] = lo_x
-                x_hi[a] = hi_x
-                for i2 in range(lo_x, hi_x + 1):
-                    dx = (i2 - c[q, 2]) * voxel_um[2]
-                    r = np.sqrt(dy * dy + dx * dx)
-                    t = (big_r - r) / (taper_w * d)
-                    if t <= 0.0:
-                        eyx[a, i2 - b2 + wx] = 0.0
-                        continue
-                    if t > 1.0:
-                        t = 1.0
-                    eyx[a, i2 - b2 + wx] = t * t * (ey * ex[i2 - b2 + wx])
+            f0, f1, f2 = c[q, 0] - b0, c[q, 1] - b1, c[q, 2] - b2
+            _gauss_row(wz, f0, az, tz, ez)
+            _gauss_row(wy, f1, ay, ty, ey)
+            _gauss_row(wx, f2, ax_, tx, ex)
+            z_lo = max(b0 - wz, 0)
+            z_hi = min(b0 + wz, nz - 1)
             den = 0.0
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
-            for i0 in range(max(b0 - wz, 0), min(b0 + wz, nz - 1) + 1):
-                fz = ez[i0 - b0 + wz]
-                for i1 in range(j_lo, j_hi + 1):
-                    a = i1 - b1 + wy
-                    for i2 in range(x_lo[a], x_hi[a] + 1):
-                        # negative intensities weigh 0 (no branch: adding zeros is exact)
-                        wf = eyx[a, i2 - b2 + wx] * fz * max(img[i0, i1, i2], np.float32(0.0))
-                        den += wf
-                        s0 += wf * i0
-                        s1 += wf * i1
-                        s2 += wf * i2
+            for i1 in range(max(b1 - wy, 0), min(b1 + wy, ny - 1) + 1):
+                dy = (i1 - c[q, 1]) * vy
+                if dy * dy > big_r2 * (1.0 + 2e-9):
+                    continue  # the taper is zero beyond big_r laterally
+                # the columns within big_r (one voxel of margin; each weight still tested)
+                half = np.sqrt(max(big_r2 - dy * dy, 0.0)) / vx + 1.0
+                lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
+                hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
+                gy = ey[i1 - b1 + wy]
+                rd = 0.0
+                rx = 0.0
+                rz = 0.0
+                for i2 in range(lo_x, hi_x + 1):
+                    dx = (i2 - c[q, 2]) * vx
+                    t = (big_r - np.sqrt(dy * dy + dx * dx)) * inv_tw
+                    if t <= 0.0:
+                        continue
+                    if t > 1.0:
+                        t = 1.0
+                    w = t * t * (gy * ex[i2 - b2 + wx])
+                    # over z at this lateral voxel: negative intensities weigh 0
+                    a = 0.0
+                    az_ = 0.0
+                    for i0 in range(z_lo, z_hi + 1):
+                        v = ez[i0 - b0 + wz] * max(np.float64(img[i0, i1, i2]), 0.0)
+                        a += v
+                        az_ += v * (i0 - b0)
+                    wa = w * a
+                    rd += wa
+                    rx += wa * (i2 - b2)
+                    rz += w * az_
+                den += rd
+                s0 += rz
+                s1 += rd * (i1 - b1)
+                s2 += rx
             if den <= 0.0:
                 break
             moved = 0.0
-            new = (s0 / den, s1 / den, s2 / den)
+            new = (b0 + s0 / den, b1 + s1 / den, b2 + s2 / den)
             for ax in range(3):
                 lim = 0.3 * d / voxel_um[ax]
                 step = min(max(new[ax] - c[q, ax], -lim), lim)
