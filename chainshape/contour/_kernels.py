@@ -1462,20 +1462,43 @@ def masked_maxima(G, mask, lo, roi, off):
     vals = np.empty(cap, dtype=G.dtype)
     n = 0
     all_max = True
+    # where the whole footprint lies inside roi: flat offsets, no clamping (the same tests)
+    nz, ny, nx = mask.shape
+    gz, gy, gx = G.shape
+    mz, my, mx = 0, 0, 0
+    d_m = np.empty(off.shape[0], dtype=np.int64)
+    d_g = np.empty(off.shape[0], dtype=np.int64)
+    for o in range(off.shape[0]):
+        mz = max(mz, abs(off[o, 0]))
+        my = max(my, abs(off[o, 1]))
+        mx = max(mx, abs(off[o, 2]))
+        d_m[o] = (off[o, 0] * ny + off[o, 1]) * nx + off[o, 2]
+        d_g[o] = (off[o, 0] * gy + off[o, 1]) * gx + off[o, 2]
+    mflat = mask.ravel()
+    gflat = G.ravel()
     for k in range(z0, z1):
         for j in range(y0, y1):
+            inner = k - mz >= z0 and k + mz < z1 and j - my >= y0 and j + my < y1
+            base_m = (k * ny + j) * nx
+            base_g = ((k - lo[0]) * gy + j - lo[1]) * gx - lo[2]
             for i in range(x0, x1):
-                if not mask[k, j, i]:
+                if not mflat[base_m + i]:
                     continue
-                g = G[k - lo[0], j - lo[1], i - lo[2]]
+                g = gflat[base_g + i]
                 is_max = True
-                for o in range(off.shape[0]):
-                    kk = min(max(k + off[o, 0], z0), z1 - 1)
-                    jj = min(max(j + off[o, 1], y0), y1 - 1)
-                    ii = min(max(i + off[o, 2], x0), x1 - 1)
-                    if mask[kk, jj, ii] and G[kk - lo[0], jj - lo[1], ii - lo[2]] > g:
-                        is_max = False
-                        break
+                if inner and i - mx >= x0 and i + mx < x1:
+                    for o in range(off.shape[0]):
+                        if mflat[base_m + i + d_m[o]] and gflat[base_g + i + d_g[o]] > g:
+                            is_max = False
+                            break
+                else:
+                    for o in range(off.shape[0]):
+                        kk = min(max(k + off[o, 0], z0), z1 - 1)
+                        jj = min(max(j + off[o, 1], y0), y1 - 1)
+                        ii = min(max(i + off[o, 2], x0), x1 - 1)
+                        if mask[kk, jj, ii] and G[kk - lo[0], jj - lo[1], ii - lo[2]] > g:
+                            is_max = False
+                            break
                 if not is_max:
                     all_max = False
                     continue
@@ -1548,6 +1571,7 @@ def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c
     for k in range(-wx, wx + 1):
         tx[k + wx] = np.exp(-ax_ * k * k)
     ez, ey, ex = np.empty(2 * wz + 1), np.empty(2 * wy + 1), np.empty(2 * wx + 1)
+    col_a, col_z, col_w = np.empty(2 * wx + 1), np.empty(2 * wx + 1), np.empty(2 * wx + 1)
     limits = (nz - 1.0, ny - 1.0, nx - 1.0)
     big_r = taper_out * d
     big_r2 = big_r * big_r
@@ -1571,33 +1595,40 @@ def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c
                 dy = (i1 - c[q, 1]) * vy
                 if dy * dy > big_r2 * (1.0 + 2e-9):
                     continue  # the taper is zero beyond big_r laterally
-                # the columns within big_r (one voxel of margin; each weight still tested)
-                half = np.sqrt(max(big_r2 - dy * dy, 0.0)) / vx + 1.0
+                # the columns within big_r (floor / ceil: a column left out has |dx| within
+                # rounding of big_r, a weight of ~1e-30; each weight still computed)
+                half = np.sqrt(max(big_r2 - dy * dy, 0.0)) / vx
                 lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
                 hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
                 gy = ey[i1 - b1 + wy]
+                nc = hi_x - lo_x + 1
+                # over z at each column of the row (element-wise: vectorised), negative
+                # intensities weighing 0
+                for k in range(nc):
+                    col_a[k] = 0.0
+                    col_z[k] = 0.0
+                for i0 in range(z_lo, z_hi + 1):
+                    e = ez[i0 - b0 + wz]
+                    ek = e * (i0 - b0)
+                    row = img[i0, i1, lo_x : hi_x + 1]
+                    for k in range(nc):
+                        m = max(np.float64(row[k]), 0.0)
+                        col_a[k] += e * m
+                        col_z[k] += ek * m
+                # the weights (branch-free: vectorised; a zero weight adds exact zeros)
+                for k in range(nc):
+                    dx = (lo_x + k - c[q, 2]) * vx
+                    t = min(max((big_r - np.sqrt(dy * dy + dx * dx)) * inv_tw, 0.0), 1.0)
+                    col_w[k] = t * t * (gy * ex[lo_x + k - b2 + wx])
                 rd = 0.0
                 rx = 0.0
                 rz = 0.0
-                for i2 in range(lo_x, hi_x + 1):
-                    dx = (i2 - c[q, 2]) * vx
-                    t = (big_r - np.sqrt(dy * dy + dx * dx)) * inv_tw
-                    if t <= 0.0:
-                        continue
-                    if t > 1.0:
-                        t = 1.0
-                    w = t * t * (gy * ex[i2 - b2 + wx])
-                    # over z at this lateral voxel: negative intensities weigh 0
-                    a = 0.0
-                    az_ = 0.0
-                    for i0 in range(z_lo, z_hi + 1):
-                        v = ez[i0 - b0 + wz] * max(np.float64(img[i0, i1, i2]), 0.0)
-                        a += v
-                        az_ += v * (i0 - b0)
-                    wa = w * a
+                for k in range(nc):
+                    w = col_w[k]
+                    wa = w * col_a[k]
                     rd += wa
-                    rx += wa * (i2 - b2)
-                    rz += w * az_
+                    rx += wa * (lo_x + k - b2)
+                    rz += w * col_z[k]
                 den += rd
                 s0 += rz
                 s1 += rd * (i1 - b1)
@@ -1977,6 +2008,137 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
             dst = G[kz, b, ia : ib + 1]
             for i in range(out.size):
                 dst[i] = out[i]
+
+
+# --------------------------------------------------------------------------- bead location in
+# one call (bead2: the bead stage of the contour speed work). locate_beads' numba path as one
+# kernel: its reference is locate_beads(..., engine="python"); its parts are the kernels above.
+
+
+@njit(cache=True, nogil=True)
+def beads_shift_merge(
+    img, c, gval, win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
+):
+    """The end of ``centerline.locate_beads``: the mean shift of the seeds (:func:`bead_mean_shift`),
+    their positions in um, of centres closer than d / 2 the brighter seed's
+    (:func:`merge_close`).
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the crop
+    c : (k, 3) float64, the seeds, crop voxels (z, y, x); overwritten by the shifted centres
+    gval : (k,) float64, the smoothed intensity at the seeds (the brightest is kept first;
+        equal ones in the seeds' order)
+    win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter
+        As :func:`bead_mean_shift`.
+    origin_vox : (3,) float64, the crop's first voxel in the stack (z, y, x)
+    is2d : bool, z of every centre at the crop's plane
+
+    Returns
+    -------
+    (m, 3) float64, the bead centres (x, y, z) um
+    """
+    bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c)
+    n = c.shape[0]
+    xyz = np.empty((n, 3))
+    for i in range(n):
+        xyz[i, 0] = (c[i, 2] + origin_vox[2]) * voxel_um[2]
+        xyz[i, 1] = (c[i, 1] + origin_vox[1]) * voxel_um[1]
+        if is2d:
+            xyz[i, 2] = origin_vox[0] * voxel_um[0]
+        else:
+            xyz[i, 2] = (c[i, 0] + origin_vox[0]) * voxel_um[0]
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):  # by gval, largest first (a stable insertion sort: k is tens)
+        j = i
+        while j > 0 and gval[order[j - 1]] < gval[i]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+    keep = np.empty(n, dtype=np.bool_)
+    merge_close(xyz, order, 0.5 * d, keep)
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            xyz[m] = xyz[i]
+            m += 1
+    return xyz[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def locate_beads_kernel(
+    img,
+    mask,
+    reach,
+    wz,
+    wy,
+    wx,
+    fp_off,
+    win,
+    voxel_um,
+    origin_vox,
+    is2d,
+    d,
+    sl,
+    sz,
+    taper_out,
+    taper_w,
+    n_iter,
+):
+    """``centerline.locate_beads`` of a float32 crop in one call: the object's bounding box
+    (:func:`mask_bbox`) grown by the smoothing's reach, its bead-scale smoothing at the
+    object (:func:`masked_gaussian`), the maxima there (:func:`masked_maxima`) above 0.3 of
+    the brightest (float32, as NumPy compares them), then :func:`beads_shift_merge`.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) float32, the crop
+    mask : (nz, ny, nx) bool, C-ordered, the object
+    reach : (3,) int64, the smoothing's reach per axis, voxels
+    wz, wy, wx : (2 r + 1,) float64, its weights per axis ([1.0]: no pass)
+    fp_off : (k, 3) int64, the maxima's footprint offsets (:func:`masked_maxima`)
+    win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
+        As :func:`beads_shift_merge`.
+
+    Returns
+    -------
+    flat : bool
+        True where every object voxel is a maximum (a flat object: no centres here; the
+        caller applies the reference's rule for its maxima).
+    xyz : (m, 3) float64, the bead centres (x, y, z) um ((0, 3) for an empty mask)
+    """
+    bbox = np.empty(6, dtype=np.int64)
+    if not mask_bbox(mask, bbox):
+        return False, np.empty((0, 3))
+    lo = np.empty(3, dtype=np.int64)
+    hi = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        lo[a] = max(bbox[2 * a] - reach[a], 0)
+        hi[a] = min(bbox[2 * a + 1] + reach[a], mask.shape[a])
+    shape = (hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+    G = np.empty(shape, dtype=np.float32)
+    P1 = np.empty(shape, dtype=np.float32)
+    P2 = np.empty(shape, dtype=np.float32)
+    masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2)
+    all_max, pk, gv = masked_maxima(G, mask, lo, bbox, fp_off)
+    if all_max:
+        return True, np.empty((0, 3))
+    thr = np.float32(0.3) * gv.max()
+    n = 0
+    for i in range(gv.size):
+        if gv[i] > thr:
+            n += 1
+    c = np.empty((n, 3))
+    gval = np.empty(n)
+    n = 0
+    for i in range(gv.size):
+        if gv[i] > thr:
+            c[n, 0], c[n, 1], c[n, 2] = pk[i, 0], pk[i, 1], pk[i, 2]
+            gval[n] = gv[i]
+            n += 1
+    return False, beads_shift_merge(
+        img, c, gval, win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
+    )
 
 
 # --------------------------------------------------------------------------- path: object crop,

@@ -1106,10 +1106,11 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
         "fp": fp,
         "fp_off": _kernel_footprint(fp),
         "win": win.astype(np.int64),
+        "reach_vox": np.array(reach, dtype=np.int64),
         # the weights per axis for the kernel ([1.0]: no pass)
         "passes": tuple(np.ones(1) if w is None else w for w in weights),
     }
-    for a in [fp, out["fp_off"], out["win"], *out["passes"]]:
+    for a in [fp, out["fp_off"], out["win"], out["reach_vox"], *out["passes"]]:
         a.setflags(write=False)
     return out
 
@@ -1155,26 +1156,31 @@ def locate_beads(
     engine = resolve_engine(engine)
     d = float(bead_diameter_um)
     v = crop.voxel_um
-    geo = _bead_geometry(d, tuple(float(x) for x in v), bool(crop.is2d))
+    geo = _bead_geometry(d, tuple(map(float, v)), bool(crop.is2d))
     sl, sz = 0.3 * d, 0.45 * d
     if engine == "numba":
-        from chainshape.contour._kernels import (
-            bead_mean_shift,
-            masked_gaussian,
-            masked_maxima,
-            merge_close,
-        )
+        from chainshape.contour._kernels import beads_shift_merge, locate_beads_kernel
 
-        mask = crop.mask
+        img, origin, vox = crop.kernel_args("img")
+        mask = np.ascontiguousarray(crop.mask)
+        tail = (geo["win"], vox, origin, bool(crop.is2d), d, sl, sz, TAPER_OUT, TAPER_W, n_iter)
+        if crop.img.dtype == np.float32:
+            # all of it in one kernel (the same steps as below)
+            flat, xyz = locate_beads_kernel(
+                img, mask, geo["reach_vox"], *geo["passes"], geo["fp_off"], *tail
+            )
+            if not flat:
+                return xyz
+        # a float64 crop (SciPy's smoothing) or a flat object (the reference's rule for its
+        # maxima): step by step
+        from chainshape.contour._kernels import masked_gaussian, masked_maxima
+
         bbox = _mask_bbox(mask)
         if bbox is None:
             return np.empty((0, 3))
         lo, box = _bead_box(crop, geo, bbox)
-        # the bead-scale smoothing is read inside the object only: smooth its bounding box
-        # plus the filter's radius (the same values there as smoothing the whole crop)
         if crop.img.dtype == np.float32:
             # the smoothing at the object's voxels only (the maxima read nothing else)
-            img = np.ascontiguousarray(crop.img)
             hi = np.array([b.stop for b in box], dtype=np.int64)
             shape = tuple(hi - lo)
             G, P1, P2 = (np.empty(shape, dtype=np.float32) for _ in range(3))
@@ -1192,15 +1198,7 @@ def locate_beads(
             pk, gval = pk[sel], gval[sel]
         if pk.shape[0] == 0:
             return np.empty((0, 3))
-        c = pk.astype(float)
-        img = np.ascontiguousarray(crop.img, dtype=np.float32)
-        bead_mean_shift(
-            img, geo["win"], v.astype(np.float64), d, sl, sz, TAPER_OUT, TAPER_W, n_iter, c
-        )
-        xyz = _bead_xyz(crop, c)
-        keep = np.empty(xyz.shape[0], dtype=bool)
-        merge_close(xyz, np.argsort(-gval), 0.5 * d, keep)
-        return xyz[keep]
+        return beads_shift_merge(img, pk.astype(float), gval.astype(np.float64), *tail)
     nzi = [
         np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
     ]

@@ -67,9 +67,10 @@ def test_bead_mean_shift_numba_equals_numpy():
     c0 = ch.beads_um[:, ::-1] / vox + rng.uniform(-1.5, 1.5, size=(8, 3))
     ref = _bead_mean_shift_python(imgp, pad, off, vox, d, 0.3 * d, 0.45 * d, 10, limits, c0)
     got = c0.copy()
-    # the kernel reads the unpadded crop (zero beyond it) and tabulates the Gaussian's factors
-    # (exp(a) exp(b) for exp(a + b): the same weights to ~1e-16 relative): the same centres to
-    # ~1e-13 voxels after 10 contracting iterations; 1e-9 leaves a wide margin
+    # the kernel reads the unpadded crop (zero beyond it), tabulates the Gaussian's factors
+    # (exp(a) exp(b) for exp(a + b), powers of one exponential: the same weights to a few ulp)
+    # and sums in another order: the same centres to ~1e-13 voxels after 10 contracting
+    # iterations; 1e-9 leaves a wide margin
     bead_mean_shift(
         np.ascontiguousarray(img),
         pad.astype(np.int64),
@@ -114,6 +115,35 @@ def test_engines_give_the_same_beads_and_engine_names(order):
     assert resolve_engine("auto") == "numba"
     with pytest.raises(InputError, match="engine"):
         resolve_engine("gpu")
+
+
+def test_engines_give_the_same_beads_for_a_flat_and_an_empty_object():
+    from chainshape.contour._kernels import locate_beads_kernel
+    from chainshape.contour.centerline import _bead_geometry
+
+    vox = np.array([0.5, 0.2, 0.2])
+    # a flat object (every voxel the same after the smoothing: the interior of a uniform
+    # slab): the one kernel declines and locate_beads applies the reference's rule
+    img = np.zeros((12, 40, 40), dtype=np.float32)
+    img[1:11, 2:38, 2:38] = 100.0
+    mask = np.zeros(img.shape, dtype=bool)
+    mask[5:7, 18:22, 18:22] = True
+    crop = _Crop(img, img, mask, np.array([2.0, 3.0, 4.0]), vox, False)
+    geo = _bead_geometry(1.48, tuple(vox), False)
+    flat, xyz = locate_beads_kernel(
+        img, mask, geo["reach_vox"], *geo["passes"], geo["fp_off"], geo["win"], vox,
+        np.array([2.0, 3.0, 4.0]), False, 1.48, 0.444, 0.666, TAPER_OUT, TAPER_W, 10,
+    )  # fmt: skip
+    assert flat
+    assert xyz.shape == (0, 3)
+    a = locate_beads(crop, bead_diameter_um=1.48, engine="python")
+    b = locate_beads(crop, bead_diameter_um=1.48, engine="numba")
+    assert a.shape[0] >= 1
+    # the same seeds (the reference's rule in both), the mean shift to rounding
+    np.testing.assert_allclose(b, a, atol=1e-9)
+    empty = _Crop(img, img, np.zeros(img.shape, dtype=bool), np.zeros(3), vox, False)
+    for engine in ("python", "numba"):
+        assert locate_beads(empty, bead_diameter_um=1.48, engine=engine).shape == (0, 3)
 
 
 # --------------------------------------------------------------------------- segmentation kernels
