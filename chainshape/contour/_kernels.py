@@ -1544,7 +1544,9 @@ def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c
     ``n_iter`` times. The Gaussian's factors per axis are tabulated once per iteration
     (:func:`_gauss_row`), the lateral weights only where the taper is non-zero, and the sums
     are taken about the window's centre voxel, over z first per lateral voxel: the same
-    weights and the same sums to rounding (~1e-15 relative).
+    weights and the same sums to rounding (~1e-15 relative). (On ordinary chains the 1e-3
+    stop is not reached in 10 iterations: along the chain the fixed point is approached
+    linearly, by a factor ~0.79 per iteration, the neighbours' light under the taper.)
 
     Parameters
     ----------
@@ -2010,35 +2012,30 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                 dst[i] = out[i]
 
 
-# --------------------------------------------------------------------------- bead location in
-# one call (bead2: the bead stage of the contour speed work). locate_beads' numba path as one
-# kernel: its reference is locate_beads(..., engine="python"); its parts are the kernels above.
+# --------------------------------------------------------------------------- bead centres in um
+# (bead2: the bead stage of the contour speed work). The end of locate_beads' numba path; its
+# reference is locate_beads(..., engine="python") (_bead_xyz, np.argsort, the greedy merge).
 
 
 @njit(cache=True, nogil=True)
-def beads_shift_merge(
-    img, c, gval, win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
-):
-    """The end of ``centerline.locate_beads``: the mean shift of the seeds (:func:`bead_mean_shift`),
-    their positions in um, of centres closer than d / 2 the brighter seed's
-    (:func:`merge_close`).
+def merged_centres(c, gval, origin_vox, voxel_um, is2d, dist):
+    """Bead centres from crop voxels (z, y, x) to um (x, y, z) (in 2D at the crop's plane);
+    of centres closer than ``dist`` the one of the brighter seed (:func:`merge_close`).
 
     Parameters
     ----------
-    img : (nz, ny, nx) float32, the crop
-    c : (k, 3) float64, the seeds, crop voxels (z, y, x); overwritten by the shifted centres
-    gval : (k,) float64, the smoothed intensity at the seeds (the brightest is kept first;
-        equal ones in the seeds' order)
-    win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter
-        As :func:`bead_mean_shift`.
+    c : (k, 3) float64, the centres, crop voxels (z, y, x)
+    gval : (k,) float, the seeds' smoothed intensity (the brightest is kept first; equal
+        ones in the seeds' order)
     origin_vox : (3,) float64, the crop's first voxel in the stack (z, y, x)
-    is2d : bool, z of every centre at the crop's plane
+    voxel_um : (3,) float64
+    is2d : bool
+    dist : float, um
 
     Returns
     -------
-    (m, 3) float64, the bead centres (x, y, z) um
+    (m, 3) float64, the kept centres (x, y, z) um, in the seeds' order
     """
-    bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c)
     n = c.shape[0]
     xyz = np.empty((n, 3))
     for i in range(n):
@@ -2056,89 +2053,13 @@ def beads_shift_merge(
             j -= 1
         order[j] = i
     keep = np.empty(n, dtype=np.bool_)
-    merge_close(xyz, order, 0.5 * d, keep)
+    merge_close(xyz, order, dist, keep)
     m = 0
     for i in range(n):
         if keep[i]:
             xyz[m] = xyz[i]
             m += 1
     return xyz[:m].copy()
-
-
-@njit(cache=True, nogil=True)
-def locate_beads_kernel(
-    img,
-    mask,
-    reach,
-    wz,
-    wy,
-    wx,
-    fp_off,
-    win,
-    voxel_um,
-    origin_vox,
-    is2d,
-    d,
-    sl,
-    sz,
-    taper_out,
-    taper_w,
-    n_iter,
-):
-    """``centerline.locate_beads`` of a float32 crop in one call: the object's bounding box
-    (:func:`mask_bbox`) grown by the smoothing's reach, its bead-scale smoothing at the
-    object (:func:`masked_gaussian`), the maxima there (:func:`masked_maxima`) above 0.3 of
-    the brightest (float32, as NumPy compares them), then :func:`beads_shift_merge`.
-
-    Parameters
-    ----------
-    img : (nz, ny, nx) float32, the crop
-    mask : (nz, ny, nx) bool, C-ordered, the object
-    reach : (3,) int64, the smoothing's reach per axis, voxels
-    wz, wy, wx : (2 r + 1,) float64, its weights per axis ([1.0]: no pass)
-    fp_off : (k, 3) int64, the maxima's footprint offsets (:func:`masked_maxima`)
-    win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
-        As :func:`beads_shift_merge`.
-
-    Returns
-    -------
-    flat : bool
-        True where every object voxel is a maximum (a flat object: no centres here; the
-        caller applies the reference's rule for its maxima).
-    xyz : (m, 3) float64, the bead centres (x, y, z) um ((0, 3) for an empty mask)
-    """
-    bbox = np.empty(6, dtype=np.int64)
-    if not mask_bbox(mask, bbox):
-        return False, np.empty((0, 3))
-    lo = np.empty(3, dtype=np.int64)
-    hi = np.empty(3, dtype=np.int64)
-    for a in range(3):
-        lo[a] = max(bbox[2 * a] - reach[a], 0)
-        hi[a] = min(bbox[2 * a + 1] + reach[a], mask.shape[a])
-    shape = (hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
-    G = np.empty(shape, dtype=np.float32)
-    P1 = np.empty(shape, dtype=np.float32)
-    P2 = np.empty(shape, dtype=np.float32)
-    masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2)
-    all_max, pk, gv = masked_maxima(G, mask, lo, bbox, fp_off)
-    if all_max:
-        return True, np.empty((0, 3))
-    thr = np.float32(0.3) * gv.max()
-    n = 0
-    for i in range(gv.size):
-        if gv[i] > thr:
-            n += 1
-    c = np.empty((n, 3))
-    gval = np.empty(n)
-    n = 0
-    for i in range(gv.size):
-        if gv[i] > thr:
-            c[n, 0], c[n, 1], c[n, 2] = pk[i, 0], pk[i, 1], pk[i, 2]
-            gval[n] = gv[i]
-            n += 1
-    return False, beads_shift_merge(
-        img, c, gval, win, voxel_um, origin_vox, is2d, d, sl, sz, taper_out, taper_w, n_iter
-    )
 
 
 # --------------------------------------------------------------------------- path: object crop,

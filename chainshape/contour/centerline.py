@@ -1106,11 +1106,10 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
         "fp": fp,
         "fp_off": _kernel_footprint(fp),
         "win": win.astype(np.int64),
-        "reach_vox": np.array(reach, dtype=np.int64),
         # the weights per axis for the kernel ([1.0]: no pass)
         "passes": tuple(np.ones(1) if w is None else w for w in weights),
     }
-    for a in [fp, out["fp_off"], out["win"], out["reach_vox"], *out["passes"]]:
+    for a in [fp, out["fp_off"], out["win"], *out["passes"]]:
         a.setflags(write=False)
     return out
 
@@ -1118,12 +1117,12 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
 def _bead_box(crop: _Crop, geo: dict, bbox) -> tuple[np.ndarray, tuple]:
     """The first voxel (3,) and the slices of the object's bounding box ``bbox`` (z0, z1, y0,
     y1, x0, x1) grown by the smoothing's reach, within the crop."""
-    lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(geo["reach"])], dtype=np.int64)
-    box = tuple(
-        slice(lo[a], min(bbox[2 * a + 1] + r, n))
-        for a, (r, n) in enumerate(zip(geo["reach"], crop.mask.shape, strict=True))
-    )
-    return lo, box
+    reach = geo["reach"]
+    shape = crop.mask.shape
+    lo = [max(int(bbox[0]) - reach[0], 0), max(int(bbox[2]) - reach[1], 0)]
+    lo.append(max(int(bbox[4]) - reach[2], 0))
+    box = tuple(slice(lo[a], min(int(bbox[2 * a + 1]) + reach[a], shape[a])) for a in range(3))
+    return np.array(lo, dtype=np.int64), box
 
 
 def _bead_xyz(crop: _Crop, c: np.ndarray) -> np.ndarray:
@@ -1159,26 +1158,24 @@ def locate_beads(
     geo = _bead_geometry(d, tuple(map(float, v)), bool(crop.is2d))
     sl, sz = 0.3 * d, 0.45 * d
     if engine == "numba":
-        from chainshape.contour._kernels import beads_shift_merge, locate_beads_kernel
+        from chainshape.contour._kernels import (
+            bead_mean_shift,
+            mask_bbox,
+            masked_gaussian,
+            masked_maxima,
+            merged_centres,
+        )
 
-        img, origin, vox = crop.kernel_args("img")
+        # (one kernel for all of it would save ~10 us per object, but its first-use
+        # compilation re-optimises the kernels it calls: +8 s)
+        img, origin, vox = crop.kernel_args("img")  # float32, C-ordered
         mask = np.ascontiguousarray(crop.mask)
-        tail = (geo["win"], vox, origin, bool(crop.is2d), d, sl, sz, TAPER_OUT, TAPER_W, n_iter)
-        if crop.img.dtype == np.float32:
-            # all of it in one kernel (the same steps as below)
-            flat, xyz = locate_beads_kernel(
-                img, mask, geo["reach_vox"], *geo["passes"], geo["fp_off"], *tail
-            )
-            if not flat:
-                return xyz
-        # a float64 crop (SciPy's smoothing) or a flat object (the reference's rule for its
-        # maxima): step by step
-        from chainshape.contour._kernels import masked_gaussian, masked_maxima
-
-        bbox = _mask_bbox(mask)
-        if bbox is None:
+        bbox = np.empty(6, dtype=np.int64)
+        if not mask_bbox(mask, bbox):
             return np.empty((0, 3))
         lo, box = _bead_box(crop, geo, bbox)
+        # the bead-scale smoothing is read inside the object only: smooth its bounding box
+        # plus the filter's radius (the same values there as smoothing the whole crop)
         if crop.img.dtype == np.float32:
             # the smoothing at the object's voxels only (the maxima read nothing else)
             hi = np.array([b.stop for b in box], dtype=np.int64)
@@ -1198,7 +1195,9 @@ def locate_beads(
             pk, gval = pk[sel], gval[sel]
         if pk.shape[0] == 0:
             return np.empty((0, 3))
-        return beads_shift_merge(img, pk.astype(float), gval.astype(np.float64), *tail)
+        c = pk.astype(float)
+        bead_mean_shift(img, geo["win"], vox, d, sl, sz, TAPER_OUT, TAPER_W, n_iter, c)
+        return merged_centres(c, gval.astype(np.float64), origin, vox, bool(crop.is2d), 0.5 * d)
     nzi = [
         np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
     ]

@@ -118,24 +118,21 @@ def test_engines_give_the_same_beads_and_engine_names(order):
 
 
 def test_engines_give_the_same_beads_for_a_flat_and_an_empty_object():
-    from chainshape.contour._kernels import locate_beads_kernel
+    from chainshape.contour._kernels import masked_maxima
     from chainshape.contour.centerline import _bead_geometry
 
     vox = np.array([0.5, 0.2, 0.2])
     # a flat object (every voxel the same after the smoothing: the interior of a uniform
-    # slab): the one kernel declines and locate_beads applies the reference's rule
+    # slab): the maxima kernel says so and locate_beads applies the reference's rule
     img = np.zeros((12, 40, 40), dtype=np.float32)
     img[1:11, 2:38, 2:38] = 100.0
     mask = np.zeros(img.shape, dtype=bool)
     mask[5:7, 18:22, 18:22] = True
     crop = _Crop(img, img, mask, np.array([2.0, 3.0, 4.0]), vox, False)
     geo = _bead_geometry(1.48, tuple(vox), False)
-    flat, xyz = locate_beads_kernel(
-        img, mask, geo["reach_vox"], *geo["passes"], geo["fp_off"], geo["win"], vox,
-        np.array([2.0, 3.0, 4.0]), False, 1.48, 0.444, 0.666, TAPER_OUT, TAPER_W, 10,
-    )  # fmt: skip
-    assert flat
-    assert xyz.shape == (0, 3)
+    bbox = np.array([5, 7, 18, 22, 18, 22])
+    all_max, _, _ = masked_maxima(img, mask, np.zeros(3, dtype=np.int64), bbox, geo["fp_off"])
+    assert all_max
     a = locate_beads(crop, bead_diameter_um=1.48, engine="python")
     b = locate_beads(crop, bead_diameter_um=1.48, engine="numba")
     assert a.shape[0] >= 1
