@@ -2018,6 +2018,20 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
 
 
 @njit(cache=True, nogil=True)
+def bead_box(mask, reach, box):
+    """The object's bounding box and the box of its bead-scale smoothing, into ``box`` (12,)
+    int64: the bounding box (:func:`mask_bbox`: z0, z1, y0, y1, x0, x1), then the first and
+    the last + 1 voxel (z, y, x) of it grown by ``reach`` (3,) int64 voxels within the crop.
+    Returns False where ``mask`` is empty (``box`` not written)."""
+    if not mask_bbox(mask, box[:6]):
+        return False
+    for a in range(3):
+        box[6 + a] = max(box[2 * a] - reach[a], 0)
+        box[9 + a] = min(box[2 * a + 1] + reach[a], mask.shape[a])
+    return True
+
+
+@njit(cache=True, nogil=True)
 def merged_centres(c, gval, origin_vox, voxel_um, is2d, dist):
     """Bead centres from crop voxels (z, y, x) to um (x, y, z) (in 2D at the crop's plane);
     of centres closer than ``dist`` the one of the brighter seed (:func:`merge_close`).

@@ -1106,10 +1106,11 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
         "fp": fp,
         "fp_off": _kernel_footprint(fp),
         "win": win.astype(np.int64),
+        "reach_vox": np.array(reach, dtype=np.int64),
         # the weights per axis for the kernel ([1.0]: no pass)
         "passes": tuple(np.ones(1) if w is None else w for w in weights),
     }
-    for a in [fp, out["fp_off"], out["win"], *out["passes"]]:
+    for a in [fp, out["fp_off"], out["win"], out["reach_vox"], *out["passes"]]:
         a.setflags(write=False)
     return out
 
@@ -1159,35 +1160,39 @@ def locate_beads(
     sl, sz = 0.3 * d, 0.45 * d
     if engine == "numba":
         from chainshape.contour._kernels import (
+            bead_box,
             bead_mean_shift,
-            mask_bbox,
             masked_gaussian,
             masked_maxima,
             merged_centres,
         )
 
-        # (one kernel for all of it would save ~10 us per object, but its first-use
-        # compilation re-optimises the kernels it calls: +8 s)
+        # (one kernel for all of it would save ~50 us per object, but its first-use
+        # compilation re-optimises the kernels it calls: +6 s)
         img, origin, vox = crop.kernel_args("img")  # float32, C-ordered
         mask = np.ascontiguousarray(crop.mask)
-        bbox = np.empty(6, dtype=np.int64)
-        if not mask_bbox(mask, bbox):
+        b = np.empty(12, dtype=np.int64)
+        if not bead_box(mask, geo["reach_vox"], b):
             return np.empty((0, 3))
-        lo, box = _bead_box(crop, geo, bbox)
+        bbox, lo, hi = b[:6], b[6:9], b[9:]
         # the bead-scale smoothing is read inside the object only: smooth its bounding box
         # plus the filter's radius (the same values there as smoothing the whole crop)
         if crop.img.dtype == np.float32:
             # the smoothing at the object's voxels only (the maxima read nothing else)
-            hi = np.array([b.stop for b in box], dtype=np.int64)
-            shape = tuple(hi - lo)
-            G, P1, P2 = (np.empty(shape, dtype=np.float32) for _ in range(3))
+            G, P1, P2 = np.empty((3, *(hi - lo)), dtype=np.float32)
             masked_gaussian(img, lo, hi, mask, bbox, *geo["passes"], G, P1, P2)
         else:
-            G = ndi.gaussian_filter(crop.img[box], geo["sig"], mode="constant", truncate=3.0)
+            G = ndi.gaussian_filter(
+                crop.img[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]],
+                geo["sig"],
+                mode="constant",
+                truncate=3.0,
+            )
         all_max, pk, gval = masked_maxima(G, mask, lo, bbox, geo["fp_off"])
         # maxima above 0.3 of the object's brightest (its brightest voxel is one of them)
         thr = 0.3 * gval.max()
         if all_max:  # a flat object: the reference's rule
+            box = tuple(slice(a, z) for a, z in zip(lo, hi, strict=True))
             pk = _masked_maxima(G, mask[box], geo["fp"], thr) + lo
             gval = G[tuple((pk - lo).T)]
         else:

@@ -784,6 +784,41 @@ def test_merge_close_equals_python():
     np.testing.assert_array_equal(got, ref)
 
 
+@pytest.mark.parametrize("is2d", [False, True])
+def test_bead_box_and_merged_centres_equal_numpy(is2d):
+    from chainshape.contour._kernels import bead_box, merged_centres
+    from chainshape.contour.centerline import _bead_box, _bead_geometry, _bead_xyz
+
+    shape = (1, 40, 47) if is2d else (9, 40, 47)
+    mask = _smooth_field(3, shape=shape) > 1.2
+    vox = np.array([0.5, 0.2, 0.2])
+    crop = _Crop(mask.astype(np.float32), mask, mask, np.array([4.0, 10.0, 20.0]), vox, is2d)
+    geo = _bead_geometry(1.48, tuple(vox), is2d)
+    nz = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    bbox = [x for i in nz for x in (int(i[0]), int(i[-1]) + 1)]
+    lo, box = _bead_box(crop, geo, bbox)
+    got = np.empty(12, dtype=np.int64)
+    assert bead_box(mask, geo["reach_vox"], got)
+    # integer box arithmetic: equal; the reach cut by the crop's edges on some sides
+    assert got.tolist() == bbox + lo.tolist() + [b.stop for b in box]
+    assert not bead_box(np.zeros(shape, dtype=bool), geo["reach_vox"], got)
+    # centres (some closer than d / 2) to um and merged, as locate_beads' reference does it
+    rng = np.random.default_rng(9)
+    c = rng.uniform(0, 8, size=(30, 3)) * [0 if is2d else 1, 4, 4]
+    gval = rng.permutation(30).astype(np.float64)
+    xyz = _bead_xyz(crop, c)
+    close = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2)) < 0.74
+    keep = np.zeros(30, dtype=bool)
+    for i in np.argsort(-gval):
+        if not (close[i] & keep).any():
+            keep[i] = True
+    ref = xyz[keep]
+    out = merged_centres(c, gval, crop.origin_vox, vox, is2d, 0.74)
+    assert 3 < ref.shape[0] < 30
+    # the same products and sums: equal
+    np.testing.assert_array_equal(out, ref)
+
+
 @pytest.mark.parametrize("n", [3, 4, 5, 12])
 def test_bead_curve_equals_scipy_spline(n):
     from chainshape.contour.centerline import _bead_centerline
