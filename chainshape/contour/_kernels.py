@@ -1486,19 +1486,20 @@ def masked_maxima(G, mask, lo, roi, off):
                     continue
                 g = gflat[base_g + i]
                 is_max = True
-                if inner and i - mx >= x0 and i + mx < x1:
-                    for o in range(off.shape[0]):
-                        if mflat[base_m + i + d_m[o]] and gflat[base_g + i + d_g[o]] > g:
-                            is_max = False
-                            break
-                else:
-                    for o in range(off.shape[0]):
+                inside = inner and i - mx >= x0 and i + mx < x1
+                for o in range(off.shape[0]):
+                    if inside:
+                        im = base_m + i + d_m[o]
+                        ig = base_g + i + d_g[o]
+                    else:
                         kk = min(max(k + off[o, 0], z0), z1 - 1)
                         jj = min(max(j + off[o, 1], y0), y1 - 1)
                         ii = min(max(i + off[o, 2], x0), x1 - 1)
-                        if mask[kk, jj, ii] and G[kk - lo[0], jj - lo[1], ii - lo[2]] > g:
-                            is_max = False
-                            break
+                        im = (kk * ny + jj) * nx + ii
+                        ig = ((kk - lo[0]) * gy + jj - lo[1]) * gx + ii - lo[2]
+                    if mflat[im] and gflat[ig] > g:
+                        is_max = False
+                        break
                 if not is_max:
                     all_max = False
                     continue
