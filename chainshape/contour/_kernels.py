@@ -2013,9 +2013,10 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                 dst[i] = out[i]
 
 
-# --------------------------------------------------------------------------- bead centres in um
-# (bead2: the bead stage of the contour speed work). The end of locate_beads' numba path; its
-# reference is locate_beads(..., engine="python") (_bead_xyz, np.argsort, the greedy merge).
+# --------------------------------------------------------------------------- bead stage glue
+# (bead2: the bead stage of the contour speed work). The object's boxes and the end of
+# locate_beads' numba path (um, order, merge); their reference is locate_beads(...,
+# engine="python") (_bead_box, _bead_xyz, np.argsort, the greedy merge).
 
 
 @njit(cache=True, nogil=True)
