@@ -1462,18 +1462,42 @@ def masked_maxima(G, mask, lo, roi, off):
     vals = np.empty(cap, dtype=G.dtype)
     n = 0
     all_max = True
+    # where the whole footprint lies inside roi: flat offsets, no clamping (the same tests)
+    nz, ny, nx = mask.shape
+    gz, gy, gx = G.shape
+    mz, my, mx = 0, 0, 0
+    d_m = np.empty(off.shape[0], dtype=np.int64)
+    d_g = np.empty(off.shape[0], dtype=np.int64)
+    for o in range(off.shape[0]):
+        mz = max(mz, abs(off[o, 0]))
+        my = max(my, abs(off[o, 1]))
+        mx = max(mx, abs(off[o, 2]))
+        d_m[o] = (off[o, 0] * ny + off[o, 1]) * nx + off[o, 2]
+        d_g[o] = (off[o, 0] * gy + off[o, 1]) * gx + off[o, 2]
+    mflat = mask.ravel()
+    gflat = G.ravel()
     for k in range(z0, z1):
         for j in range(y0, y1):
+            inner = k - mz >= z0 and k + mz < z1 and j - my >= y0 and j + my < y1
+            base_m = (k * ny + j) * nx
+            base_g = ((k - lo[0]) * gy + j - lo[1]) * gx - lo[2]
             for i in range(x0, x1):
-                if not mask[k, j, i]:
+                if not mflat[base_m + i]:
                     continue
-                g = G[k - lo[0], j - lo[1], i - lo[2]]
+                g = gflat[base_g + i]
                 is_max = True
+                inside = inner and i - mx >= x0 and i + mx < x1
                 for o in range(off.shape[0]):
-                    kk = min(max(k + off[o, 0], z0), z1 - 1)
-                    jj = min(max(j + off[o, 1], y0), y1 - 1)
-                    ii = min(max(i + off[o, 2], x0), x1 - 1)
-                    if mask[kk, jj, ii] and G[kk - lo[0], jj - lo[1], ii - lo[2]] > g:
+                    if inside:
+                        im = base_m + i + d_m[o]
+                        ig = base_g + i + d_g[o]
+                    else:
+                        kk = min(max(k + off[o, 0], z0), z1 - 1)
+                        jj = min(max(j + off[o, 1], y0), y1 - 1)
+                        ii = min(max(i + off[o, 2], x0), x1 - 1)
+                        im = (kk * ny + jj) * nx + ii
+                        ig = ((kk - lo[0]) * gy + jj - lo[1]) * gx + ii - lo[2]
+                    if mflat[im] and gflat[ig] > g:
                         is_max = False
                         break
                 if not is_max:
@@ -1493,13 +1517,37 @@ def masked_maxima(G, mask, lo, roi, off):
 
 
 @njit(cache=True, nogil=True)
+def _gauss_row(w, f, alpha, tab, out):
+    """``out[k + w] = exp(-alpha (k - f)^2)`` for k = -w..w from ``tab[k + w] = exp(-alpha
+    k^2)`` and three exponentials (exp(-alpha f^2) exp(2 alpha f)^k: a few ulp from the
+    direct value)."""
+    e0 = np.exp(-alpha * f * f)
+    up = np.exp(2.0 * alpha * f)
+    dn = 1.0 / up
+    out[w] = tab[w] * e0
+    p = e0
+    m = e0
+    for k in range(1, w + 1):
+        p *= up
+        m *= dn
+        out[w + k] = tab[w + k] * p
+        out[w - k] = tab[w - k] * m
+
+
+@njit(cache=True, nogil=True)
 def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c):
     """Gaussian-weighted, laterally tapered mean shift of bead centres (in place).
 
     The weights of ``centerline._bead_mean_shift_python`` (the reference): a window of
     ``2 win + 1`` voxels per axis around the voxel nearest the centre, zero beyond the crop,
-    negative intensities as zero; the Gaussian's lateral and axial factors and the taper are
-    tabulated once per iteration (the same weights to rounding).
+    negative intensities as zero; each iteration moves a centre to the weighted mean (a step
+    of at most 0.3 d per axis, kept inside the crop), until it moves less than 1e-3 voxels or
+    ``n_iter`` times. The Gaussian's factors per axis are tabulated once per iteration
+    (:func:`_gauss_row`), the lateral weights only where the taper is non-zero, and the sums
+    are taken about the window's centre voxel, over z first per lateral voxel: the same
+    weights and the same sums to rounding (~1e-15 relative). (On ordinary chains the 1e-3
+    stop is not reached in 10 iterations: along the chain the fixed point is approached
+    linearly, by a factor ~0.79 per iteration, the neighbours' light under the taper.)
 
     Parameters
     ----------
@@ -1514,69 +1562,84 @@ def bead_mean_shift(img, win, voxel_um, d, sl, sz, taper_out, taper_w, n_iter, c
     """
     nz, ny, nx = img.shape
     wz, wy, wx = win[0], win[1], win[2]
-    ez = np.empty(2 * wz + 1)
-    eyx = np.empty((2 * wy + 1, 2 * wx + 1))
-    ex = np.empty(2 * wx + 1)
-    # per window row, the first and last column (crop indices) with a non-zero taper
-    x_lo = np.empty(2 * wy + 1, dtype=np.int64)
-    x_hi = np.empty(2 * wy + 1, dtype=np.int64)
+    vz, vy, vx = voxel_um[0], voxel_um[1], voxel_um[2]
+    az = vz * vz / (2.0 * sz * sz)
+    ay = vy * vy / (2.0 * sl * sl)
+    ax_ = vx * vx / (2.0 * sl * sl)
+    tz, ty, tx = np.empty(2 * wz + 1), np.empty(2 * wy + 1), np.empty(2 * wx + 1)
+    for k in range(-wz, wz + 1):
+        tz[k + wz] = np.exp(-az * k * k)
+    for k in range(-wy, wy + 1):
+        ty[k + wy] = np.exp(-ay * k * k)
+    for k in range(-wx, wx + 1):
+        tx[k + wx] = np.exp(-ax_ * k * k)
+    ez, ey, ex = np.empty(2 * wz + 1), np.empty(2 * wy + 1), np.empty(2 * wx + 1)
+    col_a, col_z, col_w = np.empty(2 * wx + 1), np.empty(2 * wx + 1), np.empty(2 * wx + 1)
     limits = (nz - 1.0, ny - 1.0, nx - 1.0)
     big_r = taper_out * d
+    big_r2 = big_r * big_r
+    inv_tw = 1.0 / (taper_w * d)
     for q in range(c.shape[0]):
         for _ in range(n_iter):
             b0 = int(np.rint(c[q, 0]))
             b1 = int(np.rint(c[q, 1]))
             b2 = int(np.rint(c[q, 2]))
-            for a in range(2 * wz + 1):
-                dz = (b0 - wz + a - c[q, 0]) * voxel_um[0]
-                ez[a] = np.exp(-(dz * dz) / (2 * sz * sz))
-            for b in range(2 * wx + 1):
-                dx = (b2 - wx + b - c[q, 2]) * voxel_um[2]
-                ex[b] = np.exp(-(dx * dx) / (2 * sl * sl))
-            j_lo = max(b1 - wy, 0)
-            j_hi = min(b1 + wy, ny - 1)
-            for i1 in range(j_lo, j_hi + 1):
-                a = i1 - b1 + wy
-                dy = (i1 - c[q, 1]) * voxel_um[1]
-                ey = np.exp(-(dy * dy) / (2 * sl * sl))
-                # the taper is zero beyond big_r laterally: only the columns within it (one
-                # voxel of margin; each weight still tested)
-                half = np.sqrt(max(big_r * big_r - dy * dy, 0.0)) / voxel_um[2] + 1.0
-                lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
-                hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
-                if abs(dy) > big_r * (1.0 + 1e-9):
-                    hi_x = lo_x - 1
-                x_lo[a] = lo_x
-                x_hi[a] = hi_x
-                for i2 in range(lo_x, hi_x + 1):
-                    dx = (i2 - c[q, 2]) * voxel_um[2]
-                    r = np.sqrt(dy * dy + dx * dx)
-                    t = (big_r - r) / (taper_w * d)
-                    if t <= 0.0:
-                        eyx[a, i2 - b2 + wx] = 0.0
-                        continue
-                    if t > 1.0:
-                        t = 1.0
-                    eyx[a, i2 - b2 + wx] = t * t * (ey * ex[i2 - b2 + wx])
+            f0, f1, f2 = c[q, 0] - b0, c[q, 1] - b1, c[q, 2] - b2
+            _gauss_row(wz, f0, az, tz, ez)
+            _gauss_row(wy, f1, ay, ty, ey)
+            _gauss_row(wx, f2, ax_, tx, ex)
+            z_lo = max(b0 - wz, 0)
+            z_hi = min(b0 + wz, nz - 1)
             den = 0.0
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
-            for i0 in range(max(b0 - wz, 0), min(b0 + wz, nz - 1) + 1):
-                fz = ez[i0 - b0 + wz]
-                for i1 in range(j_lo, j_hi + 1):
-                    a = i1 - b1 + wy
-                    for i2 in range(x_lo[a], x_hi[a] + 1):
-                        # negative intensities weigh 0 (no branch: adding zeros is exact)
-                        wf = eyx[a, i2 - b2 + wx] * fz * max(img[i0, i1, i2], np.float32(0.0))
-                        den += wf
-                        s0 += wf * i0
-                        s1 += wf * i1
-                        s2 += wf * i2
+            for i1 in range(max(b1 - wy, 0), min(b1 + wy, ny - 1) + 1):
+                dy = (i1 - c[q, 1]) * vy
+                if dy * dy > big_r2 * (1.0 + 2e-9):
+                    continue  # the taper is zero beyond big_r laterally
+                # the columns within big_r (floor / ceil: a column left out has |dx| within
+                # rounding of big_r, a weight of ~1e-30; each weight still computed)
+                half = np.sqrt(max(big_r2 - dy * dy, 0.0)) / vx
+                lo_x = max(b2 - wx, 0, int(np.floor(c[q, 2] - half)))
+                hi_x = min(b2 + wx, nx - 1, int(np.ceil(c[q, 2] + half)))
+                gy = ey[i1 - b1 + wy]
+                nc = hi_x - lo_x + 1
+                # over z at each column of the row (element-wise: vectorised), negative
+                # intensities weighing 0
+                for k in range(nc):
+                    col_a[k] = 0.0
+                    col_z[k] = 0.0
+                for i0 in range(z_lo, z_hi + 1):
+                    e = ez[i0 - b0 + wz]
+                    ek = e * (i0 - b0)
+                    row = img[i0, i1, lo_x : hi_x + 1]
+                    for k in range(nc):
+                        m = max(np.float64(row[k]), 0.0)
+                        col_a[k] += e * m
+                        col_z[k] += ek * m
+                # the weights (branch-free: vectorised; a zero weight adds exact zeros)
+                for k in range(nc):
+                    dx = (lo_x + k - c[q, 2]) * vx
+                    t = min(max((big_r - np.sqrt(dy * dy + dx * dx)) * inv_tw, 0.0), 1.0)
+                    col_w[k] = t * t * (gy * ex[lo_x + k - b2 + wx])
+                rd = 0.0
+                rx = 0.0
+                rz = 0.0
+                for k in range(nc):
+                    w = col_w[k]
+                    wa = w * col_a[k]
+                    rd += wa
+                    rx += wa * (lo_x + k - b2)
+                    rz += w * col_z[k]
+                den += rd
+                s0 += rz
+                s1 += rd * (i1 - b1)
+                s2 += rx
             if den <= 0.0:
                 break
             moved = 0.0
-            new = (s0 / den, s1 / den, s2 / den)
+            new = (b0 + s0 / den, b1 + s1 / den, b2 + s2 / den)
             for ax in range(3):
                 lim = 0.3 * d / voxel_um[ax]
                 step = min(max(new[ax] - c[q, ax], -lim), lim)
@@ -1948,6 +2011,71 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
             dst = G[kz, b, ia : ib + 1]
             for i in range(out.size):
                 dst[i] = out[i]
+
+
+# --------------------------------------------------------------------------- bead stage glue
+# (bead2: the bead stage of the contour speed work). The object's boxes and the end of
+# locate_beads' numba path (um, order, merge); their reference is locate_beads(...,
+# engine="python") (_bead_box, _bead_xyz, np.argsort, the greedy merge).
+
+
+@njit(cache=True, nogil=True)
+def bead_box(mask, reach, box):
+    """The object's bounding box and the box of its bead-scale smoothing, into ``box`` (12,)
+    int64: the bounding box (:func:`mask_bbox`: z0, z1, y0, y1, x0, x1), then the first and
+    the last + 1 voxel (z, y, x) of it grown by ``reach`` (3,) int64 voxels within the crop.
+    Returns False where ``mask`` is empty (``box`` not written)."""
+    if not mask_bbox(mask, box[:6]):
+        return False
+    for a in range(3):
+        box[6 + a] = max(box[2 * a] - reach[a], 0)
+        box[9 + a] = min(box[2 * a + 1] + reach[a], mask.shape[a])
+    return True
+
+
+@njit(cache=True, nogil=True)
+def merged_centres(c, gval, origin_vox, voxel_um, is2d, dist):
+    """Bead centres from crop voxels (z, y, x) to um (x, y, z) (in 2D at the crop's plane);
+    of centres closer than ``dist`` the one of the brighter seed (:func:`merge_close`).
+
+    Parameters
+    ----------
+    c : (k, 3) float64, the centres, crop voxels (z, y, x)
+    gval : (k,) float, the seeds' smoothed intensity (the brightest is kept first; equal
+        ones in the seeds' order)
+    origin_vox : (3,) float64, the crop's first voxel in the stack (z, y, x)
+    voxel_um : (3,) float64
+    is2d : bool
+    dist : float, um
+
+    Returns
+    -------
+    (m, 3) float64, the kept centres (x, y, z) um, in the seeds' order
+    """
+    n = c.shape[0]
+    xyz = np.empty((n, 3))
+    for i in range(n):
+        xyz[i, 0] = (c[i, 2] + origin_vox[2]) * voxel_um[2]
+        xyz[i, 1] = (c[i, 1] + origin_vox[1]) * voxel_um[1]
+        if is2d:
+            xyz[i, 2] = origin_vox[0] * voxel_um[0]
+        else:
+            xyz[i, 2] = (c[i, 0] + origin_vox[0]) * voxel_um[0]
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):  # by gval, largest first (a stable insertion sort: k is tens)
+        j = i
+        while j > 0 and gval[order[j - 1]] < gval[i]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+    keep = np.empty(n, dtype=np.bool_)
+    merge_close(xyz, order, dist, keep)
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            xyz[m] = xyz[i]
+            m += 1
+    return xyz[:m].copy()
 
 
 # --------------------------------------------------------------------------- path: object crop,

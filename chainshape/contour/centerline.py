@@ -1106,10 +1106,11 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
         "fp": fp,
         "fp_off": _kernel_footprint(fp),
         "win": win.astype(np.int64),
+        "reach_vox": np.array(reach, dtype=np.int64),
         # the weights per axis for the kernel ([1.0]: no pass)
         "passes": tuple(np.ones(1) if w is None else w for w in weights),
     }
-    for a in [fp, out["fp_off"], out["win"], *out["passes"]]:
+    for a in [fp, out["fp_off"], out["win"], out["reach_vox"], *out["passes"]]:
         a.setflags(write=False)
     return out
 
@@ -1117,12 +1118,12 @@ def _bead_geometry(d: float, voxel_um: tuple, is2d: bool) -> dict:
 def _bead_box(crop: _Crop, geo: dict, bbox) -> tuple[np.ndarray, tuple]:
     """The first voxel (3,) and the slices of the object's bounding box ``bbox`` (z0, z1, y0,
     y1, x0, x1) grown by the smoothing's reach, within the crop."""
-    lo = np.array([max(bbox[2 * a] - r, 0) for a, r in enumerate(geo["reach"])], dtype=np.int64)
-    box = tuple(
-        slice(lo[a], min(bbox[2 * a + 1] + r, n))
-        for a, (r, n) in enumerate(zip(geo["reach"], crop.mask.shape, strict=True))
-    )
-    return lo, box
+    reach = geo["reach"]
+    shape = crop.mask.shape
+    lo = [max(int(bbox[0]) - reach[0], 0), max(int(bbox[2]) - reach[1], 0)]
+    lo.append(max(int(bbox[4]) - reach[2], 0))
+    box = tuple(slice(lo[a], min(int(bbox[2 * a + 1]) + reach[a], shape[a])) for a in range(3))
+    return np.array(lo, dtype=np.int64), box
 
 
 def _bead_xyz(crop: _Crop, c: np.ndarray) -> np.ndarray:
@@ -1155,36 +1156,43 @@ def locate_beads(
     engine = resolve_engine(engine)
     d = float(bead_diameter_um)
     v = crop.voxel_um
-    geo = _bead_geometry(d, tuple(float(x) for x in v), bool(crop.is2d))
+    geo = _bead_geometry(d, tuple(map(float, v)), bool(crop.is2d))
     sl, sz = 0.3 * d, 0.45 * d
     if engine == "numba":
         from chainshape.contour._kernels import (
+            bead_box,
             bead_mean_shift,
             masked_gaussian,
             masked_maxima,
-            merge_close,
+            merged_centres,
         )
 
-        mask = crop.mask
-        bbox = _mask_bbox(mask)
-        if bbox is None:
+        # (one kernel for all of it would save ~50 us per object, but its first-use
+        # compilation re-optimises the kernels it calls: +6 s)
+        img, origin, vox = crop.kernel_args("img")  # float32, C-ordered
+        mask = np.ascontiguousarray(crop.mask)
+        b = np.empty(12, dtype=np.int64)
+        if not bead_box(mask, geo["reach_vox"], b):
             return np.empty((0, 3))
-        lo, box = _bead_box(crop, geo, bbox)
+        bbox, lo, hi = b[:6], b[6:9], b[9:]
         # the bead-scale smoothing is read inside the object only: smooth its bounding box
         # plus the filter's radius (the same values there as smoothing the whole crop)
         if crop.img.dtype == np.float32:
             # the smoothing at the object's voxels only (the maxima read nothing else)
-            img = np.ascontiguousarray(crop.img)
-            hi = np.array([b.stop for b in box], dtype=np.int64)
-            shape = tuple(hi - lo)
-            G, P1, P2 = (np.empty(shape, dtype=np.float32) for _ in range(3))
+            G, P1, P2 = np.empty((3, *(hi - lo)), dtype=np.float32)
             masked_gaussian(img, lo, hi, mask, bbox, *geo["passes"], G, P1, P2)
         else:
-            G = ndi.gaussian_filter(crop.img[box], geo["sig"], mode="constant", truncate=3.0)
+            G = ndi.gaussian_filter(
+                crop.img[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]],
+                geo["sig"],
+                mode="constant",
+                truncate=3.0,
+            )
         all_max, pk, gval = masked_maxima(G, mask, lo, bbox, geo["fp_off"])
         # maxima above 0.3 of the object's brightest (its brightest voxel is one of them)
         thr = 0.3 * gval.max()
         if all_max:  # a flat object: the reference's rule
+            box = tuple(slice(a, z) for a, z in zip(lo, hi, strict=True))
             pk = _masked_maxima(G, mask[box], geo["fp"], thr) + lo
             gval = G[tuple((pk - lo).T)]
         else:
@@ -1193,14 +1201,8 @@ def locate_beads(
         if pk.shape[0] == 0:
             return np.empty((0, 3))
         c = pk.astype(float)
-        img = np.ascontiguousarray(crop.img, dtype=np.float32)
-        bead_mean_shift(
-            img, geo["win"], v.astype(np.float64), d, sl, sz, TAPER_OUT, TAPER_W, n_iter, c
-        )
-        xyz = _bead_xyz(crop, c)
-        keep = np.empty(xyz.shape[0], dtype=bool)
-        merge_close(xyz, np.argsort(-gval), 0.5 * d, keep)
-        return xyz[keep]
+        bead_mean_shift(img, geo["win"], vox, d, sl, sz, TAPER_OUT, TAPER_W, n_iter, c)
+        return merged_centres(c, gval.astype(np.float64), origin, vox, bool(crop.is2d), 0.5 * d)
     nzi = [
         np.flatnonzero(crop.mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)
     ]

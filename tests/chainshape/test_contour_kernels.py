@@ -67,9 +67,10 @@ def test_bead_mean_shift_numba_equals_numpy():
     c0 = ch.beads_um[:, ::-1] / vox + rng.uniform(-1.5, 1.5, size=(8, 3))
     ref = _bead_mean_shift_python(imgp, pad, off, vox, d, 0.3 * d, 0.45 * d, 10, limits, c0)
     got = c0.copy()
-    # the kernel reads the unpadded crop (zero beyond it) and tabulates the Gaussian's factors
-    # (exp(a) exp(b) for exp(a + b): the same weights to ~1e-16 relative): the same centres to
-    # ~1e-13 voxels after 10 contracting iterations; 1e-9 leaves a wide margin
+    # the kernel reads the unpadded crop (zero beyond it), tabulates the Gaussian's factors
+    # (exp(a) exp(b) for exp(a + b), powers of one exponential: the same weights to a few ulp)
+    # and sums in another order: the same centres to ~1e-13 voxels after 10 contracting
+    # iterations; 1e-9 leaves a wide margin
     bead_mean_shift(
         np.ascontiguousarray(img),
         pad.astype(np.int64),
@@ -114,6 +115,32 @@ def test_engines_give_the_same_beads_and_engine_names(order):
     assert resolve_engine("auto") == "numba"
     with pytest.raises(InputError, match="engine"):
         resolve_engine("gpu")
+
+
+def test_engines_give_the_same_beads_for_a_flat_and_an_empty_object():
+    from chainshape.contour._kernels import masked_maxima
+    from chainshape.contour.centerline import _bead_geometry
+
+    vox = np.array([0.5, 0.2, 0.2])
+    # a flat object (every voxel the same after the smoothing: the interior of a uniform
+    # slab): the maxima kernel says so and locate_beads applies the reference's rule
+    img = np.zeros((12, 40, 40), dtype=np.float32)
+    img[1:11, 2:38, 2:38] = 100.0
+    mask = np.zeros(img.shape, dtype=bool)
+    mask[5:7, 18:22, 18:22] = True
+    crop = _Crop(img, img, mask, np.array([2.0, 3.0, 4.0]), vox, False)
+    geo = _bead_geometry(1.48, tuple(vox), False)
+    bbox = np.array([5, 7, 18, 22, 18, 22])
+    all_max, _, _ = masked_maxima(img, mask, np.zeros(3, dtype=np.int64), bbox, geo["fp_off"])
+    assert all_max
+    a = locate_beads(crop, bead_diameter_um=1.48, engine="python")
+    b = locate_beads(crop, bead_diameter_um=1.48, engine="numba")
+    assert a.shape[0] >= 1
+    # the same seeds (the reference's rule in both), the mean shift to rounding
+    np.testing.assert_allclose(b, a, atol=1e-9)
+    empty = _Crop(img, img, np.zeros(img.shape, dtype=bool), np.zeros(3), vox, False)
+    for engine in ("python", "numba"):
+        assert locate_beads(empty, bead_diameter_um=1.48, engine=engine).shape == (0, 3)
 
 
 # --------------------------------------------------------------------------- segmentation kernels
@@ -755,6 +782,41 @@ def test_merge_close_equals_python():
     merge_close(xyz, order, 0.7, got)
     assert 3 < ref.sum() < 40
     np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("is2d", [False, True])
+def test_bead_box_and_merged_centres_equal_numpy(is2d):
+    from chainshape.contour._kernels import bead_box, merged_centres
+    from chainshape.contour.centerline import _bead_box, _bead_geometry, _bead_xyz
+
+    shape = (1, 40, 47) if is2d else (9, 40, 47)
+    mask = _smooth_field(3, shape=shape) > 1.2
+    vox = np.array([0.5, 0.2, 0.2])
+    crop = _Crop(mask.astype(np.float32), mask, mask, np.array([4.0, 10.0, 20.0]), vox, is2d)
+    geo = _bead_geometry(1.48, tuple(vox), is2d)
+    nz = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    bbox = [x for i in nz for x in (int(i[0]), int(i[-1]) + 1)]
+    lo, box = _bead_box(crop, geo, bbox)
+    got = np.empty(12, dtype=np.int64)
+    assert bead_box(mask, geo["reach_vox"], got)
+    # integer box arithmetic: equal; the reach cut by the crop's edges on some sides
+    assert got.tolist() == bbox + lo.tolist() + [b.stop for b in box]
+    assert not bead_box(np.zeros(shape, dtype=bool), geo["reach_vox"], got)
+    # centres (some closer than d / 2) to um and merged, as locate_beads' reference does it
+    rng = np.random.default_rng(9)
+    c = rng.uniform(0, 8, size=(30, 3)) * [0 if is2d else 1, 4, 4]
+    gval = rng.permutation(30).astype(np.float64)
+    xyz = _bead_xyz(crop, c)
+    close = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2)) < 0.74
+    keep = np.zeros(30, dtype=bool)
+    for i in np.argsort(-gval):
+        if not (close[i] & keep).any():
+            keep[i] = True
+    ref = xyz[keep]
+    out = merged_centres(c, gval, crop.origin_vox, vox, is2d, 0.74)
+    assert 3 < ref.shape[0] < 30
+    # the same products and sums: equal
+    np.testing.assert_array_equal(out, ref)
 
 
 @pytest.mark.parametrize("n", [3, 4, 5, 12])
