@@ -300,6 +300,150 @@ def upsample_labels(labels, b, out):
             out[k, j, i] = last
 
 
+# --------------------------------------------------------------------------- segmentation:
+# fused whole-stack passes (seg2): block medians, robust sigma, residual + binning in one pass
+
+
+@njit(cache=True, nogil=True)
+def _select(a, n, k):
+    """Rearrange ``a[:n]`` so that ``a[k]`` holds the value of rank k, the values before it
+    are <= and those after it >= (Wirth's selection); returns ``a[k]``."""
+    lo = 0
+    hi = n - 1
+    while lo < hi:
+        x = a[k]
+        i = lo
+        j = hi
+        while True:
+            while a[i] < x:
+                i += 1
+            while x < a[j]:
+                j -= 1
+            if i <= j:
+                t = a[i]
+                a[i] = a[j]
+                a[j] = t
+                i += 1
+                j -= 1
+            if i > j:
+                break
+        if j < k:
+            lo = i
+        if k < i:
+            hi = j
+    return a[k]
+
+
+@njit(cache=True, nogil=True)
+def _median_inplace(a, n):
+    """``np.median(a[:n])`` of finite values, ``a[:n]`` reordered. As NumPy: the middle value,
+    or the mean of the two middle ones, summed from +0.0 (so -0.0 gives +0.0) in the array's
+    precision."""
+    k = n // 2
+    hi = _select(a, n, k)
+    if n % 2:
+        s = hi
+    else:
+        lo = a[0]
+        for q in range(1, k):
+            lo = max(lo, a[q])
+        s = lo + hi
+    if s == 0:
+        s = abs(s)
+    return s if n % 2 else s * 0.5
+
+
+@njit(cache=True, nogil=True)
+def median_abs_deviation(x):
+    """Median absolute deviation from the median of a float64 sample (``x`` overwritten):
+    ``np.median(np.abs(x - np.median(x)))``, the same value."""
+    n = x.size
+    med = _median_inplace(x, n)
+    for q in range(n):
+        x[q] = abs(x[q] - med)
+    return _median_inplace(x, n)
+
+
+@njit(cache=True, parallel=True)
+def block_medians(img, ylo, xlo, by, bx, step, out):
+    """Medians of lateral blocks, per slice, of the float32 values of a stack.
+
+    img : (nz, ny, nx) uint8, uint16 or float32; out : (nz, gy, gx) float32, written:
+    ``out[k, g, h]`` = ``np.median`` of ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])``
+    with ``y0 = ylo + g by``, ``x0 = xlo + h bx``.
+    """
+    nz, gy, gx = out.shape
+    n = ((by + step - 1) // step) * ((bx + step - 1) // step)
+    for t in prange(nz * gy):
+        k = t // gy
+        g = t % gy
+        buf = np.empty(n, dtype=np.float32)
+        for h in range(gx):
+            m = 0
+            for q in range(0, by, step):
+                for p in range(0, bx, step):
+                    buf[m] = np.float32(img[k, ylo + g * by + q, xlo + h * bx + p])
+                    m += 1
+            out[k, g, h] = _median_inplace(buf, n)
+
+
+@njit(cache=True, parallel=True)
+def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
+    """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, and its lateral
+    b x b means as :func:`bin_mean` (one pass; the same values); counts the saturated voxels.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) uint8, uint16 or float32
+    med, iy, ty, ix, tx : as :func:`bilinear_field` (``med`` (nz, 1, 1) and zero weights for
+        one value per slice)
+    sat : int, the saturation value of ``img``'s type (< 0: not counted)
+    b : int, lateral binning (1: ``binned`` not written)
+    res : (nz, ny, nx) float32, written
+    binned : (nz, ny // b, nx // b) float32, written when b > 1
+
+    Returns
+    -------
+    int, the number of voxels of ``img`` equal to ``sat``.
+    """
+    nz, ny, nx = img.shape
+    gy, gx = med.shape[1], med.shape[2]
+    ng = (ny + b - 1) // b
+    my = binned.shape[1] if b > 1 else 0
+    mx = binned.shape[2] if b > 1 else 0
+    inv = np.float32(1.0 / (b * b))
+    n_sat = 0
+    for t in prange(nz * ng):
+        k = t // ng
+        g = t % ng
+        row = np.empty(gx, dtype=np.float64)
+        acc = np.zeros(mx, dtype=np.float32)
+        for q in range(b):
+            j = g * b + q
+            if j >= ny:
+                break
+            j0 = iy[j]
+            j1 = min(j0 + 1, gy - 1)
+            for h in range(gx):
+                row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+            for i in range(nx):
+                i0 = ix[i]
+                i1 = min(i0 + 1, gx - 1)
+                bg = np.float32((1.0 - tx[i]) * row[i0] + tx[i] * row[i1])
+                v = img[k, j, i]
+                if sat >= 0 and v == sat:
+                    n_sat += 1
+                res[k, j, i] = np.float32(v) - bg
+            if g < my:
+                for i in range(mx):
+                    for p in range(b):
+                        acc[i] += res[k, j, i * b + p]
+        if g < my:
+            for i in range(mx):
+                binned[k, g, i] = acc[i] * inv
+    return n_sat
+
+
 # --------------------------------------------------------------------------- centre lines
 
 

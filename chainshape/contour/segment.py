@@ -151,12 +151,31 @@ class Segmentation:
 
 def robust_sigma(values: np.ndarray) -> float:
     """1.4826 * median absolute deviation (Gaussian-consistent), of a sample of ``values``."""
+    v = _sigma_sample(values)
+    med = np.median(v)
+    return float(1.4826 * np.median(np.abs(v - med)))
+
+
+def _sigma_sample(values: np.ndarray) -> np.ndarray:
+    """The float64 sample of :func:`robust_sigma` (a copy)."""
     v = np.asarray(values).ravel()
     if v.size > 600_000:  # a strided sample of ~300 000 values: 0.1 % precision on sigma
         v = v[:: v.size // 300_000]
-    v = v.astype(np.float64)
-    med = np.median(v)
-    return float(1.4826 * np.median(np.abs(v - med)))
+    return v.astype(np.float64)
+
+
+def _robust_sigma(values: np.ndarray, engine: str) -> float:
+    """:func:`robust_sigma`, its medians by the selection kernel with ``engine="numba"`` (the
+    same value)."""
+    if engine != "numba" or np.asarray(values).size == 0:
+        return robust_sigma(values)
+    from chainshape.contour._kernels import median_abs_deviation
+
+    return float(1.4826 * median_abs_deviation(_sigma_sample(values)))
+
+
+#: input types whose float32 values the numba kernels of the background read directly
+_KERNEL_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32))
 
 
 def estimate_background(
@@ -180,37 +199,57 @@ def estimate_background(
         If every block median is within this of its slice's median, return the per-slice
         medians (broadcast, read-only) instead of the interpolated field.
     engine : {"python", "numba"}
-        The interpolation by NumPy or by the kernel of :mod:`chainshape.contour._kernels` (same
-        values to float32 rounding).
+        The block medians and the interpolation by NumPy or by the kernels of
+        :mod:`chainshape.contour._kernels` (the same medians; the interpolation to float32
+        rounding).
     """
-    nz, ny, nx = stack.shape
-    by = max(int(round(block_um / voxel_um[1])), 4)
-    bx = max(int(round(block_um / voxel_um[2])), 4)
-    gy, gx = max(ny // by, 1), max(nx // bx, 1)
-    if gy == 1 and gx == 1:
-        med = np.median(stack.reshape(nz, -1), axis=1)
+    kind, med, weights = _background_nodes(stack, voxel_um, block_um, flat_tolerance, engine)
+    if kind == "one block":
         return np.broadcast_to(med[:, None, None], stack.shape).astype(np.float32)
-    cy, cx = gy * by if gy > 1 else ny, gx * bx if gx > 1 else nx
-    ylo, xlo = (ny - cy) // 2, (nx - cx) // 2
-    # median of every second pixel of each block (plenty for a smooth background), (nz, gy, gx)
-    med = _block_medians(stack, ylo, xlo, (gy, gx), (cy // gy, cx // gx))
-    if flat_tolerance is not None:
-        per_slice = np.median(med.reshape(nz, -1), axis=1)
-        if np.max(np.abs(med - per_slice[:, None, None])) <= flat_tolerance:
-            # flat within the tolerance: one value per slice, no interpolation needed
-            return np.broadcast_to(per_slice[:, None, None], stack.shape)
-    # bilinear interpolation between block centres (edges extended), as two matrix products
-    yc = ylo + (np.arange(gy) + 0.5) * (cy / gy) - 0.5
-    xc = xlo + (np.arange(gx) + 0.5) * (cx / gx) - 0.5
-    iy, ty = _interp_weights(np.arange(ny), yc)
-    ix, tx = _interp_weights(np.arange(nx), xc)
+    if kind == "flat":
+        return np.broadcast_to(med[:, None, None], stack.shape)
     if engine == "numba":
         from chainshape.contour._kernels import bilinear_field
 
         out = np.empty(stack.shape, dtype=np.float32)
-        bilinear_field(med, iy, ty, ix, tx, out)
+        bilinear_field(med, *weights, out)
         return out
-    return _bilinear_python(med, iy, ty, ix, tx)
+    return _bilinear_python(med, *weights)
+
+
+def _background_nodes(stack, voxel_um, block_um: float, flat_tolerance, engine: str):
+    """The background of :func:`estimate_background` as ``(kind, values, weights)``: kind
+    "one block" or "flat", one value per slice (nz,); "field", the (nz, gy, gx) float32 block
+    medians and the weights ``(iy, ty, ix, tx)`` of their bilinear interpolation."""
+    nz, ny, nx = stack.shape
+    by = max(int(round(block_um / voxel_um[1])), 4)
+    bx = max(int(round(block_um / voxel_um[2])), 4)
+    gy, gx = max(ny // by, 1), max(nx // bx, 1)
+    kernel = engine == "numba" and stack.dtype in _KERNEL_DTYPES
+    if gy == 1 and gx == 1:
+        if kernel:
+            med = _block_medians_numba(stack, 0, 0, (1, 1), (ny, nx), 1)[:, 0, 0]
+        else:
+            med = np.median(stack.reshape(nz, -1), axis=1)
+        return "one block", med, None
+    cy, cx = gy * by if gy > 1 else ny, gx * bx if gx > 1 else nx
+    ylo, xlo = (ny - cy) // 2, (nx - cx) // 2
+    # median of every second pixel of each block (plenty for a smooth background), (nz, gy, gx)
+    if kernel:
+        med = _block_medians_numba(stack, ylo, xlo, (gy, gx), (cy // gy, cx // gx), 2)
+    else:
+        med = _block_medians(stack, ylo, xlo, (gy, gx), (cy // gy, cx // gx))
+    if flat_tolerance is not None:
+        per_slice = np.median(med.reshape(nz, -1), axis=1)
+        if np.max(np.abs(med - per_slice[:, None, None])) <= flat_tolerance:
+            # flat within the tolerance: one value per slice, no interpolation needed
+            return "flat", per_slice, None
+    # bilinear interpolation between block centres (edges extended)
+    yc = ylo + (np.arange(gy) + 0.5) * (cy / gy) - 0.5
+    xc = xlo + (np.arange(gx) + 0.5) * (cx / gx) - 0.5
+    iy, ty = _interp_weights(np.arange(ny), yc)
+    ix, tx = _interp_weights(np.arange(nx), xc)
+    return "field", med, (iy, ty, ix, tx)
 
 
 def _block_medians(img, ylo: int, xlo: int, grid, block) -> np.ndarray:
@@ -219,6 +258,15 @@ def _block_medians(img, ylo: int, xlo: int, grid, block) -> np.ndarray:
     core = img[:, ylo : ylo + gy * by, xlo : xlo + gx * bx]
     blocks = core.reshape(img.shape[0], gy, by, gx, bx)
     return np.median(blocks[:, :, ::2, :, ::2], axis=(2, 4)).astype(np.float32)
+
+
+def _block_medians_numba(img, ylo: int, xlo: int, grid, block, step: int) -> np.ndarray:
+    """(nz, gy, gx) float32 medians of every ``step``-th pixel of each block, by the kernel."""
+    from chainshape.contour._kernels import block_medians
+
+    out = np.empty((img.shape[0], *grid), dtype=np.float32)
+    block_medians(np.ascontiguousarray(img), ylo, xlo, block[0], block[1], step, out)
+    return out
 
 
 def _interp_weights(q: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -410,6 +458,75 @@ def _border_faces(bbox, shape) -> str:
     return ",".join(faces)
 
 
+def _check_finite(raw: np.ndarray) -> None:
+    if not np.all(np.isfinite(raw)):
+        raise InputError(
+            "stack holds NaN or infinite values", key="stack", expected="finite intensities"
+        )
+
+
+def _check_saturation(frac_all: float, sat_value) -> None:
+    if frac_all > 0.5:
+        raise InputError(
+            f"stack is saturated ({100 * frac_all:.0f} % of voxels at {sat_value})",
+            key="stack",
+            expected="an exposure without saturation",
+        )
+
+
+def _residual_python(data, voxel_um, d: float, b: int, sat_value):
+    """NumPy / SciPy reference of the first whole-stack passes of :func:`segment`: the
+    background-subtracted float32 stack, its b x b binned copy (itself for b = 1) and the
+    residual's robust noise."""
+    raw = data.astype(np.float32)
+    if sat_value is None:
+        _check_finite(raw)
+    else:
+        _check_saturation(float(np.mean(data == sat_value)), sat_value)
+    # a rough noise level (the chains are a minority of the voxels) decides whether the
+    # background is flat enough to be one value per slice
+    rough = robust_sigma(raw)
+    bg = estimate_background(raw, voxel_um=voxel_um, block_um=4 * d, flat_tolerance=0.25 * rough)
+    residual = raw
+    residual -= bg  # in place: the float copy of the raw data is not needed any more
+    del raw
+    sigma_raw = robust_sigma(residual)
+    return residual, (_bin_python(residual, b) if b > 1 else residual), sigma_raw
+
+
+def _residual_numba(data, voxel_um, d: float, b: int, sat_value):
+    """:func:`_residual_python` by the kernels (the same values): block medians by selection,
+    then one pass from the raw stack to the residual, its binned copy and the count of
+    saturated voxels (no float copy of the raw stack, no background array)."""
+    from chainshape.contour._kernels import residual_binned
+
+    src = np.ascontiguousarray(data)
+    counted = src.dtype in _KERNEL_DTYPES
+    if not counted:
+        src = data.astype(np.float32)
+    if sat_value is None:
+        _check_finite(src)
+    elif not counted:
+        _check_saturation(float(np.mean(data == sat_value)), sat_value)
+    # the samples of uint8 / uint16 values are those of their float32 copy (exact)
+    rough = _robust_sigma(src, "numba")
+    kind, med, weights = _background_nodes(
+        src, voxel_um, 4 * d, flat_tolerance=0.25 * rough, engine="numba"
+    )
+    nz, ny, nx = src.shape
+    if kind != "field":
+        med = np.asarray(med, dtype=np.float32).reshape(nz, 1, 1)
+        weights = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
+    residual = np.empty(src.shape, dtype=np.float32)
+    binned = np.empty((nz, ny // b, nx // b) if b > 1 else (nz, 0, 0), dtype=np.float32)
+    sat = int(sat_value) if (counted and sat_value is not None) else -1
+    n_sat = residual_binned(src, med, *weights, sat, b, residual, binned)
+    if sat >= 0:
+        _check_saturation(n_sat / src.size, sat_value)
+    sigma_raw = _robust_sigma(residual, "numba")
+    return residual, (binned if b > 1 else residual), sigma_raw
+
+
 def segment(
     stack: np.ndarray,
     *,
@@ -451,43 +568,15 @@ def segment(
     vz, vy, vx = (float(v) for v in voxel_um)
     warns: list[str] = []
     sat_value = np.iinfo(data.dtype).max if np.issubdtype(data.dtype, np.integer) else None
-    raw = data.astype(np.float32)
-    if not np.issubdtype(data.dtype, np.integer) and not np.all(np.isfinite(raw)):
-        raise InputError(
-            "stack holds NaN or infinite values", key="stack", expected="finite intensities"
-        )
-    if sat_value is not None:
-        frac_all = float(np.mean(data == sat_value))
-        if frac_all > 0.5:
-            raise InputError(
-                f"stack is saturated ({100 * frac_all:.0f} % of voxels at {sat_value})",
-                key="stack",
-                expected="an exposure without saturation",
-            )
-    # a rough noise level (the chains are a minority of the voxels) decides whether the
-    # background is flat enough to be one value per slice
-    rough = robust_sigma(raw)
-    bg = estimate_background(
-        raw, voxel_um=(vz, vy, vx), block_um=4 * d, flat_tolerance=0.25 * rough, engine=engine
-    )
-    residual = raw
-    residual -= bg  # in place: the float copy of the raw data is not needed any more
-    del raw
-    sigma_raw = robust_sigma(residual)
+    nz, ny, nx = data.shape
     # finely sampled stacks (>= 6.7 pixels per bead diameter) are thresholded on a 2 x 2
     # laterally binned copy: the mask only has to separate objects, the centre lines are refined
     # on the full-resolution residual
-    nz, ny, nx = data.shape
     b = 2 if (max(vy, vx) <= 0.15 * d and ny >= 32 and nx >= 32) else 1
-    if b > 1 and engine == "numba":
-        from chainshape.contour._kernels import bin_mean
-
-        res_seg = np.empty((nz, ny // b, nx // b), dtype=np.float32)
-        bin_mean(residual, b, res_seg)
-    elif b > 1:
-        res_seg = _bin_python(residual, b)
+    if engine == "numba":
+        residual, res_seg, sigma_raw = _residual_numba(data, (vz, vy, vx), d, b, sat_value)
     else:
-        res_seg = residual
+        residual, res_seg, sigma_raw = _residual_python(data, (vz, vy, vx), d, b, sat_value)
     s_um = 0.12 * d
     sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
     smoothed = _smooth(res_seg, sig_vox, engine)
