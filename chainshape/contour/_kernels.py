@@ -364,27 +364,65 @@ def median_abs_deviation(x):
     return _median_inplace(x, n)
 
 
+@njit(cache=True, nogil=True)
+def _median_counted(buf, n, vmin, vmax, hist):
+    """``np.median`` of the integer values ``buf[:n]`` (all in ``vmin..vmax``, a range no
+    longer than ``hist``) by counting: the same value as :func:`_median_inplace`."""
+    span = int(vmax - vmin) + 1
+    for q in range(span):
+        hist[q] = 0
+    for q in range(n):
+        hist[int(buf[q] - vmin)] += 1
+    k = n // 2
+    # the values of rank k - 1 and k
+    c = 0
+    lo = -1
+    hi = -1
+    for q in range(span):
+        c += hist[q]
+        if lo < 0 and c >= k:  # rank k - 1 reached (c counts ranks 0 .. c - 1)
+            lo = q
+        if c > k:
+            hi = q
+            break
+    vhi = np.float64(vmin) + hi
+    if n % 2:
+        return vhi
+    return (vhi + (np.float64(vmin) + lo)) * 0.5
+
+
 @njit(cache=True, parallel=True)
-def block_medians(img, ylo, xlo, by, bx, step, out):
+def block_medians(img, ylo, xlo, by, bx, step, integer, out):
     """Medians of lateral blocks, per slice, of the float32 values of a stack.
 
-    img : (nz, ny, nx) uint8, uint16 or float32; out : (nz, gy, gx) float32, written:
-    ``out[k, g, h]`` = ``np.median`` of ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])``
-    with ``y0 = ylo + g by``, ``x0 = xlo + h bx``.
+    img : (nz, ny, nx) uint8, uint16 or float32 (``integer``: uint8 or uint16, whose medians
+    are found by counting); out : (nz, gy, gx) float32, written: ``out[k, g, h]`` =
+    ``np.median`` of ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])`` with
+    ``y0 = ylo + g by``, ``x0 = xlo + h bx``.
     """
     nz, gy, gx = out.shape
     n = ((by + step - 1) // step) * ((bx + step - 1) // step)
+    n_hist = 4 * n
     for t in prange(nz * gy):
         k = t // gy
         g = t % gy
         buf = np.empty(n, dtype=np.float32)
+        hist = np.empty(n_hist if integer else 0, dtype=np.int64)
         for h in range(gx):
             m = 0
+            vmin = np.float32(np.inf)
+            vmax = np.float32(-np.inf)
             for q in range(0, by, step):
                 for p in range(0, bx, step):
-                    buf[m] = np.float32(img[k, ylo + g * by + q, xlo + h * bx + p])
+                    v = np.float32(img[k, ylo + g * by + q, xlo + h * bx + p])
+                    buf[m] = v
+                    vmin = min(vmin, v)
+                    vmax = max(vmax, v)
                     m += 1
-            out[k, g, h] = _median_inplace(buf, n)
+            if integer and vmax - vmin < n_hist:
+                out[k, g, h] = _median_counted(buf, n, vmin, vmax, hist)
+            else:
+                out[k, g, h] = _median_inplace(buf, n)
 
 
 @njit(cache=True, parallel=True)
@@ -395,8 +433,8 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
     Parameters
     ----------
     img : (nz, ny, nx) uint8, uint16 or float32
-    med, iy, ty, ix, tx : as :func:`bilinear_field` (``med`` (nz, 1, 1) and zero weights for
-        one value per slice)
+    med, iy, ty, ix, tx : as :func:`bilinear_field` (``ix`` non-decreasing; ``med`` (nz, 1, 1)
+        and zero weights for one value per slice)
     sat : int, the saturation value of ``img``'s type (< 0: not counted)
     b : int, lateral binning (1: ``binned`` not written)
     res : (nz, ny, nx) float32, written
@@ -412,6 +450,14 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
     my = binned.shape[1] if b > 1 else 0
     mx = binned.shape[2] if b > 1 else 0
     inv = np.float32(1.0 / (b * b))
+    # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
+    runs = np.empty(nx + 1, dtype=np.int64)
+    n_runs = 0
+    for i in range(nx):
+        if i == 0 or ix[i] != ix[i - 1]:
+            runs[n_runs] = i
+            n_runs += 1
+    runs[n_runs] = nx
     n_sat = 0
     for t in prange(nz * ng):
         k = t // ng
@@ -426,18 +472,34 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
             j1 = min(j0 + 1, gy - 1)
             for h in range(gx):
                 row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
-            for i in range(nx):
-                i0 = ix[i]
-                i1 = min(i0 + 1, gx - 1)
-                bg = np.float32((1.0 - tx[i]) * row[i0] + tx[i] * row[i1])
-                v = img[k, j, i]
-                if sat >= 0 and v == sat:
-                    n_sat += 1
-                res[k, j, i] = np.float32(v) - bg
-            if g < my:
+            src = img[k, j]
+            dst = res[k, j]
+            # runs of columns between the same two nodes: contiguous loops the compiler
+            # vectorizes
+            for r in range(n_runs):
+                a = runs[r]
+                e = runs[r + 1]
+                i0 = ix[a]
+                r0 = row[i0]
+                r1 = row[min(i0 + 1, gx - 1)]
+                tr = tx[a:e]
+                sr = src[a:e]
+                dr = dst[a:e]
+                for i in range(e - a):
+                    bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
+                    dr[i] = np.float32(sr[i]) - bg
+            if sat >= 0:
+                c = 0
+                for i in range(nx):
+                    c += src[i] == sat
+                n_sat += c
+            if g < my and b == 2:  # the same sums as below, in a loop the compiler vectorizes
+                for i in range(mx):
+                    acc[i] = (acc[i] + dst[2 * i]) + dst[2 * i + 1]
+            elif g < my:
                 for i in range(mx):
                     for p in range(b):
-                        acc[i] += res[k, j, i * b + p]
+                        acc[i] += dst[i * b + p]
         if g < my:
             for i in range(mx):
                 binned[k, g, i] = acc[i] * inv

@@ -265,7 +265,8 @@ def _block_medians_numba(img, ylo: int, xlo: int, grid, block, step: int) -> np.
     from chainshape.contour._kernels import block_medians
 
     out = np.empty((img.shape[0], *grid), dtype=np.float32)
-    block_medians(np.ascontiguousarray(img), ylo, xlo, block[0], block[1], step, out)
+    src = np.ascontiguousarray(img)
+    block_medians(src, ylo, xlo, block[0], block[1], step, src.dtype.kind == "u", out)
     return out
 
 
