@@ -354,14 +354,61 @@ def _median_inplace(a, n):
 
 
 @njit(cache=True, nogil=True)
+def _median_bracketed(x, n, work):
+    """``np.median(x[:n])`` of finite values (``x`` untouched; ``work`` (n,) scratch), the same
+    value as :func:`_median_inplace`. The two middle ranks are bracketed between two values of
+    an evenly strided sample of 4096; the selection runs on the values inside the bracket
+    (about 6 % of them), or on all of them where the bracket misses."""
+    k = n // 2
+    m = 4096
+    if n < 8 * m:
+        for q in range(n):
+            work[q] = x[q]
+        return _median_inplace(work, n)
+    stride = n // m
+    smp = np.empty(m, dtype=x.dtype)
+    for q in range(m):
+        smp[q] = x[q * stride]
+    # the ranks' fraction in the sample has a standard deviation below 0.5 / sqrt(m) = 32 / m:
+    # +-128 sample ranks is 4 of them
+    r = int(k / n * m)
+    a = _select(smp, m, max(r - 128, 0))
+    b = _select(smp, m, min(r + 128, m - 1))
+    n_below = 0
+    n_in = 0
+    for q in range(n):  # branch-free: every value is written, the next overwrites it if out
+        v = x[q]
+        work[n_in] = v
+        n_below += v < a
+        n_in += (v >= a) & (v <= b)
+    need = k - 1 if n % 2 == 0 else k
+    if not (n_below <= need and k < n_below + n_in):
+        for q in range(n):
+            work[q] = x[q]
+        return _median_inplace(work, n)
+    hi = _select(work, n_in, k - n_below)
+    if n % 2:
+        s = hi
+    else:
+        lo = work[0]
+        for q in range(1, k - n_below):
+            lo = max(lo, work[q])
+        s = lo + hi
+    if s == 0:
+        s = abs(s)
+    return s if n % 2 else s * 0.5
+
+
+@njit(cache=True, nogil=True)
 def median_abs_deviation(x):
     """Median absolute deviation from the median of a float64 sample (``x`` overwritten):
     ``np.median(np.abs(x - np.median(x)))``, the same value."""
     n = x.size
-    med = _median_inplace(x, n)
+    work = np.empty(n, dtype=np.float64)
+    med = _median_bracketed(x, n, work)
     for q in range(n):
         x[q] = abs(x[q] - med)
-    return _median_inplace(x, n)
+    return _median_bracketed(x, n, work)
 
 
 @njit(cache=True, nogil=True)

@@ -582,7 +582,7 @@ def segment(
     sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
     smoothed = _smooth(res_seg, sig_vox, engine)
     del res_seg
-    sigma_s = robust_sigma(smoothed)
+    sigma_s = _robust_sigma(smoothed, engine)
     if not np.isfinite(sigma_s) or sigma_s <= 0:
         sigma_s = max(sigma_raw, 1e-12)
     bright = smoothed[smoothed > 5 * sigma_s]
