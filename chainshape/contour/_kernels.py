@@ -55,25 +55,6 @@ def bilinear_field(med, iy, ty, ix, tx, out):
 
 
 @njit(cache=True, parallel=True)
-def bin_mean(img, b, out):
-    """Lateral b x b binning by the mean: ``out[k, j, i]`` = mean of ``img[k, bj:bj+b, bi:bi+b]``.
-
-    img : (nz, ny, nx) float32; out : (nz, ny // b, nx // b) float32, written.
-    """
-    nz, my, mx = out.shape
-    inv = np.float32(1.0 / (b * b))
-    for t in prange(nz * my):
-        k = t // my
-        j = t % my
-        for i in range(mx):
-            acc = np.float32(0.0)
-            for q in range(b):
-                for p in range(b):
-                    acc += img[k, j * b + q, i * b + p]
-            out[k, j, i] = acc * inv
-
-
-@njit(cache=True, parallel=True)
 def _correlate_x(src, w, constant, dst):
     """Symmetric correlation along x (axis 2), edges extended (``constant``: zeros beyond);
     float64 sums in SciPy's order."""
@@ -432,10 +413,10 @@ def _median_counted(buf, n, vmin, vmax, hist):
         if c > k:
             hi = q
             break
-    vhi = np.float64(vmin) + hi
+    vhi = vmin + hi
     if n % 2:
         return vhi
-    return (vhi + (np.float64(vmin) + lo)) * 0.5
+    return (vhi + (vmin + lo)) * 0.5
 
 
 @njit(cache=True, parallel=True)
@@ -453,15 +434,17 @@ def block_medians(img, ylo, xlo, by, bx, step, integer, out):
     for t in prange(nz * gy):
         k = t // gy
         g = t % gy
-        buf = np.empty(n, dtype=np.float32)
+        # float64: the selection compiled once for this and median_abs_deviation; a mean of
+        # two float32 values halved in float64 and rounded once is the float32 mean
+        buf = np.empty(n, dtype=np.float64)
         hist = np.empty(n_hist if integer else 0, dtype=np.int64)
         for h in range(gx):
             m = 0
-            vmin = np.float32(np.inf)
-            vmax = np.float32(-np.inf)
+            vmin = np.inf
+            vmax = -np.inf
             for q in range(0, by, step):
                 for p in range(0, bx, step):
-                    v = np.float32(img[k, ylo + g * by + q, xlo + h * bx + p])
+                    v = np.float64(np.float32(img[k, ylo + g * by + q, xlo + h * bx + p]))
                     buf[m] = v
                     vmin = min(vmin, v)
                     vmax = max(vmax, v)
@@ -473,9 +456,10 @@ def block_medians(img, ylo, xlo, by, bx, step, integer, out):
 
 
 @njit(cache=True, parallel=True)
-def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
-    """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, and its lateral
-    b x b means as :func:`bin_mean` (one pass; the same values); counts the saturated voxels.
+def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat):
+    """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, its lateral 2 x 2
+    means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25) and
+    the count of saturated voxels, in one pass.
 
     Parameters
     ----------
@@ -483,20 +467,13 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
     med, iy, ty, ix, tx : as :func:`bilinear_field` (``ix`` non-decreasing; ``med`` (nz, 1, 1)
         and zero weights for one value per slice)
     sat : int, the saturation value of ``img``'s type (< 0: not counted)
-    b : int, lateral binning (1: ``binned`` not written)
     res : (nz, ny, nx) float32, written
-    binned : (nz, ny // b, nx // b) float32, written when b > 1
-
-    Returns
-    -------
-    int, the number of voxels of ``img`` equal to ``sat``.
+    binned : (nz, ny // 2, nx // 2) float32 written, or (nz, 0, 0): no binning
+    n_sat : (nz,) int64, written: the voxels of each slice equal to ``sat``
     """
     nz, ny, nx = img.shape
     gy, gx = med.shape[1], med.shape[2]
-    ng = (ny + b - 1) // b
-    my = binned.shape[1] if b > 1 else 0
-    mx = binned.shape[2] if b > 1 else 0
-    inv = np.float32(1.0 / (b * b))
+    my, mx = binned.shape[1], binned.shape[2]
     # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
     runs = np.empty(nx + 1, dtype=np.int64)
     n_runs = 0
@@ -505,24 +482,18 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
             runs[n_runs] = i
             n_runs += 1
     runs[n_runs] = nx
-    n_sat = 0
-    for t in prange(nz * ng):
-        k = t // ng
-        g = t % ng
+    for k in prange(nz):
         row = np.empty(gx, dtype=np.float64)
-        acc = np.zeros(mx, dtype=np.float32)
-        for q in range(b):
-            j = g * b + q
-            if j >= ny:
-                break
+        acc = np.empty(mx, dtype=np.float32)
+        c = 0
+        for j in range(ny):
             j0 = iy[j]
             j1 = min(j0 + 1, gy - 1)
             for h in range(gx):
                 row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
             src = img[k, j]
             dst = res[k, j]
-            # runs of columns between the same two nodes: contiguous loops the compiler
-            # vectorizes
+            # contiguous loops over the runs, which the compiler vectorizes
             for r in range(n_runs):
                 a = runs[r]
                 e = runs[r + 1]
@@ -536,21 +507,19 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, b, res, binned):
                     bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
                     dr[i] = np.float32(sr[i]) - bg
             if sat >= 0:
-                c = 0
                 for i in range(nx):
                     c += src[i] == sat
-                n_sat += c
-            if g < my and b == 2:  # the same sums as below, in a loop the compiler vectorizes
+            if j // 2 < my:
+                if j % 2 == 0:
+                    for i in range(mx):
+                        acc[i] = 0.0
                 for i in range(mx):
                     acc[i] = (acc[i] + dst[2 * i]) + dst[2 * i + 1]
-            elif g < my:
-                for i in range(mx):
-                    for p in range(b):
-                        acc[i] += dst[i * b + p]
-        if g < my:
-            for i in range(mx):
-                binned[k, g, i] = acc[i] * inv
-    return n_sat
+                if j % 2 == 1:
+                    out = binned[k, j // 2]
+                    for i in range(mx):
+                        out[i] = acc[i] * np.float32(0.25)
+        n_sat[k] = c
 
 
 # --------------------------------------------------------------------------- centre lines

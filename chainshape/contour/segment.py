@@ -519,11 +519,12 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value):
         med = np.asarray(med, dtype=np.float32).reshape(nz, 1, 1)
         weights = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
     residual = np.empty(src.shape, dtype=np.float32)
-    binned = np.empty((nz, ny // b, nx // b) if b > 1 else (nz, 0, 0), dtype=np.float32)
+    binned = np.empty((nz, ny // 2, nx // 2) if b == 2 else (nz, 0, 0), dtype=np.float32)
     sat = int(sat_value) if (counted and sat_value is not None) else -1
-    n_sat = residual_binned(src, med, *weights, sat, b, residual, binned)
+    n_sat = np.empty(nz, dtype=np.int64)
+    residual_binned(src, med, *weights, sat, residual, binned, n_sat)
     if sat >= 0:
-        _check_saturation(n_sat / src.size, sat_value)
+        _check_saturation(int(n_sat.sum()) / src.size, sat_value)
     sigma_raw = _robust_sigma(residual, "numba")
     return residual, (binned if b > 1 else residual), sigma_raw
 

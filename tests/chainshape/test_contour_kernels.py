@@ -152,16 +152,136 @@ def test_bilinear_field_equals_numpy():
     assert out.max() <= med.max() + 1e-5
 
 
-@pytest.mark.parametrize("shape", [(3, 20, 30), (2, 17, 23)])
-def test_bin_mean_equals_numpy(shape):
-    from chainshape.contour._kernels import bin_mean
-    from chainshape.contour.segment import _bin_python
+def _median_samples(rng):
+    """Seeded samples for the selection kernels: continuous, many ties (Poisson counts), sorted,
+    signed zeros (NumPy's median of -0.0 is +0.0), odd and even sizes, below and above the
+    bracketed selection's 32 768."""
+    for n in (1, 2, 3, 4, 225, 1000, 40_000, 40_001, 302_474):
+        yield rng.normal(size=n)
+        yield rng.poisson(5, size=n).astype(np.float64)
+        yield np.sort(rng.normal(size=n))[::-1].copy()
+        yield np.where(rng.random(n) < 0.5, -0.0, 0.0) + (rng.random(n) < 0.1)
+        yield np.repeat(rng.normal(size=n // 50 + 1), 50)[:n].copy()
+    # a period equal to the bracket's sampling stride: the bracket misses, all are selected
+    x = rng.normal(size=40_960)
+    x[::10] += 1e6
+    yield x
 
-    img = np.random.default_rng(6).normal(size=shape).astype(np.float32)
-    out = np.empty((shape[0], shape[1] // 2, shape[2] // 2), dtype=np.float32)
-    bin_mean(img, 2, out)
-    # four float32 values summed in another order: a few ulp
-    np.testing.assert_allclose(out, _bin_python(img, 2), rtol=1e-6, atol=1e-6)
+
+def test_median_kernels_equal_numpy():
+    from chainshape.contour._kernels import _median_inplace, median_abs_deviation
+    from chainshape.contour.segment import _robust_sigma, robust_sigma
+
+    rng = np.random.default_rng(41)
+    for x in _median_samples(rng):
+        # selection returns an element (or the mean of two) exactly as NumPy: bitwise equal
+        ref = np.median(x)
+        assert np.float64(_median_inplace(x.copy(), x.size)).tobytes() == ref.tobytes()
+        mad = np.median(np.abs(x - ref))
+        assert np.float64(median_abs_deviation(x.copy())).tobytes() == mad.tobytes()
+        x32 = x.astype(np.float32)
+        assert np.float32(_median_inplace(x32.copy(), x.size)).tobytes() == np.median(x32).tobytes()
+    # robust_sigma's strided sample of a large array, by the kernel and by NumPy
+    big = rng.normal(3.0, 2.0, size=(7, 301, 311)).astype(np.float32)
+    assert _robust_sigma(big, "numba") == robust_sigma(big)
+    assert abs(robust_sigma(big) / 2.0 - 1) < 0.01  # 300 000 values: 0.2 % standard error
+
+
+def test_block_medians_equal_numpy():
+    from chainshape.contour.segment import _block_medians, _block_medians_numba
+
+    rng = np.random.default_rng(42)
+    for trial in range(12):
+        nz, ny, nx = 2, int(rng.integers(20, 70)), int(rng.integers(20, 70))
+        by, bx = int(rng.integers(4, 16)), int(rng.integers(4, 16))
+        grid = (ny // by, nx // bx)
+        lo = ((ny - grid[0] * by) // 2, (nx - grid[1] * bx) // 2)
+        for dt in (np.uint8, np.uint16, np.float32):
+            if dt is np.float32:
+                img = rng.normal(size=(nz, ny, nx)).astype(dt)
+            elif trial % 2:  # a range wider than the counts' histogram: selection
+                img = rng.integers(0, np.iinfo(dt).max, size=(nz, ny, nx), endpoint=True)
+            else:  # photon counts: medians by counting
+                img = rng.poisson(7, size=(nz, ny, nx))
+            img = img.astype(dt)
+            ref = _block_medians(img.astype(np.float32), *lo, grid, (by, bx))
+            got = _block_medians_numba(img, *lo, grid, (by, bx), 2)
+            # the same element (or mean of two) of the same float32 values: bitwise equal
+            np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32))
+    # one block per slice, every pixel
+    img = rng.poisson(30, size=(3, 17, 24)).astype(np.uint16)
+    got = _block_medians_numba(img, 0, 0, (1, 1), (17, 24), 1)[:, 0, 0]
+    np.testing.assert_array_equal(got, np.median(img.reshape(3, -1), axis=1))
+
+
+@pytest.mark.parametrize("shape", [(3, 20, 30), (2, 17, 23), (1, 33, 41)])
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_residual_binned_equals_numpy(shape, dtype):
+    from chainshape.contour._kernels import residual_binned
+    from chainshape.contour.segment import _bin_python, _interp_weights
+
+    rng = np.random.default_rng(43)
+    nz, ny, nx = shape
+    if dtype is np.float32:
+        img = rng.normal(50, 10, size=shape).astype(dtype)
+        sat = -1
+    else:
+        img = rng.poisson(30, size=shape).astype(dtype)
+        sat = int(np.iinfo(dtype).max)
+        img.flat[rng.choice(img.size, 17, replace=False)] = sat
+    med = rng.uniform(20, 40, size=(nz, 3, 4)).astype(np.float32)
+    iy, ty = _interp_weights(np.arange(ny), np.array([3.0, 9.5, 15.0]))
+    ix, tx = _interp_weights(np.arange(nx), np.array([2.0, 8.0, 14.5, 20.0]))
+    # the NumPy reference in the kernel's arithmetic (float64 weights, one float32 rounding of
+    # the field, float32 difference; bins summed in float32 row by row): bitwise equal
+    rows = (1.0 - ty)[None, :, None] * med[:, iy] + ty[None, :, None] * med[:, np.minimum(iy + 1, 2)]
+    bg = ((1.0 - tx) * rows[:, :, ix] + tx * rows[:, :, np.minimum(ix + 1, 3)]).astype(np.float32)
+    ref = img.astype(np.float32) - bg
+    r = ref[:, : ny // 2 * 2, : nx // 2 * 2]
+    acc = np.float32(0) + r[:, 0::2, 0::2] + r[:, 0::2, 1::2] + r[:, 1::2, 0::2] + r[:, 1::2, 1::2]
+    ref_bin = acc * np.float32(0.25)
+    res = np.empty(shape, dtype=np.float32)
+    binned = np.empty((nz, ny // 2, nx // 2), dtype=np.float32)
+    n_sat = np.empty(nz, dtype=np.int64)
+    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat)
+    np.testing.assert_array_equal(res.view(np.uint32), ref.view(np.uint32))
+    np.testing.assert_array_equal(binned.view(np.uint32), ref_bin.view(np.uint32))
+    # the binned mean against the plain mean (summed in another order): a few ulp
+    np.testing.assert_allclose(binned, _bin_python(res, 2), rtol=1e-6, atol=1e-5)
+    if sat >= 0:
+        np.testing.assert_array_equal(n_sat, np.count_nonzero(img == sat, axis=(1, 2)))
+    # no binning, one value per slice (zero weights)
+    flat = med[:, :1, :1].copy()
+    zeros = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
+    res1 = np.empty(shape, dtype=np.float32)
+    residual_binned(img, flat, *zeros, sat, res1, np.empty((nz, 0, 0), np.float32), n_sat)
+    np.testing.assert_array_equal(res1, img.astype(np.float32) - flat)
+
+
+def test_segment_numba_passes_equal_python_reference():
+    """The fused whole-stack passes give the reference's residual (to the bilinear field's
+    float32 rounding), the same noise and the same input errors."""
+    from chainshape.contour.segment import _residual_numba, _residual_python
+
+    ch = m.straight_chain(8, center_um=(14.0, 12.0, 2.0), angle_deg=20)
+    vox = (0.5, 0.2, 0.2)
+    st = m.render_stack([ch], shape=(8, 131, 150), voxel_um=vox, seed=44,
+                        background_gradient_per_um=2.0)
+    for img in (st, st.astype(np.float32), st.astype(np.int32), np.minimum(st, 60).astype(np.uint8)):
+        sat = np.iinfo(img.dtype).max if img.dtype.kind in "iu" else None
+        r_n, b_n, s_n = _residual_numba(img, vox, 1.48, 2, sat)
+        r_p, b_p, s_p = _residual_python(img, vox, 1.48, 2, sat)
+        # the einsum's field and the kernel's differ by float32 rounding of ~100 photons
+        np.testing.assert_allclose(r_n, r_p, atol=1e-4)
+        np.testing.assert_allclose(b_n, b_p, atol=1e-4)
+        assert abs(s_n - s_p) <= 1e-4 * s_p
+    bad = st.astype(np.float32)
+    bad[3, 4, 5] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        _residual_numba(bad, vox, 1.48, 2, None)
+    full = np.full((4, 64, 64), 255, dtype=np.uint8)
+    with pytest.raises(InputError, match="saturated"):
+        _residual_numba(full, vox, 1.48, 2, 255)
 
 
 @pytest.mark.parametrize("sigma", [(0.355, 0.444, 0.444), (0.0, 1.3, 0.7), (2.1, 0.0, 0.0)])
