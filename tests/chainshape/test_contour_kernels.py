@@ -234,7 +234,9 @@ def test_residual_binned_equals_numpy(shape, dtype):
     ix, tx = _interp_weights(np.arange(nx), np.array([2.0, 8.0, 14.5, 20.0]))
     # the NumPy reference in the kernel's arithmetic (float64 weights, one float32 rounding of
     # the field, float32 difference; bins summed in float32 row by row): bitwise equal
-    rows = (1.0 - ty)[None, :, None] * med[:, iy] + ty[None, :, None] * med[:, np.minimum(iy + 1, 2)]
+    rows = (1.0 - ty)[None, :, None] * med[:, iy] + ty[None, :, None] * med[
+        :, np.minimum(iy + 1, 2)
+    ]
     bg = ((1.0 - tx) * rows[:, :, ix] + tx * rows[:, :, np.minimum(ix + 1, 3)]).astype(np.float32)
     ref = img.astype(np.float32) - bg
     r = ref[:, : ny // 2 * 2, : nx // 2 * 2]
@@ -265,9 +267,15 @@ def test_segment_numba_passes_equal_python_reference():
 
     ch = m.straight_chain(8, center_um=(14.0, 12.0, 2.0), angle_deg=20)
     vox = (0.5, 0.2, 0.2)
-    st = m.render_stack([ch], shape=(8, 131, 150), voxel_um=vox, seed=44,
-                        background_gradient_per_um=2.0)
-    for img in (st, st.astype(np.float32), st.astype(np.int32), np.minimum(st, 60).astype(np.uint8)):
+    st = m.render_stack(
+        [ch], shape=(8, 131, 150), voxel_um=vox, seed=44, background_gradient_per_um=2.0
+    )
+    for img in (
+        st,
+        st.astype(np.float32),
+        st.astype(np.int32),
+        np.minimum(st, 60).astype(np.uint8),
+    ):
         sat = np.iinfo(img.dtype).max if img.dtype.kind in "iu" else None
         r_n, b_n, s_n = _residual_numba(img, vox, 1.48, 2, sat)
         r_p, b_p, s_p = _residual_python(img, vox, 1.48, 2, sat)
