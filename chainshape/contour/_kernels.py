@@ -316,22 +316,28 @@ def _select(a, n, k):
 
 
 @njit(cache=True, nogil=True)
-def _median_inplace(a, n):
-    """``np.median(a[:n])`` of finite values, ``a[:n]`` reordered. As NumPy: the middle value,
-    or the mean of the two middle ones, summed from +0.0 (so -0.0 gives +0.0) in the array's
-    precision."""
-    k = n // 2
-    hi = _select(a, n, k)
-    if n % 2:
+def _middle(a, j, odd):
+    """The median from a selection that put the value of the upper middle rank at ``a[j]``
+    (the smaller ones before it): as NumPy, that value (``odd``) or the mean of it and the
+    largest before it, summed from +0.0 (so -0.0 gives +0.0) in the array's precision."""
+    hi = a[j]
+    if odd:
         s = hi
     else:
         lo = a[0]
-        for q in range(1, k):
+        for q in range(1, j):
             lo = max(lo, a[q])
         s = lo + hi
     if s == 0:
         s = abs(s)
-    return s if n % 2 else s * 0.5
+    return s if odd else s * 0.5
+
+
+@njit(cache=True, nogil=True)
+def _median_inplace(a, n):
+    """``np.median(a[:n])`` of finite values, ``a[:n]`` reordered (see :func:`_middle`)."""
+    _select(a, n, n // 2)
+    return _middle(a, n // 2, n % 2 == 1)
 
 
 @njit(cache=True, nogil=True)
@@ -367,17 +373,8 @@ def _median_bracketed(x, n, work):
         for q in range(n):
             work[q] = x[q]
         return _median_inplace(work, n)
-    hi = _select(work, n_in, k - n_below)
-    if n % 2:
-        s = hi
-    else:
-        lo = work[0]
-        for q in range(1, k - n_below):
-            lo = max(lo, work[q])
-        s = lo + hi
-    if s == 0:
-        s = abs(s)
-    return s if n % 2 else s * 0.5
+    _select(work, n_in, k - n_below)
+    return _middle(work, k - n_below, n % 2 == 1)
 
 
 @njit(cache=True, nogil=True)
