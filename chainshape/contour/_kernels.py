@@ -282,7 +282,9 @@ def upsample_labels(labels, b, out):
 
 
 # --------------------------------------------------------------------------- segmentation:
-# fused whole-stack passes (seg2): block medians, robust sigma, residual + binning in one pass
+# fused whole-stack passes (seg2): block medians, robust sigma, residual + binning in one pass.
+# References: np.median (segment._block_medians, segment.robust_sigma) and NumPy's float32
+# arithmetic of bilinear_field / segment._bin_python; segment._residual_python as a whole.
 
 
 @njit(cache=True, nogil=True)
