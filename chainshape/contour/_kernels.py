@@ -55,25 +55,6 @@ def bilinear_field(med, iy, ty, ix, tx, out):
 
 
 @njit(cache=True, parallel=True)
-def bin_mean(img, b, out):
-    """Lateral b x b binning by the mean: ``out[k, j, i]`` = mean of ``img[k, bj:bj+b, bi:bi+b]``.
-
-    img : (nz, ny, nx) float32; out : (nz, ny // b, nx // b) float32, written.
-    """
-    nz, my, mx = out.shape
-    inv = np.float32(1.0 / (b * b))
-    for t in prange(nz * my):
-        k = t // my
-        j = t % my
-        for i in range(mx):
-            acc = np.float32(0.0)
-            for q in range(b):
-                for p in range(b):
-                    acc += img[k, j * b + q, i * b + p]
-            out[k, j, i] = acc * inv
-
-
-@njit(cache=True, parallel=True)
 def _correlate_x(src, w, constant, dst):
     """Symmetric correlation along x (axis 2), edges extended (``constant``: zeros beyond);
     float64 sums in SciPy's order."""
@@ -298,6 +279,246 @@ def upsample_labels(labels, b, out):
         last = labels[k, jj, mx - 1]
         for i in range(mx * b, nx):
             out[k, j, i] = last
+
+
+# --------------------------------------------------------------------------- segmentation:
+# fused whole-stack passes (seg2): block medians, robust sigma, residual + binning in one pass.
+# References: np.median (segment._block_medians, segment.robust_sigma) and NumPy's float32
+# arithmetic of bilinear_field / segment._bin_python; segment._residual_python as a whole.
+
+
+@njit(cache=True, nogil=True)
+def _select(a, n, k):
+    """Rearrange ``a[:n]`` so that ``a[k]`` holds the value of rank k, the values before it
+    are <= and those after it >= (Wirth's selection); returns ``a[k]``."""
+    lo = 0
+    hi = n - 1
+    while lo < hi:
+        x = a[k]
+        i = lo
+        j = hi
+        while True:
+            while a[i] < x:
+                i += 1
+            while x < a[j]:
+                j -= 1
+            if i <= j:
+                t = a[i]
+                a[i] = a[j]
+                a[j] = t
+                i += 1
+                j -= 1
+            if i > j:
+                break
+        if j < k:
+            lo = i
+        if k < i:
+            hi = j
+    return a[k]
+
+
+@njit(cache=True, nogil=True)
+def _middle(a, j, odd):
+    """The median from a selection that put the value of the upper middle rank at ``a[j]``
+    (the smaller ones before it): as NumPy, that value (``odd``) or the mean of it and the
+    largest before it, summed from +0.0 (so -0.0 gives +0.0) in the array's precision."""
+    hi = a[j]
+    if odd:
+        s = hi
+    else:
+        lo = a[0]
+        for q in range(1, j):
+            lo = max(lo, a[q])
+        s = lo + hi
+    if s == 0:
+        s = abs(s)
+    return s if odd else s * 0.5
+
+
+@njit(cache=True, nogil=True)
+def _median_inplace(a, n):
+    """``np.median(a[:n])`` of finite values, ``a[:n]`` reordered (see :func:`_middle`)."""
+    _select(a, n, n // 2)
+    return _middle(a, n // 2, n % 2 == 1)
+
+
+@njit(cache=True, nogil=True)
+def _median_bracketed(x, n, work):
+    """``np.median(x[:n])`` of finite values (``x`` untouched; ``work`` (n,) scratch), the same
+    value as :func:`_median_inplace`. The two middle ranks are bracketed between two values of
+    an evenly strided sample of 4096; the selection runs on the values inside the bracket
+    (about 6 % of them), or on all of them where the bracket misses."""
+    k = n // 2
+    m = 4096
+    if n < 8 * m:
+        for q in range(n):
+            work[q] = x[q]
+        return _median_inplace(work, n)
+    stride = n // m
+    smp = np.empty(m, dtype=x.dtype)
+    for q in range(m):
+        smp[q] = x[q * stride]
+    # the ranks' fraction in the sample has a standard deviation below 0.5 / sqrt(m) = 32 / m:
+    # +-128 sample ranks is 4 of them
+    r = int(k / n * m)
+    a = _select(smp, m, max(r - 128, 0))
+    b = _select(smp, m, min(r + 128, m - 1))
+    n_below = 0
+    n_in = 0
+    for q in range(n):  # branch-free: every value is written, the next overwrites it if out
+        v = x[q]
+        work[n_in] = v
+        n_below += v < a
+        n_in += (v >= a) & (v <= b)
+    need = k - 1 if n % 2 == 0 else k
+    if not (n_below <= need and k < n_below + n_in):
+        for q in range(n):
+            work[q] = x[q]
+        return _median_inplace(work, n)
+    _select(work, n_in, k - n_below)
+    return _middle(work, k - n_below, n % 2 == 1)
+
+
+@njit(cache=True, nogil=True)
+def median_abs_deviation(x):
+    """Median absolute deviation from the median of a float64 sample (``x`` overwritten):
+    ``np.median(np.abs(x - np.median(x)))``, the same value."""
+    n = x.size
+    work = np.empty(n, dtype=np.float64)
+    med = _median_bracketed(x, n, work)
+    for q in range(n):
+        x[q] = abs(x[q] - med)
+    return _median_bracketed(x, n, work)
+
+
+@njit(cache=True, nogil=True)
+def _median_counted(buf, n, vmin, vmax, hist):
+    """``np.median`` of the integer values ``buf[:n]`` (all in ``vmin..vmax``, a range no
+    longer than ``hist``) by counting: the same value as :func:`_median_inplace`."""
+    span = int(vmax - vmin) + 1
+    for q in range(span):
+        hist[q] = 0
+    for q in range(n):
+        hist[int(buf[q] - vmin)] += 1
+    k = n // 2
+    # the values of rank k - 1 and k
+    c = 0
+    lo = -1
+    hi = -1
+    for q in range(span):
+        c += hist[q]
+        if lo < 0 and c >= k:  # rank k - 1 reached (c counts ranks 0 .. c - 1)
+            lo = q
+        if c > k:
+            hi = q
+            break
+    vhi = vmin + hi
+    if n % 2:
+        return vhi
+    return (vhi + (vmin + lo)) * 0.5
+
+
+@njit(cache=True, parallel=True)
+def block_medians(img, ylo, xlo, by, bx, step, integer, out):
+    """Medians of lateral blocks, per slice, of the float32 values of a stack.
+
+    img : (nz, ny, nx) uint8, uint16 or float32 (``integer``: uint8 or uint16, whose medians
+    are found by counting); out : (nz, gy, gx) float32, written: ``out[k, g, h]`` =
+    ``np.median`` of ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])`` with
+    ``y0 = ylo + g by``, ``x0 = xlo + h bx``.
+    """
+    nz, gy, gx = out.shape
+    n = ((by + step - 1) // step) * ((bx + step - 1) // step)
+    n_hist = 4 * n
+    for t in prange(nz * gy):
+        k = t // gy
+        g = t % gy
+        # float64: the selection compiled once for this and median_abs_deviation; a mean of
+        # two float32 values halved in float64 and rounded once is the float32 mean
+        buf = np.empty(n, dtype=np.float64)
+        hist = np.empty(n_hist if integer else 0, dtype=np.int64)
+        for h in range(gx):
+            m = 0
+            vmin = np.inf
+            vmax = -np.inf
+            for q in range(0, by, step):
+                for p in range(0, bx, step):
+                    v = np.float64(np.float32(img[k, ylo + g * by + q, xlo + h * bx + p]))
+                    buf[m] = v
+                    vmin = min(vmin, v)
+                    vmax = max(vmax, v)
+                    m += 1
+            if integer and vmax - vmin < n_hist:
+                out[k, g, h] = _median_counted(buf, n, vmin, vmax, hist)
+            else:
+                out[k, g, h] = _median_inplace(buf, n)
+
+
+@njit(cache=True, parallel=True)
+def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat):
+    """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, its lateral 2 x 2
+    means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25) and
+    the count of saturated voxels, in one pass.
+
+    Parameters
+    ----------
+    img : (nz, ny, nx) uint8, uint16 or float32
+    med, iy, ty, ix, tx : as :func:`bilinear_field` (``ix`` non-decreasing; ``med`` (nz, 1, 1)
+        and zero weights for one value per slice)
+    sat : int, the saturation value of ``img``'s type (< 0: not counted)
+    res : (nz, ny, nx) float32, written
+    binned : (nz, ny // 2, nx // 2) float32 written, or (nz, 0, 0): no binning
+    n_sat : (nz,) int64, written: the voxels of each slice equal to ``sat``
+    """
+    nz, ny, nx = img.shape
+    gy, gx = med.shape[1], med.shape[2]
+    my, mx = binned.shape[1], binned.shape[2]
+    # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
+    runs = np.empty(nx + 1, dtype=np.int64)
+    n_runs = 0
+    for i in range(nx):
+        if i == 0 or ix[i] != ix[i - 1]:
+            runs[n_runs] = i
+            n_runs += 1
+    runs[n_runs] = nx
+    for k in prange(nz):
+        row = np.empty(gx, dtype=np.float64)
+        acc = np.empty(mx, dtype=np.float32)
+        c = 0
+        for j in range(ny):
+            j0 = iy[j]
+            j1 = min(j0 + 1, gy - 1)
+            for h in range(gx):
+                row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+            src = img[k, j]
+            dst = res[k, j]
+            # contiguous loops over the runs, which the compiler vectorizes
+            for r in range(n_runs):
+                a = runs[r]
+                e = runs[r + 1]
+                i0 = ix[a]
+                r0 = row[i0]
+                r1 = row[min(i0 + 1, gx - 1)]
+                tr = tx[a:e]
+                sr = src[a:e]
+                dr = dst[a:e]
+                for i in range(e - a):
+                    bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
+                    dr[i] = np.float32(sr[i]) - bg
+            if sat >= 0:
+                for i in range(nx):
+                    c += src[i] == sat
+            if j // 2 < my:
+                if j % 2 == 0:
+                    for i in range(mx):
+                        acc[i] = 0.0
+                for i in range(mx):
+                    acc[i] = (acc[i] + dst[2 * i]) + dst[2 * i + 1]
+                if j % 2 == 1:
+                    out = binned[k, j // 2]
+                    for i in range(mx):
+                        out[i] = acc[i] * np.float32(0.25)
+        n_sat[k] = c
 
 
 # --------------------------------------------------------------------------- centre lines
