@@ -455,10 +455,10 @@ def block_medians(img, ylo, xlo, by, bx, step, integer, out):
 
 
 @njit(cache=True, parallel=True)
-def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat):
+def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj):
     """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, its lateral 2 x 2
-    means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25) and
-    the count of saturated voxels, in one pass.
+    means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25), the
+    count of saturated voxels and the maximum projection along z, in one pass.
 
     Parameters
     ----------
@@ -468,11 +468,19 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat):
     sat : int, the saturation value of ``img``'s type (< 0: not counted)
     res : (nz, ny, nx) float32, written
     binned : (nz, ny // 2, nx // 2) float32 written, or (nz, 0, 0): no binning
-    n_sat : (nz,) int64, written: the voxels of each slice equal to ``sat``
+    n_sat : (nz, (ny + 1) // 2) int64, written: the voxels equal to ``sat`` in each slice's
+        pair of rows (2 p, 2 p + 1)
+    proj : (ny, nx), ``img``'s type, written: ``img.max(axis=0)``; or (0, 0): not made
+
+    Notes
+    -----
+    Parallel over pairs of rows: each pair's rows of every slice, so that the projection of a
+    row is made by one thread.
     """
     nz, ny, nx = img.shape
     gy, gx = med.shape[1], med.shape[2]
     my, mx = binned.shape[1], binned.shape[2]
+    with_proj = proj.shape[0] > 0
     # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
     runs = np.empty(nx + 1, dtype=np.int64)
     n_runs = 0
@@ -481,44 +489,53 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat):
             runs[n_runs] = i
             n_runs += 1
     runs[n_runs] = nx
-    for k in prange(nz):
+    for p in prange((ny + 1) // 2):
         row = np.empty(gx, dtype=np.float64)
         acc = np.empty(mx, dtype=np.float32)
-        c = 0
-        for j in range(ny):
-            j0 = iy[j]
-            j1 = min(j0 + 1, gy - 1)
-            for h in range(gx):
-                row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
-            src = img[k, j]
-            dst = res[k, j]
-            # contiguous loops over the runs, which the compiler vectorizes
-            for r in range(n_runs):
-                a = runs[r]
-                e = runs[r + 1]
-                i0 = ix[a]
-                r0 = row[i0]
-                r1 = row[min(i0 + 1, gx - 1)]
-                tr = tx[a:e]
-                sr = src[a:e]
-                dr = dst[a:e]
-                for i in range(e - a):
-                    bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
-                    dr[i] = np.float32(sr[i]) - bg
-            if sat >= 0:
-                for i in range(nx):
-                    c += src[i] == sat
-            if j // 2 < my:
-                if j % 2 == 0:
+        for k in range(nz):
+            c = 0
+            for j in range(2 * p, min(2 * p + 2, ny)):
+                j0 = iy[j]
+                j1 = min(j0 + 1, gy - 1)
+                for h in range(gx):
+                    row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+                src = img[k, j]
+                dst = res[k, j]
+                # contiguous loops over the runs, which the compiler vectorizes
+                for r in range(n_runs):
+                    a = runs[r]
+                    e = runs[r + 1]
+                    i0 = ix[a]
+                    r0 = row[i0]
+                    r1 = row[min(i0 + 1, gx - 1)]
+                    tr = tx[a:e]
+                    sr = src[a:e]
+                    dr = dst[a:e]
+                    for i in range(e - a):
+                        bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
+                        dr[i] = np.float32(sr[i]) - bg
+                if sat >= 0:
+                    for i in range(nx):
+                        c += src[i] == sat
+                if with_proj:
+                    pr = proj[j]
+                    if k == 0:
+                        for i in range(nx):
+                            pr[i] = src[i]
+                    else:
+                        for i in range(nx):
+                            pr[i] = max(pr[i], src[i])
+                if p < my:
+                    if j % 2 == 0:
+                        for i in range(mx):
+                            acc[i] = 0.0
                     for i in range(mx):
-                        acc[i] = 0.0
-                for i in range(mx):
-                    acc[i] = (acc[i] + dst[2 * i]) + dst[2 * i + 1]
-                if j % 2 == 1:
-                    out = binned[k, j // 2]
-                    for i in range(mx):
-                        out[i] = acc[i] * np.float32(0.25)
-        n_sat[k] = c
+                        acc[i] = (acc[i] + dst[2 * i]) + dst[2 * i + 1]
+                    if j % 2 == 1:
+                        out = binned[k, p]
+                        for i in range(mx):
+                            out[i] = acc[i] * np.float32(0.25)
+            n_sat[k, p] = c
 
 
 # --------------------------------------------------------------------------- centre lines

@@ -536,14 +536,23 @@ def _extract_frame(
     sampling_um,
     engine="auto",
     measure: Callable | None = None,
+    projection: bool = False,
 ):
     """Segment one frame and take the centre lines of its objects (in threads).
 
     Returns ``(found, rejected, seg)``: ``found`` lists ``(Centerline, ObjectInfo)`` of the
     chains, or with ``measure`` (called in the object's thread on each chain of at least
-    ``min_beads`` beads) ``(Centerline, ObjectInfo, measure(cl, obj))``.
+    ``min_beads`` beads) ``(Centerline, ObjectInfo, measure(cl, obj))``. ``projection``: the
+    segmentation also makes the frame's maximum projection (``seg.projection``).
     """
-    seg = segment(vol, voxel_um=voxel, bead_diameter_um=d, threshold=threshold, engine=engine)
+    seg = segment(
+        vol,
+        voxel_um=voxel,
+        bead_diameter_um=d,
+        threshold=threshold,
+        engine=engine,
+        projection=projection,
+    )
     found = []
     rejected = [seg.rejected]
     extra_rej = []
@@ -815,6 +824,7 @@ def _frame_record(
             sampling_um=sampling_um,
             engine=engine,
             measure=measure,
+            projection=True,
         )
     except InputError as exc:
         if n_frames == 1:
@@ -872,6 +882,7 @@ def _frame_record(
         centerlines=out_cl,
         next_id=next_id,
         seg_warnings=list(seg.warnings),
+        projection=seg.projection,
     )
 
 
@@ -1089,7 +1100,7 @@ def extract_chains(
         )
     rows_all, cont_all, bead_all, rej_all = [], [], [], []
     centerlines = {}
-    projections = np.stack([np.asarray(data[t]).max(axis=0) for t in range(n_frames)])
+    projections = []  # each frame's, from its segmentation where it is segmented here
     params_key = json.dumps(
         [
             list(vox_eff),
@@ -1139,8 +1150,12 @@ def extract_chains(
                 dt=dt,
                 engine=engine,
             )
+            proj = rec.pop("projection", None)
             if ckpt is not None:
                 ckpt.save(t, vol, rec)
+        else:
+            proj = None
+        projections.append(vol.max(axis=0) if proj is None else proj)
         if rec["error"] is not None:
             warns.append(rec["error"])
         else:
@@ -1218,5 +1233,13 @@ def extract_chains(
         stack_shape_tzyx=list(data.shape),
     )
     return ChainSet(
-        chains, contours, beads, rejected, centerlines, projections, vox_eff, params, warns
+        chains,
+        contours,
+        beads,
+        rejected,
+        centerlines,
+        np.stack(projections),
+        vox_eff,
+        params,
+        warns,
     )

@@ -115,6 +115,9 @@ class Segmentation:
     saturated_fraction : float
         Fraction of foreground voxels at the maximum of the integer input type.
     warnings : list of str
+    projection : (y, x) ndarray or None
+        Maximum projection of the input stack along z, in its type (``segment(...,
+        projection=True)``), else None.
     """
 
     residual: np.ndarray
@@ -133,6 +136,7 @@ class Segmentation:
     #: object's surface (0 outside it), as measured for ``thickness_um``; the ridge route's
     #: initial path reuses it
     distance_um: dict = field(default_factory=dict, repr=False)
+    projection: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def labels(self) -> np.ndarray:
@@ -475,10 +479,11 @@ def _check_saturation(frac_all: float, sat_value) -> None:
         )
 
 
-def _residual_python(data, voxel_um, d: float, b: int, sat_value):
+def _residual_python(data, voxel_um, d: float, b: int, sat_value, projection: bool = False):
     """NumPy / SciPy reference of the first whole-stack passes of :func:`segment`: the
-    background-subtracted float32 stack, its b x b binned copy (itself for b = 1) and the
-    residual's robust noise."""
+    background-subtracted float32 stack, its b x b binned copy (itself for b = 1), the
+    residual's robust noise and (``projection``) the maximum projection of ``data`` along z
+    (else None)."""
     raw = data.astype(np.float32)
     if sat_value is None:
         _check_finite(raw)
@@ -492,13 +497,14 @@ def _residual_python(data, voxel_um, d: float, b: int, sat_value):
     residual -= bg  # in place: the float copy of the raw data is not needed any more
     del raw
     sigma_raw = robust_sigma(residual)
-    return residual, (_bin_python(residual, b) if b > 1 else residual), sigma_raw
+    proj = data.max(axis=0) if projection else None
+    return residual, (_bin_python(residual, b) if b > 1 else residual), sigma_raw, proj
 
 
-def _residual_numba(data, voxel_um, d: float, b: int, sat_value):
+def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: bool = False):
     """:func:`_residual_python` by the kernels (the same values): block medians by selection,
-    then one pass from the raw stack to the residual, its binned copy and the count of
-    saturated voxels (no float copy of the raw stack, no background array)."""
+    then one pass from the raw stack to the residual, its binned copy, the count of saturated
+    voxels and the projection (no float copy of the raw stack, no background array)."""
     from chainshape.contour._kernels import residual_binned
 
     src = np.ascontiguousarray(data)
@@ -521,12 +527,17 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value):
     residual = np.empty(src.shape, dtype=np.float32)
     binned = np.empty((nz, ny // 2, nx // 2) if b == 2 else (nz, 0, 0), dtype=np.float32)
     sat = int(sat_value) if (counted and sat_value is not None) else -1
-    n_sat = np.empty(nz, dtype=np.int64)
-    residual_binned(src, med, *weights, sat, residual, binned, n_sat)
+    n_sat = np.empty((nz, (ny + 1) // 2), dtype=np.int64)
+    # the projection of the input's own values (a float32 copy of another type is not them)
+    proj_in_pass = projection and counted
+    proj = np.empty((ny, nx) if proj_in_pass else (0, 0), dtype=src.dtype)
+    residual_binned(src, med, *weights, sat, residual, binned, n_sat, proj)
     if sat >= 0:
         _check_saturation(int(n_sat.sum()) / src.size, sat_value)
     sigma_raw = _robust_sigma(residual, "numba")
-    return residual, (binned if b > 1 else residual), sigma_raw
+    if projection and not proj_in_pass:
+        proj = data.max(axis=0)
+    return residual, (binned if b > 1 else residual), sigma_raw, (proj if projection else None)
 
 
 def segment(
@@ -537,6 +548,7 @@ def segment(
     threshold: float | None = None,
     min_length_beads: float = 1.6,
     engine: str = "auto",
+    projection: bool = False,
 ) -> Segmentation:
     """Find the bright objects of a (z, y, x) stack and sort them into chain candidates.
 
@@ -556,6 +568,9 @@ def segment(
     engine : {"auto", "numba", "python"}
         The whole-stack passes (background, binning, smoothing, labelling) by the numba kernels of
         :mod:`chainshape.contour._kernels` or by their NumPy / SciPy references.
+    projection : bool
+        Also make the maximum projection of the stack along z (``Segmentation.projection``), in
+        the pass that reads the raw stack.
 
     Raises
     ------
@@ -575,10 +590,10 @@ def segment(
     # laterally binned copy: the mask only has to separate objects, the centre lines are refined
     # on the full-resolution residual
     b = 2 if (max(vy, vx) <= 0.15 * d and ny >= 32 and nx >= 32) else 1
-    if engine == "numba":
-        residual, res_seg, sigma_raw = _residual_numba(data, (vz, vy, vx), d, b, sat_value)
-    else:
-        residual, res_seg, sigma_raw = _residual_python(data, (vz, vy, vx), d, b, sat_value)
+    first_passes = _residual_numba if engine == "numba" else _residual_python
+    residual, res_seg, sigma_raw, max_projection = first_passes(
+        data, (vz, vy, vx), d, b, sat_value, projection
+    )
     s_um = 0.12 * d
     sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
     smoothed = _smooth(res_seg, sig_vox, engine)
@@ -705,4 +720,5 @@ def segment(
         warns,
         engine,
         distances,
+        max_projection,
     )

@@ -280,3 +280,21 @@ def test_background_gradient_is_removed():
     assert len(res.chains) == 1
     assert centerline_rms(res, truth) <= 0.05
     assert res.chains.n_beads[0] == truth.n_beads
+
+
+@pytest.mark.parametrize("engine", ["python", "numba"])
+@pytest.mark.parametrize("dtype", [np.uint16, np.uint8, np.float32, np.float64])
+def test_segment_projection_is_the_maximum_along_z(engine, dtype):
+    """``segment(..., projection=True)``: the stack's own maximum along z, in its type (made
+    in the fused first pass for uint8 / uint16 / float32 with the numba engine)."""
+    from chainshape.contour.segment import segment
+
+    if engine == "numba":
+        pytest.importorskip("numba")
+    ch = m.buckled_chain(10, center_um=(9.0, 8.0, 3.0), wavelength_um=12.0, amplitude_um=1.0)
+    st = m.render_stack([ch], shape=(12, 81, 95), voxel_um=VOX, seed=5)  # odd rows
+    st = np.minimum(st, 250).astype(dtype)
+    seg = segment(st, voxel_um=VOX, bead_diameter_um=D, engine=engine, projection=True)
+    np.testing.assert_array_equal(seg.projection, st.max(axis=0))
+    assert seg.projection.dtype == st.dtype
+    assert segment(st, voxel_um=VOX, bead_diameter_um=D, engine=engine).projection is None

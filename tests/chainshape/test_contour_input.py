@@ -264,6 +264,10 @@ def test_time_series_resumes_from_checkpoint(tmp_path, monkeypatch):
     )
     pd.testing.assert_frame_equal(first.chains, again.chains)
     pd.testing.assert_frame_equal(first.contours, again.contours)
+    # the projections: made in the segmentation's pass, or from the pixels of a stored frame
+    for res in (first, again):
+        np.testing.assert_array_equal(res.projections, ts.max(axis=1))
+        assert res.projections.dtype == ts.dtype
     # different options or pixels: the stored frames do not match and are recomputed
     with pytest.raises(AssertionError, match="recomputed"):
         extract_chains(

@@ -271,19 +271,23 @@ def test_residual_binned_equals_numpy(shape, dtype):
     ref_bin = acc * np.float32(0.25)
     res = np.empty(shape, dtype=np.float32)
     binned = np.empty((nz, ny // 2, nx // 2), dtype=np.float32)
-    n_sat = np.empty(nz, dtype=np.int64)
-    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat)
+    n_sat = np.empty((nz, (ny + 1) // 2), dtype=np.int64)
+    proj = np.empty((ny, nx), dtype=img.dtype)
+    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj)
     np.testing.assert_array_equal(res.view(np.uint32), ref.view(np.uint32))
+    np.testing.assert_array_equal(proj, img.max(axis=0))
     np.testing.assert_array_equal(binned.view(np.uint32), ref_bin.view(np.uint32))
     # the binned mean against the plain mean (summed in another order): a few ulp
     np.testing.assert_allclose(binned, _bin_python(res, 2), rtol=1e-6, atol=1e-5)
-    if sat >= 0:
-        np.testing.assert_array_equal(n_sat, np.count_nonzero(img == sat, axis=(1, 2)))
+    if sat >= 0:  # counted per slice and pair of rows
+        pairs = np.pad(img == sat, [(0, 0), (0, ny % 2), (0, 0)]).reshape(nz, -1, 2, nx)
+        np.testing.assert_array_equal(n_sat, pairs.sum(axis=(2, 3)))
     # no binning, one value per slice (zero weights)
     flat = med[:, :1, :1].copy()
     zeros = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
     res1 = np.empty(shape, dtype=np.float32)
-    residual_binned(img, flat, *zeros, sat, res1, np.empty((nz, 0, 0), np.float32), n_sat)
+    no_proj = np.empty((0, 0), dtype=img.dtype)
+    residual_binned(img, flat, *zeros, sat, res1, np.empty((nz, 0, 0), np.float32), n_sat, no_proj)
     np.testing.assert_array_equal(res1, img.astype(np.float32) - flat)
 
 
@@ -304,8 +308,10 @@ def test_segment_numba_passes_equal_python_reference():
         np.minimum(st, 60).astype(np.uint8),
     ):
         sat = np.iinfo(img.dtype).max if img.dtype.kind in "iu" else None
-        r_n, b_n, s_n = _residual_numba(img, vox, 1.48, 2, sat)
-        r_p, b_p, s_p = _residual_python(img, vox, 1.48, 2, sat)
+        r_n, b_n, s_n, p_n = _residual_numba(img, vox, 1.48, 2, sat, True)
+        r_p, b_p, s_p, p_p = _residual_python(img, vox, 1.48, 2, sat, True)
+        np.testing.assert_array_equal(p_n, p_p)
+        assert p_n.dtype == img.dtype
         # the einsum's field and the kernel's differ by float32 rounding of ~100 photons
         np.testing.assert_allclose(r_n, r_p, atol=1e-4)
         np.testing.assert_allclose(b_n, b_p, atol=1e-4)
