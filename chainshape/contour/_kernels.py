@@ -342,44 +342,38 @@ def _trilinear(img, z, y, x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _trilinear_fast(img, zz, yy, xx):
-    """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
-    (the same interpolation, summed in another order: equal to rounding); inlined into the
-    callers' loops (a call per sample would double the moments' time)."""
+def _trilinear_fast(img, flat, zz, yy, xx):
+    """:func:`_trilinear` with the 8 neighbours read without checks (by
+    :func:`_trilinear_inside`, from ``flat``, the C-ordered ``img``'s flat view: make it once
+    per kernel) where all are inside (the same interpolation, summed in another order: equal
+    to rounding); inlined into the callers' loops (a call per sample would double the
+    moments' time)."""
     nz, ny, nx = img.shape
     if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
-        k0 = int(zz)  # the floor of a non-negative number
-        j0 = int(yy)
-        i0 = int(xx)
-        fz = zz - k0
-        fy = yy - j0
-        fx = xx - i0
-        c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
-        c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
-        c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
-        c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
-        return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
+        return _trilinear_inside(flat, ny, nx, zz, yy, xx)
     return _trilinear(img, zz, yy, xx)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _trilinear_inside(flat, ny, nx, zz, yy, xx):
-    """The interpolation of :func:`_trilinear_fast` at a point with all 8 neighbours inside,
-    read from the C-ordered image's flat view ``flat`` (one index computation per sample)."""
+    """The interpolation of :func:`_trilinear` at a point with all 8 neighbours inside, read
+    from the C-ordered image's flat view ``flat`` (one index computation per sample)."""
     k0 = int(zz)  # the floor of a non-negative number
     j0 = int(yy)
     i0 = int(xx)
     fz = zz - k0
     fy = yy - j0
     fx = xx - i0
-    q = (k0 * ny + j0) * nx + i0
-    r = q + nx
-    c00 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
-    c01 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
-    q += ny * nx
-    r += ny * nx
-    c10 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
-    c11 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
+    # unsigned indices: numba reads them without the test for negative ones
+    one = np.uint64(1)
+    q = np.uint64((k0 * ny + j0) * nx + i0)
+    r = q + np.uint64(nx)
+    c00 = flat[q] * (1.0 - fx) + flat[q + one] * fx
+    c01 = flat[r] * (1.0 - fx) + flat[r + one] * fx
+    q += np.uint64(ny * nx)
+    r += np.uint64(ny * nx)
+    c10 = flat[q] * (1.0 - fx) + flat[q + one] * fx
+    c11 = flat[r] * (1.0 - fx) + flat[r + one] * fx
     return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
 
 
@@ -400,32 +394,58 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     m = P.shape[0]
     nz, ny, nx = img.shape
     flat = img.ravel()
+    nu = u.size
+    nv = v.size
+    # per point: the offsets v n2 in voxels, made once for the whole stencil
+    vz = np.empty(nv)
+    vy = np.empty(nv)
+    vx = np.empty(nv)
     for p in range(m):
-        den = 0.0
-        su = 0.0
-        sv = 0.0
         z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
         y0 = P[p, 1] / voxel_um[1] - origin_vox[1]
         x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         bz, by, bx = n2[p, 2] / voxel_um[0], n2[p, 1] / voxel_um[1], n2[p, 0] / voxel_um[2]
-        for a in range(u.size):
-            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+        for b in range(nv):
+            vz[b] = v[b] * bz
+            vy[b] = v[b] * by
+            vx[b] = v[b] * bx
+        # u and v are increasing and rounding is monotone: each coordinate's extremes over the
+        # stencil lie at its corners, so these four tell whether all samples are inside
+        inside = True
+        for a in (0, nu - 1):
             za = z0 + u[a] * az
             ya = y0 + u[a] * ay
             xa = x0 + u[a] * ax
-            for b in range(v.size):
-                zz = za + v[b] * bz
-                yy = ya + v[b] * by
-                xx = xa + v[b] * bx
-                if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
-                    f = _trilinear_inside(flat, ny, nx, zz, yy, xx)
-                else:
-                    f = _trilinear(img, zz, yy, xx)  # at and beyond the edges
-                wf = W[a, b] * f
-                den += wf
-                su += wf * u[a]
-                sv += wf * v[b]
+            for b in (0, nv - 1):
+                zz = za + vz[b]
+                yy = ya + vy[b]
+                xx = xa + vx[b]
+                if not (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                    inside = False
+        den = 0.0
+        su = 0.0
+        sv = 0.0
+        for a in range(nu):
+            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+            ua = u[a]
+            za = z0 + ua * az
+            ya = y0 + ua * ay
+            xa = x0 + ua * ax
+            if inside:  # two loops: no test per sample
+                for b in range(nv):
+                    f = _trilinear_inside(flat, ny, nx, za + vz[b], ya + vy[b], xa + vx[b])
+                    wf = W[a, b] * f
+                    den += wf
+                    su += wf * ua
+                    sv += wf * v[b]
+            else:
+                for b in range(nv):
+                    f = _trilinear_fast(img, flat, za + vz[b], ya + vy[b], xa + vx[b])
+                    wf = W[a, b] * f
+                    den += wf
+                    su += wf * ua
+                    sv += wf * v[b]
         out[p, 0] = den
         out[p, 1] = su
         out[p, 2] = sv
@@ -823,12 +843,13 @@ def _tangent_normals(P, is2d, n1, n2):
 
 
 @njit(cache=True, nogil=True)
-def _sample32(img, origin_vox, voxel_um, x, y, z):
+def _sample32(img, flat, origin_vox, voxel_um, x, y, z):
     """``_Crop.sample`` of one point (x, y, z) um: trilinear, zero outside, rounded to float32
-    as SciPy's ``map_coordinates`` returns it for a float32 image."""
+    as SciPy's ``map_coordinates`` returns it for a float32 image (``flat``: ``img.ravel()``)."""
     return np.float32(
         _trilinear_fast(
             img,
+            flat,
             z / voxel_um[0] - origin_vox[0],
             y / voxel_um[1] - origin_vox[1],
             x / voxel_um[2] - origin_vox[2],
@@ -877,6 +898,7 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
     k = q.size
     n = s.size
     prof = np.empty(k, dtype=np.float32)
+    flat = img.ravel()
     for i in range(k):
         x = q[i]
         if x <= s[0]:
@@ -890,7 +912,7 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
             px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]
             py = (poly[j + 1, 1] - poly[j, 1]) / h * t + poly[j, 1]
             pz = (poly[j + 1, 2] - poly[j, 2]) / h * t + poly[j, 2]
-        prof[i] = _sample32(img, origin_vox, voxel_um, px, py, pz)
+        prof[i] = _sample32(img, flat, origin_vox, voxel_um, px, py, pz)
     # the brightest sample within d/2 outside the end (all samples when none)
     iref = -np.inf
     for i in range(k):
@@ -944,10 +966,7 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         pmax = np.float32(-np.inf)
         for a in range(nu):
             zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
-            if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
-                prof[a] = np.float32(_trilinear_inside(flat, ny, nx, zz, yy, xx))
-            else:
-                prof[a] = np.float32(_trilinear(img, zz, yy, xx))
+            prof[a] = np.float32(_trilinear_fast(img, flat, zz, yy, xx))
             pmax = max(pmax, prof[a])
         half = np.float32(0.5) * pmax
         i = -1
@@ -1794,6 +1813,7 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
     """
     nb = beads.shape[0] - 1
     ratio = np.empty(nb, dtype=np.float32)
+    flat = img.ravel()
     for b in range(nb):
         t0 = beads[b + 1, 0] - beads[b, 0]
         t1 = beads[b + 1, 1] - beads[b, 1]
@@ -1815,7 +1835,9 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
         top = np.float32(-np.inf)
         mid = np.float32(0.0)
         for k in range(u.size):
-            val = np.float32(_trilinear_fast(img, cz + u[k] * dz, cy + u[k] * dy, cx + u[k] * dx))
+            val = np.float32(
+                _trilinear_fast(img, flat, cz + u[k] * dz, cy + u[k] * dy, cx + u[k] * dx)
+            )
             top = max(top, val)
             if k == u.size // 2:
                 mid = val
@@ -2309,31 +2331,33 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                                 half[o, n_half[o], 1] = hy
                                 half[o, n_half[o], 2] = hx
                                 n_half[o] += 1
-    # CSR graph: the 26-neighbours in the mask (z, y, x offsets from -1 to 1) and step costs
-    indptr = np.empty(n + 1, dtype=np.int64)
-    nbr = np.empty(26 * n, dtype=np.int64)
-    wt = np.empty(26 * n)
+    # the graph's edges: each once, from its first node (in raster order) along the 13
+    # offsets after (0, 0, 0) in (z, y, x) order; the step costs are symmetric
+    ea = np.empty(13 * n, dtype=np.int64)
+    eb = np.empty(13 * n, dtype=np.int64)
+    ew = np.empty(13 * n)
+    deg = np.zeros(n, dtype=np.int64)
     e = 0
     for a in range(n):
-        indptr[a] = e
         f = flat[a]
         k = f // (ny * nx)
         j = (f // nx) % ny
         i = f % nx
         da = dt[k, j, i]
-        for dz in range(-1, 2):
+        for dz in range(0, 2):
             kk = k + dz * sz
-            if kk < 0 or kk >= nz:
+            if kk >= nz:
                 continue
-            for dy in range(-1, 2):
+            for dy in range(-1 if dz > 0 else 0, 2):
                 jj = j + dy * sy
                 if jj < 0 or jj >= ny:
                     continue
-                for dx in range(-1, 2):
+                for dx in range(-1 if dz > 0 or dy > 0 else 1, 2):
                     ii = i + dx * sx
-                    if ii < 0 or ii >= nx or (dz == 0 and dy == 0 and dx == 0):
+                    if ii < 0 or ii >= nx:
                         continue
-                    if not mask[kk, jj, ii]:
+                    b = node[(kk * ny + jj) * nx + ii]  # -1: not in the mask
+                    if b < 0:
                         continue
                     o = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
                     ok = True
@@ -2344,10 +2368,30 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                     if not ok:
                         continue
                     dd = 0.5 * (da + dt[kk, jj, ii])
-                    nbr[e] = node[(kk * ny + jj) * nx + ii]
-                    wt[e] = steps[o] / (dd**2 + 1e-3)
+                    ea[e] = a
+                    eb[e] = b
+                    ew[e] = steps[o] / (dd**2 + 1e-3)
+                    deg[a] += 1
+                    deg[b] += 1
                     e += 1
-    indptr[n] = e
+    # CSR form, both directions (the searches do not depend on the neighbours' order)
+    indptr = np.empty(n + 1, dtype=np.int64)
+    fill = np.empty(n, dtype=np.int64)
+    indptr[0] = 0
+    for a in range(n):
+        fill[a] = indptr[a]
+        indptr[a + 1] = indptr[a] + deg[a]
+    nbr = np.empty(2 * e, dtype=np.int64)
+    wt = np.empty(2 * e)
+    for r in range(e):
+        a = ea[r]
+        b = eb[r]
+        nbr[fill[a]] = b
+        wt[fill[a]] = ew[r]
+        fill[a] += 1
+        nbr[fill[b]] = a
+        wt[fill[b]] = ew[r]
+        fill[b] += 1
     dist = np.empty(n)
     pred = np.empty(n, dtype=np.int64)
     hnode = np.empty(n, dtype=np.int64)
