@@ -342,22 +342,30 @@ def _trilinear(img, z, y, x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _trilinear_fast(img, flat, zz, yy, xx):
-    """:func:`_trilinear` with the 8 neighbours read without checks (by
-    :func:`_trilinear_inside`, from ``flat``, the C-ordered ``img``'s flat view: make it once
-    per kernel) where all are inside (the same interpolation, summed in another order: equal
-    to rounding); inlined into the callers' loops (a call per sample would double the
-    moments' time)."""
+def _trilinear_fast(img, zz, yy, xx):
+    """:func:`_trilinear` with the 8 neighbours read without checks where all are inside
+    (the same interpolation, summed in another order: equal to rounding); inlined into the
+    callers' loops (a call per sample would double the moments' time)."""
     nz, ny, nx = img.shape
     if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
-        return _trilinear_inside(flat, ny, nx, zz, yy, xx)
+        k0 = int(zz)  # the floor of a non-negative number
+        j0 = int(yy)
+        i0 = int(xx)
+        fz = zz - k0
+        fy = yy - j0
+        fx = xx - i0
+        c00 = img[k0, j0, i0] * (1.0 - fx) + img[k0, j0, i0 + 1] * fx
+        c01 = img[k0, j0 + 1, i0] * (1.0 - fx) + img[k0, j0 + 1, i0 + 1] * fx
+        c10 = img[k0 + 1, j0, i0] * (1.0 - fx) + img[k0 + 1, j0, i0 + 1] * fx
+        c11 = img[k0 + 1, j0 + 1, i0] * (1.0 - fx) + img[k0 + 1, j0 + 1, i0 + 1] * fx
+        return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
     return _trilinear(img, zz, yy, xx)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _trilinear_inside(flat, ny, nx, zz, yy, xx):
-    """The interpolation of :func:`_trilinear` at a point with all 8 neighbours inside, read
-    from the C-ordered image's flat view ``flat`` (one index computation per sample)."""
+    """The interpolation of :func:`_trilinear_fast` at a point with all 8 neighbours inside,
+    read from the C-ordered image's flat view ``flat`` (one index computation per sample)."""
     k0 = int(zz)  # the floor of a non-negative number
     j0 = int(yy)
     i0 = int(xx)
@@ -441,7 +449,7 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
                     sv += wf * v[b]
             else:
                 for b in range(nv):
-                    f = _trilinear_fast(img, flat, za + vz[b], ya + vy[b], xa + vx[b])
+                    f = _trilinear_fast(img, za + vz[b], ya + vy[b], xa + vx[b])
                     wf = W[a, b] * f
                     den += wf
                     su += wf * ua
@@ -478,6 +486,19 @@ def _bisect(a, lo, hi, x):
         else:
             hi = mid
     return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _walk(a, j, x):
+    """:func:`_bisect`'s index ``(a, 0, a.size - 1, x)`` (the last j with a[j] <= x, for
+    non-decreasing a with a[0] <= x < a[-1]) by steps from the guess ``j`` (0 .. size - 2):
+    fast where x moves by a few entries between calls."""
+    n = a.size
+    while j < n - 2 and a[j + 1] <= x:
+        j += 1
+    while j > 0 and a[j] > x:
+        j -= 1
+    return j
 
 
 @njit(cache=True, nogil=True)
@@ -843,13 +864,12 @@ def _tangent_normals(P, is2d, n1, n2):
 
 
 @njit(cache=True, nogil=True)
-def _sample32(img, flat, origin_vox, voxel_um, x, y, z):
+def _sample32(img, origin_vox, voxel_um, x, y, z):
     """``_Crop.sample`` of one point (x, y, z) um: trilinear, zero outside, rounded to float32
-    as SciPy's ``map_coordinates`` returns it for a float32 image (``flat``: ``img.ravel()``)."""
+    as SciPy's ``map_coordinates`` returns it for a float32 image."""
     return np.float32(
         _trilinear_fast(
             img,
-            flat,
             z / voxel_um[0] - origin_vox[0],
             y / voxel_um[1] - origin_vox[1],
             x / voxel_um[2] - origin_vox[2],
@@ -898,7 +918,7 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
     k = q.size
     n = s.size
     prof = np.empty(k, dtype=np.float32)
-    flat = img.ravel()
+    j = -1
     for i in range(k):
         x = q[i]
         if x <= s[0]:
@@ -906,13 +926,14 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
         elif x >= s[n - 1]:
             px, py, pz = poly[n - 1, 0], poly[n - 1, 1], poly[n - 1, 2]
         else:
-            j = _bisect(s, 0, n - 1, x)  # s[j] <= x < s[j + 1] (q runs either way)
+            # s[j] <= x < s[j + 1]; q runs either way in small steps
+            j = _bisect(s, 0, n - 1, x) if j < 0 else _walk(s, j, x)
             h = s[j + 1] - s[j]
             t = x - s[j]
             px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]
             py = (poly[j + 1, 1] - poly[j, 1]) / h * t + poly[j, 1]
             pz = (poly[j + 1, 2] - poly[j, 2]) / h * t + poly[j, 2]
-        prof[i] = _sample32(img, flat, origin_vox, voxel_um, px, py, pz)
+        prof[i] = _sample32(img, origin_vox, voxel_um, px, py, pz)
     # the brightest sample within d/2 outside the end (all samples when none)
     iref = -np.inf
     for i in range(k):
@@ -964,9 +985,18 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         pmax = np.float32(-np.inf)
+        # u increasing, rounding monotone: the profile's ends bound its coordinates
+        inside = True
+        for a in (0, nu - 1):
+            zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
+            if not (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                inside = False
         for a in range(nu):
             zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
-            prof[a] = np.float32(_trilinear_fast(img, flat, zz, yy, xx))
+            if inside or (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                prof[a] = np.float32(_trilinear_inside(flat, ny, nx, zz, yy, xx))
+            else:
+                prof[a] = np.float32(_trilinear(img, zz, yy, xx))
             pmax = max(pmax, prof[a])
         half = np.float32(0.5) * pmax
         i = -1
@@ -1813,7 +1843,6 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
     """
     nb = beads.shape[0] - 1
     ratio = np.empty(nb, dtype=np.float32)
-    flat = img.ravel()
     for b in range(nb):
         t0 = beads[b + 1, 0] - beads[b, 0]
         t1 = beads[b + 1, 1] - beads[b, 1]
@@ -1835,9 +1864,7 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
         top = np.float32(-np.inf)
         mid = np.float32(0.0)
         for k in range(u.size):
-            val = np.float32(
-                _trilinear_fast(img, flat, cz + u[k] * dz, cy + u[k] * dy, cx + u[k] * dx)
-            )
+            val = np.float32(_trilinear_fast(img, cz + u[k] * dz, cy + u[k] * dy, cx + u[k] * dx))
             top = max(top, val)
             if k == u.size // 2:
                 mid = val
