@@ -2454,6 +2454,25 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
 
 
 @njit(cache=True, nogil=True)
+def medial_path_um(mask, dt, voxel_um, origin, stride, origin_vox):
+    """:func:`medial_path` (on every voxel where the sub-lattice does not connect the object)
+    as points (x, y, z) um: (m, 3) float64, m = 0 for an empty mask. ``origin_vox`` : (3,)
+    float64, stack voxel (z, y, x) of mask[0, 0, 0] (``origin`` rounded)."""
+    path = np.empty(mask.size, dtype=np.int64)
+    m = medial_path(mask, dt, voxel_um, origin, stride, path)
+    if m < 0:
+        m = medial_path(mask, dt, voxel_um, origin, np.ones(3, dtype=np.int64), path)
+    _, ny, nx = mask.shape
+    out = np.empty((m, 3))
+    for r in range(m):
+        f = path[r]
+        out[r, 0] = (f % nx + origin_vox[2]) * voxel_um[2]
+        out[r, 1] = ((f // nx) % ny + origin_vox[1]) * voxel_um[1]
+        out[r, 2] = (f // (ny * nx) + origin_vox[0]) * voxel_um[0]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _smooth_pass(src, w, axis, dst, line, acc, plane):
     """One pass of :func:`smooth_nearest` along ``axis`` (1 or 2: ``dst`` may be ``src``): the
     sums of :func:`_correlate_x` and :func:`_correlate_zy` (edges extended), term by term in the
