@@ -2232,8 +2232,7 @@ def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done):
         dcur = dist[f]
         for e in range(indptr[f], indptr[f + 1]):
             g = nbr[e]
-            if done[g]:
-                continue
+            # no test of done[g]: a settled node has dist[g] <= dcur <= nd
             nd = dcur + wt[e]
             if nd < dist[g]:
                 dist[g] = nd
