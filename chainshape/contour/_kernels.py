@@ -440,20 +440,18 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
             za = z0 + ua * az
             ya = y0 + ua * ay
             xa = x0 + ua * ax
-            if inside:  # two loops: no test per sample
-                for b in range(nv):
-                    f = _trilinear_inside(flat, ny, nx, za + vz[b], ya + vy[b], xa + vx[b])
-                    wf = W[a, b] * f
-                    den += wf
-                    su += wf * ua
-                    sv += wf * v[b]
-            else:
-                for b in range(nv):
-                    f = _trilinear_fast(img, za + vz[b], ya + vy[b], xa + vx[b])
-                    wf = W[a, b] * f
-                    den += wf
-                    su += wf * ua
-                    sv += wf * v[b]
+            for b in range(nv):
+                zz = za + vz[b]
+                yy = ya + vy[b]
+                xx = xa + vx[b]
+                if inside or (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                    f = _trilinear_inside(flat, ny, nx, zz, yy, xx)
+                else:
+                    f = _trilinear(img, zz, yy, xx)  # at and beyond the edges
+                wf = W[a, b] * f
+                den += wf
+                su += wf * ua
+                sv += wf * v[b]
         out[p, 0] = den
         out[p, 1] = su
         out[p, 2] = sv
@@ -2450,25 +2448,6 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
         m += 1
     path[:m] = path[:m][::-1].copy()
     return m
-
-
-@njit(cache=True, nogil=True)
-def medial_path_um(mask, dt, voxel_um, origin, stride, origin_vox):
-    """:func:`medial_path` (on every voxel where the sub-lattice does not connect the object)
-    as points (x, y, z) um: (m, 3) float64, m = 0 for an empty mask. ``origin_vox`` : (3,)
-    float64, stack voxel (z, y, x) of mask[0, 0, 0] (``origin`` rounded)."""
-    path = np.empty(mask.size, dtype=np.int64)
-    m = medial_path(mask, dt, voxel_um, origin, stride, path)
-    if m < 0:
-        m = medial_path(mask, dt, voxel_um, origin, np.ones(3, dtype=np.int64), path)
-    _, ny, nx = mask.shape
-    out = np.empty((m, 3))
-    for r in range(m):
-        f = path[r]
-        out[r, 0] = (f % nx + origin_vox[2]) * voxel_um[2]
-        out[r, 1] = ((f // nx) % ny + origin_vox[1]) * voxel_um[1]
-        out[r, 2] = (f // (ny * nx) + origin_vox[0]) * voxel_um[0]
-    return out
 
 
 @njit(cache=True, nogil=True)

@@ -351,7 +351,8 @@ def _find_object_box(crop: _Crop) -> tuple | None:
 
 def _path_stride(voxel_um: np.ndarray, d: float | None, is2d: bool) -> np.ndarray:
     """Sub-lattice steps (z, y, x) of the initial path: about 0.3 d (the refinement that
-    follows moves points by up to 0.4 d per iteration), at least one voxel (cached: not to be written)."""
+    follows moves points by up to 0.4 d per iteration), at least one voxel (cached: not to
+    be written)."""
     return _path_stride_of(tuple(float(x) for x in voxel_um), d, bool(is2d))
 
 
@@ -368,7 +369,7 @@ def _path_stride_of(voxel_um: tuple, d: float | None, is2d: bool) -> np.ndarray:
 def _initial_path_numba(crop: _Crop, d: float | None = None) -> np.ndarray:
     """:func:`_initial_path` by the kernels: the distance transform (the segmentation's for the
     object's box, else computed on the crop) and both searches in one kernel."""
-    from chainshape.contour._kernels import distance_inside, medial_path_um
+    from chainshape.contour._kernels import distance_inside, medial_path
 
     v = crop.voxel_um.astype(np.float64)
     box = _object_box(crop)
@@ -385,10 +386,20 @@ def _initial_path_numba(crop: _Crop, d: float | None = None) -> np.ndarray:
     origin = np.asarray(crop.origin_vox) + lo
     stride = _path_stride(v, d, crop.is2d)
     org = np.rint(origin).astype(np.int64)
-    path = medial_path_um(mask, dt, v, org, stride, origin.astype(np.float64))
-    if path.shape[0] == 0:
+    path = np.empty(mask.size, dtype=np.int64)
+    m = medial_path(mask, dt, v, org, stride, path)
+    if m < 0:  # the sub-lattice does not connect the object: every voxel
+        m = medial_path(mask, dt, v, org, np.ones(3, dtype=np.int64), path)
+    if m == 0:
         raise ValueError("empty object mask")
-    return path
+    vox = np.unravel_index(path[:m], mask.shape)
+    return np.column_stack(
+        [
+            (vox[2] + origin[2]) * v[2],
+            (vox[1] + origin[1]) * v[1],
+            (vox[0] + origin[0]) * v[0],
+        ]
+    )
 
 
 def _geodesic_python(mask: np.ndarray, dt: np.ndarray, v: np.ndarray, start: int):

@@ -381,40 +381,6 @@ def test_medial_path_falls_back_where_the_sub_lattice_breaks_the_object():
     assert p[:, 0].max() > 23 * 0.2
 
 
-@pytest.mark.parametrize("stride", [(1, 2, 2), (1, 1, 1)])
-def test_medial_path_um_is_the_path_in_um(stride):
-    from chainshape.contour._kernels import medial_path, medial_path_um
-
-    mask, dt, v = _hairpin_mask(1)
-    origin = np.array([2, 7, 3])
-    path = np.empty(mask.size, dtype=np.int64)
-    m = medial_path(mask, dt, v, origin, np.array(stride), path)
-    assert m > 20
-    # the reference: the voxels' raster indices unravelled, offset by the origin, times the
-    # voxel size (integers and one product per coordinate: exact)
-    vox = np.unravel_index(path[:m], mask.shape)
-    ref = np.column_stack(
-        [(vox[2] + origin[2]) * v[2], (vox[1] + origin[1]) * v[1], (vox[0] + origin[0]) * v[0]]
-    )
-    got = medial_path_um(mask, dt, v, origin, np.array(stride), origin.astype(np.float64))
-    np.testing.assert_array_equal(got, ref)
-    # a sub-lattice that breaks the object: the path on every voxel
-    broken = np.zeros((3, 20, 40), dtype=bool)
-    broken[:, 2:18, 2:18] = True
-    broken[:, 2:18, 23:38] = True
-    broken[:, 9, 18:23] = True
-    ones = np.ones(broken.shape)
-    zero = np.zeros(3, np.int64)
-    m1 = medial_path(broken, ones, v, zero, np.ones(3, np.int64), path)
-    got = medial_path_um(broken, ones, v, zero, np.array([1, 2, 2]), np.zeros(3))
-    assert got.shape == (m1, 3)
-    assert got[:, 0].min() < 18 * 0.2 < 23 * 0.2 < got[:, 0].max()
-    empty = np.zeros((2, 3, 4), dtype=bool)
-    assert medial_path_um(
-        empty, np.zeros(empty.shape), v, zero, np.ones(3, np.int64), np.zeros(3)
-    ).shape == (0, 3)
-
-
 def test_initial_path_engines_agree():
     from chainshape.contour.centerline import _initial_path
 
