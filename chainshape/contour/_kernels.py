@@ -395,7 +395,8 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     origin_vox : (3,) float64, voxel index (z, y, x) of img[0, 0, 0]
     voxel_um : (3,) float64, (z, y, x) um
     P, n1, n2 : (m, 3) float64, points and unit normals, (x, y, z) um
-    u, v : (nu,), (nv,) float64 offsets along n1 and n2, um
+    u, v : (nu,), (nv,) float64 offsets along n1 and n2, um, increasing (the bounds test of
+        each stencil reads its corners)
     W : (nu, nv) float64 weights
     out : (m, 3) float64, written: sum w f, sum w f u, sum w f v
     """
@@ -960,7 +961,8 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
     """Per point of ``dense`` resampled every ``step_um``: the half width at half maximum
     across the chain along the in-plane normal, sampled at offsets ``u`` (um), as
     ``centerline._lateral_half_width`` (NaN where the profile does not fall below half its
-    maximum on both sides; an empty array for fewer than 3 points).
+    maximum on both sides; an empty array for fewer than 3 points). ``u`` increasing (the
+    bounds test of each profile reads its ends).
 
     img : (nz, ny, nx) float32, the lightly smoothed crop, C-ordered; dense : (n, 3) float64 um.
     """
