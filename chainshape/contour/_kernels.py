@@ -610,14 +610,16 @@ def _trilinear_inside(flat, ny, nx, zz, yy, xx):
     fz = zz - k0
     fy = yy - j0
     fx = xx - i0
-    q = (k0 * ny + j0) * nx + i0
-    r = q + nx
-    c00 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
-    c01 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
-    q += ny * nx
-    r += ny * nx
-    c10 = flat[q] * (1.0 - fx) + flat[q + 1] * fx
-    c11 = flat[r] * (1.0 - fx) + flat[r + 1] * fx
+    # unsigned indices: numba reads them without the test for negative ones
+    one = np.uint64(1)
+    q = np.uint64((k0 * ny + j0) * nx + i0)
+    r = q + np.uint64(nx)
+    c00 = flat[q] * (1.0 - fx) + flat[q + one] * fx
+    c01 = flat[r] * (1.0 - fx) + flat[r + one] * fx
+    q += np.uint64(ny * nx)
+    r += np.uint64(ny * nx)
+    c10 = flat[q] * (1.0 - fx) + flat[q + one] * fx
+    c11 = flat[r] * (1.0 - fx) + flat[r + one] * fx
     return (c00 * (1.0 - fy) + c01 * fy) * (1.0 - fz) + (c10 * (1.0 - fy) + c11 * fy) * fz
 
 
@@ -631,38 +633,63 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     origin_vox : (3,) float64, voxel index (z, y, x) of img[0, 0, 0]
     voxel_um : (3,) float64, (z, y, x) um
     P, n1, n2 : (m, 3) float64, points and unit normals, (x, y, z) um
-    u, v : (nu,), (nv,) float64 offsets along n1 and n2, um
+    u, v : (nu,), (nv,) float64 offsets along n1 and n2, um, increasing (the bounds test of
+        each stencil reads its corners)
     W : (nu, nv) float64 weights
     out : (m, 3) float64, written: sum w f, sum w f u, sum w f v
     """
     m = P.shape[0]
     nz, ny, nx = img.shape
     flat = img.ravel()
+    nu = u.size
+    nv = v.size
+    # per point: the offsets v n2 in voxels, made once for the whole stencil
+    vz = np.empty(nv)
+    vy = np.empty(nv)
+    vx = np.empty(nv)
     for p in range(m):
-        den = 0.0
-        su = 0.0
-        sv = 0.0
         z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
         y0 = P[p, 1] / voxel_um[1] - origin_vox[1]
         x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         bz, by, bx = n2[p, 2] / voxel_um[0], n2[p, 1] / voxel_um[1], n2[p, 0] / voxel_um[2]
-        for a in range(u.size):
-            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+        for b in range(nv):
+            vz[b] = v[b] * bz
+            vy[b] = v[b] * by
+            vx[b] = v[b] * bx
+        # u and v are increasing and rounding is monotone: each coordinate's extremes over the
+        # stencil lie at its corners, so these four tell whether all samples are inside
+        inside = True
+        for a in (0, nu - 1):
             za = z0 + u[a] * az
             ya = y0 + u[a] * ay
             xa = x0 + u[a] * ax
-            for b in range(v.size):
-                zz = za + v[b] * bz
-                yy = ya + v[b] * by
-                xx = xa + v[b] * bx
-                if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+            for b in (0, nv - 1):
+                zz = za + vz[b]
+                yy = ya + vy[b]
+                xx = xa + vx[b]
+                if not (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                    inside = False
+        den = 0.0
+        su = 0.0
+        sv = 0.0
+        for a in range(nu):
+            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+            ua = u[a]
+            za = z0 + ua * az
+            ya = y0 + ua * ay
+            xa = x0 + ua * ax
+            for b in range(nv):
+                zz = za + vz[b]
+                yy = ya + vy[b]
+                xx = xa + vx[b]
+                if inside or (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
                     f = _trilinear_inside(flat, ny, nx, zz, yy, xx)
                 else:
                     f = _trilinear(img, zz, yy, xx)  # at and beyond the edges
                 wf = W[a, b] * f
                 den += wf
-                su += wf * u[a]
+                su += wf * ua
                 sv += wf * v[b]
         out[p, 0] = den
         out[p, 1] = su
@@ -696,6 +723,19 @@ def _bisect(a, lo, hi, x):
         else:
             hi = mid
     return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _walk(a, j, x):
+    """:func:`_bisect`'s index ``(a, 0, a.size - 1, x)`` (the last j with a[j] <= x, for
+    non-decreasing a with a[0] <= x < a[-1]) by steps from the guess ``j`` (0 .. size - 2):
+    fast where x moves by a few entries between calls."""
+    n = a.size
+    while j < n - 2 and a[j + 1] <= x:
+        j += 1
+    while j > 0 and a[j] > x:
+        j -= 1
+    return j
 
 
 @njit(cache=True, nogil=True)
@@ -1115,6 +1155,7 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
     k = q.size
     n = s.size
     prof = np.empty(k, dtype=np.float32)
+    j = -1
     for i in range(k):
         x = q[i]
         if x <= s[0]:
@@ -1122,7 +1163,8 @@ def find_tip(img, origin_vox, voxel_um, s, poly, q, s_end, outward, d):
         elif x >= s[n - 1]:
             px, py, pz = poly[n - 1, 0], poly[n - 1, 1], poly[n - 1, 2]
         else:
-            j = _bisect(s, 0, n - 1, x)  # s[j] <= x < s[j + 1] (q runs either way)
+            # s[j] <= x < s[j + 1]; q runs either way in small steps
+            j = _bisect(s, 0, n - 1, x) if j < 0 else _walk(s, j, x)
             h = s[j + 1] - s[j]
             t = x - s[j]
             px = (poly[j + 1, 0] - poly[j, 0]) / h * t + poly[j, 0]
@@ -1157,7 +1199,8 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
     """Per point of ``dense`` resampled every ``step_um``: the half width at half maximum
     across the chain along the in-plane normal, sampled at offsets ``u`` (um), as
     ``centerline._lateral_half_width`` (NaN where the profile does not fall below half its
-    maximum on both sides; an empty array for fewer than 3 points).
+    maximum on both sides; an empty array for fewer than 3 points). ``u`` increasing (the
+    bounds test of each profile reads its ends).
 
     img : (nz, ny, nx) float32, the lightly smoothed crop, C-ordered; dense : (n, 3) float64 um.
     """
@@ -1180,9 +1223,15 @@ def lateral_half_widths(img, origin_vox, voxel_um, dense, step_um, u, is2d):
         x0 = P[p, 0] / voxel_um[2] - origin_vox[2]
         az, ay, ax = n1[p, 2] / voxel_um[0], n1[p, 1] / voxel_um[1], n1[p, 0] / voxel_um[2]
         pmax = np.float32(-np.inf)
+        # u increasing, rounding monotone: the profile's ends bound its coordinates
+        inside = True
+        for a in (0, nu - 1):
+            zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
+            if not (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
+                inside = False
         for a in range(nu):
             zz, yy, xx = z0 + u[a] * az, y0 + u[a] * ay, x0 + u[a] * ax
-            if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+            if inside or (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
                 prof[a] = np.float32(_trilinear_inside(flat, ny, nx, zz, yy, xx))
             else:
                 prof[a] = np.float32(_trilinear(img, zz, yy, xx))
@@ -2515,8 +2564,7 @@ def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done):
         dcur = dist[f]
         for e in range(indptr[f], indptr[f + 1]):
             g = nbr[e]
-            if done[g]:
-                continue
+            # no test of done[g]: a settled node has dist[g] <= dcur <= nd
             nd = dcur + wt[e]
             if nd < dist[g]:
                 dist[g] = nd
@@ -2641,31 +2689,33 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                                 half[o, n_half[o], 1] = hy
                                 half[o, n_half[o], 2] = hx
                                 n_half[o] += 1
-    # CSR graph: the 26-neighbours in the mask (z, y, x offsets from -1 to 1) and step costs
-    indptr = np.empty(n + 1, dtype=np.int64)
-    nbr = np.empty(26 * n, dtype=np.int64)
-    wt = np.empty(26 * n)
+    # the graph's edges: each once, from its first node (in raster order) along the 13
+    # offsets after (0, 0, 0) in (z, y, x) order; the step costs are symmetric
+    ea = np.empty(13 * n, dtype=np.int64)
+    eb = np.empty(13 * n, dtype=np.int64)
+    ew = np.empty(13 * n)
+    deg = np.zeros(n, dtype=np.int64)
     e = 0
     for a in range(n):
-        indptr[a] = e
         f = flat[a]
         k = f // (ny * nx)
         j = (f // nx) % ny
         i = f % nx
         da = dt[k, j, i]
-        for dz in range(-1, 2):
+        for dz in range(0, 2):
             kk = k + dz * sz
-            if kk < 0 or kk >= nz:
+            if kk >= nz:
                 continue
-            for dy in range(-1, 2):
+            for dy in range(-1 if dz > 0 else 0, 2):
                 jj = j + dy * sy
                 if jj < 0 or jj >= ny:
                     continue
-                for dx in range(-1, 2):
+                for dx in range(-1 if dz > 0 or dy > 0 else 1, 2):
                     ii = i + dx * sx
-                    if ii < 0 or ii >= nx or (dz == 0 and dy == 0 and dx == 0):
+                    if ii < 0 or ii >= nx:
                         continue
-                    if not mask[kk, jj, ii]:
+                    b = node[(kk * ny + jj) * nx + ii]  # -1: not in the mask
+                    if b < 0:
                         continue
                     o = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
                     ok = True
@@ -2676,10 +2726,30 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                     if not ok:
                         continue
                     dd = 0.5 * (da + dt[kk, jj, ii])
-                    nbr[e] = node[(kk * ny + jj) * nx + ii]
-                    wt[e] = steps[o] / (dd**2 + 1e-3)
+                    ea[e] = a
+                    eb[e] = b
+                    ew[e] = steps[o] / (dd**2 + 1e-3)
+                    deg[a] += 1
+                    deg[b] += 1
                     e += 1
-    indptr[n] = e
+    # CSR form, both directions (the searches do not depend on the neighbours' order)
+    indptr = np.empty(n + 1, dtype=np.int64)
+    fill = np.empty(n, dtype=np.int64)
+    indptr[0] = 0
+    for a in range(n):
+        fill[a] = indptr[a]
+        indptr[a + 1] = indptr[a] + deg[a]
+    nbr = np.empty(2 * e, dtype=np.int64)
+    wt = np.empty(2 * e)
+    for r in range(e):
+        a = ea[r]
+        b = eb[r]
+        nbr[fill[a]] = b
+        wt[fill[a]] = ew[r]
+        fill[a] += 1
+        nbr[fill[b]] = a
+        wt[fill[b]] = ew[r]
+        fill[b] += 1
     dist = np.empty(n)
     pred = np.empty(n, dtype=np.int64)
     hnode = np.empty(n, dtype=np.int64)
