@@ -73,7 +73,14 @@ from chainshape.contour.measure import (
     chain_frame,
     orient_centerline,
 )
-from chainshape.contour.segment import REJECTED_COLUMNS, segment
+from chainshape.contour.segment import (
+    MIN_LENGTH_BEADS,
+    REJECTED_COLUMNS,
+    _measure_object,
+    _segment_stack,
+    _sort_objects,
+    segment,
+)
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
 from labframe.kernel_cache import announce_compilation
@@ -514,6 +521,11 @@ def _centerlines_for_object(crop, *, route, d, sampling_um, min_beads, engine="a
     return [cl], None
 
 
+def _box_size(bb) -> int:
+    """Voxels of a box of slices."""
+    return math.prod(sl.stop - sl.start for sl in bb)
+
+
 def _n_threads(engine: str) -> int:
     """Threads for the objects of a frame: numba's thread count (NUMBA_NUM_THREADS) with the
     numba engine, else 1."""
@@ -545,8 +557,7 @@ def _extract_frame(
     ``min_beads`` beads) ``(Centerline, ObjectInfo, measure(cl, obj))``. ``projection``: the
     segmentation also makes the frame's maximum projection (``seg.projection``).
     """
-    seg = segment(
-        vol,
+    seg_args = dict(
         voxel_um=voxel,
         bead_diameter_um=d,
         threshold=threshold,
@@ -554,10 +565,9 @@ def _extract_frame(
         projection=projection,
     )
     found = []
-    rejected = [seg.rejected]
     extra_rej = []
 
-    def one(obj):
+    def one(obj, seg):
         crop = _crop(seg, obj, voxel, d, is2d, engine)
         cls, reason = _centerlines_for_object(
             crop, route=route, d=d, sampling_um=sampling_um, min_beads=min_beads, engine=engine
@@ -566,16 +576,32 @@ def _extract_frame(
             return cls, reason, None
         return cls, reason, [measure(cl, obj) if cl.n_beads >= min_beads else None for cl in cls]
 
-    n_workers = min(_n_threads(engine), len(seg.candidates))
-    if n_workers > 1:
-        # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL
-        # the largest objects first, so that no thread is left with a big one at the end
-        order = sorted(range(len(seg.candidates)), key=lambda i: -seg.candidates[i].n_voxels)
-        with ThreadPoolExecutor(n_workers) as pool:
-            done = dict(zip(order, pool.map(one, [seg.candidates[i] for i in order]), strict=True))
-        results = [done[i] for i in range(len(seg.candidates))]
+    n_threads = _n_threads(engine)
+    if n_threads > 1:
+        # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL.
+        # The segmentation's last step, each object's measures and test, runs in the object
+        # threads too (segment() does the same serially), a candidate's centre lines right
+        # after its test; the largest boxes first, so that no thread is left with a big one
+        seg, tests, boxes = _segment_stack(vol, min_length_beads=MIN_LENGTH_BEADS, **seg_args)
+
+        def tested(item):
+            measured = _measure_object(seg, tests, *item)
+            info, reason, dt, _ = measured
+            if reason is not None:
+                return measured, None
+            seg.distance_um[info.label] = dt  # the crop's initial path reads it
+            return measured, one(info, seg)
+
+        order = sorted(range(len(boxes)), key=lambda i: -_box_size(boxes[i][1]))
+        with ThreadPoolExecutor(max(min(n_threads, len(boxes)), 1)) as pool:
+            done = dict(zip(order, pool.map(tested, [boxes[i] for i in order]), strict=True))
+        both = [done[i] for i in range(len(boxes))]
+        _sort_objects(seg, tests, [measured for measured, _ in both])
+        results = [res for measured, res in both if measured[1] is None]
     else:
-        results = [one(obj) for obj in seg.candidates]
+        seg = segment(vol, **seg_args)
+        results = [one(obj, seg) for obj in seg.candidates]
+    rejected = [seg.rejected]
     for obj, (cls, reason, measured) in zip(seg.candidates, results, strict=True):
         kept = [cl for cl in cls if cl.n_beads >= min_beads]
         if cls and not kept:

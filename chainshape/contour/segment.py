@@ -28,6 +28,9 @@ from scipy import ndimage as ndi
 from chainshape.contour.centerline import gaussian, resolve_engine
 from labframe.errors import InputError
 
+#: Objects shorter than this many bead diameters are single beads (segment's default).
+MIN_LENGTH_BEADS = 1.6
+
 #: Columns of the table of rejected objects (rejected.csv).
 REJECTED_COLUMNS = [
     "object",
@@ -42,6 +45,7 @@ REJECTED_COLUMNS = [
 ]
 
 __all__ = [
+    "MIN_LENGTH_BEADS",
     "REJECTED_COLUMNS",
     "ObjectInfo",
     "Segmentation",
@@ -546,7 +550,7 @@ def segment(
     voxel_um,
     bead_diameter_um: float,
     threshold: float | None = None,
-    min_length_beads: float = 1.6,
+    min_length_beads: float = MIN_LENGTH_BEADS,
     engine: str = "auto",
     projection: bool = False,
 ) -> Segmentation:
@@ -577,6 +581,35 @@ def segment(
     InputError
         Empty stack (no signal above the noise) or a mostly saturated stack.
     """
+    seg, tests, boxes = _segment_stack(
+        stack,
+        voxel_um=voxel_um,
+        bead_diameter_um=bead_diameter_um,
+        threshold=threshold,
+        min_length_beads=min_length_beads,
+        engine=engine,
+        projection=projection,
+    )
+    return _sort_objects(seg, tests, [_measure_object(seg, tests, lab, bb) for lab, bb in boxes])
+
+
+@dataclass(frozen=True)
+class _ObjectTests:
+    """What :func:`_measure_object` needs of the stack (one per :func:`segment` call)."""
+
+    data: np.ndarray  # the input stack
+    sat_value: float | None  # the maximum of its integer type (None for floats)
+    voxel_um: tuple  # (z, y, x)
+    d: float
+    min_length_beads: float
+
+
+def _segment_stack(
+    stack, *, voxel_um, bead_diameter_um, threshold, min_length_beads, engine, projection
+):
+    """:func:`segment` up to its objects: the Segmentation without candidates (its rejected
+    table empty), the tests of :func:`_measure_object`, and ``(label, box on the stack's
+    grid)`` of every object in label order."""
     engine = resolve_engine(engine)
     data = np.asarray(stack)
     if data.ndim != 3:
@@ -630,95 +663,114 @@ def segment(
         holes = filled & ~sub & (labels[bb] == 0)
         if holes.any():
             labels[bb][holes] = lab
-    grid_labels = labels
     if b > 1:
         objs = _upsample_boxes(objs, b, labels.shape[1:], (ny, nx))
-    n_sat = n_fg = 0
-    bead_volume = np.pi / 6 * d**3
-    vox_vol = vz * vy * vx
-    candidates: list[ObjectInfo] = []
-    distances: dict = {}
-    rej_rows = []
-    for lab, bb in enumerate(objs, start=1):
-        if bb is None:
-            continue
-        if engine == "numba":
-            sub, dt = _object_distance(grid_labels, b, bb, lab, (vz, vy, vx), nz > 1)
-        else:
-            sub = (
-                _labels_window(grid_labels, b, bb, (ny, nx)) == lab if b > 1 else labels[bb] == lab
-            )
-            dt = _distance_python(sub, (vz, vy, vx), nz > 1)
-        idx = np.argwhere(sub)
-        nvox = idx.shape[0]
-        if sat_value is not None:
-            n_sat += int(np.count_nonzero(data[bb][sub] == sat_value))
-            n_fg += nvox
-        xyz = np.column_stack(
-            [
-                (idx[:, 2] + bb[2].start) * vx,
-                (idx[:, 1] + bb[1].start) * vy,
-                (idx[:, 0] + bb[0].start) * vz,
-            ]
-        )
-        cen = xyz.mean(axis=0)
-        if nvox >= 3:
-            cov = np.cov((xyz - cen).T)
-            w, V = np.linalg.eigh(cov)
-            proj = (xyz - cen) @ V[:, -1]
-            extent = float(proj.max() - proj.min()) + vx
-        else:
-            extent = float(vx)
-        thickness = 2 * float(dt.max())
-        volume = nvox * vox_vol if data.shape[0] > 1 else nvox * vy * vx * d
-        info = ObjectInfo(
-            lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape)
-        )
-        reason = None
-        if volume < 0.5 * bead_volume:
-            reason = "debris: smaller than half a bead"
-        elif extent < min_length_beads * d:
-            reason = f"single bead: shorter than {min_length_beads:.2g} bead diameters"
-        elif thickness > 1.6 * d:
-            reason = "aggregate: thicker than one bead"
-        if reason is None:
-            candidates.append(info)
-            distances[lab] = dt
-        else:
-            rej_rows.append(
-                dict(
-                    object=lab,
-                    reason=reason,
-                    x_um=cen[0],
-                    y_um=cen[1],
-                    z_um=cen[2],
-                    volume_um3=volume,
-                    extent_um=extent,
-                    thickness_um=thickness,
-                    touches_border=info.touches_border,
-                )
-            )
-    sat_frac = n_sat / n_fg if n_fg else 0.0
-    if sat_frac > 0.01:
-        warns.append(
-            f"{100 * sat_frac:.1f} % of the chain voxels are saturated "
-            f"(value {sat_value}): centre lines are still found, intensities are not "
-            "quantitative"
-        )
-    rejected = pd.DataFrame(rej_rows, columns=REJECTED_COLUMNS)
-    return Segmentation(
+    seg = Segmentation(
         residual,
         smoothed,
-        grid_labels,
+        labels,
         b,
         sigma_raw,
         S,
         (low, high),
-        candidates,
-        rejected,
-        sat_frac,
+        [],
+        pd.DataFrame(columns=REJECTED_COLUMNS),
+        0.0,
         warns,
         engine,
-        distances,
+        {},
         max_projection,
     )
+    tests = _ObjectTests(data, sat_value, (vz, vy, vx), d, float(min_length_beads))
+    return seg, tests, [(lab, bb) for lab, bb in enumerate(objs, start=1) if bb is not None]
+
+
+def _measure_object(seg: Segmentation, tests: _ObjectTests, lab: int, bb) -> tuple:
+    """One object's measures and its test (independent of the other objects: the objects
+    of a stack may be measured in threads).
+
+    Returns ``(info, reason, distance_um, n_saturated)``: the ObjectInfo, the reason of its
+    rejection (None: a chain candidate), the distance (um) of each voxel of its box to its
+    surface, and its voxels at the saturation value.
+    """
+    vz, vy, vx = tests.voxel_um
+    data, d, b, nz = tests.data, tests.d, seg.grid_bin, tests.data.shape[0]
+    if seg.engine == "numba":
+        sub, dt = _object_distance(seg.grid_labels, b, bb, lab, tests.voxel_um, nz > 1)
+    else:
+        if b > 1:
+            sub = _labels_window(seg.grid_labels, b, bb, data.shape[1:]) == lab
+        else:
+            sub = seg.grid_labels[bb] == lab
+        dt = _distance_python(sub, tests.voxel_um, nz > 1)
+    idx = np.argwhere(sub)
+    nvox = idx.shape[0]
+    n_sat = 0
+    if tests.sat_value is not None:
+        n_sat = int(np.count_nonzero(data[bb][sub] == tests.sat_value))
+    xyz = np.column_stack(
+        [
+            (idx[:, 2] + bb[2].start) * vx,
+            (idx[:, 1] + bb[1].start) * vy,
+            (idx[:, 0] + bb[0].start) * vz,
+        ]
+    )
+    cen = xyz.mean(axis=0)
+    if nvox >= 3:
+        cov = np.cov((xyz - cen).T)
+        w, V = np.linalg.eigh(cov)
+        proj = (xyz - cen) @ V[:, -1]
+        extent = float(proj.max() - proj.min()) + vx
+    else:
+        extent = float(vx)
+    thickness = 2 * float(dt.max())
+    volume = nvox * (vz * vy * vx) if nz > 1 else nvox * vy * vx * d
+    info = ObjectInfo(lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape))
+    reason = None
+    if volume < 0.5 * (np.pi / 6 * d**3):
+        reason = "debris: smaller than half a bead"
+    elif extent < tests.min_length_beads * d:
+        reason = f"single bead: shorter than {tests.min_length_beads:.2g} bead diameters"
+    elif thickness > 1.6 * d:
+        reason = "aggregate: thicker than one bead"
+    return info, reason, dt, n_sat
+
+
+def _sort_objects(seg: Segmentation, tests: _ObjectTests, measured: list) -> Segmentation:
+    """Fill ``seg``'s candidates (with their distances), rejected table, saturated fraction
+    and saturation warning from :func:`_measure_object` of its objects, in label order."""
+    candidates: list[ObjectInfo] = []
+    distances: dict = {}
+    rej_rows = []
+    for info, reason, dt, _ in measured:
+        if reason is None:
+            candidates.append(info)
+            distances[info.label] = dt
+            continue
+        cen = info.centroid_um
+        rej_rows.append(
+            dict(
+                object=info.label,
+                reason=reason,
+                x_um=cen[0],
+                y_um=cen[1],
+                z_um=cen[2],
+                volume_um3=info.volume_um3,
+                extent_um=info.extent_um,
+                thickness_um=info.thickness_um,
+                touches_border=info.touches_border,
+            )
+        )
+    n_fg = sum(m[0].n_voxels for m in measured) if tests.sat_value is not None else 0
+    sat_frac = sum(m[3] for m in measured) / n_fg if n_fg else 0.0
+    if sat_frac > 0.01:
+        seg.warnings.append(
+            f"{100 * sat_frac:.1f} % of the chain voxels are saturated "
+            f"(value {tests.sat_value}): centre lines are still found, intensities are not "
+            "quantitative"
+        )
+    seg.candidates = candidates
+    seg.distance_um = distances
+    seg.rejected = pd.DataFrame(rej_rows, columns=REJECTED_COLUMNS)
+    seg.saturated_fraction = sat_frac
+    return seg

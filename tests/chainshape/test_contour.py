@@ -9,6 +9,7 @@ The truth is the generating centre line through the bead centres (2 nm samples).
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
 
@@ -298,3 +299,27 @@ def test_segment_projection_is_the_maximum_along_z(engine, dtype):
     np.testing.assert_array_equal(seg.projection, st.max(axis=0))
     assert seg.projection.dtype == st.dtype
     assert segment(st, voxel_um=VOX, bead_diameter_um=D, engine=engine).projection is None
+
+
+def test_objects_measured_in_threads_equal_the_serial_segmentation(monkeypatch):
+    """With several threads the segmentation's per-object tests run in the object threads
+    (each candidate's centre lines right after its test): the same chains, contours, beads
+    and rejected objects as the serial path (segment(), then the objects one by one)."""
+    import chainshape.contour.extract as ex
+
+    pytest.importorskip("numba")
+    chains = [
+        m.straight_chain(7, center_um=(6.0, 6.0, 3.0), angle_deg=10),
+        m.buckled_chain(9, center_um=(14.0, 12.0, 3.0), wavelength_um=10.0, amplitude_um=0.8),
+        m.straight_chain(1, center_um=(16.0, 4.0, 3.0)),  # a single bead: rejected
+    ]
+    st = m.render_stack(chains, shape=(12, 90, 110), voxel_um=VOX, seed=9)
+    out = {}
+    for n in (1, 3):
+        monkeypatch.setattr(ex, "_n_threads", lambda engine, n=n: n)
+        out[n] = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
+    one, three = out[1], out[3]
+    assert len(one.chains) == 2 and len(one.rejected) >= 1  # both paths are exercised
+    for name in ("chains", "contours", "beads", "rejected"):
+        pd.testing.assert_frame_equal(getattr(one, name), getattr(three, name))
+    np.testing.assert_array_equal(one.projections, three.projections)
