@@ -79,6 +79,7 @@ from chainshape.contour.segment import (
     _measure_object,
     _segment_stack,
     _sort_objects,
+    rejected_row,
     segment,
 )
 from labframe import columns as C
@@ -612,20 +613,7 @@ def _extract_frame(
         else:
             found.extend((cl, obj, m) for cl, m in zip(cls, measured, strict=True) if m is not None)
         if not kept:
-            c = obj.centroid_um
-            extra_rej.append(
-                dict(
-                    object=obj.label,
-                    reason=reason,
-                    x_um=c[0],
-                    y_um=c[1],
-                    z_um=c[2],
-                    volume_um3=obj.volume_um3,
-                    extent_um=obj.extent_um,
-                    thickness_um=obj.thickness_um,
-                    touches_border=obj.touches_border,
-                )
-            )
+            extra_rej.append(rejected_row(obj, reason))
     if extra_rej:
         rejected.append(pd.DataFrame(extra_rej))
     rej = (

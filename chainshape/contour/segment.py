@@ -50,6 +50,7 @@ __all__ = [
     "ObjectInfo",
     "Segmentation",
     "estimate_background",
+    "rejected_row",
     "robust_sigma",
     "segment",
 ]
@@ -736,6 +737,22 @@ def _measure_object(seg: Segmentation, tests: _ObjectTests, lab: int, bb) -> tup
     return info, reason, dt, n_sat
 
 
+def rejected_row(info: ObjectInfo, reason: str) -> dict:
+    """The row of the rejected table (:data:`REJECTED_COLUMNS`) of an object and its reason."""
+    cen = info.centroid_um
+    return dict(
+        object=info.label,
+        reason=reason,
+        x_um=cen[0],
+        y_um=cen[1],
+        z_um=cen[2],
+        volume_um3=info.volume_um3,
+        extent_um=info.extent_um,
+        thickness_um=info.thickness_um,
+        touches_border=info.touches_border,
+    )
+
+
 def _sort_objects(seg: Segmentation, tests: _ObjectTests, measured: list) -> Segmentation:
     """Fill ``seg``'s candidates (with their distances), rejected table, saturated fraction
     and saturation warning from :func:`_measure_object` of its objects, in label order."""
@@ -747,20 +764,7 @@ def _sort_objects(seg: Segmentation, tests: _ObjectTests, measured: list) -> Seg
             candidates.append(info)
             distances[info.label] = dt
             continue
-        cen = info.centroid_um
-        rej_rows.append(
-            dict(
-                object=info.label,
-                reason=reason,
-                x_um=cen[0],
-                y_um=cen[1],
-                z_um=cen[2],
-                volume_um3=info.volume_um3,
-                extent_um=info.extent_um,
-                thickness_um=info.thickness_um,
-                touches_border=info.touches_border,
-            )
-        )
+        rej_rows.append(rejected_row(info, reason))
     n_fg = sum(m[0].n_voxels for m in measured) if tests.sat_value is not None else 0
     sat_frac = sum(m[3] for m in measured) / n_fg if n_fg else 0.0
     if sat_frac > 0.01:

@@ -319,7 +319,9 @@ def test_objects_measured_in_threads_equal_the_serial_segmentation(monkeypatch):
         monkeypatch.setattr(ex, "_n_threads", lambda engine, n=n: n)
         out[n] = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
     one, three = out[1], out[3]
-    assert len(one.chains) == 2 and len(one.rejected) >= 1  # both paths are exercised
+    # both kinds of object are exercised
+    assert len(one.chains) == 2
+    assert len(one.rejected) >= 1
     for name in ("chains", "contours", "beads", "rejected"):
         pd.testing.assert_frame_equal(getattr(one, name), getattr(three, name))
     np.testing.assert_array_equal(one.projections, three.projections)
