@@ -24,11 +24,12 @@ printed: the split of ours and of the peers into stages, how well ours found the
 the load average at the start and the end (the machine may be shared: compare ratios from one
 run, and prefer runs whose load average stayed below the number of cores).
 
-Run: ``python benchmarks/bench_contour.py --repeat 5`` (``--quick`` for a 256 x 256 x 30 stack;
-``--accuracy`` for the accuracy table of single chains in the issue note; ``--skimage`` for the
-comparison of our hand-written hysteresis labelling and bead maxima with scikit-image's
-``apply_hysteresis_threshold`` / ``measure.label`` / ``feature.peak_local_max`` on the same
-smoothed stack: time, ratio, and how many voxels / peaks differ).
+Run: ``python benchmarks/bench_contour.py --repeat 5`` (``--pairs 30`` adds 30 runs of ours and
+of A' in turn, with their spread and the median of the per-pair ratios; ``--quick`` for a
+256 x 256 x 30 stack; ``--accuracy`` for the accuracy table of single chains in the issue note;
+``--skimage`` for the comparison of our hand-written hysteresis labelling and bead maxima with
+scikit-image's ``apply_hysteresis_threshold`` / ``measure.label`` / ``feature.peak_local_max``
+on the same smoothed stack: time, ratio, and how many voxels / peaks differ).
 """
 
 from __future__ import annotations
@@ -232,6 +233,13 @@ def main() -> None:
         help="compare our hysteresis labelling and bead maxima with scikit-image's",
     )
     ap.add_argument(
+        "--pairs",
+        type=int,
+        default=0,
+        help="then N runs of ours and of A' one after the other (wall): medians, spread and "
+        "the median of the per-pair ratios",
+    )
+    ap.add_argument(
         "--accuracy",
         action="store_true",
         help="print the accuracy table of single synthetic chains instead",
@@ -415,6 +423,30 @@ def main() -> None:
             o1 = clock.best["ours_1"]
             line += f"; one thread {t[0] / o1[0]:.2f}x / {t[1] / o1[1]:.2f}x"
         print(line)
+    if args.pairs > 0:
+        paired_runs(args.pairs, ours, peer_a_boxes)
+
+
+def paired_runs(n: int, ours, peer) -> None:
+    """``n`` runs of ``ours`` and ``peer`` in turn (wall time of each): the best of N hides
+    how a run spreads, and the machine's state drifts; each pair sees the same state."""
+    t_ours, t_peer = [], []
+    load_start = _load()
+    for _ in range(n):
+        for fn, out in ((ours, t_ours), (peer, t_peer)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    a, b = np.array(t_ours), np.array(t_peer)
+    print(f"\n{n} pairs (ours, then A'), wall s; load average {load_start} -> {_load()}")
+    for name, t in (("ours", a), ("A'  ", b)):
+        q = np.percentile(t, [10, 50, 90])
+        print(f"  {name} min {t.min():.4f}, 10 / 50 / 90 % {q[0]:.4f} / {q[1]:.4f} / {q[2]:.4f}")
+    print(
+        f"  A' / ours: of the medians {np.median(b) / np.median(a):.3f}x, of the minima "
+        f"{b.min() / a.min():.3f}x, median of the per-pair ratios {np.median(b / a):.3f}x "
+        f"(pairs with ours faster: {int(np.sum(b > a))} of {n})"
+    )
 
 
 if __name__ == "__main__":
