@@ -56,18 +56,20 @@ def announce_compilation(module: types.ModuleType, what: str) -> int:
     Returns
     -------
     int
-        The number of kernels without a cache entry when the note was given, else 0 (most
-        kernels cached, the module looked at before in this process, or numba's cache
-        unreadable).
+        The number of kernels without a cache entry when the note was given (none of the
+        module's kernels has one), else 0 (some cached or compiled in this process, the
+        module looked at before in this process, or numba's cache unreadable).
     """
     if module.__name__ in _seen:
         return 0
     _seen.add(module.__name__)
+    kernels = [obj for obj in vars(module).values() if _caching_kernel(obj, module)]
+    if any(getattr(k, "signatures", None) for k in kernels):
+        return 0  # compiled in this process already: past its first use
     missing = uncached_kernels(module)
-    n_kernels = sum(1 for obj in vars(module).values() if _caching_kernel(obj, module))
     # small helpers compiled into their callers never get an entry of their own: the note is
-    # for the state after an install or an update of the module, when most entries are missing
-    if not missing or 2 * len(missing) < n_kernels:
+    # for the state after an install or an update of the module, when no kernel has one
+    if not missing or len(missing) < len(kernels):
         return 0
     progress(
         f"compiling the {what} kernels for this machine (first use after an install or an "

@@ -102,14 +102,24 @@ def test_quiet_gives_no_line_but_the_count(kernel_file, monkeypatch, capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_mostly_cached_module_is_not_announced(kernel_file, monkeypatch, capsys):
-    # one of three entries missing (a kernel no process has run yet): not the state after an
-    # install, no note
+def test_a_module_with_one_cached_kernel_is_not_announced(kernel_file, monkeypatch, capsys):
+    # one of three kernels has an entry (the others, like helpers compiled into their callers,
+    # have none): not the state after an install or an update, no note
     monkeypatch.setattr(kernel_cache, "_seen", set())
     mod = _load(kernel_file, "kmod_f")
     mod.add_one(1)
-    mod.twice(1)
     fresh = _load(kernel_file, "kmod_g")
-    assert kernel_cache.uncached_kernels(fresh) == ["square"]
+    assert sorted(kernel_cache.uncached_kernels(fresh)) == ["square", "twice"]
     assert kernel_cache.announce_compilation(fresh, "test") == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_a_module_compiled_in_this_process_is_not_announced(kernel_file, monkeypatch, capsys):
+    monkeypatch.setattr(kernel_cache, "_seen", set())
+    kernel_file.write_text(SOURCE + "\n# edited\n")  # every entry invalid
+    st = os.stat(kernel_file)
+    os.utime(kernel_file, (st.st_atime, st.st_mtime + 10))
+    edited = _load(kernel_file, "kmod_i")
+    edited.square(2)  # compiled here before the first look
+    assert kernel_cache.announce_compilation(edited, "test") == 0
     assert capsys.readouterr().err == ""
