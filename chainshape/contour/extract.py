@@ -80,7 +80,6 @@ from chainshape.contour.segment import (
     _segment_stack,
     _sort_objects,
     rejected_row,
-    segment,
 )
 from labframe import columns as C
 from labframe.errors import InputError, PlausibilityWarning
@@ -558,50 +557,47 @@ def _extract_frame(
     ``min_beads`` beads) ``(Centerline, ObjectInfo, measure(cl, obj))``. ``projection``: the
     segmentation also makes the frame's maximum projection (``seg.projection``).
     """
-    seg_args = dict(
+    # the segmentation's last step, each object's measures and test (segment() runs it
+    # serially), runs here object by object, a candidate's centre lines right after its test
+    seg, tests, boxes = _segment_stack(
+        vol,
         voxel_um=voxel,
         bead_diameter_um=d,
         threshold=threshold,
+        min_length_beads=MIN_LENGTH_BEADS,
         engine=engine,
         projection=projection,
     )
     found = []
     extra_rej = []
 
-    def one(obj, seg):
-        crop = _crop(seg, obj, voxel, d, is2d, engine)
-        cls, reason = _centerlines_for_object(
+    def tested(item):
+        measured = _measure_object(seg, tests, *item)
+        info, reason, dt, _ = measured
+        if reason is not None:
+            return measured, None
+        seg.distance_um[info.label] = dt  # the crop's initial path reads it
+        crop = _crop(seg, info, voxel, d, is2d, engine)
+        cls, why = _centerlines_for_object(
             crop, route=route, d=d, sampling_um=sampling_um, min_beads=min_beads, engine=engine
         )
         if measure is None:
-            return cls, reason, None
-        return cls, reason, [measure(cl, obj) if cl.n_beads >= min_beads else None for cl in cls]
+            return measured, (cls, why, None)
+        rows = [measure(cl, info) if cl.n_beads >= min_beads else None for cl in cls]
+        return measured, (cls, why, rows)
 
-    n_threads = _n_threads(engine)
-    if n_threads > 1:
-        # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL.
-        # The segmentation's last step, each object's measures and test, runs in the object
-        # threads too (segment() does the same serially), a candidate's centre lines right
-        # after its test; the largest boxes first, so that no thread is left with a big one
-        seg, tests, boxes = _segment_stack(vol, min_length_beads=MIN_LENGTH_BEADS, **seg_args)
-
-        def tested(item):
-            measured = _measure_object(seg, tests, *item)
-            info, reason, dt, _ = measured
-            if reason is not None:
-                return measured, None
-            seg.distance_um[info.label] = dt  # the crop's initial path reads it
-            return measured, one(info, seg)
-
+    n_workers = min(_n_threads(engine), len(boxes))
+    if n_workers > 1:
+        # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL;
+        # the largest boxes first, so that no thread is left with a big one at the end
         order = sorted(range(len(boxes)), key=lambda i: -_box_size(boxes[i][1]))
-        with ThreadPoolExecutor(max(min(n_threads, len(boxes)), 1)) as pool:
+        with ThreadPoolExecutor(n_workers) as pool:
             done = dict(zip(order, pool.map(tested, [boxes[i] for i in order]), strict=True))
         both = [done[i] for i in range(len(boxes))]
-        _sort_objects(seg, tests, [measured for measured, _ in both])
-        results = [res for measured, res in both if measured[1] is None]
     else:
-        seg = segment(vol, **seg_args)
-        results = [one(obj, seg) for obj in seg.candidates]
+        both = [tested(item) for item in boxes]
+    _sort_objects(seg, tests, [measured for measured, _ in both])
+    results = [res for measured, res in both if measured[1] is None]
     rejected = [seg.rejected]
     for obj, (cls, reason, measured) in zip(seg.candidates, results, strict=True):
         kept = [cl for cl in cls if cl.n_beads >= min_beads]

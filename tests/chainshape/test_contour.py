@@ -302,10 +302,11 @@ def test_segment_projection_is_the_maximum_along_z(engine, dtype):
 
 
 def test_objects_measured_in_threads_equal_the_serial_segmentation(monkeypatch):
-    """With several threads the segmentation's per-object tests run in the object threads
-    (each candidate's centre lines right after its test): the same chains, contours, beads
-    and rejected objects as the serial path (segment(), then the objects one by one)."""
+    """The segmentation's per-object tests run with the objects' centre lines (in threads
+    where there are several): the same chains, contours, beads and rejected objects with one
+    thread or three, and the segmentation's own rejections those of segment()."""
     import chainshape.contour.extract as ex
+    from chainshape.contour.segment import segment
 
     pytest.importorskip("numba")
     chains = [
@@ -325,3 +326,6 @@ def test_objects_measured_in_threads_equal_the_serial_segmentation(monkeypatch):
     for name in ("chains", "contours", "beads", "rejected"):
         pd.testing.assert_frame_equal(getattr(one, name), getattr(three, name))
     np.testing.assert_array_equal(one.projections, three.projections)
+    own = segment(st, voxel_um=VOX, bead_diameter_um=D).rejected
+    assert len(own) >= 1
+    pd.testing.assert_frame_equal(one.rejected.iloc[: len(own)], own)
