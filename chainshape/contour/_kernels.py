@@ -2300,6 +2300,170 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                 dst[i] = out[i]
 
 
+# --------------------------------------------------------------------------- small glue
+# Steps of the object path that were a handful of NumPy calls each (their overhead, under the
+# GIL, was a good part of an object's time); the references are the NumPy expressions named.
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a, lo, n):
+    """NumPy's pairwise sum of a[lo:lo + n] for n <= 128: 8 running sums, the rest in order."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def numpy_sum(a, lo, n):
+    """``np.sum(a[lo:lo + n])`` of a contiguous float64 array with NumPy's own rounding: its
+    pairwise summation (:func:`_block_sum` up to 128 values; above, the sum of the two halves,
+    the first a multiple of 8 long), the halving tree walked with a stack (numba's cache
+    cannot hold recursive functions)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    seg = np.empty((64, 3), dtype=np.int64)  # (start, length, stage); depth <= log2(n / 128)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    seg[0, 0], seg[0, 1], seg[0, 2] = lo, n, 0
+    while top >= 0:
+        st, m = seg[top, 0], seg[top, 1]
+        if m <= 128:
+            vals[nv] = _block_sum(a, st, m)
+            nv += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        stage = seg[top, 2]
+        seg[top, 2] = stage + 1
+        if stage == 0:
+            top += 1
+            seg[top, 0], seg[top, 1], seg[top, 2] = st, n2, 0
+        elif stage == 1:
+            top += 1
+            seg[top, 0], seg[top, 1], seg[top, 2] = st + n2, m - n2, 0
+        else:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True, nogil=True)
+def gap_rms(beads, d):
+    """The scatter of the neighbour distances of ordered bead centres about ``d``, divided by
+    sqrt 2: ``sqrt(mean((|b[i+1] - b[i]| - d)**2) / 2)`` (``centerline._bead_centerline``);
+    NaN for fewer than two beads. beads : (n, 3) float64, um; d : float, um."""
+    n = beads.shape[0]
+    if n < 2:
+        return np.nan
+    sq = np.empty(n - 1)
+    for i in range(n - 1):
+        dx = beads[i + 1, 0] - beads[i, 0]
+        dy = beads[i + 1, 1] - beads[i, 1]
+        dz = beads[i + 1, 2] - beads[i, 2]
+        e = np.sqrt(dx * dx + dy * dy + dz * dz) - d
+        sq[i] = e * e
+    return np.sqrt(numpy_sum(sq, 0, n - 1) / (n - 1) / 2)
+
+
+@njit(cache=True, nogil=True)
+def path_points(path, m, ny, nx, origin_vox, voxel_um, out):
+    """Voxels of a path, given as flat raster indices into a (nz, ny, nx) box whose first voxel
+    is ``origin_vox`` (3,) float64 (z, y, x) of the stack, in um: ``out`` (m, 3) float64,
+    written (x, y, z) (``np.unravel_index``, then (index + origin) * voxel)."""
+    for q in range(m):
+        p = path[q]
+        i = p % nx
+        j = (p // nx) % ny
+        k = p // (nx * ny)
+        out[q, 0] = (i + origin_vox[2]) * voxel_um[2]
+        out[q, 1] = (j + origin_vox[1]) * voxel_um[1]
+        out[q, 2] = (k + origin_vox[0]) * voxel_um[0]
+
+
+@njit(cache=True, nogil=True)
+def chain_plane(c, out):
+    """The plane of a centred curve: the right singular vectors of ``c`` (m, 3) float64, here
+    the eigenvectors of its scatter matrix c^T c by cyclic Jacobi rotations.
+
+    ``out`` (4,) float64, written: 1.0 where the curve is planar (its second singular value
+    above 0.01 of the first) else 0.0, then the unit normal (the singular vector of the
+    smallest singular value; its sign as found: the caller orients it). The reference is
+    ``np.linalg.svd`` (``measure._measure``); the normal agrees to ~1e-15 / (gap between the
+    two smaller squared singular values, relative to the largest).
+    """
+    A = np.zeros((3, 3))
+    for i in range(c.shape[0]):
+        for a in range(3):
+            for b in range(a, 3):
+                A[a, b] += c[i, a] * c[i, b]
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    V = np.eye(3)
+    for _ in range(60):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * scale or off == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if A[p, q] == 0.0:
+                continue
+            theta = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
+            t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+            if theta < 0:
+                t = -t
+            cs = 1.0 / np.sqrt(t * t + 1.0)
+            sn = t * cs
+            for k in range(3):  # columns p, q
+                akp, akq = A[k, p], A[k, q]
+                A[k, p] = cs * akp - sn * akq
+                A[k, q] = sn * akp + cs * akq
+            for k in range(3):  # rows p, q
+                apk, aqk = A[p, k], A[q, k]
+                A[p, k] = cs * apk - sn * aqk
+                A[q, k] = sn * apk + cs * aqk
+            for k in range(3):
+                vkp, vkq = V[k, p], V[k, q]
+                V[k, p] = cs * vkp - sn * vkq
+                V[k, q] = sn * vkp + cs * vkq
+    lam = np.empty(3)
+    for a in range(3):
+        lam[a] = max(A[a, a], 0.0)
+    i0 = 0
+    for a in range(1, 3):
+        if lam[a] > lam[i0]:
+            i0 = a
+    i2 = 0 if i0 != 0 else 1
+    for a in range(3):
+        if a != i0 and lam[a] < lam[i2]:
+            i2 = a
+    i1 = 3 - i0 - i2
+    out[0] = 1.0 if np.sqrt(lam[i1]) > 0.01 * np.sqrt(lam[i0]) else 0.0
+    for a in range(3):
+        out[1 + a] = V[a, i2]
+
+
 # --------------------------------------------------------------------------- bead stage glue
 # (bead2: the bead stage of the contour speed work). The object's boxes and the end of
 # locate_beads' numba path (um, order, merge); their reference is locate_beads(...,

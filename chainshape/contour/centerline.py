@@ -132,6 +132,9 @@ class _Crop:
     # distance_origin_vox (z, y, x) of the stack (from the segmentation; None: computed here)
     distance_um: np.ndarray | None = None
     distance_origin_vox: np.ndarray | None = None
+    # True where the distance box is known to hold all of the object's voxels (a crop of the
+    # segmentation, whose box of the object it is); else :func:`_find_object_box` counts them
+    distance_box_holds_object: bool = False
 
     def to_vox(self, xyz: np.ndarray) -> np.ndarray:
         """(..., 3) um (x, y, z) -> (3, ...) crop voxel coordinates (z, y, x)."""
@@ -344,6 +347,8 @@ def _find_object_box(crop: _Crop) -> tuple | None:
             return None
         box.append(slice(lo, lo + n))
     box = tuple(box)
+    if crop.distance_box_holds_object:
+        return box
     if np.count_nonzero(crop.mask[box]) != np.count_nonzero(crop.mask):
         return None
     return box
@@ -369,7 +374,7 @@ def _path_stride_of(voxel_um: tuple, d: float | None, is2d: bool) -> np.ndarray:
 def _initial_path_numba(crop: _Crop, d: float | None = None) -> np.ndarray:
     """:func:`_initial_path` by the kernels: the distance transform (the segmentation's for the
     object's box, else computed on the crop) and both searches in one kernel."""
-    from chainshape.contour._kernels import distance_inside, medial_path
+    from chainshape.contour._kernels import distance_inside, medial_path, path_points
 
     v = crop.voxel_um.astype(np.float64)
     box = _object_box(crop)
@@ -392,14 +397,9 @@ def _initial_path_numba(crop: _Crop, d: float | None = None) -> np.ndarray:
         m = medial_path(mask, dt, v, org, np.ones(3, dtype=np.int64), path)
     if m == 0:
         raise ValueError("empty object mask")
-    vox = np.unravel_index(path[:m], mask.shape)
-    return np.column_stack(
-        [
-            (vox[2] + origin[2]) * v[2],
-            (vox[1] + origin[1]) * v[1],
-            (vox[0] + origin[0]) * v[0],
-        ]
-    )
+    xyz = np.empty((m, 3))
+    path_points(path, m, mask.shape[1], mask.shape[2], origin.astype(np.float64), v, xyz)
+    return xyz
 
 
 def _geodesic_python(mask: np.ndarray, dt: np.ndarray, v: np.ndarray, start: int):
@@ -1326,8 +1326,13 @@ def _bead_centerline(
         points, s_out = _resample(dense, sampling_um)
     # the scatter of the neighbour distances about d estimates the localisation error
     # (a distance mixes two independent errors: divide by sqrt 2)
-    gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
-    loc = float(np.sqrt(np.mean((gaps - d) ** 2) / 2)) if gaps.size else float("nan")
+    if resolve_engine(engine) == "numba":
+        from chainshape.contour._kernels import gap_rms
+
+        loc = float(gap_rms(np.ascontiguousarray(beads, dtype=np.float64), float(d)))
+    else:
+        gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
+        loc = float(np.sqrt(np.mean((gaps - d) ** 2) / 2)) if gaps.size else float("nan")
     return Centerline(
         points,
         s_out,

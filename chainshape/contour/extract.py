@@ -75,10 +75,10 @@ from chainshape.contour.measure import (
 )
 from chainshape.contour.segment import (
     MIN_LENGTH_BEADS,
-    REJECTED_COLUMNS,
     _measure_object,
     _segment_stack,
     _sort_objects,
+    empty_rejected,
     rejected_row,
 )
 from labframe import columns as C
@@ -397,6 +397,8 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
         is2d,
         seg.distance_um.get(obj.label),
         np.array([s.start for s in obj.bbox]),
+        # the crop's mask is the object's voxels of the labels, all inside its box
+        obj.label in seg.distance_um,
     )
 
 
@@ -779,7 +781,16 @@ def _sorted(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
         order = np.lexsort([table[k].to_numpy() for k in keys[::-1]])
         if np.any(order != np.arange(len(table))):
             return table.sort_values(keys, kind="stable").reset_index(drop=True)
+    if table.index.equals(pd.RangeIndex(len(table))):
+        return table
     return table.reset_index(drop=True)
+
+
+def _ordered(table: pd.DataFrame, lead: list[str]) -> pd.DataFrame:
+    """``table`` with the columns ``lead`` first, the others after them in their order
+    (``table`` itself where they are in that order already)."""
+    cols = lead + [c for c in table.columns if c not in lead]
+    return table if list(table.columns) == cols else table[cols]
 
 
 def _frame_record(
@@ -1182,9 +1193,7 @@ def extract_chains(
         if progress is not None:
             progress(t + 1, n_frames)
     warns.extend(sorted(seg_warn))
-    rejected = (
-        pd.concat(rej_all, ignore_index=True) if rej_all else pd.DataFrame(columns=REJECTED_COLUMNS)
-    )
+    rejected = pd.concat(rej_all, ignore_index=True) if rej_all else empty_rejected()
     if not rows_all:
         reasons = rejected.reason.value_counts().to_dict() if len(rejected) else {}
         detail = "; ".join(f"{n} x {r}" for r, n in reasons.items()) or "no bright objects"
@@ -1202,12 +1211,16 @@ def extract_chains(
     chains = _sorted(chains, sort)
     ccols = CONTOURS_COLUMNS + ([C.FRAME] if n_frames > 1 else [])
     contours = cont_all[0] if len(cont_all) == 1 else pd.concat(cont_all, ignore_index=True)
-    contours = contours[ccols + [c for c in contours.columns if c not in ccols]]
-    contours = _sorted(contours, sort + [C.S_UM])
+    contours = _sorted(_ordered(contours, ccols), sort + [C.S_UM])
     bcols = [C.CHAIN, "bead", C.X_UM, C.Y_UM, C.Z_UM] + ([C.FRAME] if n_frames > 1 else [])
-    beads = (
-        pd.concat(bead_all, ignore_index=True)[bcols] if bead_all else pd.DataFrame(columns=bcols)
-    )
+    if len(bead_all) == 1 and list(bead_all[0].columns) == bcols:
+        beads = bead_all[0]  # one frame's table, in chain order
+    else:
+        beads = (
+            pd.concat(bead_all, ignore_index=True)[bcols]
+            if bead_all
+            else pd.DataFrame(columns=bcols)
+        )
     nb = int(chains.touches_border.sum())
     if nb:
         warns.append(

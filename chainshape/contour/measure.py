@@ -437,9 +437,15 @@ def _measure(
             cls.fold_contact_d,
         )
     # chain plane
-    _, sv, vt = np.linalg.svd(c, full_matrices=False)
-    planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
-    normal = vt[2] if planar else np.full(3, np.nan)
+    if numba_path:
+        pl = np.empty(4)
+        K.chain_plane(c, pl)
+        planar = bool(pl[0])
+        normal = pl[1:] if planar else np.full(3, np.nan)
+    else:
+        _, sv, vt = np.linalg.svd(c, full_matrices=False)
+        planar = sv[1] > 0.01 * sv[0] if sv.size > 1 else False
+        normal = vt[2] if planar else np.full(3, np.nan)
     if planar and normal[2] < 0:
         normal = -normal
     tilt = float(np.degrees(np.arccos(min(abs(normal[2]), 1.0)))) if planar else float("nan")

@@ -19,7 +19,7 @@ Steps (:func:`segment`):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
 import pandas as pd
@@ -49,6 +49,7 @@ __all__ = [
     "REJECTED_COLUMNS",
     "ObjectInfo",
     "Segmentation",
+    "empty_rejected",
     "estimate_background",
     "rejected_row",
     "robust_sigma",
@@ -675,7 +676,7 @@ def _segment_stack(
         S,
         (low, high),
         [],
-        pd.DataFrame(columns=REJECTED_COLUMNS),
+        empty_rejected(),
         0.0,
         warns,
         engine,
@@ -737,6 +738,16 @@ def _measure_object(seg: Segmentation, tests: _ObjectTests, lab: int, bb) -> tup
     return info, reason, dt, n_sat
 
 
+@cache
+def _empty_rejected_template() -> pd.DataFrame:
+    return pd.DataFrame(columns=REJECTED_COLUMNS)
+
+
+def empty_rejected() -> pd.DataFrame:
+    """An empty table of rejected objects (:data:`REJECTED_COLUMNS`, a new one each call)."""
+    return _empty_rejected_template().copy()
+
+
 def rejected_row(info: ObjectInfo, reason: str) -> dict:
     """The row of the rejected table (:data:`REJECTED_COLUMNS`) of an object and its reason."""
     cen = info.centroid_um
@@ -775,6 +786,8 @@ def _sort_objects(seg: Segmentation, tests: _ObjectTests, measured: list) -> Seg
         )
     seg.candidates = candidates
     seg.distance_um = distances
-    seg.rejected = pd.DataFrame(rej_rows, columns=REJECTED_COLUMNS)
+    seg.rejected = (
+        pd.DataFrame(rej_rows, columns=REJECTED_COLUMNS) if rej_rows else empty_rejected()
+    )
     seg.saturated_fraction = sat_frac
     return seg

@@ -1403,3 +1403,88 @@ def test_percentile_finite_equals_numpy():
                 assert np.isnan(got)
             else:  # the same order statistics and NumPy's lerp: equal to the bit
                 assert got == np.percentile(f, 80)
+
+
+# --------------------------------------------------------------------------- small glue kernels
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 23, 128, 129, 300, 1000, 4097])
+def test_numpy_sum_within_the_summation_bound_of_the_exact_sum(n):
+    import math
+
+    from chainshape.contour._kernels import numpy_sum
+
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=n + 5) * rng.uniform(0.1, 10, size=n + 5)
+    got = numpy_sum(x, 3, n)  # a window that starts inside the array
+    exact = math.fsum(x[3 : 3 + n])
+    # any order of n - 1 additions errs by at most (n - 1) eps sum |x| (first order); a
+    # dropped or repeated element errs by ~|x|, 1e12 times more
+    bound = max(n - 1, 0) * np.finfo(float).eps * float(np.abs(x[3 : 3 + n]).sum())
+    assert abs(got - exact) <= bound + 1e-300
+    # the pairwise summation's own error is far below the sequential bound for large n
+    if n >= 1000:
+        assert abs(got - exact) <= 64 * np.finfo(float).eps * float(np.abs(x[3 : 3 + n]).sum())
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12, 40])
+def test_gap_rms_equals_numpy(n):
+    from chainshape.contour._kernels import gap_rms
+
+    rng = np.random.default_rng(n)
+    beads = np.cumsum(rng.normal(1.0, 0.2, size=(n, 3)), axis=0)
+    d = 1.48
+    got = gap_rms(beads, d)
+    if n < 2:
+        assert np.isnan(got)
+        return
+    gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
+    ref = np.sqrt(np.mean((gaps - d) ** 2) / 2)
+    # the same terms; the sums may be grouped differently: rounding only
+    assert got == pytest.approx(ref, rel=1e-13)
+
+
+def test_path_points_equal_unravel_index():
+    from chainshape.contour._kernels import path_points
+
+    rng = np.random.default_rng(5)
+    shape = (7, 11, 13)
+    path = rng.integers(0, np.prod(shape), size=50).astype(np.int64)
+    origin = np.array([3.0, 20.0, 41.0])
+    v = np.array([0.5, 0.2, 0.25])
+    out = np.empty((40, 3))
+    path_points(path, 40, shape[1], shape[2], origin, v, out)
+    vox = np.unravel_index(path[:40], shape)
+    ref = np.column_stack([(vox[2] + 41) * v[2], (vox[1] + 20) * v[1], (vox[0] + 3) * v[0]])
+    # integer voxel + integer origin, one product: the same operations
+    assert np.array_equal(out, ref)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_chain_plane_equals_svd(seed):
+    from chainshape.contour._kernels import chain_plane
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, 80)
+    # a buckled chain in a tilted plane (planar), or a helix-like 3D curve, or a straight one
+    kind = seed % 3
+    if kind == 0:
+        pts = np.column_stack([10 * t, 2 * np.sin(2 * np.pi * t), 0 * t])
+    elif kind == 1:
+        pts = np.column_stack([10 * t, 2 * np.sin(2 * np.pi * t), 1.5 * np.cos(3 * t)])
+    else:
+        pts = np.column_stack([10 * t, 1e-4 * rng.normal(size=t.size), 0 * t])
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    c = pts @ R.T
+    c = c - c.mean(axis=0)
+    out = np.empty(4)
+    chain_plane(c, out)
+    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    planar = sv[1] > 0.01 * sv[0]
+    assert bool(out[0]) == planar
+    assert kind != 2 or not planar  # the straight one is not planar (a test of the test)
+    if planar:
+        # the same direction up to its sign; the error scales as eps / (relative gap of the
+        # two smaller squared singular values), here >= 1e-3
+        assert abs(float(np.dot(out[1:], vt[2]))) == pytest.approx(1.0, abs=1e-10)
+        assert np.linalg.norm(out[1:]) == pytest.approx(1.0, abs=1e-12)
