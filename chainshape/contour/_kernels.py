@@ -2404,23 +2404,12 @@ def path_points(path, m, ny, nx, origin_vox, voxel_um, out):
 
 
 @njit(cache=True, nogil=True)
-def chain_plane(c, out):
-    """The plane of a centred curve: the right singular vectors of ``c`` (m, 3) float64, here
-    the eigenvectors of its scatter matrix c^T c by cyclic Jacobi rotations.
-
-    ``out`` (4,) float64, written: 1.0 where the curve is planar (its second singular value
-    above 0.01 of the first) else 0.0, then the unit normal (the singular vector of the
-    smallest singular value; its sign as found: the caller orients it). The reference is
-    ``np.linalg.svd`` (``measure._measure``); the normal agrees to ~1e-15 / (gap between the
-    two smaller squared singular values, relative to the largest).
-    """
-    A = np.zeros((3, 3))
-    for i in range(c.shape[0]):
-        for a in range(3):
-            for b in range(a, 3):
-                A[a, b] += c[i, a] * c[i, b]
-    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
-    V = np.eye(3)
+def _sym3_eigen(A, lam, V):
+    """Eigenvalues ``lam`` (3,) and eigenvectors (the columns of ``V`` (3, 3)) of the symmetric
+    3 x 3 matrix ``A`` (overwritten) by cyclic Jacobi rotations, unsorted."""
+    for a in range(3):
+        for b in range(3):
+            V[a, b] = 1.0 if a == b else 0.0
     for _ in range(60):
         off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
         scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
@@ -2447,9 +2436,32 @@ def chain_plane(c, out):
                 vkp, vkq = V[k, p], V[k, q]
                 V[k, p] = cs * vkp - sn * vkq
                 V[k, q] = sn * vkp + cs * vkq
-    lam = np.empty(3)
     for a in range(3):
-        lam[a] = max(A[a, a], 0.0)
+        lam[a] = A[a, a]
+
+
+@njit(cache=True, nogil=True)
+def chain_plane(c, out):
+    """The plane of a centred curve: the right singular vectors of ``c`` (m, 3) float64, here
+    the eigenvectors of its scatter matrix c^T c (:func:`_sym3_eigen`).
+
+    ``out`` (4,) float64, written: 1.0 where the curve is planar (its second singular value
+    above 0.01 of the first) else 0.0, then the unit normal (the singular vector of the
+    smallest singular value; its sign as found: the caller orients it). The reference is
+    ``np.linalg.svd`` (``measure._measure``); the normal agrees to ~1e-15 / (gap between the
+    two smaller squared singular values, relative to the largest).
+    """
+    A = np.zeros((3, 3))
+    for i in range(c.shape[0]):
+        for a in range(3):
+            for b in range(a, 3):
+                A[a, b] += c[i, a] * c[i, b]
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    lam = np.empty(3)
+    V = np.empty((3, 3))
+    _sym3_eigen(A, lam, V)
+    for a in range(3):
+        lam[a] = max(lam[a], 0.0)
     i0 = 0
     for a in range(1, 3):
         if lam[a] > lam[i0]:
@@ -2462,6 +2474,89 @@ def chain_plane(c, out):
     out[0] = 1.0 if np.sqrt(lam[i1]) > 0.01 * np.sqrt(lam[i0]) else 0.0
     for a in range(3):
         out[1 + a] = V[a, i2]
+
+
+@njit(cache=True, nogil=True)
+def object_moments(mask, dt, z0, y0, x0, voxel_um, out):
+    """The measures of one object that ``segment._measure_object`` takes from its voxels.
+
+    Parameters
+    ----------
+    mask : (bz, by, bx) bool, the object's voxels in its box, whose first voxel is (z0, y0, x0)
+        of the stack; dt : (bz, by, bx) float64, their distance to the surface, um
+    voxel_um : (3,) float64, (z, y, x) um
+    out : (6,) float64, written: the number of voxels n; the centroid (x, y, z) um (the mean
+        summed in raster order, as NumPy's column means); the spread along the principal axis
+        (the eigenvector of the largest eigenvalue of the voxels' covariance, ``np.cov``), max -
+        min of the projections, um (0 for n < 3); the largest ``dt``, um.
+
+    Notes
+    -----
+    The reference is the NumPy path of ``segment._measure_object`` (``np.argwhere``, ``np.cov``,
+    ``np.linalg.eigh``); the covariance is summed in raster order (NumPy leaves it to BLAS), so
+    the spread agrees to rounding.
+    """
+    bz, by, bx = mask.shape
+    vz, vy, vx = voxel_um[0], voxel_um[1], voxel_um[2]
+    n = 0
+    sx, sy, sz = 0.0, 0.0, 0.0
+    dmax = 0.0
+    for k in range(bz):
+        for j in range(by):
+            for i in range(bx):
+                if mask[k, j, i]:
+                    n += 1
+                    sx += (i + x0) * vx
+                    sy += (j + y0) * vy
+                    sz += (k + z0) * vz
+                    if dt[k, j, i] > dmax:
+                        dmax = dt[k, j, i]
+    out[0] = n
+    out[5] = dmax
+    if n == 0:
+        out[1], out[2], out[3], out[4] = np.nan, np.nan, np.nan, 0.0
+        return
+    cx, cy, cz = sx / n, sy / n, sz / n
+    out[1], out[2], out[3] = cx, cy, cz
+    if n < 3:
+        out[4] = 0.0
+        return
+    A = np.zeros((3, 3))
+    for k in range(bz):
+        for j in range(by):
+            for i in range(bx):
+                if mask[k, j, i]:
+                    px = (i + x0) * vx - cx
+                    py = (j + y0) * vy - cy
+                    pz = (k + z0) * vz - cz
+                    A[0, 0] += px * px
+                    A[0, 1] += px * py
+                    A[0, 2] += px * pz
+                    A[1, 1] += py * py
+                    A[1, 2] += py * pz
+                    A[2, 2] += pz * pz
+    for a in range(3):
+        for b in range(a, 3):
+            A[a, b] /= n - 1
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    lam = np.empty(3)
+    V = np.empty((3, 3))
+    _sym3_eigen(A, lam, V)
+    top = 0
+    for a in range(1, 3):
+        if lam[a] > lam[top]:
+            top = a
+    ex, ey, ez = V[0, top], V[1, top], V[2, top]
+    lo, hi = np.inf, -np.inf
+    for k in range(bz):
+        for j in range(by):
+            for i in range(bx):
+                if mask[k, j, i]:
+                    p = ((i + x0) * vx - cx) * ex + ((j + y0) * vy - cy) * ey
+                    p += ((k + z0) * vz - cz) * ez
+                    lo = min(lo, p)
+                    hi = max(hi, p)
+    out[4] = hi - lo
 
 
 # --------------------------------------------------------------------------- bead stage glue

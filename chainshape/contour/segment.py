@@ -705,27 +705,38 @@ def _measure_object(seg: Segmentation, tests: _ObjectTests, lab: int, bb) -> tup
         else:
             sub = seg.grid_labels[bb] == lab
         dt = _distance_python(sub, tests.voxel_um, nz > 1)
-    idx = np.argwhere(sub)
-    nvox = idx.shape[0]
     n_sat = 0
     if tests.sat_value is not None:
         n_sat = int(np.count_nonzero(data[bb][sub] == tests.sat_value))
-    xyz = np.column_stack(
-        [
-            (idx[:, 2] + bb[2].start) * vx,
-            (idx[:, 1] + bb[1].start) * vy,
-            (idx[:, 0] + bb[0].start) * vz,
-        ]
-    )
-    cen = xyz.mean(axis=0)
-    if nvox >= 3:
-        cov = np.cov((xyz - cen).T)
-        w, V = np.linalg.eigh(cov)
-        proj = (xyz - cen) @ V[:, -1]
-        extent = float(proj.max() - proj.min()) + vx
+    if seg.engine == "numba":
+        from chainshape.contour._kernels import object_moments
+
+        m = np.empty(6)
+        v = np.array(tests.voxel_um, dtype=np.float64)
+        object_moments(sub, dt, bb[0].start, bb[1].start, bb[2].start, v, m)
+        nvox = int(m[0])
+        cen = m[1:4].copy()
+        extent = float(m[4]) + vx if nvox >= 3 else float(vx)
+        thickness = 2 * float(m[5])
     else:
-        extent = float(vx)
-    thickness = 2 * float(dt.max())
+        idx = np.argwhere(sub)
+        nvox = idx.shape[0]
+        xyz = np.column_stack(
+            [
+                (idx[:, 2] + bb[2].start) * vx,
+                (idx[:, 1] + bb[1].start) * vy,
+                (idx[:, 0] + bb[0].start) * vz,
+            ]
+        )
+        cen = xyz.mean(axis=0)
+        if nvox >= 3:
+            cov = np.cov((xyz - cen).T)
+            w, V = np.linalg.eigh(cov)
+            proj = (xyz - cen) @ V[:, -1]
+            extent = float(proj.max() - proj.min()) + vx
+        else:
+            extent = float(vx)
+        thickness = 2 * float(dt.max())
     volume = nvox * (vz * vy * vx) if nz > 1 else nvox * vy * vx * d
     info = ObjectInfo(lab, bb, nvox, volume, extent, thickness, cen, _border_faces(bb, data.shape))
     reason = None

@@ -1488,3 +1488,48 @@ def test_chain_plane_equals_svd(seed):
         # two smaller squared singular values), here >= 1e-3
         assert abs(float(np.dot(out[1:], vt[2]))) == pytest.approx(1.0, abs=1e-10)
         assert np.linalg.norm(out[1:]) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_object_moments_equal_numpy(seed):
+    from chainshape.contour._kernels import object_moments
+
+    rng = np.random.default_rng(seed)
+    shape = (9, 30, 40)
+    # a tilted rod of voxels (a clear principal axis) plus scattered ones
+    kk, jj, ii = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
+    rod = (np.abs(jj - 0.6 * ii - 3) < 2) & (np.abs(kk - 4) < 2)
+    mask = rod | (rng.random(shape) < 0.01)
+    dt = rng.random(shape) * mask
+    v = np.array([0.5, 0.2, 0.25])
+    z0, y0, x0 = 3, 17, 40
+    out = np.empty(6)
+    object_moments(mask, dt, z0, y0, x0, v, out)
+    idx = np.argwhere(mask)
+    xyz = np.column_stack(
+        [(idx[:, 2] + x0) * v[2], (idx[:, 1] + y0) * v[1], (idx[:, 0] + z0) * v[0]]
+    )
+    cen = xyz.mean(axis=0)
+    w, V = np.linalg.eigh(np.cov((xyz - cen).T))
+    proj = (xyz - cen) @ V[:, -1]
+    assert out[0] == idx.shape[0]
+    # the same sums in the same (raster) order
+    assert np.array_equal(out[1:4], cen)
+    assert out[5] == dt.max()
+    # the covariance summed in another order (NumPy: BLAS): the axis to ~1e-15 / (relative
+    # gap to the second eigenvalue, here > 0.5), the spread (~15 um) to ~1e-13
+    assert out[4] == pytest.approx(float(proj.max() - proj.min()), abs=1e-12)
+
+
+def test_object_moments_of_tiny_objects():
+    from chainshape.contour._kernels import object_moments
+
+    v = np.array([0.5, 0.2, 0.2])
+    out = np.empty(6)
+    for n in (0, 1, 2):
+        mask = np.zeros((1, 3, 3), dtype=bool)
+        mask.flat[:n] = True
+        object_moments(mask, mask.astype(float), 0, 0, 0, v, out)
+        assert out[0] == n
+        assert out[4] == 0.0
+        assert np.isnan(out[1]) if n == 0 else out[1] == pytest.approx((n - 1) * 0.1)
