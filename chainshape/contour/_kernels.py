@@ -160,7 +160,8 @@ def _find(parent, a):
 @njit(cache=True)
 def hysteresis_label26(img, low, high, labels, bbox):
     """26-connected regions of ``img > low`` that hold a voxel ``> high``, numbered 1..n in raster
-    order of their first voxel (two-pass union-find).
+    order of their first voxel (two-pass union-find; whether a region holds a voxel above
+    ``high`` is carried along its unions in the first pass).
 
     Parameters
     ----------
@@ -177,6 +178,9 @@ def hysteresis_label26(img, low, high, labels, bbox):
     nz, ny, nx = img.shape
     parent = np.empty(bbox.shape[0] + 1, dtype=np.int64)
     parent[0] = 0
+    # hit[r]: the provisional region whose root is r holds a voxel above high (or-ed into the
+    # surviving root at each union, so that it holds for the root of every merged region)
+    hit = np.empty(bbox.shape[0] + 1, dtype=np.bool_)
     n_prov = 0
     for k in range(nz):
         for j in range(ny):
@@ -211,22 +215,19 @@ def hysteresis_label26(img, low, high, labels, bbox):
                             elif r != cur:
                                 if r < cur:
                                     parent[cur] = r
+                                    hit[r] |= hit[cur]
                                     cur = r
                                 else:
                                     parent[r] = cur
+                                    hit[cur] |= hit[r]
                 if cur == 0:
                     n_prov += 1
                     parent[n_prov] = n_prov
+                    hit[n_prov] = False
                     cur = n_prov
                 labels[k, j, i] = cur
-    # which roots reach high
-    hit = np.zeros(n_prov + 1, dtype=np.bool_)
-    for k in range(nz):
-        for j in range(ny):
-            for i in range(nx):
-                lab = labels[k, j, i]
-                if lab != 0 and img[k, j, i] > high:
-                    hit[_find(parent, lab)] = True
+                if img[k, j, i] > high:
+                    hit[cur] = True
     final = np.zeros(n_prov + 1, dtype=np.int32)
     n = 0
     for k in range(nz):
@@ -455,7 +456,7 @@ def block_medians(img, ylo, xlo, by, bx, step, integer, out):
 
 
 @njit(cache=True, parallel=True)
-def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj):
+def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step):
     """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, its lateral 2 x 2
     means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25), the
     count of saturated voxels and the maximum projection along z, in one pass.
@@ -471,6 +472,9 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj):
     n_sat : (nz, (ny + 1) // 2) int64, written: the voxels equal to ``sat`` in each slice's
         pair of rows (2 p, 2 p + 1)
     proj : (ny, nx), ``img``'s type, written: ``img.max(axis=0)``; or (0, 0): not made
+    sample : (ceil(res.size / step),) float64, written: ``res.ravel()[::step]``, the sample of
+        ``segment.robust_sigma``; or (0,): not made
+    step : int >= 1
 
     Notes
     -----
@@ -481,6 +485,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj):
     gy, gx = med.shape[1], med.shape[2]
     my, mx = binned.shape[1], binned.shape[2]
     with_proj = proj.shape[0] > 0
+    with_sample = sample.size > 0
     # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
     runs = np.empty(nx + 1, dtype=np.int64)
     n_runs = 0
@@ -514,6 +519,12 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj):
                     for i in range(e - a):
                         bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
                         dr[i] = np.float32(sr[i]) - bg
+                if with_sample:
+                    base = (k * ny + j) * nx
+                    i = (step - base % step) % step
+                    while i < nx:
+                        sample[(base + i) // step] = dst[i]
+                        i += step
                 if sat >= 0:
                     for i in range(nx):
                         c += src[i] == sat

@@ -166,12 +166,16 @@ def robust_sigma(values: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(v - med)))
 
 
+def _sigma_step(n: int) -> int:
+    """The stride of :func:`_sigma_sample` for ``n`` values: a strided sample of ~300 000 values
+    above 600 000 (0.1 % precision on sigma), else every value."""
+    return n // 300_000 if n > 600_000 else 1
+
+
 def _sigma_sample(values: np.ndarray) -> np.ndarray:
     """The float64 sample of :func:`robust_sigma` (a copy)."""
     v = np.asarray(values).ravel()
-    if v.size > 600_000:  # a strided sample of ~300 000 values: 0.1 % precision on sigma
-        v = v[:: v.size // 300_000]
-    return v.astype(np.float64)
+    return v[:: _sigma_step(v.size)].astype(np.float64)
 
 
 def _robust_sigma(values: np.ndarray, engine: str) -> float:
@@ -511,7 +515,7 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
     """:func:`_residual_python` by the kernels (the same values): block medians by selection,
     then one pass from the raw stack to the residual, its binned copy, the count of saturated
     voxels and the projection (no float copy of the raw stack, no background array)."""
-    from chainshape.contour._kernels import residual_binned
+    from chainshape.contour._kernels import median_abs_deviation, residual_binned
 
     src = np.ascontiguousarray(data)
     counted = src.dtype in _KERNEL_DTYPES
@@ -537,10 +541,15 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
     # the projection of the input's own values (a float32 copy of another type is not them)
     proj_in_pass = projection and counted
     proj = np.empty((ny, nx) if proj_in_pass else (0, 0), dtype=src.dtype)
-    residual_binned(src, med, *weights, sat, residual, binned, n_sat, proj)
+    # the sample of robust_sigma (_sigma_sample) written by the same pass
+    step = _sigma_step(src.size)
+    sample = np.empty(-(-src.size // step))
+    residual_binned(src, med, *weights, sat, residual, binned, n_sat, proj, sample, step)
     if sat >= 0:
         _check_saturation(int(n_sat.sum()) / src.size, sat_value)
-    sigma_raw = _robust_sigma(residual, "numba")
+    sigma_raw = (
+        float(1.4826 * median_abs_deviation(sample)) if sample.size else robust_sigma(residual)
+    )
     if projection and not proj_in_pass:
         proj = data.max(axis=0)
     return residual, (binned if b > 1 else residual), sigma_raw, (proj if projection else None)

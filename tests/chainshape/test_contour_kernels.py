@@ -273,9 +273,12 @@ def test_residual_binned_equals_numpy(shape, dtype):
     binned = np.empty((nz, ny // 2, nx // 2), dtype=np.float32)
     n_sat = np.empty((nz, (ny + 1) // 2), dtype=np.int64)
     proj = np.empty((ny, nx), dtype=img.dtype)
-    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj)
+    step = 7  # the robust sigma's strided sample, its positions not aligned with the rows
+    sample = np.empty(-(-img.size // step))
+    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step)
     np.testing.assert_array_equal(res.view(np.uint32), ref.view(np.uint32))
     np.testing.assert_array_equal(proj, img.max(axis=0))
+    np.testing.assert_array_equal(sample, ref.ravel()[::step].astype(np.float64))
     np.testing.assert_array_equal(binned.view(np.uint32), ref_bin.view(np.uint32))
     # the binned mean against the plain mean (summed in another order): a few ulp
     np.testing.assert_allclose(binned, _bin_python(res, 2), rtol=1e-6, atol=1e-5)
@@ -287,7 +290,8 @@ def test_residual_binned_equals_numpy(shape, dtype):
     zeros = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
     res1 = np.empty(shape, dtype=np.float32)
     no_proj = np.empty((0, 0), dtype=img.dtype)
-    residual_binned(img, flat, *zeros, sat, res1, np.empty((nz, 0, 0), np.float32), n_sat, no_proj)
+    no_bin, no_sample = np.empty((nz, 0, 0), np.float32), np.empty(0)
+    residual_binned(img, flat, *zeros, sat, res1, no_bin, n_sat, no_proj, no_sample, 1)
     np.testing.assert_array_equal(res1, img.astype(np.float32) - flat)
 
 
