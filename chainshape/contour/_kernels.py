@@ -419,6 +419,40 @@ def _median_counted(buf, n, vmin, vmax, hist):
     return (vhi + (vmin + lo)) * 0.5
 
 
+@njit(cache=True, nogil=True)
+def median_abs_deviation_counted(x, vmax):
+    """:func:`median_abs_deviation` of a float64 sample of integer values in 0 .. ``vmax``
+    (``x`` overwritten) by counting (:func:`_median_counted`): the same value. A median halfway
+    between two integers leaves deviations of k + 1/2: those are counted doubled."""
+    n = x.size
+    hist = np.empty(2 * int(vmax) + 2, dtype=np.int64)
+    med = _median_counted(x, n, 0.0, float(vmax), hist)
+    if med == np.floor(med):
+        for q in range(n):
+            x[q] = abs(x[q] - med)
+        return _median_counted(x, n, 0.0, float(vmax), hist)
+    for q in range(n):
+        x[q] = 2.0 * abs(x[q] - med)
+    return 0.5 * _median_counted(x, n, 0.0, float(2 * int(vmax) + 1), hist)
+
+
+@njit(cache=True, nogil=True)
+def values_above(a, thr):
+    """``a[a > thr]`` of a C-ordered float32 array and a float32 threshold: (m,) float32, in
+    raster order."""
+    flat = a.ravel()
+    m = 0
+    for q in range(flat.size):
+        m += flat[q] > thr
+    out = np.empty(m, dtype=np.float32)
+    m = 0
+    for q in range(flat.size):
+        if flat[q] > thr:
+            out[m] = flat[q]
+            m += 1
+    return out
+
+
 @njit(cache=True, parallel=True)
 def block_medians(img, ylo, xlo, by, bx, step, integer, out):
     """Medians of lateral blocks, per slice, of the float32 values of a stack.

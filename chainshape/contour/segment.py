@@ -515,7 +515,11 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
     """:func:`_residual_python` by the kernels (the same values): block medians by selection,
     then one pass from the raw stack to the residual, its binned copy, the count of saturated
     voxels and the projection (no float copy of the raw stack, no background array)."""
-    from chainshape.contour._kernels import median_abs_deviation, residual_binned
+    from chainshape.contour._kernels import (
+        median_abs_deviation,
+        median_abs_deviation_counted,
+        residual_binned,
+    )
 
     src = np.ascontiguousarray(data)
     counted = src.dtype in _KERNEL_DTYPES
@@ -525,8 +529,14 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
         _check_finite(src)
     elif not counted:
         _check_saturation(float(np.mean(data == sat_value)), sat_value)
-    # the samples of uint8 / uint16 values are those of their float32 copy (exact)
-    rough = _robust_sigma(src, "numba")
+    # the samples of uint8 / uint16 values are those of their float32 copy (exact); their
+    # medians by counting
+    if src.dtype.kind == "u" and src.size:
+        rough = float(
+            1.4826 * median_abs_deviation_counted(_sigma_sample(src), np.iinfo(src.dtype).max)
+        )
+    else:
+        rough = _robust_sigma(src, "numba")
     kind, med, weights = _background_nodes(
         src, voxel_um, 4 * d, flat_tolerance=0.25 * rough, engine="numba"
     )
@@ -645,7 +655,13 @@ def _segment_stack(
     sigma_s = _robust_sigma(smoothed, engine)
     if not np.isfinite(sigma_s) or sigma_s <= 0:
         sigma_s = max(sigma_raw, 1e-12)
-    bright = smoothed[smoothed > 5 * sigma_s]
+    if engine == "numba" and smoothed.dtype == np.float32 and smoothed.flags.c_contiguous:
+        from chainshape.contour._kernels import values_above
+
+        # NumPy compares float32 values with a Python float in float32 (NEP 50): the same
+        bright = values_above(smoothed, np.float32(5 * sigma_s))
+    else:
+        bright = smoothed[smoothed > 5 * sigma_s]
     if bright.size < 10:
         raw_max = float(data.max())
         raw_med = float(np.median(data[:: max(data.shape[0] // 3, 1)]))

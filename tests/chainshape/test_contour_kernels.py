@@ -1537,3 +1537,32 @@ def test_object_moments_of_tiny_objects():
         assert out[0] == n
         assert out[4] == 0.0
         assert np.isnan(out[1]) if n == 0 else out[1] == pytest.approx((n - 1) * 0.1)
+
+
+@pytest.mark.parametrize(("dtype", "n"), [(np.uint16, 1001), (np.uint16, 1000), (np.uint8, 64)])
+def test_median_abs_deviation_counted_equals_numpy(dtype, n):
+    from chainshape.contour._kernels import median_abs_deviation_counted
+
+    rng = np.random.default_rng(n)
+    vmax = np.iinfo(dtype).max
+    for lam in (3.0, 40.0, 0.3 * vmax):
+        x = np.minimum(rng.poisson(lam, size=n), vmax).astype(np.float64)
+        if n % 2 == 0:
+            x[: n // 2] = np.floor(lam)  # an even sample whose median may fall between values
+            x[n // 2 :] = np.floor(lam) + 1
+        ref = np.median(np.abs(x - np.median(x)))
+        # both medians of integers (or of halves) by counting: exactly np.median's value
+        assert median_abs_deviation_counted(x.copy(), vmax) == ref
+
+
+def test_values_above_equals_numpy_float32_comparison():
+    from chainshape.contour._kernels import values_above
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(5, 20, 30)).astype(np.float32)
+    thr = 0.1 + 1e-9  # between two float32 values: NumPy compares in float32 (NEP 50)
+    t32 = np.float32(thr)
+    a.flat[:3] = [np.nextafter(t32, np.float32(0)), t32, np.nextafter(t32, np.float32(1))]
+    got = values_above(a, t32)
+    np.testing.assert_array_equal(got, a[a > thr])
+    assert got.dtype == np.float32
