@@ -3250,6 +3250,23 @@ def smooth_nearest(img, wz, wy, wx, out):
         _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 
 
+@njit(cache=True, parallel=True)
+def smooth_nearest_parallel(img, wz, wy, wx, out):
+    """:func:`smooth_nearest` in numba threads, each over a run of planes (the same values).
+
+    A plane's three passes read only the input's planes k - r .. k + r and write only plane k
+    of ``out``: the runs are independent. The passes between stay in each thread's two
+    cache-resident planes, instead of three passes over the whole stack and back.
+    """
+    nz, ny, nx = img.shape
+    src, res = img.ravel(), out.ravel()
+    n_runs = min(nz, 32)  # runs of a few planes: numba's threads take them in turn
+    for t in prange(n_runs):
+        lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, ny * nx)
+        for k in range(t * nz // n_runs, (t + 1) * nz // n_runs):
+            _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
+
+
 @njit(cache=True, nogil=True)
 def _mark_plane(residual, labels, b, z0, y0, x0, label, k, img, mask):
     """Plane k of :func:`object_crop`."""

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from scipy import ndimage as ndi
 
-from chainshape.contour.centerline import gaussian, resolve_engine
+from chainshape.contour.centerline import _gaussian_weights, gaussian, resolve_engine
 from labframe.errors import InputError
 
 #: Objects shorter than this many bead diameters are single beads (segment's default).
@@ -324,6 +324,16 @@ def _gaussian_python(img: np.ndarray, sigma_vox) -> np.ndarray:
 def _smooth(img: np.ndarray, sigma_vox, engine: str) -> np.ndarray:
     if engine != "numba":
         return _gaussian_python(img, sigma_vox)
+    if img.dtype == np.float32:
+        # the separable passes plane by plane, runs of planes in threads (the same values as
+        # gaussian(): the same sums in the same order)
+        from chainshape.contour._kernels import smooth_nearest_parallel
+
+        src = np.ascontiguousarray(img)
+        w = [_gaussian_weights(s, 3.0) for s in sigma_vox]
+        out = np.empty_like(src)
+        smooth_nearest_parallel(src, *(np.empty(0) if x is None else x for x in w), out)
+        return out
     return gaussian(img, sigma_vox, mode="nearest", truncate=3.0, engine="numba", parallel=True)
 
 

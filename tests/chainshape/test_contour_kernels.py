@@ -1566,3 +1566,21 @@ def test_values_above_equals_numpy_float32_comparison():
     got = values_above(a, t32)
     np.testing.assert_array_equal(got, a[a > thr])
     assert got.dtype == np.float32
+
+
+def test_smooth_nearest_parallel_equals_the_separable_gaussian():
+    from chainshape.contour._kernels import gaussian_separable, smooth_nearest_parallel
+    from chainshape.contour.centerline import _gaussian_weights
+
+    rng = np.random.default_rng(46)
+    # more planes than runs, fewer planes than runs, one plane; the segmentation's sigmas
+    for shape in ((37, 20, 31), (3, 16, 9), (1, 12, 14)):
+        img = rng.normal(size=shape).astype(np.float32)
+        for sigma in ((0.36, 0.44, 0.44), (0.0, 0.44, 0.44), (1.5, 0.8, 2.0)):
+            w = [_gaussian_weights(s, 3.0) for s in sigma]
+            out = np.empty_like(img)
+            smooth_nearest_parallel(img, *(np.empty(0) if x is None else x for x in w), out)
+            ref, tmp = np.empty_like(img), np.empty_like(img)
+            gaussian_separable(img, w, ref, tmp, parallel=True)
+            # the same terms in the same order: equal to the bit
+            np.testing.assert_array_equal(out, ref)
