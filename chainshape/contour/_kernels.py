@@ -3250,21 +3250,16 @@ def smooth_nearest(img, wz, wy, wx, out):
         _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 
 
-@njit(cache=True, parallel=True)
-def smooth_nearest_parallel(img, wz, wy, wx, out):
-    """:func:`smooth_nearest` in numba threads, each over a run of planes (the same values).
-
-    A plane's three passes read only the input's planes k - r .. k + r and write only plane k
-    of ``out``: the runs are independent. The passes between stay in each thread's two
-    cache-resident planes, instead of three passes over the whole stack and back.
-    """
+@njit(cache=True, nogil=True)
+def smooth_planes(img, wz, wy, wx, out, k0, k1):
+    """Planes ``k0 .. k1 - 1`` of :func:`smooth_nearest` (the same values). A plane's three
+    passes read only the input's planes k - r .. k + r and write only plane k of ``out``:
+    runs of planes may be made in threads at once (the GIL released)."""
     nz, ny, nx = img.shape
+    lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, ny * nx)
     src, res = img.ravel(), out.ravel()
-    n_runs = min(nz, 32)  # runs of a few planes: numba's threads take them in turn
-    for t in prange(n_runs):
-        lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, ny * nx)
-        for k in range(t * nz // n_runs, (t + 1) * nz // n_runs):
-            _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
+    for k in range(max(k0, 0), min(k1, nz)):
+        _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 
 
 @njit(cache=True, nogil=True)

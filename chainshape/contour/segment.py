@@ -18,6 +18,7 @@ Steps (:func:`segment`):
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cache, cached_property
 
@@ -325,14 +326,27 @@ def _smooth(img: np.ndarray, sigma_vox, engine: str) -> np.ndarray:
     if engine != "numba":
         return _gaussian_python(img, sigma_vox)
     if img.dtype == np.float32:
-        # the separable passes plane by plane, runs of planes in threads (the same values as
-        # gaussian(): the same sums in the same order)
-        from chainshape.contour._kernels import smooth_nearest_parallel
+        # the separable passes plane by plane through two cache-resident planes (not three
+        # passes over the stack), runs of planes in threads: the same values as gaussian()
+        import numba
+
+        from chainshape.contour._kernels import smooth_planes
 
         src = np.ascontiguousarray(img)
-        w = [_gaussian_weights(s, 3.0) for s in sigma_vox]
+        w = [
+            np.empty(0) if x is None else x for x in (_gaussian_weights(s, 3.0) for s in sigma_vox)
+        ]
         out = np.empty_like(src)
-        smooth_nearest_parallel(src, *(np.empty(0) if x is None else x for x in w), out)
+        nz = src.shape[0]
+        n = max(min(int(numba.get_num_threads()), nz), 1)
+        cuts = [nz * t // n for t in range(n + 1)]
+        if n == 1:
+            smooth_planes(src, *w, out, 0, nz)
+        else:
+            with ThreadPoolExecutor(n) as pool:
+                list(
+                    pool.map(lambda t: smooth_planes(src, *w, out, cuts[t], cuts[t + 1]), range(n))
+                )
         return out
     return gaussian(img, sigma_vox, mode="nearest", truncate=3.0, engine="numba", parallel=True)
 

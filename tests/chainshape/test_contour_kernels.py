@@ -1568,19 +1568,23 @@ def test_values_above_equals_numpy_float32_comparison():
     assert got.dtype == np.float32
 
 
-def test_smooth_nearest_parallel_equals_the_separable_gaussian():
-    from chainshape.contour._kernels import gaussian_separable, smooth_nearest_parallel
+def test_smooth_planes_in_runs_equal_the_separable_gaussian():
+    from chainshape.contour._kernels import gaussian_separable, smooth_planes
     from chainshape.contour.centerline import _gaussian_weights
 
     rng = np.random.default_rng(46)
-    # more planes than runs, fewer planes than runs, one plane; the segmentation's sigmas
+    # runs of planes cut anywhere (one plane, the kernel's reach across a cut), one plane
     for shape in ((37, 20, 31), (3, 16, 9), (1, 12, 14)):
         img = rng.normal(size=shape).astype(np.float32)
         for sigma in ((0.36, 0.44, 0.44), (0.0, 0.44, 0.44), (1.5, 0.8, 2.0)):
-            w = [_gaussian_weights(s, 3.0) for s in sigma]
-            out = np.empty_like(img)
-            smooth_nearest_parallel(img, *(np.empty(0) if x is None else x for x in w), out)
+            w = [
+                np.empty(0) if x is None else x for x in (_gaussian_weights(s, 3.0) for s in sigma)
+            ]
+            out = np.full_like(img, np.nan)
+            cuts = sorted({0, 1, shape[0] // 3, shape[0] - 1, shape[0]})
+            for k0, k1 in zip(cuts[:-1], cuts[1:], strict=True):
+                smooth_planes(img, *w, out, k0, k1)
             ref, tmp = np.empty_like(img), np.empty_like(img)
-            gaussian_separable(img, w, ref, tmp, parallel=True)
+            gaussian_separable(img, [None if x.size == 0 else x for x in w], ref, tmp)
             # the same terms in the same order: equal to the bit
             np.testing.assert_array_equal(out, ref)
