@@ -305,7 +305,7 @@ def main() -> None:
         def skeleton_in_boxes():
             # each box's labels from the segmentation grid (Segmentation.labels_in), without
             # the whole stack's labels at full resolution
-            sk = np.zeros(seg.residual.shape, dtype=bool)
+            sk = np.zeros(seg.shape, dtype=bool)
             for obj in seg.candidates:
                 bb = tuple(
                     slice(max(s.start - 1, 0), min(s.stop + 1, n))

@@ -501,7 +501,8 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     med, iy, ty, ix, tx : as :func:`bilinear_field` (``ix`` non-decreasing; ``med`` (nz, 1, 1)
         and zero weights for one value per slice)
     sat : int, the saturation value of ``img``'s type (< 0: not counted)
-    res : (nz, ny, nx) float32, written
+    res : (nz, ny, nx) float32, written; or (0, 0, 0): not kept (each row made in a buffer;
+        :func:`residual_box` makes any box of it later, the same values)
     binned : (nz, ny // 2, nx // 2) float32 written, or (nz, 0, 0): no binning
     n_sat : (nz, (ny + 1) // 2) int64, written: the voxels equal to ``sat`` in each slice's
         pair of rows (2 p, 2 p + 1)
@@ -520,6 +521,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     my, mx = binned.shape[1], binned.shape[2]
     with_proj = proj.shape[0] > 0
     with_sample = sample.size > 0
+    keep = res.shape[0] > 0
     # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
     runs = np.empty(nx + 1, dtype=np.int64)
     n_runs = 0
@@ -531,6 +533,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     for p in prange((ny + 1) // 2):
         row = np.empty(gx, dtype=np.float64)
         acc = np.empty(mx, dtype=np.float32)
+        buf = np.empty(0 if keep else nx, dtype=np.float32)
         for k in range(nz):
             c = 0
             for j in range(2 * p, min(2 * p + 2, ny)):
@@ -539,7 +542,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
                 for h in range(gx):
                     row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
                 src = img[k, j]
-                dst = res[k, j]
+                dst = res[k, j] if keep else buf
                 # contiguous loops over the runs, which the compiler vectorizes
                 for r in range(n_runs):
                     a = runs[r]
@@ -581,6 +584,34 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
                         for i in range(mx):
                             out[i] = acc[i] * np.float32(0.25)
             n_sat[k, p] = c
+
+
+@njit(cache=True, nogil=True)
+def residual_box(img, med, iy, ty, ix, tx, z0, y0, x0, out):
+    """The box of :func:`residual_binned`'s residual whose first voxel is (z0, y0, x0): the same
+    values (the same field and difference, element by element), without the whole stack's.
+
+    img, med, iy, ty, ix, tx : as :func:`residual_binned`; z0, y0, x0 : int >= 0;
+    out : (bz, by, bx) float32, written (the box inside the stack).
+    """
+    bz, by, bx = out.shape
+    gy, gx = med.shape[1], med.shape[2]
+    row = np.empty(gx, dtype=np.float64)
+    for k in range(bz):
+        kk = z0 + k
+        for j in range(by):
+            jj = y0 + j
+            j0 = iy[jj]
+            j1 = min(j0 + 1, gy - 1)
+            for h in range(gx):
+                row[h] = (1.0 - ty[jj]) * med[kk, j0, h] + ty[jj] * med[kk, j1, h]
+            for i in range(bx):
+                ii = x0 + i
+                i0 = ix[ii]
+                r0 = row[i0]
+                r1 = row[min(i0 + 1, gx - 1)]
+                bg = np.float32((1.0 - tx[ii]) * r0 + tx[ii] * r1)
+                out[k, j, i] = np.float32(img[kk, jj, ii]) - bg
 
 
 # --------------------------------------------------------------------------- centre lines
@@ -3263,19 +3294,22 @@ def smooth_planes(img, wz, wy, wx, out, k0, k1):
 
 
 @njit(cache=True, nogil=True)
-def _mark_plane(residual, labels, b, z0, y0, x0, label, k, img, mask):
+def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, k, img, mask):
     """Plane k of :func:`object_crop`."""
     bz, by, bx = img.shape
     # indices known to be >= 0 (numba then drops its negative-index wrap, so that the inner
     # loops vectorise); no array views per line (each costs two reference-count updates)
+    copy = oz >= 0  # oz < 0: img holds the residual already
     z0, y0, x0, k = max(z0, 0), max(y0, 0), max(x0, 0), max(k, 0)
+    oz, oy, ox = max(oz, 0), max(oy, 0), max(ox, 0)
     my, mx = labels.shape[1], labels.shape[2]
     c0 = max(min(x0 // b, mx - 1), 0)
     c1 = min((x0 + bx - 1) // b, mx - 1) + 1
     # the copy first, then the labels (two streams through memory, not one interleaved)
-    for j in range(by):
-        for i in range(bx):
-            img[k, j, i] = residual[z0 + k, y0 + j, x0 + i]
+    if copy:
+        for j in range(by):
+            for i in range(bx):
+                img[k, j, i] = residual[oz + k, oy + j, ox + i]
     jb_last = -1
     n_lab = 0
     for j in range(by):
@@ -3302,16 +3336,18 @@ def _mark_plane(residual, labels, b, z0, y0, x0, label, k, img, mask):
 
 
 @njit(cache=True, nogil=True)
-def object_crop(residual, labels, b, z0, y0, x0, label, wz, wy, wx, img, mask, smooth):
-    """The crop of one object: the box of ``residual`` whose first voxel is (z0, y0, x0) with
-    the voxels of the other objects zeroed (``img``), the object's voxels marked (``mask``),
-    from labels on a laterally b x b binned grid (edge rows / columns repeated), and
-    :func:`smooth_nearest` of ``img`` (``smooth``).
+def object_crop(residual, oz, oy, ox, labels, b, z0, y0, x0, label, wz, wy, wx, img, mask, smooth):
+    """The crop of one object: the box of the stack whose first voxel is (z0, y0, x0), from
+    ``residual``, with the voxels of the other objects zeroed (``img``), the object's voxels
+    marked (``mask``), from labels on a laterally b x b binned grid (edge rows / columns
+    repeated), and :func:`smooth_nearest` of ``img`` (``smooth``).
 
-    residual : (nz, ny, nx) float32; labels : (nz, my, mx) int32, the binned grid's labels;
-    b : int; z0, y0, x0 : int; label : int; wz, wy, wx : as :func:`smooth_nearest`; img :
-    (bz, by, bx) float32, written; mask : (bz, by, bx) bool, all False on entry, written;
-    smooth : (bz, by, bx) float32, written.
+    residual : float32, the residual of a box of the stack that holds the crop's, the crop's
+    first voxel at its (oz, oy, ox); oz < 0: ``img`` holds the crop's residual already (then
+    ``residual`` is not read); labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int;
+    label : int; wz, wy, wx : as :func:`smooth_nearest`; img : (bz, by, bx) float32, written;
+    mask : (bz, by, bx) bool, all False on entry, written; smooth : (bz, by, bx) float32,
+    written.
 
     Notes
     -----
@@ -3327,7 +3363,7 @@ def object_crop(residual, labels, b, z0, y0, x0, label, wz, wy, wx, img, mask, s
     done = 0
     for k in range(bz):
         while done <= min(k + rz, bz - 1):
-            _mark_plane(residual, labels, b, z0, y0, x0, label, done, img, mask)
+            _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, done, img, mask)
             done += 1
         _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 

@@ -355,24 +355,27 @@ def _crop_weights(is2d: bool) -> tuple:
 
 def _crop(seg, obj, voxel, d, is2d, engine="python"):
     pad = [0 if (is2d and a == 0) else int(np.ceil(1.6 * d / v)) for a, v in enumerate(voxel)]
-    shp = seg.residual.shape
+    shp = seg.shape
     bb = tuple(
         slice(max(s.start - p, 0), min(s.stop + p, n))
         for s, p, n in zip(obj.bbox, pad, shp, strict=True)
     )
     sigma = [0.0 if is2d else 0.5, 0.5, 0.5]
-    if engine == "numba" and seg.residual.dtype == np.float32:
-        # the box of the residual with the other objects zeroed and the object's voxels marked
-        # in one pass over the binned labels, and its smoothing (plane by plane, each plane
-        # of the box made just before the smoothing reads it): the same values as below
+    if engine == "numba":
+        # the box of the residual (made here unless the residual is kept whole), the other
+        # objects zeroed and the object's voxels marked in one pass over the binned labels,
+        # and its smoothing, plane by plane: the same values as below
         from chainshape.contour._kernels import object_crop
 
         shape = tuple(s.stop - s.start for s in bb)
-        img = np.empty(shape, dtype=np.float32)
+        img = seg.residual_in(bb, np.empty(shape, dtype=np.float32))
         mask = np.zeros(shape, dtype=bool)
         sm = np.empty(shape, dtype=np.float32)
         object_crop(
-            np.ascontiguousarray(seg.residual),
+            img,
+            -1,
+            0,
+            0,
             np.ascontiguousarray(seg.grid_labels, dtype=np.int32),
             seg.grid_bin,
             *(s.start for s in bb),

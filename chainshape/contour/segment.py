@@ -91,6 +91,26 @@ class ObjectInfo:
     touches_border: str
 
 
+@dataclass(frozen=True)
+class _ResidualSource:
+    """A residual not kept whole: the input and its background field, from which
+    :func:`_kernels.residual_box` makes any box of it (the values of the whole array)."""
+
+    src: np.ndarray  # the stack as the kernels read it (uint8, uint16 or float32)
+    med: np.ndarray  # (nz, gy, gx) float32 block medians, or (nz, 1, 1) one value per slice
+    weights: tuple  # (iy, ty, ix, tx) of the bilinear field
+
+    @property
+    def shape(self) -> tuple:
+        return self.src.shape
+
+    def box_into(self, bbox, out: np.ndarray) -> np.ndarray:
+        from chainshape.contour._kernels import residual_box
+
+        residual_box(self.src, self.med, *self.weights, *(sl.start for sl in bbox), out)
+        return out
+
+
 @dataclass
 class Segmentation:
     """Result of :func:`segment`.
@@ -98,7 +118,9 @@ class Segmentation:
     Attributes
     ----------
     residual : (z, y, x) float32 ndarray
-        Background-subtracted raw stack (photons).
+        Background-subtracted raw stack (photons); with the numba engine made on first access
+        from the input and its background (:meth:`residual_in` gives a box of it without the
+        whole array).
     smoothed : (z, y', x') float32 ndarray
         Denoised residual on the segmentation grid (laterally binned 2 x 2 when the pixels are
         finer than 0.15 d, else the stack's grid).
@@ -127,7 +149,7 @@ class Segmentation:
         projection=True)``), else None.
     """
 
-    residual: np.ndarray
+    _residual: np.ndarray | _ResidualSource
     smoothed: np.ndarray
     grid_labels: np.ndarray
     grid_bin: int
@@ -145,19 +167,41 @@ class Segmentation:
     distance_um: dict = field(default_factory=dict, repr=False)
     projection: np.ndarray | None = field(default=None, repr=False)
 
+    @property
+    def shape(self) -> tuple:
+        """(nz, ny, nx) of the stack."""
+        return tuple(self._residual.shape)
+
+    @cached_property
+    def residual(self) -> np.ndarray:
+        if isinstance(self._residual, np.ndarray):
+            return self._residual
+        out = np.empty(self.shape, dtype=np.float32)
+        return self._residual.box_into(tuple(slice(0, n) for n in self.shape), out)
+
+    def residual_in(self, bbox, out: np.ndarray | None = None) -> np.ndarray:
+        """``residual[bbox]`` (a new float32 array, or written into ``out``) for a box of
+        slices with steps of 1 inside the stack, without the whole residual."""
+        if out is None:
+            out = np.empty(tuple(sl.stop - sl.start for sl in bbox), dtype=np.float32)
+        if "residual" in self.__dict__ or isinstance(self._residual, np.ndarray):
+            out[...] = self.residual[bbox]
+            return out
+        return self._residual.box_into(bbox, out)
+
     @cached_property
     def labels(self) -> np.ndarray:
         if self.grid_bin == 1:
             return self.grid_labels
         return _upsample_labels(
-            self.grid_labels, self.grid_bin, self.residual.shape[1:], resolve_engine(self.engine)
+            self.grid_labels, self.grid_bin, self.shape[1:], resolve_engine(self.engine)
         )
 
     def labels_in(self, bbox) -> np.ndarray:
         """``labels[bbox]`` (a copy) for a box of slices with steps of 1 on the stack's grid."""
         if "labels" in self.__dict__ or self.grid_bin == 1:
             return self.labels[bbox].copy()
-        return _labels_window(self.grid_labels, self.grid_bin, bbox, self.residual.shape[1:])
+        return _labels_window(self.grid_labels, self.grid_bin, bbox, self.shape[1:])
 
 
 def robust_sigma(values: np.ndarray) -> float:
@@ -535,10 +579,15 @@ def _residual_python(data, voxel_um, d: float, b: int, sat_value, projection: bo
     return residual, (_bin_python(residual, b) if b > 1 else residual), sigma_raw, proj
 
 
-def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: bool = False):
+def _residual_numba(
+    data, voxel_um, d: float, b: int, sat_value, projection: bool = False, keep: bool = True
+):
     """:func:`_residual_python` by the kernels (the same values): block medians by selection,
     then one pass from the raw stack to the residual, its binned copy, the count of saturated
-    voxels and the projection (no float copy of the raw stack, no background array)."""
+    voxels and the projection (no float copy of the raw stack, no background array).
+
+    ``keep`` False: the residual is not kept (its first value is then a :class:`_ResidualSource`,
+    from which any box of it is made later; the binned copy is made either way)."""
     from chainshape.contour._kernels import (
         median_abs_deviation,
         median_abs_deviation_counted,
@@ -568,7 +617,9 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
     if kind != "field":
         med = np.asarray(med, dtype=np.float32).reshape(nz, 1, 1)
         weights = (np.zeros(ny, np.int64), np.zeros(ny), np.zeros(nx, np.int64), np.zeros(nx))
-    residual = np.empty(src.shape, dtype=np.float32)
+    # without binning the residual is the segmentation's grid: kept
+    keep = keep or b == 1
+    residual = np.empty(src.shape if keep else (0, 0, 0), dtype=np.float32)
     binned = np.empty((nz, ny // 2, nx // 2) if b == 2 else (nz, 0, 0), dtype=np.float32)
     sat = int(sat_value) if (counted and sat_value is not None) else -1
     n_sat = np.empty((nz, (ny + 1) // 2), dtype=np.int64)
@@ -586,6 +637,8 @@ def _residual_numba(data, voxel_um, d: float, b: int, sat_value, projection: boo
     )
     if projection and not proj_in_pass:
         proj = data.max(axis=0)
+    if not keep:
+        residual = _ResidualSource(src, np.ascontiguousarray(med, dtype=np.float32), weights)
     return residual, (binned if b > 1 else residual), sigma_raw, (proj if projection else None)
 
 
@@ -668,10 +721,16 @@ def _segment_stack(
     # laterally binned copy: the mask only has to separate objects, the centre lines are refined
     # on the full-resolution residual
     b = 2 if (max(vy, vx) <= 0.15 * d and ny >= 32 and nx >= 32) else 1
-    first_passes = _residual_numba if engine == "numba" else _residual_python
-    residual, res_seg, sigma_raw, max_projection = first_passes(
-        data, (vz, vy, vx), d, b, sat_value, projection
-    )
+    if engine == "numba":
+        # the full-resolution residual is made where it is read (the objects' boxes), or on
+        # first access of Segmentation.residual
+        residual, res_seg, sigma_raw, max_projection = _residual_numba(
+            data, (vz, vy, vx), d, b, sat_value, projection, keep=False
+        )
+    else:
+        residual, res_seg, sigma_raw, max_projection = _residual_python(
+            data, (vz, vy, vx), d, b, sat_value, projection
+        )
     s_um = 0.12 * d
     sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
     smoothed = _smooth(res_seg, sig_vox, engine)

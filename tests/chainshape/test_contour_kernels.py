@@ -277,6 +277,19 @@ def test_residual_binned_equals_numpy(shape, dtype):
     sample = np.empty(-(-img.size // step))
     residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step)
     np.testing.assert_array_equal(res.view(np.uint32), ref.view(np.uint32))
+    # without the whole residual kept: the same binned copy and sample; any box of the
+    # residual made afterwards by residual_box, to the bit
+    binned2, sample2 = np.empty_like(binned), np.empty_like(sample)
+    no_res = np.empty((0, 0, 0), dtype=np.float32)
+    residual_binned(img, med, iy, ty, ix, tx, sat, no_res, binned2, n_sat, proj, sample2, step)
+    np.testing.assert_array_equal(binned2.view(np.uint32), binned.view(np.uint32))
+    np.testing.assert_array_equal(sample2, sample)
+    from chainshape.contour._kernels import residual_box
+
+    for z0, z1, y0, y1, x0, x1 in [(0, nz, 0, ny, 0, nx), (nz - 1, nz, 3, ny, nx - 1, nx)]:
+        box = np.empty((z1 - z0, y1 - y0, x1 - x0), dtype=np.float32)
+        residual_box(img, med, iy, ty, ix, tx, z0, y0, x0, box)
+        np.testing.assert_array_equal(box.view(np.uint32), res[z0:z1, y0:y1, x0:x1].view(np.uint32))
     np.testing.assert_array_equal(proj, img.max(axis=0))
     np.testing.assert_array_equal(sample, ref.ravel()[::step].astype(np.float64))
     np.testing.assert_array_equal(binned.view(np.uint32), ref_bin.view(np.uint32))
@@ -399,6 +412,13 @@ def test_segment_engines_agree():
     np.testing.assert_array_equal(b.labels_in(bb), a.labels[bb])
     # background field and smoothing to float32 rounding of values of ~100 photons
     np.testing.assert_allclose(b.residual, a.residual, atol=1e-4)
+    # the numba segmentation's residual, made on first access, and its boxes: the same values
+    c = segment(st, voxel_um=(0.5, 0.2, 0.2), bead_diameter_um=1.48, engine="numba")
+    assert "residual" not in c.__dict__
+    box = (slice(3, 9), slice(40, 71), slice(0, 128))
+    np.testing.assert_array_equal(c.residual_in(box), b.residual[box])
+    np.testing.assert_array_equal(c.residual, b.residual)
+    assert c.shape == st.shape
     np.testing.assert_allclose(b.smoothed, a.smoothed, atol=1e-4)
     assert [c.bbox for c in a.candidates] == [c.bbox for c in b.candidates]
     assert len(a.candidates) == 1
@@ -1123,7 +1143,14 @@ def test_object_crop_equals_the_upsampled_labels():
             mask = np.zeros(shp, dtype=bool)
             sm = np.empty(shp, dtype=np.float32)
             w = _crop_weights(False)
-            object_crop(residual, labels, b, z0, y0, x0, label, *w, img, mask, sm)
+            object_crop(residual, z0, y0, x0, labels, b, z0, y0, x0, label, *w, img, mask, sm)
+            # the same crop from its own residual box, made in img beforehand
+            img2, mask2 = residual[z0:z1, y0:y1, x0:x1].copy(), np.zeros(shp, dtype=bool)
+            sm2 = np.empty(shp, dtype=np.float32)
+            object_crop(img2, -1, 0, 0, labels, b, z0, y0, x0, label, *w, img2, mask2, sm2)
+            np.testing.assert_array_equal(img2, img)
+            np.testing.assert_array_equal(mask2, mask)
+            np.testing.assert_array_equal(sm2, sm)
             lab = up[z0:z1, y0:y1, x0:x1]
             ref = residual[z0:z1, y0:y1, x0:x1].copy()
             ref[(lab != 0) & (lab != label)] = 0.0
