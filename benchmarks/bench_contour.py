@@ -6,7 +6,8 @@ by
 
 * ours: the whole ``extract_chains`` step (background, segmentation, sub-voxel centre lines,
   bead location, measures);
-* peer A, our segmentation + skan: ``segment`` (the segmentation step of ours), then
+* peer A, our segmentation + skan: ``segment`` (the segmentation step of ours, with
+  ``keep_residual=False`` as ours: the peers read only its labels), then
   ``skan.summarize(skan.Skeleton(skimage.morphology.skeletonize(labels > 0)))``;
 * peer A', the same with ``skeletonize`` run on each candidate's bounding box (+ 1 voxel)
   instead of the whole stack (the same skeleton: thinning is local; scikit-image's 3D
@@ -291,16 +292,19 @@ def main() -> None:
     def ours():
         return extract_chains(stack, bead_diameter_um=d, voxel_um=vox, field_direction=90)
 
+    # the peers at their best: they read only the labels, so the residual is not kept
+    seg_kw = dict(voxel_um=vox, bead_diameter_um=d, keep_residual=False)
+
     def skel_summary(mask, tag):
         sk = clock.run(tag + "_skeletonize", lambda: skeletonize(mask))
         return clock.run(tag + "_skan", lambda: skan.summarize(skan.Skeleton(sk), separator="_"))
 
     def peer_a():
-        seg = clock.run("a_segment", lambda: segment(stack, voxel_um=vox, bead_diameter_um=d))
+        seg = clock.run("a_segment", lambda: segment(stack, **seg_kw))
         return skel_summary(seg.labels > 0, "a")
 
     def peer_a_boxes():
-        seg = clock.run("a2_segment", lambda: segment(stack, voxel_um=vox, bead_diameter_um=d))
+        seg = clock.run("a2_segment", lambda: segment(stack, **seg_kw))
 
         def skeleton_in_boxes():
             # each box's labels from the segmentation grid (Segmentation.labels_in), without

@@ -572,6 +572,7 @@ def _extract_frame(
         min_length_beads=MIN_LENGTH_BEADS,
         engine=engine,
         projection=projection,
+        keep_residual=False,  # the crops make their boxes of it (the frame is not changed)
     )
     found = []
     extra_rej = []

@@ -118,9 +118,9 @@ class Segmentation:
     Attributes
     ----------
     residual : (z, y, x) float32 ndarray
-        Background-subtracted raw stack (photons); with the numba engine made on first access
-        from the input and its background (:meth:`residual_in` gives a box of it without the
-        whole array).
+        Background-subtracted raw stack (photons); where :func:`segment` did not keep it
+        (``keep_residual=False``), made on first access from the input and its background
+        (:meth:`residual_in` gives a box of it without the whole array).
     smoothed : (z, y', x') float32 ndarray
         Denoised residual on the segmentation grid (laterally binned 2 x 2 when the pixels are
         finer than 0.15 d, else the stack's grid).
@@ -651,6 +651,7 @@ def segment(
     min_length_beads: float = MIN_LENGTH_BEADS,
     engine: str = "auto",
     projection: bool = False,
+    keep_residual: bool = True,
 ) -> Segmentation:
     """Find the bright objects of a (z, y, x) stack and sort them into chain candidates.
 
@@ -673,6 +674,11 @@ def segment(
     projection : bool
         Also make the maximum projection of the stack along z (``Segmentation.projection``), in
         the pass that reads the raw stack.
+    keep_residual : bool
+        Keep the full-resolution residual (``Segmentation.residual``). False, numba engine:
+        it is not kept (4 bytes per voxel less, one write of the stack less); it is made on
+        first access of ``residual`` and box by box by ``residual_in`` from ``stack`` and its
+        background, so ``stack`` must not be changed while the Segmentation is in use.
 
     Raises
     ------
@@ -687,6 +693,7 @@ def segment(
         min_length_beads=min_length_beads,
         engine=engine,
         projection=projection,
+        keep_residual=keep_residual,
     )
     return _sort_objects(seg, tests, [_measure_object(seg, tests, lab, bb) for lab, bb in boxes])
 
@@ -703,7 +710,15 @@ class _ObjectTests:
 
 
 def _segment_stack(
-    stack, *, voxel_um, bead_diameter_um, threshold, min_length_beads, engine, projection
+    stack,
+    *,
+    voxel_um,
+    bead_diameter_um,
+    threshold,
+    min_length_beads,
+    engine,
+    projection,
+    keep_residual=True,
 ):
     """:func:`segment` up to its objects: the Segmentation without candidates (its rejected
     table empty), the tests of :func:`_measure_object`, and ``(label, box on the stack's
@@ -722,10 +737,10 @@ def _segment_stack(
     # on the full-resolution residual
     b = 2 if (max(vy, vx) <= 0.15 * d and ny >= 32 and nx >= 32) else 1
     if engine == "numba":
-        # the full-resolution residual is made where it is read (the objects' boxes), or on
-        # first access of Segmentation.residual
+        # keep_residual False: the full-resolution residual is made where it is read (the
+        # objects' boxes), or on first access of Segmentation.residual
         residual, res_seg, sigma_raw, max_projection = _residual_numba(
-            data, (vz, vy, vx), d, b, sat_value, projection, keep=False
+            data, (vz, vy, vx), d, b, sat_value, projection, keep=keep_residual
         )
     else:
         residual, res_seg, sigma_raw, max_projection = _residual_python(

@@ -412,9 +412,12 @@ def test_segment_engines_agree():
     np.testing.assert_array_equal(b.labels_in(bb), a.labels[bb])
     # background field and smoothing to float32 rounding of values of ~100 photons
     np.testing.assert_allclose(b.residual, a.residual, atol=1e-4)
-    # the numba segmentation's residual, made on first access, and its boxes: the same values
-    c = segment(st, voxel_um=(0.5, 0.2, 0.2), bead_diameter_um=1.48, engine="numba")
-    assert "residual" not in c.__dict__
+    # the residual not kept: made on first access, and box by box: the same values
+    c = segment(
+        st, voxel_um=(0.5, 0.2, 0.2), bead_diameter_um=1.48, engine="numba", keep_residual=False
+    )
+    assert not isinstance(c._residual, np.ndarray)
+    assert isinstance(b._residual, np.ndarray)  # kept by default
     box = (slice(3, 9), slice(40, 71), slice(0, 128))
     np.testing.assert_array_equal(c.residual_in(box), b.residual[box])
     np.testing.assert_array_equal(c.residual, b.residual)
