@@ -182,6 +182,7 @@ class Segmentation:
     def residual_in(self, bbox, out: np.ndarray | None = None) -> np.ndarray:
         """``residual[bbox]`` (a new float32 array, or written into ``out``) for a box of
         slices with steps of 1 inside the stack, without the whole residual."""
+        bbox = tuple(slice(*sl.indices(n)[:2]) for sl, n in zip(bbox, self.shape, strict=True))
         if out is None:
             out = np.empty(tuple(sl.stop - sl.start for sl in bbox), dtype=np.float32)
         if "residual" in self.__dict__ or isinstance(self._residual, np.ndarray):

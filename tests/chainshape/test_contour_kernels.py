@@ -420,6 +420,8 @@ def test_segment_engines_agree():
     assert isinstance(b._residual, np.ndarray)  # kept by default
     box = (slice(3, 9), slice(40, 71), slice(0, 128))
     np.testing.assert_array_equal(c.residual_in(box), b.residual[box])
+    open_box = (slice(None, 4), slice(None), slice(100, None))  # open ends as NumPy reads them
+    np.testing.assert_array_equal(c.residual_in(open_box), b.residual[open_box])
     np.testing.assert_array_equal(c.residual, b.residual)
     assert c.shape == st.shape
     np.testing.assert_allclose(b.smoothed, a.smoothed, atol=1e-4)
