@@ -27,6 +27,18 @@ from numba import njit, prange
 # --------------------------------------------------------------------------- segmentation
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _field_row(med, k, j, iy, ty, row):
+    """Row ``j`` of slice ``k`` of the bilinear field between block values, at the block
+    columns (float64, into ``row`` (gx,)): the first step of :func:`bilinear_field`, shared by
+    the kernels that make the field or subtract it (so that they give the same values)."""
+    gy, gx = med.shape[1], med.shape[2]
+    j0 = iy[j]
+    j1 = min(j0 + 1, gy - 1)
+    for h in range(gx):
+        row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+
+
 @njit(cache=True, parallel=True)
 def bilinear_field(med, iy, ty, ix, tx, out):
     """Bilinear interpolation of block values onto the pixel grid, per slice.
@@ -38,16 +50,13 @@ def bilinear_field(med, iy, ty, ix, tx, out):
     ty, tx : (ny,), (nx,) float64, weight of the upper node
     out : (nz, ny, nx) float32, written
     """
-    nz, gy, gx = med.shape
+    nz, gx = med.shape[0], med.shape[2]
     ny = iy.size
     nx = ix.size
     for k in prange(nz):
         row = np.empty(gx, dtype=np.float64)
         for j in range(ny):
-            j0 = iy[j]
-            j1 = min(j0 + 1, gy - 1)
-            for h in range(gx):
-                row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+            _field_row(med, k, j, iy, ty, row)
             for i in range(nx):
                 i0 = ix[i]
                 i1 = min(i0 + 1, gx - 1)
@@ -517,7 +526,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     row is made by one thread.
     """
     nz, ny, nx = img.shape
-    gy, gx = med.shape[1], med.shape[2]
+    gx = med.shape[2]
     my, mx = binned.shape[1], binned.shape[2]
     with_proj = proj.shape[0] > 0
     with_sample = sample.size > 0
@@ -537,10 +546,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
         for k in range(nz):
             c = 0
             for j in range(2 * p, min(2 * p + 2, ny)):
-                j0 = iy[j]
-                j1 = min(j0 + 1, gy - 1)
-                for h in range(gx):
-                    row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
+                _field_row(med, k, j, iy, ty, row)
                 src = img[k, j]
                 dst = res[k, j] if keep else buf
                 # contiguous loops over the runs, which the compiler vectorizes
@@ -595,16 +601,13 @@ def residual_box(img, med, iy, ty, ix, tx, z0, y0, x0, out):
     out : (bz, by, bx) float32, written (the box inside the stack).
     """
     bz, by, bx = out.shape
-    gy, gx = med.shape[1], med.shape[2]
+    gx = med.shape[2]
     row = np.empty(gx, dtype=np.float64)
     for k in range(bz):
         kk = z0 + k
         for j in range(by):
             jj = y0 + j
-            j0 = iy[jj]
-            j1 = min(j0 + 1, gy - 1)
-            for h in range(gx):
-                row[h] = (1.0 - ty[jj]) * med[kk, j0, h] + ty[jj] * med[kk, j1, h]
+            _field_row(med, kk, jj, iy, ty, row)
             for i in range(bx):
                 ii = x0 + i
                 i0 = ix[ii]

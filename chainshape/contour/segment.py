@@ -225,13 +225,27 @@ def _sigma_sample(values: np.ndarray) -> np.ndarray:
 
 
 def _robust_sigma(values: np.ndarray, engine: str) -> float:
-    """:func:`robust_sigma`, its medians by the selection kernel with ``engine="numba"`` (the
-    same value)."""
-    if engine != "numba" or np.asarray(values).size == 0:
+    """:func:`robust_sigma`, its medians by the kernels with ``engine="numba"`` (the same
+    value)."""
+    values = np.asarray(values)
+    if engine != "numba" or values.size == 0:
         return robust_sigma(values)
-    from chainshape.contour._kernels import median_abs_deviation
+    return _sample_sigma(_sigma_sample(values), values.dtype)
 
-    return float(1.4826 * median_abs_deviation(_sigma_sample(values)))
+
+def _sample_sigma(sample: np.ndarray, dtype) -> float:
+    """1.4826 * the median absolute deviation of a non-empty float64 sample (overwritten) of
+    values of ``dtype``, by the kernels: those of uint8 / uint16 by counting, others by
+    selection (the same value as :func:`robust_sigma`'s medians)."""
+    from chainshape.contour._kernels import (
+        median_abs_deviation,
+        median_abs_deviation_counted,
+    )
+
+    dtype = np.dtype(dtype)
+    if dtype.kind == "u" and dtype.itemsize <= 2:
+        return float(1.4826 * median_abs_deviation_counted(sample, np.iinfo(dtype).max))
+    return float(1.4826 * median_abs_deviation(sample))
 
 
 #: input types whose float32 values the numba kernels of the background read directly
@@ -589,11 +603,7 @@ def _residual_numba(
 
     ``keep`` False: the residual is not kept (its first value is then a :class:`_ResidualSource`,
     from which any box of it is made later; the binned copy is made either way)."""
-    from chainshape.contour._kernels import (
-        median_abs_deviation,
-        median_abs_deviation_counted,
-        residual_binned,
-    )
+    from chainshape.contour._kernels import residual_binned
 
     src = np.ascontiguousarray(data)
     counted = src.dtype in _KERNEL_DTYPES
@@ -603,14 +613,8 @@ def _residual_numba(
         _check_finite(src)
     elif not counted:
         _check_saturation(float(np.mean(data == sat_value)), sat_value)
-    # the samples of uint8 / uint16 values are those of their float32 copy (exact); their
-    # medians by counting
-    if src.dtype.kind == "u" and src.size:
-        rough = float(
-            1.4826 * median_abs_deviation_counted(_sigma_sample(src), np.iinfo(src.dtype).max)
-        )
-    else:
-        rough = _robust_sigma(src, "numba")
+    # the samples of uint8 / uint16 values are those of their float32 copy (exact)
+    rough = _robust_sigma(src, "numba")
     kind, med, weights = _background_nodes(
         src, voxel_um, 4 * d, flat_tolerance=0.25 * rough, engine="numba"
     )
@@ -633,9 +637,7 @@ def _residual_numba(
     residual_binned(src, med, *weights, sat, residual, binned, n_sat, proj, sample, step)
     if sat >= 0:
         _check_saturation(int(n_sat.sum()) / src.size, sat_value)
-    sigma_raw = (
-        float(1.4826 * median_abs_deviation(sample)) if sample.size else robust_sigma(residual)
-    )
+    sigma_raw = _sample_sigma(sample, np.float32) if sample.size else robust_sigma(residual)
     if projection and not proj_in_pass:
         proj = data.max(axis=0)
     if not keep:
