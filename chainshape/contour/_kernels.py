@@ -3275,13 +3275,10 @@ def smooth_nearest(img, wz, wy, wx, out):
     Notes
     -----
     Plane by plane (:func:`_smooth_plane`): the z pass of plane k, then its y and x passes,
-    the passes between kept in two cache-resident float64 planes.
+    the passes between kept in two cache-resident float64 planes (all the planes of
+    :func:`smooth_planes`).
     """
-    nz, ny, nx = img.shape
-    lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, ny * nx)
-    src, res = img.ravel(), out.ravel()
-    for k in range(nz):
-        _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
+    smooth_planes(img, wz, wy, wx, out, 0, img.shape[0])
 
 
 @njit(cache=True, nogil=True)

@@ -1310,13 +1310,13 @@ def _bead_centerline(
     ``sampling_um``. ``engine="numba"``: the curve by :func:`~chainshape.contour._kernels.
     bead_curve` (the same to rounding; this code, the reference, where it declines)."""
     ok = False
-    if resolve_engine(engine) == "numba":
-        from chainshape.contour._kernels import bead_curve
+    kernels = resolve_engine(engine) == "numba"
+    if kernels:
+        from chainshape.contour._kernels import bead_curve, gap_rms
 
+        b64 = np.ascontiguousarray(beads, dtype=np.float64)
         tips = np.empty((2, 3))
-        ok, points, s_out, length = bead_curve(
-            np.ascontiguousarray(beads, dtype=np.float64), d, 0.5 * d, _DENSE_UM, sampling_um, tips
-        )
+        ok, points, s_out, length = bead_curve(b64, d, 0.5 * d, _DENSE_UM, sampling_um, tips)
     if not ok:
         dense = _interp_curve(beads)
         ext = _end_extension(dense, d, 0.5 * d)
@@ -1326,10 +1326,8 @@ def _bead_centerline(
         points, s_out = _resample(dense, sampling_um)
     # the scatter of the neighbour distances about d estimates the localisation error
     # (a distance mixes two independent errors: divide by sqrt 2)
-    if resolve_engine(engine) == "numba":
-        from chainshape.contour._kernels import gap_rms
-
-        loc = float(gap_rms(np.ascontiguousarray(beads, dtype=np.float64), float(d)))
+    if kernels:
+        loc = float(gap_rms(b64, float(d)))
     else:
         gaps = np.linalg.norm(np.diff(beads, axis=0), axis=1)
         loc = float(np.sqrt(np.mean((gaps - d) ** 2) / 2)) if gaps.size else float("nan")

@@ -790,6 +790,11 @@ def _sorted(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     return table.reset_index(drop=True)
 
 
+def _joined(tables: list[pd.DataFrame]) -> pd.DataFrame:
+    """The frames' tables one after the other (the one table itself for one frame)."""
+    return tables[0] if len(tables) == 1 else pd.concat(tables, ignore_index=True)
+
+
 def _ordered(table: pd.DataFrame, lead: list[str]) -> pd.DataFrame:
     """``table`` with the columns ``lead`` first, the others after them in their order
     (``table`` itself where they are in that order already)."""
@@ -1214,17 +1219,10 @@ def extract_chains(
     sort = [C.FRAME, C.CHAIN] if n_frames > 1 else [C.CHAIN]
     chains = _sorted(chains, sort)
     ccols = CONTOURS_COLUMNS + ([C.FRAME] if n_frames > 1 else [])
-    contours = cont_all[0] if len(cont_all) == 1 else pd.concat(cont_all, ignore_index=True)
+    contours = _joined(cont_all)
     contours = _sorted(_ordered(contours, ccols), sort + [C.S_UM])
     bcols = [C.CHAIN, "bead", C.X_UM, C.Y_UM, C.Z_UM] + ([C.FRAME] if n_frames > 1 else [])
-    if len(bead_all) == 1 and list(bead_all[0].columns) == bcols:
-        beads = bead_all[0]  # one frame's table, in chain order
-    else:
-        beads = (
-            pd.concat(bead_all, ignore_index=True)[bcols]
-            if bead_all
-            else pd.DataFrame(columns=bcols)
-        )
+    beads = _ordered(_joined(bead_all), bcols) if bead_all else pd.DataFrame(columns=bcols)
     nb = int(chains.touches_border.sum())
     if nb:
         warns.append(
