@@ -39,6 +39,41 @@ def _field_row(med, k, j, iy, ty, row):
         row[h] = (1.0 - ty[j]) * med[k, j0, h] + ty[j] * med[k, j1, h]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _column_runs(ix, runs):
+    """The runs of columns with the same lower node (``ix`` non-decreasing): run r is
+    ``runs[r] .. runs[r + 1]``; returns their number (``runs`` (ix.size + 1,) int64, written)."""
+    n = ix.size
+    n_runs = 0
+    for i in range(n):
+        if i == 0 or ix[i] != ix[i - 1]:
+            runs[n_runs] = i
+            n_runs += 1
+    runs[n_runs] = n
+    return n_runs
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_minus_field(src, tx, ix, row, runs, n_runs, dst):
+    """``dst = float32(src) - float32(field)`` along a row, the field between the block columns
+    ``row`` (:func:`_field_row`) with weights ``tx`` and nodes ``ix`` (aligned with ``src``):
+    one contiguous loop per run of :func:`_column_runs`, which the compiler vectorises; shared
+    by the kernels that subtract the field, so that they give the same values."""
+    gx = row.size
+    for r in range(n_runs):
+        a = runs[r]
+        e = runs[r + 1]
+        i0 = ix[a]
+        r0 = row[i0]
+        r1 = row[min(i0 + 1, gx - 1)]
+        tr = tx[a:e]
+        sr = src[a:e]
+        dr = dst[a:e]
+        for i in range(e - a):
+            bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
+            dr[i] = np.float32(sr[i]) - bg
+
+
 @njit(cache=True, parallel=True)
 def bilinear_field(med, iy, ty, ix, tx, out):
     """Bilinear interpolation of block values onto the pixel grid, per slice.
@@ -531,14 +566,8 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     with_proj = proj.shape[0] > 0
     with_sample = sample.size > 0
     keep = res.shape[0] > 0
-    # column runs with the same lower node (ix is non-decreasing): runs[r]..runs[r + 1]
     runs = np.empty(nx + 1, dtype=np.int64)
-    n_runs = 0
-    for i in range(nx):
-        if i == 0 or ix[i] != ix[i - 1]:
-            runs[n_runs] = i
-            n_runs += 1
-    runs[n_runs] = nx
+    n_runs = _column_runs(ix, runs)
     for p in prange((ny + 1) // 2):
         row = np.empty(gx, dtype=np.float64)
         acc = np.empty(mx, dtype=np.float32)
@@ -549,19 +578,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
                 _field_row(med, k, j, iy, ty, row)
                 src = img[k, j]
                 dst = res[k, j] if keep else buf
-                # contiguous loops over the runs, which the compiler vectorizes
-                for r in range(n_runs):
-                    a = runs[r]
-                    e = runs[r + 1]
-                    i0 = ix[a]
-                    r0 = row[i0]
-                    r1 = row[min(i0 + 1, gx - 1)]
-                    tr = tx[a:e]
-                    sr = src[a:e]
-                    dr = dst[a:e]
-                    for i in range(e - a):
-                        bg = np.float32((1.0 - tr[i]) * r0 + tr[i] * r1)
-                        dr[i] = np.float32(sr[i]) - bg
+                _row_minus_field(src, tx, ix, row, runs, n_runs, dst)
                 if with_sample:
                     base = (k * ny + j) * nx
                     i = (step - base % step) % step
@@ -601,20 +618,17 @@ def residual_box(img, med, iy, ty, ix, tx, z0, y0, x0, out):
     out : (bz, by, bx) float32, written (the box inside the stack).
     """
     bz, by, bx = out.shape
-    gx = med.shape[2]
-    row = np.empty(gx, dtype=np.float64)
+    row = np.empty(med.shape[2], dtype=np.float64)
+    ixb = ix[x0 : x0 + bx]
+    txb = tx[x0 : x0 + bx]
+    runs = np.empty(bx + 1, dtype=np.int64)
+    n_runs = _column_runs(ixb, runs)
     for k in range(bz):
-        kk = z0 + k
         for j in range(by):
-            jj = y0 + j
-            _field_row(med, kk, jj, iy, ty, row)
-            for i in range(bx):
-                ii = x0 + i
-                i0 = ix[ii]
-                r0 = row[i0]
-                r1 = row[min(i0 + 1, gx - 1)]
-                bg = np.float32((1.0 - tx[ii]) * r0 + tx[ii] * r1)
-                out[k, j, i] = np.float32(img[kk, jj, ii]) - bg
+            _field_row(med, z0 + k, y0 + j, iy, ty, row)
+            _row_minus_field(
+                img[z0 + k, y0 + j, x0 : x0 + bx], txb, ixb, row, runs, n_runs, out[k, j]
+            )
 
 
 # --------------------------------------------------------------------------- centre lines
