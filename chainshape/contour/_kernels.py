@@ -740,6 +740,7 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
     vz = np.empty(nv)
     vy = np.empty(nv)
     vx = np.empty(nv)
+    f = np.empty(nv)
     for p in range(m):
         z0 = P[p, 2] / voxel_um[0] - origin_vox[0]
         y0 = P[p, 1] / voxel_um[1] - origin_vox[1]
@@ -767,20 +768,26 @@ def ridge_moments(img, origin_vox, voxel_um, P, n1, n2, u, v, W, out):
         su = 0.0
         sv = 0.0
         for a in range(nu):
-            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order
+            # voxel coordinates (z, y, x) of P + u n1 + v n2, summed in that order; a line of
+            # samples first, then its sums (a loop without a test per sample runs faster)
             ua = u[a]
             za = z0 + ua * az
             ya = y0 + ua * ay
             xa = x0 + ua * ax
+            if inside:
+                for b in range(nv):
+                    f[b] = _trilinear_inside(flat, ny, nx, za + vz[b], ya + vy[b], xa + vx[b])
+            else:
+                for b in range(nv):
+                    zz = za + vz[b]
+                    yy = ya + vy[b]
+                    xx = xa + vx[b]
+                    if 0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1:
+                        f[b] = _trilinear_inside(flat, ny, nx, zz, yy, xx)
+                    else:
+                        f[b] = _trilinear(img, zz, yy, xx)  # at and beyond the edges
             for b in range(nv):
-                zz = za + vz[b]
-                yy = ya + vy[b]
-                xx = xa + vx[b]
-                if inside or (0.0 <= zz < nz - 1 and 0.0 <= yy < ny - 1 and 0.0 <= xx < nx - 1):
-                    f = _trilinear_inside(flat, ny, nx, zz, yy, xx)
-                else:
-                    f = _trilinear(img, zz, yy, xx)  # at and beyond the edges
-                wf = W[a, b] * f
+                wf = W[a, b] * f[b]
                 den += wf
                 su += wf * ua
                 sv += wf * v[b]
