@@ -3315,7 +3315,7 @@ def smooth_planes(img, wz, wy, wx, out, k0, k1):
 
 
 @njit(cache=True, nogil=True)
-def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, k, img, mask):
+def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, k, img, mask):
     """Plane k of :func:`object_crop`."""
     bz, by, bx = img.shape
     # indices known to be >= 0 (numba then drops its negative-index wrap, so that the inner
@@ -3324,40 +3324,49 @@ def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, k, img, mask
     z0, y0, x0, k = max(z0, 0), max(y0, 0), max(x0, 0), max(k, 0)
     oz, oy, ox = max(oz, 0), max(oy, 0), max(ox, 0)
     my, mx = labels.shape[1], labels.shape[2]
-    c0 = max(min(x0 // b, mx - 1), 0)
-    c1 = min((x0 + bx - 1) // b, mx - 1) + 1
     # the copy first, then the labels (two streams through memory, not one interleaved)
     if copy:
         for j in range(by):
             for i in range(bx):
                 img[k, j, i] = residual[oz + k, oy + j, ox + i]
-    jb_last = -1
-    n_lab = 0
-    for j in range(by):
-        jb = min((y0 + j) // b, my - 1)
-        if jb != jb_last:  # up to b lines of the box share a row of labels
-            n_lab = 0
-            for c in range(c0, c1):
-                n_lab += labels[z0 + k, jb, c] != 0
-            jb_last = jb
-        if n_lab == 0:
+    for q in range(boxes.shape[0]):
+        if not (boxes[q, 0] <= k < boxes[q, 1]):
             continue
-        for c in range(c0, c1):
-            lab = labels[z0 + k, jb, c]
-            if lab == 0:
+        j_lo, j_hi = max(boxes[q, 2], 0), min(boxes[q, 3], by)
+        i_lo, i_hi = max(boxes[q, 4], 0), min(boxes[q, 5], bx)
+        if i_lo >= i_hi:
+            continue
+        c0 = max(min((x0 + i_lo) // b, mx - 1), 0)
+        c1 = min((x0 + i_hi - 1) // b, mx - 1) + 1
+        jb_last = -1
+        n_lab = 0
+        for j in range(j_lo, j_hi):
+            jb = min((y0 + j) // b, my - 1)
+            if jb != jb_last:  # up to b lines of the box share a row of labels
+                n_lab = 0
+                for c in range(c0, c1):
+                    n_lab += labels[z0 + k, jb, c] != 0
+                jb_last = jb
+            if n_lab == 0:
                 continue
-            i0 = max(c * b - x0, 0)
-            i1 = bx if c == mx - 1 else min((c + 1) * b - x0, bx)
-            if lab == label:
-                for i in range(i0, i1):
-                    mask[k, j, i] = True
-            else:
-                for i in range(i0, i1):
-                    img[k, j, i] = 0.0
+            for c in range(c0, c1):
+                lab = labels[z0 + k, jb, c]
+                if lab == 0:
+                    continue
+                i0 = max(c * b - x0, i_lo)
+                i1 = i_hi if c == mx - 1 else min((c + 1) * b - x0, i_hi)
+                if lab == label:
+                    for i in range(i0, i1):
+                        mask[k, j, i] = True
+                else:
+                    for i in range(i0, i1):
+                        img[k, j, i] = 0.0
 
 
 @njit(cache=True, nogil=True)
-def object_crop(residual, oz, oy, ox, labels, b, z0, y0, x0, label, wz, wy, wx, img, mask, smooth):
+def object_crop(
+    residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, wz, wy, wx, img, mask, smooth
+):
     """The crop of one object: the box of the stack whose first voxel is (z0, y0, x0), from
     ``residual``, with the voxels of the other objects zeroed (``img``), the object's voxels
     marked (``mask``), from labels on a laterally b x b binned grid (edge rows / columns
@@ -3365,10 +3374,12 @@ def object_crop(residual, oz, oy, ox, labels, b, z0, y0, x0, label, wz, wy, wx, 
 
     residual : float32, the residual of a box of the stack that holds the crop's, the crop's
     first voxel at its (oz, oy, ox); oz < 0: ``img`` holds the crop's residual already (then
-    ``residual`` is not read); labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int;
-    label : int; wz, wy, wx : as :func:`smooth_nearest`; img : (bz, by, bx) float32, written;
-    mask : (bz, by, bx) bool, all False on entry, written; smooth : (bz, by, bx) float32,
-    written.
+    ``residual`` is not read); labels : (nz, my, mx) int32, the binned grid's labels; b : int;
+    z0, y0, x0 : int; label : int; boxes : (n, 6) int64, boxes of the crop (z0, z1, y0, y1, x0,
+    x1, half-open, crop voxels) that hold every voxel of a non-zero label in it: the labels are
+    read there only (``[[0, bz, 0, by, 0, bx]]``: everywhere); wz, wy, wx : as
+    :func:`smooth_nearest`; img : (bz, by, bx) float32, written; mask : (bz, by, bx) bool, all
+    False on entry, written; smooth : (bz, by, bx) float32, written.
 
     Notes
     -----
@@ -3384,7 +3395,7 @@ def object_crop(residual, oz, oy, ox, labels, b, z0, y0, x0, label, wz, wy, wx, 
     done = 0
     for k in range(bz):
         while done <= min(k + rz, bz - 1):
-            _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, done, img, mask)
+            _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, done, img, mask)
             done += 1
         _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 

@@ -353,7 +353,26 @@ def _crop_weights(is2d: bool) -> tuple:
     return tuple(out)
 
 
-def _crop(seg, obj, voxel, d, is2d, engine="python"):
+def _label_boxes(bb, object_boxes) -> np.ndarray:
+    """The parts of the box ``bb`` (slices) that hold every labelled voxel in it: its overlaps
+    with the objects' boxes ``object_boxes`` ((n, 6) int64, z0, z1, y0, y1, x0, x1 of every
+    object), in the box's voxels, (m, 6) int64."""
+    start = np.array([s.start for s in bb], dtype=np.int64)
+    stop = np.array([s.stop for s in bb], dtype=np.int64)
+    lo = np.maximum(object_boxes[:, 0::2], start)
+    hi = np.minimum(object_boxes[:, 1::2], stop)
+    keep = np.all(lo < hi, axis=1)
+    out = np.empty((int(keep.sum()), 6), dtype=np.int64)
+    out[:, 0::2] = lo[keep] - start
+    out[:, 1::2] = hi[keep] - start
+    return out
+
+
+def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):
+    """The crop of candidate ``obj`` (a :class:`_Crop`): its box padded by 1.6 d. With the
+    numba engine, ``object_boxes`` ((n, 6) int64, the boxes of all objects of ``seg``, as
+    :func:`_label_boxes`), the labels are read only where they overlap the crop (None: the
+    whole crop); the same crop either way."""
     pad = [0 if (is2d and a == 0) else int(np.ceil(1.6 * d / v)) for a, v in enumerate(voxel)]
     shp = seg.shape
     bb = tuple(
@@ -371,6 +390,10 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
         img = seg.residual_in(bb, np.empty(shape, dtype=np.float32))
         mask = np.zeros(shape, dtype=bool)
         sm = np.empty(shape, dtype=np.float32)
+        if object_boxes is None:
+            boxes = np.array([[0, shape[0], 0, shape[1], 0, shape[2]]], dtype=np.int64)
+        else:
+            boxes = _label_boxes(bb, object_boxes)
         object_crop(
             img,
             -1,
@@ -380,6 +403,7 @@ def _crop(seg, obj, voxel, d, is2d, engine="python"):
             seg.grid_bin,
             *(s.start for s in bb),
             obj.label,
+            boxes,
             *_crop_weights(is2d),
             img,
             mask,
@@ -576,6 +600,10 @@ def _extract_frame(
     )
     found = []
     extra_rej = []
+    # every object's box (the rejected ones' too: their voxels are zeroed in the crops)
+    object_boxes = np.array(
+        [[x for sl in bb for x in (sl.start, sl.stop)] for _, bb in boxes], dtype=np.int64
+    ).reshape(-1, 6)
 
     def tested(item):
         measured = _measure_object(seg, tests, *item)
@@ -583,7 +611,7 @@ def _extract_frame(
         if reason is not None:
             return measured, None
         seg.distance_um[info.label] = dt  # the crop's initial path reads it
-        crop = _crop(seg, info, voxel, d, is2d, engine)
+        crop = _crop(seg, info, voxel, d, is2d, engine, object_boxes)
         cls, why = _centerlines_for_object(
             crop, route=route, d=d, sampling_um=sampling_um, min_beads=min_beads, engine=engine
         )

@@ -1121,8 +1121,10 @@ def test_crop_kernels_equal_the_numpy_crop():
 
 
 def test_object_crop_equals_the_upsampled_labels():
+    from scipy import ndimage as ndi
+
     from chainshape.contour._kernels import gaussian_separable, object_crop
-    from chainshape.contour.extract import _crop_weights
+    from chainshape.contour.extract import _crop_weights, _label_boxes
 
     rng = np.random.default_rng(46)
     b = 2
@@ -1135,6 +1137,12 @@ def test_object_crop_equals_the_upsampled_labels():
     up = np.pad(up, ((0, 0), (0, 0), (0, max(full[2] - up.shape[2], 0))), mode="edge")
     up = up[:, : full[1], : full[2]]
     residual = rng.normal(size=full).astype(np.float32)
+    # each label's box on the full grid (the labels here are not connected objects: a box
+    # per label value holds all its voxels, as each object's box does in a segmentation)
+    object_boxes = np.array(
+        [[x for sl in bb for x in (sl.start, sl.stop)] for bb in ndi.find_objects(up)],
+        dtype=np.int64,
+    )
     # boxes inside, at the first and at the last voxels of every axis, one voxel wide
     for z0, z1, y0, y1, x0, x1 in [
         (1, 6, 3, 17, 5, 26),
@@ -1148,14 +1156,25 @@ def test_object_crop_equals_the_upsampled_labels():
             mask = np.zeros(shp, dtype=bool)
             sm = np.empty(shp, dtype=np.float32)
             w = _crop_weights(False)
-            object_crop(residual, z0, y0, x0, labels, b, z0, y0, x0, label, *w, img, mask, sm)
+            whole = np.array([[0, shp[0], 0, shp[1], 0, shp[2]]], dtype=np.int64)
+            object_crop(
+                residual, z0, y0, x0, labels, b, z0, y0, x0, label, whole, *w, img, mask, sm
+            )
             # the same crop from its own residual box, made in img beforehand
             img2, mask2 = residual[z0:z1, y0:y1, x0:x1].copy(), np.zeros(shp, dtype=bool)
             sm2 = np.empty(shp, dtype=np.float32)
-            object_crop(img2, -1, 0, 0, labels, b, z0, y0, x0, label, *w, img2, mask2, sm2)
+            object_crop(img2, -1, 0, 0, labels, b, z0, y0, x0, label, whole, *w, img2, mask2, sm2)
             np.testing.assert_array_equal(img2, img)
             np.testing.assert_array_equal(mask2, mask)
             np.testing.assert_array_equal(sm2, sm)
+            # the labels read only where the objects' boxes overlap the crop: the same crop
+            parts = _label_boxes((slice(z0, z1), slice(y0, y1), slice(x0, x1)), object_boxes)
+            img3 = residual[z0:z1, y0:y1, x0:x1].copy()
+            mask3, sm3 = np.zeros(shp, dtype=bool), np.empty(shp, dtype=np.float32)
+            object_crop(img3, -1, 0, 0, labels, b, z0, y0, x0, label, parts, *w, img3, mask3, sm3)
+            np.testing.assert_array_equal(img3, img)
+            np.testing.assert_array_equal(mask3, mask)
+            np.testing.assert_array_equal(sm3, sm)
             lab = up[z0:z1, y0:y1, x0:x1]
             ref = residual[z0:z1, y0:y1, x0:x1].copy()
             ref[(lab != 0) & (lab != label)] = 0.0
