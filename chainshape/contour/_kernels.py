@@ -2271,33 +2271,36 @@ def ring_median_ratio(img, origin_vox, voxel_um, beads, u, is2d):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _rows_pass(src, axis, k, j, pos, n, w, row, dst):
+def _rows_pass(src, axis, k, j, x0, pos, n, w, row, dst):
     """One pass of :func:`masked_gaussian` for one row: ``dst`` (c,) = the correlation of
-    ``src`` (., ., c) along ``axis`` (0 or 1) at row (k, j), whose position in the box along
-    it is ``pos`` of ``n`` (zeros beyond: not read), as :func:`_correlate_zy` sums it;
-    ``row``: a float64 work array of at least c."""
+    ``src`` (., ., .) along ``axis`` (0 or 1) at row (k, j), columns ``x0 : x0 + c``, whose
+    position in the box along it is ``pos`` of ``n`` (zeros beyond: not read), as
+    :func:`_correlate_zy` sums it; ``row``: a float64 work array of at least c."""
     r = (w.size - 1) // 2
-    out = row[: dst.size]
-    for i in range(out.size):
-        out[i] = np.float64(src[k, j, i]) * w[r]
+    nc = dst.size
+    x1 = x0 + nc
+    out = row[:nc]
+    s = src[k, j, x0:x1]
+    for i in range(nc):
+        out[i] = np.float64(s[i]) * w[r]
     for m in range(r, 0, -1):
         has_lo = pos >= m
         has_hi = pos + m < n
         d_lo = m if has_lo else 0
         d_hi = m if has_hi else 0
-        s_lo = src[k - d_lo, j] if axis == 0 else src[k, j - d_lo]
-        s_hi = src[k + d_hi, j] if axis == 0 else src[k, j + d_hi]
+        s_lo = src[k - d_lo, j, x0:x1] if axis == 0 else src[k, j - d_lo, x0:x1]
+        s_hi = src[k + d_hi, j, x0:x1] if axis == 0 else src[k, j + d_hi, x0:x1]
         wm = w[r - m]
         if has_lo and has_hi:
-            for i in range(out.size):
+            for i in range(nc):
                 out[i] += (np.float64(s_lo[i]) + np.float64(s_hi[i])) * wm
         elif has_lo:
-            for i in range(out.size):
+            for i in range(nc):
                 out[i] += np.float64(s_lo[i]) * wm
         elif has_hi:
-            for i in range(out.size):
+            for i in range(nc):
                 out[i] += np.float64(s_hi[i]) * wm
-    for i in range(out.size):
+    for i in range(nc):
         dst[i] = out[i]
 
 
@@ -2326,21 +2329,20 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
     # the z-y pass must give (x reach), those the z pass must give (hull over the y reach)
     ga = np.full((nzr, gy), gx, dtype=np.int64)
     gb = np.full((nzr, gy), -1, dtype=np.int64)
+    nm = bbox[5] - bbox[4]
     for k in range(z0, z1):
         for j in range(bbox[2], bbox[3]):
-            row = False
-            for i in range(bbox[4], bbox[5]):  # a plain OR, then the ends
-                row |= mask[k, j, i]
-            if not row:
-                continue
-            i = bbox[4]
-            while not mask[k, j, i]:
+            mrow = mask[k, j, bbox[4] : bbox[5]]
+            i = 0
+            while i < nm and not mrow[i]:
                 i += 1
-            ga[k - z0, j - lo[1]] = i - lo[2]
-            i = bbox[5] - 1
-            while not mask[k, j, i]:
+            if i == nm:
+                continue
+            ga[k - z0, j - lo[1]] = bbox[4] + i - lo[2]
+            i = nm - 1
+            while not mrow[i]:
                 i -= 1
-            gb[k - z0, j - lo[1]] = i - lo[2]
+            gb[k - z0, j - lo[1]] = bbox[4] + i - lo[2]
     pa = np.empty((nzr, gy), dtype=np.int64)
     pb = np.empty((nzr, gy), dtype=np.int64)
     row = np.empty(gx)
@@ -2364,13 +2366,13 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                     qb = max(qb, pb[a, m])
             # z pass (whole rows: contiguous in x; each voxel's sum in the same order)
             if qb >= qa:
-                src = img[:, :, lo[2] + qa : lo[2] + qb + 1]
-                _rows_pass(src, 0, lo[0] + kz, lo[1] + b, kz, gz, wz, row, P1[kz, b, qa : qb + 1])
+                dst = P1[kz, b, qa : qb + 1]
+                _rows_pass(img, 0, lo[0] + kz, lo[1] + b, lo[2] + qa, kz, gz, wz, row, dst)
         # y pass
         for b in range(gy):
             ia, ib = pa[a, b], pb[a, b]
             if ib >= ia:
-                _rows_pass(P1[:, :, ia : ib + 1], 1, kz, b, b, gy, wy, row, P2[kz, b, ia : ib + 1])
+                _rows_pass(P1, 1, kz, b, ia, b, gy, wy, row, P2[kz, b, ia : ib + 1])
         # x pass, over each row's span of mask voxels (rows at once, zeros beyond the box)
         for b in range(gy):
             ia, ib = ga[a, b], gb[a, b]
@@ -2378,9 +2380,15 @@ def masked_gaussian(img, lo, hi, mask, bbox, wz, wy, wx, G, P1, P2):
                 continue
             c0 = ia - rx  # line[q] holds the box column c0 + q
             nl = ib - ia + 1 + 2 * rx
-            for q in range(nl):
-                c = c0 + q
-                line[q] = np.float64(P2[kz, b, c]) if 0 <= c < gx else 0.0
+            q0 = max(-c0, 0)
+            q1 = min(gx - c0, nl)
+            src = P2[kz, b]
+            for q in range(q0):
+                line[q] = 0.0
+            for q in range(q0, q1):
+                line[q] = np.float64(src[c0 + q])
+            for q in range(q1, nl):
+                line[q] = 0.0
             out = row[: ib - ia + 1]
             for i in range(out.size):
                 out[i] = line[i + rx] * wx[rx]
