@@ -1854,6 +1854,16 @@ def masked_maxima(G, mask, lo, roi, off):
         mx = max(mx, abs(off[o, 2]))
         d_m[o] = (off[o, 0] * ny + off[o, 1]) * nx + off[o, 2]
         d_g[o] = (off[o, 0] * gy + off[o, 1]) * gx + off[o, 2]
+    # first a row's x neighbours where the footprint holds them (vectorised): a voxel with a
+    # brighter mask voxel beside it is no maximum; then the footprint at the others
+    nb_lo = False
+    nb_hi = False
+    for o in range(off.shape[0]):
+        if off[o, 0] == 0 and off[o, 1] == 0:
+            nb_lo |= off[o, 2] == -1
+            nb_hi |= off[o, 2] == 1
+    cand = np.empty(x1 - x0, dtype=np.bool_)
+    at = np.empty(x1 - x0 + 1, dtype=np.int64)
     mflat = mask.ravel()
     gflat = G.ravel()
     for k in range(z0, z1):
@@ -1861,9 +1871,28 @@ def masked_maxima(G, mask, lo, roi, off):
             inner = k - mz >= z0 and k + mz < z1 and j - my >= y0 and j + my < y1
             base_m = (k * ny + j) * nx
             base_g = ((k - lo[0]) * gy + j - lo[1]) * gx - lo[2]
-            for i in range(x0, x1):
-                if not mflat[base_m + i]:
-                    continue
+            mrow = mask[k, j, x0:x1]
+            grow = G[k - lo[0], j - lo[1], x0 - lo[2] : x1 - lo[2]]
+            nr = x1 - x0
+            for i in range(nr):
+                cand[i] = mrow[i]
+            if nb_hi:  # (a > b: a and not b)
+                for i in range(nr - 1):
+                    cand[i] = cand[i] > (mrow[i + 1] & (grow[i + 1] > grow[i]))
+            if nb_lo:
+                for i in range(1, nr):
+                    cand[i] = cand[i] > (mrow[i - 1] & (grow[i - 1] > grow[i]))
+            # the candidates' columns (branch-free), a mask voxel left out: no maximum
+            n_c = 0
+            n_m = 0
+            for i in range(nr):
+                at[n_c] = i + x0
+                n_c += cand[i]
+                n_m += mrow[i]
+            if n_c < n_m:
+                all_max = False
+            for t in range(n_c):
+                i = at[t]
                 g = gflat[base_g + i]
                 is_max = True
                 inside = inner and i - mx >= x0 and i + mx < x1

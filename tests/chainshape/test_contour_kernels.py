@@ -863,6 +863,25 @@ def test_masked_maxima_equal_peak_local_max(seed, engine):
     np.testing.assert_array_equal(got, ref[np.lexsort(ref.T[::-1])])
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_masked_maxima_footprints_without_x_neighbours(seed):
+    from chainshape.contour.centerline import _masked_maxima
+
+    # footprints without one or both x neighbours (the kernel's x pre-test left out on
+    # that side): the kernel's maxima are the reference's
+    G = _smooth_field(seed, shape=(9, 40, 44))
+    mask = _smooth_field(seed + 10, shape=(9, 40, 44)) > -0.2
+    no_x = np.zeros((3, 3, 1), dtype=bool)
+    no_x[1, :, 0] = no_x[:, 1, 0] = True
+    right = np.ones((1, 3, 3), dtype=bool)
+    right[0, :, 0] = False
+    left = right[:, :, ::-1].copy()
+    for fp in (no_x, right, left):
+        ref = _masked_maxima(G, mask, fp, 0.3, "python")
+        assert ref.shape[0] > 3
+        np.testing.assert_array_equal(_masked_maxima(G, mask, fp, 0.3, "numba"), ref)
+
+
 def test_segmentation_distance_is_the_initial_paths_own():
     import dataclasses
 
