@@ -1703,7 +1703,8 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     Notes
     -----
     The distance to the nearest vertex, as a k-d tree query gives it; the search starts at the
-    vertex nearest to the previous voxel and goes outward both ways until a vertex within ``r``.
+    vertex found for the voxel before it in the previous row (else for the previous voxel) and
+    goes outward both ways until a vertex within ``r`` (any start gives the same result).
     Consecutive vertices lie at most h apart, so the vertices less than ``(D - r) / h`` steps
     from a vertex at distance D > r are all farther than ``r``: the search skips them.
     """
@@ -1721,27 +1722,37 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
     # a hit at the edge of the run of vertices within r: the next search starts this many
     # vertices farther in, near the middle of the run (a guess; any start gives the same result)
     jump = int(0.5 * r / (total / (k - 1))) if total > 0.0 else 0
+    flat_z = np.isfinite(z_flat)
+    # the nearest vertex found for each column of the previous row (-1: none): a voxel's
+    # search starts there when its neighbour in the row before was tested, else at the
+    # previous voxel's
+    above = np.full(nx, -1, dtype=np.int64)
     n_tested = 0
     n_far = 0
-    idx = 0
+    countdown = 0
     j_prev = 0
     for a in range(nz):
+        z = z_flat if flat_z else (a + origin_vox[0]) * voxel_um[0]
         for b in range(ny):
+            y = (b + origin_vox[1]) * voxel_um[1]
+            row = mask[a, b]
             for c in range(nx):
-                if not mask[a, b, c]:
+                if not row[c]:
+                    above[c] = -1
                     continue
-                take = idx % stride == 0
-                idx += 1
-                if not take:
+                if countdown > 0:  # every stride-th voxel of the mask in raster order
+                    countdown -= 1
+                    above[c] = -1
                     continue
+                countdown = stride - 1
                 n_tested += 1
                 x = (c + origin_vox[2]) * voxel_um[2]
-                y = (b + origin_vox[1]) * voxel_um[1]
-                z = z_flat if np.isfinite(z_flat) else (a + origin_vox[0]) * voxel_um[0]
+                if above[c] >= 0:
+                    j_prev = above[c]
                 near = False
                 best = np.inf
                 j_best = j_prev
-                # two cursors outward from the previous nearest vertex (hi starts on it)
+                # two cursors outward from the start vertex (hi starts on it)
                 lo = j_prev - 1
                 hi = j_prev
                 while not near and (lo >= 0 or hi < k):
@@ -1771,6 +1782,7 @@ def far_fraction(mask, origin_vox, voxel_um, line, r, stride, z_flat):
                         else:
                             lo -= skip
                 j_prev = j_best
+                above[c] = j_best
                 if not near:
                     n_far += 1
     return n_far / n_tested if n_tested > 0 else 0.0

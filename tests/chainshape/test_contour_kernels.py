@@ -828,6 +828,28 @@ def test_far_fraction_equals_kdtree(is2d):
     assert 0.05 < _branched(crop, cl, 1.48, "numba") < 0.95
 
 
+@pytest.mark.parametrize("stride", [1, 3, 7])
+def test_far_fraction_of_every_stride_th_voxel_equals_kdtree(stride):
+    from scipy.spatial import cKDTree
+
+    from chainshape.contour._kernels import far_fraction
+
+    rng = np.random.default_rng(8)
+    mask = rng.random((6, 30, 50)) < 0.4
+    origin = np.array([1.0, 3.0, 2.0])
+    vox = np.array([0.5, 0.2, 0.2])
+    t = np.linspace(0, 1, 400)
+    line = np.column_stack([1.0 + 9 * t, 1.2 + 4 * t**2, 1.0 + 2 * t])
+    r = 1.2
+    got = far_fraction(mask, origin, vox, line, r, stride, float("nan"))
+    idx = np.argwhere(mask)[::stride]  # raster order, every stride-th voxel
+    xyz = (idx[:, ::-1] + origin[::-1]) * vox[::-1]
+    dist, _ = cKDTree(line).query(xyz)
+    # the same distances to the same vertices (a voxel at exactly r: probability ~0)
+    assert got == np.mean(dist > r)
+    assert 0.05 < got < 0.95
+
+
 @pytest.mark.parametrize("engine", ["python", "numba"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_masked_maxima_equal_peak_local_max(seed, engine):
