@@ -2860,64 +2860,94 @@ def _binned_index(x0, n, b, m):
     return out
 
 
-@njit(cache=True, nogil=True)
-def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done):
-    """Shortest paths from node ``start`` of a graph in CSR form (Dijkstra with an indexed
-    binary heap; of equal costs the lower node number first).
+@njit(cache=True, nogil=True, inline="always")
+def _before(ka, na, kb, nb):
+    """Heap order: cost ``ka`` of node ``na`` before cost ``kb`` of node ``nb`` (the lower
+    node number first of equal costs)."""
+    return (ka < kb) | ((ka == kb) & (na < nb))
 
-    indptr : (n + 1,) int64; nbr : (m,) int64, the neighbours of node a in
-    ``nbr[indptr[a]:indptr[a + 1]]``; wt : (m,) float64, their step costs (>= 0); dist :
-    (n,) float64, written: cost from ``start`` (inf where unreached); pred : (n,) int64, written:
-    the previous node (-1 at the source and where unreached); hnode, pos : (n,) int64, hkey :
-    (n,) float64 and done : (n,) bool, work arrays (the heap's nodes and their costs).
+
+@njit(cache=True, nogil=True)
+def _dijkstra_rows(nbr, wt, deg, start, dist, pred, hnode, hkey, pos):
+    """Shortest paths from node ``start`` of a graph given by rows of neighbours (Dijkstra with
+    an indexed 4-ary heap; of equal costs the lower node number first).
+
+    nbr : (n, w) int64, the neighbours of node a in ``nbr[a, :deg[a]]``; wt : (n, w) float64,
+    their step costs (> 0); deg : (n,) int64; dist : (n,) float64, written: cost from ``start``
+    (inf where unreached); pred : (n,) int64, written: the previous node (-1 at the source and
+    where unreached); hnode : (n + 3,) int64, hkey : (n + 3,) float64 and pos : (n,) int64,
+    work arrays (the heap's nodes, their costs and each node's place in it).
+
+    Returns
+    -------
+    (far, reached) : the reached node of the largest cost (the lowest number of equal ones),
+    as ``argmax`` of ``dist`` over the reached nodes gives it, and the number of reached nodes
     """
-    n = indptr.size - 1
+    n = deg.size
     for a in range(n):
         dist[a] = np.inf
         pred[a] = -1
         pos[a] = -1
-        done[a] = False
+    # entries from ``size`` on are sentinels (inf), so that each node has four children
+    for h in range(hkey.size):
+        hkey[h] = np.inf
+        hnode[h] = n
     dist[start] = 0.0
     hnode[0] = start
     hkey[0] = 0.0
     pos[start] = 0
     size = 1
+    far = start
+    top = -1.0
+    reached = 0
     while size > 0:
         f = hnode[0]
+        dcur = hkey[0]
         size -= 1
         pos[f] = -1
+        node = hnode[size]
+        dn = hkey[size]
+        hkey[size] = np.inf
+        hnode[size] = n
         if size > 0:
-            # the last entry down from the root
-            node = hnode[size]
-            dn = hkey[size]
+            # the hole at the root down to a leaf along the first children, then the last
+            # entry into it and up
             h = 0
             while True:
-                c = 2 * h + 1
+                c = 4 * h + 1
                 if c >= size:
                     break
-                hc = hnode[c]
-                dc = hkey[c]
-                if c + 1 < size:
-                    d2 = hkey[c + 1]
-                    if d2 < dc or (d2 == dc and hnode[c + 1] < hc):
-                        c += 1
-                        hc = hnode[c]
-                        dc = d2
-                if not (dc < dn or (dc == dn and hc < node)):
-                    break
+                c1 = c + _before(hkey[c + 1], hnode[c + 1], hkey[c], hnode[c])
+                c2 = c + 2 + _before(hkey[c + 3], hnode[c + 3], hkey[c + 2], hnode[c + 2])
+                if _before(hkey[c2], hnode[c2], hkey[c1], hnode[c1]):
+                    c1 = c2
+                hc = hnode[c1]
                 hnode[h] = hc
-                hkey[h] = dc
+                hkey[h] = hkey[c1]
                 pos[hc] = h
-                h = c
+                h = c1
+            while h > 0:
+                parent = (h - 1) >> 2
+                hp = hnode[parent]
+                if not _before(dn, node, hkey[parent], hp):
+                    break
+                hnode[h] = hp
+                hkey[h] = hkey[parent]
+                pos[hp] = h
+                h = parent
             hnode[h] = node
             hkey[h] = dn
             pos[node] = h
-        done[f] = True
-        dcur = dist[f]
-        for e in range(indptr[f], indptr[f + 1]):
-            g = nbr[e]
-            # no test of done[g]: a settled node has dist[g] <= dcur <= nd
-            nd = dcur + wt[e]
+        reached += 1
+        if dcur > top or (dcur == top and f < far):
+            top = dcur
+            far = f
+        rn = nbr[f]
+        rw = wt[f]
+        for e in range(deg[f]):
+            g = rn[e]
+            # no test of a settled g: its dist[g] <= dcur <= nd
+            nd = dcur + rw[e]
             if nd < dist[g]:
                 dist[g] = nd
                 pred[g] = f
@@ -2927,17 +2957,18 @@ def _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done):
                     h = size
                     size += 1
                 while h > 0:
-                    parent = (h - 1) // 2
-                    dp = hkey[parent]
-                    if not (nd < dp or (nd == dp and g < hnode[parent])):
+                    parent = (h - 1) >> 2
+                    hp = hnode[parent]
+                    if not _before(nd, g, hkey[parent], hp):
                         break
-                    hnode[h] = hnode[parent]
-                    hkey[h] = dp
-                    pos[hnode[h]] = h
+                    hnode[h] = hp
+                    hkey[h] = hkey[parent]
+                    pos[hp] = h
                     h = parent
                 hnode[h] = g
                 hkey[h] = nd
                 pos[g] = h
+    return far, reached
 
 
 @njit(cache=True, nogil=True)
@@ -2967,40 +2998,47 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
     Notes
     -----
     The graph is built once (nodes numbered in raster order: ties between equal costs go to
-    the first voxel in raster order) and searched twice by :func:`_dijkstra_csr`. With stride
+    the first voxel in raster order) and searched twice by :func:`_dijkstra_rows`. With stride
     1 it is the 26-connected voxel graph of :func:`chainshape.contour.centerline._geodesic_python`
     (the reference).
     """
     nz, ny, nx = mask.shape
     sz, sy, sx = stride[0], stride[1], stride[2]
-    # first sub-lattice index along each axis
+    # first sub-lattice index along each axis, and the sub-lattice's size
     k0 = (-origin[0]) % sz
     j0 = (-origin[1]) % sy
     i0 = (-origin[2]) % sx
+    lz = max(0, (nz - k0 + sz - 1) // sz)
+    ly = max(0, (ny - j0 + sy - 1) // sy)
+    lx = max(0, (nx - i0 + sx - 1) // sx)
+    # node numbers on the sub-lattice (-1: not in the mask), with a margin of -1 beyond its
+    # last plane and round each plane, so that no neighbour needs a bounds test
+    py, px = ly + 2, lx + 2
+    node = np.full((lz + 1) * py * px, -1, dtype=np.int64)
+    flat = np.empty(lz * ly * lx, dtype=np.int64)
+    dtn = np.empty(lz * ly * lx)
     n = 0
-    for k in range(k0, nz, sz):
-        for j in range(j0, ny, sy):
-            for i in range(i0, nx, sx):
-                if mask[k, j, i]:
+    start = 0
+    top = -np.inf
+    for kl in range(lz):
+        k = k0 + kl * sz
+        for jl in range(ly):
+            j = j0 + jl * sy
+            mrow = mask[k, j]
+            drow = dt[k, j]
+            l0 = (kl * py + jl + 1) * px + 1
+            for il in range(lx):
+                i = i0 + il * sx
+                if mrow[i]:
+                    node[l0 + il] = n
+                    flat[n] = (k * ny + j) * nx + i
+                    dtn[n] = drow[i]
+                    if drow[i] > top:
+                        top = drow[i]
+                        start = n
                     n += 1
     if n == 0:
         return 0
-    flat = np.empty(n, dtype=np.int64)
-    node = np.full(nz * ny * nx, -1, dtype=np.int64)
-    q = 0
-    start = 0
-    top = -np.inf
-    for k in range(k0, nz, sz):
-        for j in range(j0, ny, sy):
-            for i in range(i0, nx, sx):
-                if mask[k, j, i]:
-                    f = (k * ny + j) * nx + i
-                    flat[q] = f
-                    node[f] = q
-                    if dt[k, j, i] > top:
-                        top = dt[k, j, i]
-                        start = q
-                    q += 1
     steps = np.empty(27)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
@@ -3011,8 +3049,10 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                     + (dx * sx * voxel_um[2]) ** 2
                 )
     # the voxels half-way along each step longer than one voxel (both roundings of an odd
-    # offset), other than its ends: such a step is taken only where they lie in the mask
+    # offset), other than its ends, as flat offsets: such a step is taken only where they lie
+    # in the mask
     half = np.zeros((27, 8, 3), dtype=np.int64)
+    hoff = np.zeros((27, 8), dtype=np.int64)
     n_half = np.zeros(27, dtype=np.int64)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
@@ -3040,99 +3080,72 @@ def medial_path(mask, dt, voxel_um, origin, stride, path):
                                 half[o, n_half[o], 0] = hz
                                 half[o, n_half[o], 1] = hy
                                 half[o, n_half[o], 2] = hx
+                                hoff[o, n_half[o]] = (hz * ny + hy) * nx + hx
                                 n_half[o] += 1
-    # the graph's edges: each once, from its first node (in raster order) along the 13
-    # offsets after (0, 0, 0) in (z, y, x) order; the step costs are symmetric
-    ea = np.empty(13 * n, dtype=np.int64)
-    eb = np.empty(13 * n, dtype=np.int64)
-    ew = np.empty(13 * n)
+    # the 13 offsets after (0, 0, 0) in (z, y, x) order, on the margined sub-lattice
+    loff = np.empty(13, dtype=np.int64)
+    lo = np.empty(13, dtype=np.int64)
+    t = 0
+    for dz in range(0, 2):
+        for dy in range(-1 if dz > 0 else 0, 2):
+            for dx in range(-1 if dz > 0 or dy > 0 else 1, 2):
+                loff[t] = (dz * py + dy) * px + dx
+                lo[t] = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
+                t += 1
+    # the graph's edges, each found once from its first node (in raster order) along those
+    # offsets and put in the rows of both ends (the step costs are symmetric; the searches do
+    # not depend on the neighbours' order)
+    mflat = mask.ravel()
+    nbr = np.empty((n, 26), dtype=np.int64)
+    wt = np.empty((n, 26))
     deg = np.zeros(n, dtype=np.int64)
-    e = 0
-    for a in range(n):
-        f = flat[a]
-        k = f // (ny * nx)
-        j = (f // nx) % ny
-        i = f % nx
-        da = dt[k, j, i]
-        for dz in range(0, 2):
-            kk = k + dz * sz
-            if kk >= nz:
-                continue
-            for dy in range(-1 if dz > 0 else 0, 2):
-                jj = j + dy * sy
-                if jj < 0 or jj >= ny:
+    for kl in range(lz):
+        for jl in range(ly):
+            l0 = (kl * py + jl + 1) * px + 1
+            for la in range(l0, l0 + lx):
+                a = node[la]
+                if a < 0:
                     continue
-                for dx in range(-1 if dz > 0 or dy > 0 else 1, 2):
-                    ii = i + dx * sx
-                    if ii < 0 or ii >= nx:
-                        continue
-                    b = node[(kk * ny + jj) * nx + ii]  # -1: not in the mask
+                fa = flat[a]
+                da = dtn[a]
+                for t in range(13):
+                    b = node[la + loff[t]]
                     if b < 0:
                         continue
-                    o = (dz + 1) * 9 + (dy + 1) * 3 + dx + 1
+                    o = lo[t]
                     ok = True
                     for h in range(n_half[o]):
-                        if not mask[k + half[o, h, 0], j + half[o, h, 1], i + half[o, h, 2]]:
+                        if not mflat[fa + hoff[o, h]]:
                             ok = False
                             break
                     if not ok:
                         continue
-                    dd = 0.5 * (da + dt[kk, jj, ii])
-                    ea[e] = a
-                    eb[e] = b
-                    ew[e] = steps[o] / (dd**2 + 1e-3)
+                    dd = 0.5 * (da + dtn[b])
+                    w = steps[o] / (dd**2 + 1e-3)
+                    nbr[a, deg[a]] = b
+                    wt[a, deg[a]] = w
                     deg[a] += 1
+                    nbr[b, deg[b]] = a
+                    wt[b, deg[b]] = w
                     deg[b] += 1
-                    e += 1
-    # CSR form, both directions (the searches do not depend on the neighbours' order)
-    indptr = np.empty(n + 1, dtype=np.int64)
-    fill = np.empty(n, dtype=np.int64)
-    indptr[0] = 0
-    for a in range(n):
-        fill[a] = indptr[a]
-        indptr[a + 1] = indptr[a] + deg[a]
-    nbr = np.empty(2 * e, dtype=np.int64)
-    wt = np.empty(2 * e)
-    for r in range(e):
-        a = ea[r]
-        b = eb[r]
-        nbr[fill[a]] = b
-        wt[fill[a]] = ew[r]
-        fill[a] += 1
-        nbr[fill[b]] = a
-        wt[fill[b]] = ew[r]
-        fill[b] += 1
     dist = np.empty(n)
     pred = np.empty(n, dtype=np.int64)
-    hnode = np.empty(n, dtype=np.int64)
-    hkey = np.empty(n)
+    hnode = np.empty(n + 3, dtype=np.int64)
+    hkey = np.empty(n + 3)
     pos = np.empty(n, dtype=np.int64)
-    done = np.empty(n, dtype=np.bool_)
-    ends = np.empty(2, dtype=np.int64)
-    for r in range(2):
-        _dijkstra_csr(indptr, nbr, wt, start, dist, pred, hnode, hkey, pos, done)
-        far = start
-        best = -1.0
-        for a in range(n):
-            if not np.isfinite(dist[a]):
-                if sz * sy * sx > 1:
-                    return -1
-                continue
-            if dist[a] > best:
-                best = dist[a]
-                far = a
-        ends[r] = far
-        start = far
-    a, b = ends[0], ends[1]
-    m = 0
+    a, reached = _dijkstra_rows(nbr, wt, deg, start, dist, pred, hnode, hkey, pos)
+    if reached < n and sz * sy * sx > 1:
+        return -1
+    b, reached = _dijkstra_rows(nbr, wt, deg, a, dist, pred, hnode, hkey, pos)
+    m = 1
     g = b
-    path[m] = flat[g]
-    m += 1
     while g != a and pred[g] >= 0:
         g = pred[g]
-        path[m] = flat[g]
         m += 1
-    path[:m] = path[:m][::-1].copy()
+    g = b
+    for t in range(m - 1, -1, -1):
+        path[t] = flat[g]
+        g = pred[g]
     return m
 
 

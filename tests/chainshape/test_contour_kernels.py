@@ -432,11 +432,33 @@ def test_segment_engines_agree():
 # --------------------------------------------------------------------------- geodesic path
 
 
-def test_dijkstra_csr_equals_scipy():
+def _rows_of(g):
+    """(nbr, wt, deg) rows of neighbours of a SciPy CSR graph, the order of each row reversed
+    (the search does not depend on it)."""
+    n = g.shape[0]
+    deg = np.diff(g.indptr).astype(np.int64)
+    nbr = np.zeros((n, max(deg.max(), 1)), dtype=np.int64)
+    wt = np.zeros(nbr.shape)
+    for a in range(n):
+        lo, hi = g.indptr[a], g.indptr[a + 1]
+        nbr[a, : hi - lo] = g.indices[lo:hi][::-1]
+        wt[a, : hi - lo] = g.data[lo:hi][::-1]
+    return nbr, wt, deg
+
+
+def _dijkstra_rows(g, start):
+    from chainshape.contour._kernels import _dijkstra_rows
+
+    n = g.shape[0]
+    dist, pred = np.empty(n), np.empty(n, dtype=np.int64)
+    work = np.empty(n + 3, np.int64), np.empty(n + 3), np.empty(n, np.int64)
+    far, reached = _dijkstra_rows(*_rows_of(g), start, dist, pred, *work)
+    return dist, pred, far, reached
+
+
+def test_dijkstra_rows_equals_scipy():
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
-
-    from chainshape.contour._kernels import _dijkstra_csr
 
     rng = np.random.default_rng(31)
     n = 300
@@ -448,23 +470,68 @@ def test_dijkstra_csr_equals_scipy():
     g = g.maximum(g.T).tocsr()  # undirected, one weight per pair
     g.sort_indices()
     ref, ref_pred = dijkstra(g, directed=True, indices=0, return_predecessors=True)
-    dist, pred = np.empty(n), np.empty(n, dtype=np.int64)
-    work = np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
-    _dijkstra_csr(
-        g.indptr.astype(np.int64), g.indices.astype(np.int64), g.data, 0, dist, pred, *work
-    )
+    dist, pred, far, reached = _dijkstra_rows(g, 0)
     assert np.isfinite(ref).sum() > 250
     # shortest-path costs are unique: the same sums along the same kind of paths, to rounding
     np.testing.assert_allclose(dist, ref, rtol=1e-12)
-    reached = np.flatnonzero(np.isfinite(ref) & (np.arange(n) != 0))
+    reached_nodes = np.flatnonzero(np.isfinite(ref) & (np.arange(n) != 0))
     assert (pred[np.isinf(ref)] == -1).all()
     assert pred[0] == -1
     # each predecessor lies on a shortest path: cost(pred) + edge = cost
     np.testing.assert_allclose(
-        dist[pred[reached]] + np.asarray(g[pred[reached], reached]).ravel(),
-        dist[reached],
+        dist[pred[reached_nodes]] + np.asarray(g[pred[reached_nodes], reached_nodes]).ravel(),
+        dist[reached_nodes],
         rtol=1e-12,
     )
+    assert reached == np.isfinite(dist).sum()
+    assert far == np.argmax(np.where(np.isfinite(dist), dist, -1))
+
+
+def _dijkstra_ties_python(g, start):
+    """Dijkstra settling the unsettled node of the least (cost, number) each time and keeping
+    the first predecessor of the least cost: the order that _dijkstra_rows follows."""
+    n = g.shape[0]
+    dist = np.full(n, np.inf)
+    pred = np.full(n, -1)
+    done = np.zeros(n, dtype=bool)
+    dist[start] = 0.0
+    order = []
+    while True:
+        open_ = np.flatnonzero(~done & np.isfinite(dist))
+        if open_.size == 0:
+            return dist, pred, order
+        f = open_[np.lexsort((open_, dist[open_]))[0]]
+        done[f] = True
+        order.append(f)
+        for e in range(g.indptr[f], g.indptr[f + 1]):
+            h, nd = g.indices[e], dist[f] + g.data[e]
+            if nd < dist[h]:
+                dist[h], pred[h] = nd, f
+
+
+def test_dijkstra_rows_breaks_ties_by_node_number():
+    from scipy.sparse import coo_matrix
+
+    # small integer step costs: many paths of equal cost, so that the predecessors and the far
+    # node follow from the order of equal costs alone (which the heap must keep exactly)
+    rng = np.random.default_rng(33)
+    n = 400
+    a, b = rng.integers(0, n, 1600), rng.integers(0, n, 1600)
+    keep = a != b
+    g = coo_matrix((rng.integers(1, 4, keep.sum()).astype(float), (a[keep], b[keep])), (n, n))
+    g = g.tocsr()
+    g = g.maximum(g.T).tocsr()
+    g.sort_indices()
+    far_ties = 0
+    for start in range(0, n, 20):
+        ref, ref_pred, order = _dijkstra_ties_python(g, start)
+        dist, pred, far, reached = _dijkstra_rows(g, start)
+        np.testing.assert_array_equal(dist, ref)
+        np.testing.assert_array_equal(pred, ref_pred)
+        assert reached == len(order)
+        assert far == np.argmax(np.where(np.isfinite(ref), ref, -1))
+        far_ties += np.sum(ref == ref[far]) > 1
+    assert far_ties > 3  # starts whose farthest cost is shared by several nodes
 
 
 def _path_cost(path_vox, dt, v):
