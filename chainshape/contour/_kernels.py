@@ -2725,54 +2725,6 @@ def merged_centres(c, gval, origin_vox, voxel_um, is2d, dist):
 
 
 @njit(cache=True, nogil=True)
-def _edt_line(g, m, s, buf):
-    """One pass of the exact squared Euclidean distance transform along a line (in place).
-
-    ``g``: squared distances so far (0 on the background, inf on the object before the first
-    pass); ``m``: the object's voxels; ``s``: the voxel size along the line, um. Beyond both
-    ends of the line lies background. Each object voxel takes the least ``g[p] + ((q - p) s)**2``
-    over the voxels between the nearest background voxels on either side (those and everything
-    beyond cannot do better), searched outward until ``(k s)**2`` reaches the best value.
-    """
-    n = g.shape[0]
-    for q in range(n):
-        buf[q] = g[q]
-    for q in range(n):
-        if not m[q]:
-            continue
-        best = buf[q]
-        lo_open = True
-        hi_open = True
-        k = 1
-        while lo_open or hi_open:
-            dk = k * s
-            d2 = dk * dk
-            if d2 >= best:
-                break
-            if lo_open:
-                p = q - k
-                if p < 0 or not m[p]:
-                    best = d2  # background: g = 0 (d2 < best here)
-                    lo_open = False
-                else:
-                    c = buf[p] + d2
-                    if c < best:
-                        best = c
-            if hi_open:
-                p = q + k
-                if p >= n or not m[p]:
-                    if d2 < best:
-                        best = d2
-                    hi_open = False
-                else:
-                    c = buf[p] + d2
-                    if c < best:
-                        best = c
-            k += 1
-        g[q] = best
-
-
-@njit(cache=True, nogil=True)
 def distance_inside(mask, voxel_um, pad_z, dt):
     """Exact Euclidean distance (um) of each voxel of ``mask`` to the nearest voxel outside it,
     as ``scipy.ndimage.distance_transform_edt(np.pad(mask, 1), sampling=voxel_um)`` gives it
@@ -2788,47 +2740,77 @@ def distance_inside(mask, voxel_um, pad_z, dt):
     Notes
     -----
     Separable passes along z, y, x (Saito & Toriwaki's decomposition of the squared distance),
-    each a search within the runs of object voxels of a line; the squares are summed in the
-    order z, y, x, as SciPy sums the components of its feature transform.
+    the squares summed in the order z, y, x, as SciPy sums the components of its feature
+    transform; slice by slice, the z pass into a plane, then row by row the y pass into a row
+    and the x pass into ``dt``. Each object voxel takes the least ``g[p] + ((q - p) s)**2`` of
+    the previous pass's ``g`` (0 on the background and beyond the box) along its line,
+    searched outward until ``(k s)**2`` reaches the best value (the voxels beyond the nearest
+    background ones cannot do better).
     """
     nz, ny, nx = mask.shape
-    if pad_z:
-        # the first pass, along z (short lines, many of them): the squared distance to the
-        # nearest background voxel of the column, as _edt_line gives it from inf inside
-        sz = voxel_um[0]
-        for k in range(nz):
-            for j in range(ny):
-                for i in range(nx):
-                    if not mask[k, j, i]:
-                        dt[k, j, i] = 0.0
-                        continue
+    sz, sy, sx = voxel_um[0], voxel_um[1], voxel_um[2]
+    plane = np.empty((ny, nx))
+    # one row of the y pass between margins of background, as far as any x search reaches
+    row = np.zeros(3 * nx + 1)
+    for k in range(nz):
+        # the z pass of the slice: the squared distance to the nearest background voxel of the
+        # column (inf in 2D, before the y pass)
+        for j in range(ny):
+            mrow = mask[k, j]
+            prow = plane[j]
+            for i in range(nx):
+                if not mrow[i]:
+                    prow[i] = 0.0
+                elif not pad_z:
+                    prow[i] = np.inf
+                else:
                     step = 1
                     while True:
                         lo = k - step
                         hi = k + step
                         if lo < 0 or not mask[lo, j, i] or hi >= nz or not mask[hi, j, i]:
                             dk = step * sz
-                            dt[k, j, i] = dk * dk
+                            prow[i] = dk * dk
                             break
                         step += 1
-    else:
-        for k in range(nz):
-            for j in range(ny):
-                for i in range(nx):
-                    dt[k, j, i] = np.inf if mask[k, j, i] else 0.0
-    buf = np.empty(ny)
-    for k in range(nz):
-        for i in range(nx):
-            _edt_line(dt[k, :, i], mask[k, :, i], voxel_um[1], buf)
-    buf = np.empty(nx)
-    for k in range(nz):
         for j in range(ny):
-            _edt_line(dt[k, j, :], mask[k, j, :], voxel_um[2], buf)
-    for k in range(nz):
-        for j in range(ny):
+            mrow = mask[k, j]
+            prow = plane[j]
             for i in range(nx):
-                if mask[k, j, i]:
-                    dt[k, j, i] = np.sqrt(dt[k, j, i])
+                if not mrow[i]:
+                    row[nx + i] = 0.0
+                    continue
+                best = prow[i]
+                q = 1
+                while True:
+                    dq = q * sy
+                    d2 = dq * dq
+                    if d2 >= best:
+                        break
+                    c = plane[j - q, i] + d2 if j - q >= 0 else d2
+                    best = c if c < best else best
+                    c = plane[j + q, i] + d2 if j + q < ny else d2
+                    best = c if c < best else best
+                    q += 1
+                row[nx + i] = best
+            out = dt[k, j]
+            for i in range(nx):
+                if not mrow[i]:
+                    out[i] = 0.0
+                    continue
+                best = row[nx + i]
+                q = 1
+                while True:
+                    dq = q * sx
+                    d2 = dq * dq
+                    if d2 >= best:
+                        break
+                    c = row[nx + i - q] + d2
+                    best = c if c < best else best
+                    c = row[nx + i + q] + d2
+                    best = c if c < best else best
+                    q += 1
+                out[i] = np.sqrt(best)
 
 
 @njit(cache=True, nogil=True)
@@ -2844,9 +2826,16 @@ def object_mask_distance(labels, b, z0, y0, x0, label, voxel_um, pad_z, mask, dt
     ii = _binned_index(x0, bx, b, labels.shape[2])
     for k in range(bz):
         for j in range(by):
-            row = labels[z0 + k, min((y0 + j) // b, labels.shape[1] - 1)]
-            for i in range(bx):
-                mask[k, j, i] = row[ii[i]] == label
+            jb = min((y0 + j) // b, labels.shape[1] - 1)
+            out = mask[k, j]
+            if j > 0 and jb == min((y0 + j - 1) // b, labels.shape[1] - 1):
+                prev = mask[k, j - 1]  # the same binned row
+                for i in range(bx):
+                    out[i] = prev[i]
+            else:
+                lab = labels[z0 + k, jb]
+                for i in range(bx):
+                    out[i] = lab[ii[i]] == label
     distance_inside(mask, voxel_um, pad_z, dt)
 
 
