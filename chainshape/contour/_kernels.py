@@ -3381,10 +3381,11 @@ def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, k, im
             for i in range(bx):
                 img[k, j, i] = residual[oz + k, oy + j, ox + i]
     for q in range(boxes.shape[0]):
-        if not (boxes[q, 0] <= k < boxes[q, 1]):
+        if not (boxes[q, 0] <= z0 + k < boxes[q, 1]):
             continue
-        j_lo, j_hi = max(boxes[q, 2], 0), min(boxes[q, 3], by)
-        i_lo, i_hi = max(boxes[q, 4], 0), min(boxes[q, 5], bx)
+        # the box's part in the crop, in the crop's voxels
+        j_lo, j_hi = max(boxes[q, 2] - y0, 0), min(boxes[q, 3] - y0, by)
+        i_lo, i_hi = max(boxes[q, 4] - x0, 0), min(boxes[q, 5] - x0, bx)
         if i_lo >= i_hi:
             continue
         c0 = max(min((x0 + i_lo) // b, mx - 1), 0)
@@ -3426,9 +3427,10 @@ def object_crop(
     residual : float32, the residual of a box of the stack that holds the crop's, the crop's
     first voxel at its (oz, oy, ox); oz < 0: ``img`` holds the crop's residual already (then
     ``residual`` is not read); labels : (nz, my, mx) int32, the binned grid's labels; b : int;
-    z0, y0, x0 : int; label : int; boxes : (n, 6) int64, boxes of the crop (z0, z1, y0, y1, x0,
-    x1, half-open, crop voxels) that hold every voxel of a non-zero label in it: the labels are
-    read there only (``[[0, bz, 0, by, 0, bx]]``: everywhere); wz, wy, wx : as
+    z0, y0, x0 : int; label : int; boxes : (n, 6) int64, boxes of the stack (z0, z1, y0, y1, x0,
+    x1, half-open, voxels) that hold every voxel of a non-zero label in the crop: the labels are
+    read only where they overlap the crop (the objects' boxes; one box holding the crop: all
+    of it); wz, wy, wx : as
     :func:`smooth_nearest`; img : (bz, by, bx) float32, written; mask : (bz, by, bx) bool, all
     False on entry, written; smooth : (bz, by, bx) float32, written.
 

@@ -353,25 +353,10 @@ def _crop_weights(is2d: bool) -> tuple:
     return tuple(out)
 
 
-def _label_boxes(bb, object_boxes) -> np.ndarray:
-    """The parts of the box ``bb`` (slices) that hold every labelled voxel in it: its overlaps
-    with the objects' boxes ``object_boxes`` ((n, 6) int64, z0, z1, y0, y1, x0, x1 of every
-    object), in the box's voxels, (m, 6) int64."""
-    start = np.array([s.start for s in bb], dtype=np.int64)
-    stop = np.array([s.stop for s in bb], dtype=np.int64)
-    lo = np.maximum(object_boxes[:, 0::2], start)
-    hi = np.minimum(object_boxes[:, 1::2], stop)
-    keep = np.all(lo < hi, axis=1)
-    out = np.empty((int(keep.sum()), 6), dtype=np.int64)
-    out[:, 0::2] = lo[keep] - start
-    out[:, 1::2] = hi[keep] - start
-    return out
-
-
 def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):
     """The crop of candidate ``obj`` (a :class:`_Crop`): its box padded by 1.6 d. With the
-    numba engine, ``object_boxes`` ((n, 6) int64, the boxes of all objects of ``seg``, as
-    :func:`_label_boxes`), the labels are read only where they overlap the crop (None: the
+    numba engine and ``object_boxes`` ((n, 6) int64: z0, z1, y0, y1, x0, x1 of every object of
+    ``seg``), the labels are read only where the objects' boxes overlap the crop (None: in the
     whole crop); the same crop either way."""
     pad = [0 if (is2d and a == 0) else int(np.ceil(1.6 * d / v)) for a, v in enumerate(voxel)]
     shp = seg.shape
@@ -391,9 +376,9 @@ def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):
         mask = np.zeros(shape, dtype=bool)
         sm = np.empty(shape, dtype=np.float32)
         if object_boxes is None:
-            boxes = np.array([[0, shape[0], 0, shape[1], 0, shape[2]]], dtype=np.int64)
+            boxes = np.array([[x for sl in bb for x in (sl.start, sl.stop)]], dtype=np.int64)
         else:
-            boxes = _label_boxes(bb, object_boxes)
+            boxes = object_boxes
         object_crop(
             img,
             -1,

@@ -1232,7 +1232,7 @@ def test_object_crop_equals_the_upsampled_labels():
     from scipy import ndimage as ndi
 
     from chainshape.contour._kernels import gaussian_separable, object_crop
-    from chainshape.contour.extract import _crop_weights, _label_boxes
+    from chainshape.contour.extract import _crop_weights
 
     rng = np.random.default_rng(46)
     b = 2
@@ -1264,7 +1264,7 @@ def test_object_crop_equals_the_upsampled_labels():
             mask = np.zeros(shp, dtype=bool)
             sm = np.empty(shp, dtype=np.float32)
             w = _crop_weights(False)
-            whole = np.array([[0, shp[0], 0, shp[1], 0, shp[2]]], dtype=np.int64)
+            whole = np.array([[z0, z1, y0, y1, x0, x1]], dtype=np.int64)
             object_crop(
                 residual, z0, y0, x0, labels, b, z0, y0, x0, label, whole, *w, img, mask, sm
             )
@@ -1276,10 +1276,11 @@ def test_object_crop_equals_the_upsampled_labels():
             np.testing.assert_array_equal(mask2, mask)
             np.testing.assert_array_equal(sm2, sm)
             # the labels read only where the objects' boxes overlap the crop: the same crop
-            parts = _label_boxes((slice(z0, z1), slice(y0, y1), slice(x0, x1)), object_boxes)
             img3 = residual[z0:z1, y0:y1, x0:x1].copy()
             mask3, sm3 = np.zeros(shp, dtype=bool), np.empty(shp, dtype=np.float32)
-            object_crop(img3, -1, 0, 0, labels, b, z0, y0, x0, label, parts, *w, img3, mask3, sm3)
+            object_crop(
+                img3, -1, 0, 0, labels, b, z0, y0, x0, label, object_boxes, *w, img3, mask3, sm3
+            )
             np.testing.assert_array_equal(img3, img)
             np.testing.assert_array_equal(mask3, mask)
             np.testing.assert_array_equal(sm3, sm)
