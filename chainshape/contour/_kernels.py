@@ -2912,6 +2912,24 @@ def _before(ka, na, kb, nb):
     return (ka < kb) | ((ka == kb) & (na < nb))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sift_up(hkey, hnode, pos, h, key, node):
+    """Place ``node`` with cost ``key`` at slot ``h`` of the 4-ary heap of
+    :func:`_dijkstra_rows`, then up towards the root while it comes before its parent."""
+    while h > 0:
+        parent = (h - 1) >> 2
+        hp = hnode[parent]
+        if not _before(key, node, hkey[parent], hp):
+            break
+        hnode[h] = hp
+        hkey[h] = hkey[parent]
+        pos[hp] = h
+        h = parent
+    hnode[h] = node
+    hkey[h] = key
+    pos[node] = h
+
+
 @njit(cache=True, nogil=True)
 def _dijkstra_rows(nbr, wt, deg, start, dist, pred, hnode, hkey, pos):
     """Shortest paths from node ``start`` of a graph given by rows of neighbours (Dijkstra with
@@ -2971,18 +2989,7 @@ def _dijkstra_rows(nbr, wt, deg, start, dist, pred, hnode, hkey, pos):
                 hkey[h] = hkey[c1]
                 pos[hc] = h
                 h = c1
-            while h > 0:
-                parent = (h - 1) >> 2
-                hp = hnode[parent]
-                if not _before(dn, node, hkey[parent], hp):
-                    break
-                hnode[h] = hp
-                hkey[h] = hkey[parent]
-                pos[hp] = h
-                h = parent
-            hnode[h] = node
-            hkey[h] = dn
-            pos[node] = h
+            _sift_up(hkey, hnode, pos, h, dn, node)
         reached += 1
         if dcur > top or (dcur == top and f < far):
             top = dcur
@@ -3001,18 +3008,7 @@ def _dijkstra_rows(nbr, wt, deg, start, dist, pred, hnode, hkey, pos):
                 if h < 0:
                     h = size
                     size += 1
-                while h > 0:
-                    parent = (h - 1) >> 2
-                    hp = hnode[parent]
-                    if not _before(nd, g, hkey[parent], hp):
-                        break
-                    hnode[h] = hp
-                    hkey[h] = hkey[parent]
-                    pos[hp] = h
-                    h = parent
-                hnode[h] = g
-                hkey[h] = nd
-                pos[g] = h
+                _sift_up(hkey, hnode, pos, h, nd, g)
     return far, reached
 
 
