@@ -3362,20 +3362,13 @@ def smooth_planes(img, wz, wy, wx, out, k0, k1):
 
 
 @njit(cache=True, nogil=True)
-def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, k, img, mask):
+def _mark_plane(labels, b, z0, y0, x0, label, boxes, k, img, mask):
     """Plane k of :func:`object_crop`."""
     bz, by, bx = img.shape
     # indices known to be >= 0 (numba then drops its negative-index wrap, so that the inner
     # loops vectorise); no array views per line (each costs two reference-count updates)
-    copy = oz >= 0  # oz < 0: img holds the residual already
     z0, y0, x0, k = max(z0, 0), max(y0, 0), max(x0, 0), max(k, 0)
-    oz, oy, ox = max(oz, 0), max(oy, 0), max(ox, 0)
     my, mx = labels.shape[1], labels.shape[2]
-    # the copy first, then the labels (two streams through memory, not one interleaved)
-    if copy:
-        for j in range(by):
-            for i in range(bx):
-                img[k, j, i] = residual[oz + k, oy + j, ox + i]
     for q in range(boxes.shape[0]):
         if not (boxes[q, 0] <= z0 + k < boxes[q, 1]):
             continue
@@ -3412,30 +3405,25 @@ def _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, k, im
 
 
 @njit(cache=True, nogil=True)
-def object_crop(
-    residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, wz, wy, wx, img, mask, smooth
-):
-    """The crop of one object: the box of the stack whose first voxel is (z0, y0, x0), from
-    ``residual``, with the voxels of the other objects zeroed (``img``), the object's voxels
+def object_crop(labels, b, z0, y0, x0, label, boxes, wz, wy, wx, img, mask, smooth):
+    """The crop of one object, the box of the stack whose first voxel is (z0, y0, x0): in
+    ``img`` (its residual on entry) the voxels of the other objects zeroed, the object's voxels
     marked (``mask``), from labels on a laterally b x b binned grid (edge rows / columns
     repeated), and :func:`smooth_nearest` of ``img`` (``smooth``).
 
-    residual : float32, the residual of a box of the stack that holds the crop's, the crop's
-    first voxel at its (oz, oy, ox); oz < 0: ``img`` holds the crop's residual already (then
-    ``residual`` is not read); labels : (nz, my, mx) int32, the binned grid's labels; b : int;
-    z0, y0, x0 : int; label : int; boxes : (n, 6) int64, boxes of the stack (z0, z1, y0, y1, x0,
-    x1, half-open, voxels) that hold every voxel of a non-zero label in the crop: the labels are
-    read only where they overlap the crop (the objects' boxes; one box holding the crop: all
-    of it); wz, wy, wx : as
-    :func:`smooth_nearest`; img : (bz, by, bx) float32, written; mask : (bz, by, bx) bool, all
-    False on entry, written; smooth : (bz, by, bx) float32, written.
+    labels : (nz, my, mx) int32, the binned grid's labels; b : int; z0, y0, x0 : int; label :
+    int; boxes : (n, 6) int64, boxes of the stack (z0, z1, y0, y1, x0, x1, half-open, voxels)
+    that hold every voxel of a non-zero label in the crop: the labels are read only where they
+    overlap the crop (the objects' boxes; one box holding the crop: all of it); wz, wy, wx : as
+    :func:`smooth_nearest`; img : (bz, by, bx) float32, C-ordered, the crop's residual, updated;
+    mask : (bz, by, bx) bool, all False on entry, written; smooth : (bz, by, bx) float32,
+    written.
 
     Notes
     -----
     Each binned label covers a run of up to ``b`` voxels of a line (the last column all the
-    rest): the runs are written whole. The planes of ``img`` are made just before the
-    smoothing of plane k reads them (k + r), so that the copy's memory reads overlap the
-    smoothing's arithmetic.
+    rest): the runs are written whole. The planes of ``img`` are marked just before the
+    smoothing of plane k reads them (k + r), while they are in cache.
     """
     bz, by, bx = img.shape
     lo, hi, acc, p1, p2 = _smooth_work(wz, wy, wx, by * bx)
@@ -3444,7 +3432,7 @@ def object_crop(
     done = 0
     for k in range(bz):
         while done <= min(k + rz, bz - 1):
-            _mark_plane(residual, oz, oy, ox, labels, b, z0, y0, x0, label, boxes, done, img, mask)
+            _mark_plane(labels, b, z0, y0, x0, label, boxes, done, img, mask)
             done += 1
         _smooth_plane(src, wz, wy, wx, img.shape, k, res, p1, p2, lo, hi, acc)
 

@@ -353,6 +353,11 @@ def _crop_weights(is2d: bool) -> tuple:
     return tuple(out)
 
 
+def _box_bounds(bb) -> list:
+    """``[z0, z1, y0, y1, x0, x1]`` of a box of slices."""
+    return [x for sl in bb for x in (sl.start, sl.stop)]
+
+
 def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):
     """The crop of candidate ``obj`` (a :class:`_Crop`): its box padded by 1.6 d. With the
     numba engine and ``object_boxes`` ((n, 6) int64: z0, z1, y0, y1, x0, x1 of every object of
@@ -376,14 +381,10 @@ def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):
         mask = np.zeros(shape, dtype=bool)
         sm = np.empty(shape, dtype=np.float32)
         if object_boxes is None:
-            boxes = np.array([[x for sl in bb for x in (sl.start, sl.stop)]], dtype=np.int64)
+            boxes = np.array([_box_bounds(bb)], dtype=np.int64)
         else:
             boxes = object_boxes
         object_crop(
-            img,
-            -1,
-            0,
-            0,
             np.ascontiguousarray(seg.grid_labels, dtype=np.int32),
             seg.grid_bin,
             *(s.start for s in bb),
@@ -586,9 +587,7 @@ def _extract_frame(
     found = []
     extra_rej = []
     # every object's box (the rejected ones' too: their voxels are zeroed in the crops)
-    object_boxes = np.array(
-        [[x for sl in bb for x in (sl.start, sl.stop)] for _, bb in boxes], dtype=np.int64
-    ).reshape(-1, 6)
+    object_boxes = np.array([_box_bounds(bb) for _, bb in boxes], dtype=np.int64).reshape(-1, 6)
 
     def tested(item):
         measured = _measure_object(seg, tests, *item)

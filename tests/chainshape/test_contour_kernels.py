@@ -1260,27 +1260,16 @@ def test_object_crop_equals_the_upsampled_labels():
     ]:
         for label in (1, 3):
             shp = (z1 - z0, y1 - y0, x1 - x0)
-            img = np.empty(shp, dtype=np.float32)
+            img = residual[z0:z1, y0:y1, x0:x1].copy()  # the crop's residual
             mask = np.zeros(shp, dtype=bool)
             sm = np.empty(shp, dtype=np.float32)
             w = _crop_weights(False)
             whole = np.array([[z0, z1, y0, y1, x0, x1]], dtype=np.int64)
-            object_crop(
-                residual, z0, y0, x0, labels, b, z0, y0, x0, label, whole, *w, img, mask, sm
-            )
-            # the same crop from its own residual box, made in img beforehand
-            img2, mask2 = residual[z0:z1, y0:y1, x0:x1].copy(), np.zeros(shp, dtype=bool)
-            sm2 = np.empty(shp, dtype=np.float32)
-            object_crop(img2, -1, 0, 0, labels, b, z0, y0, x0, label, whole, *w, img2, mask2, sm2)
-            np.testing.assert_array_equal(img2, img)
-            np.testing.assert_array_equal(mask2, mask)
-            np.testing.assert_array_equal(sm2, sm)
+            object_crop(labels, b, z0, y0, x0, label, whole, *w, img, mask, sm)
             # the labels read only where the objects' boxes overlap the crop: the same crop
             img3 = residual[z0:z1, y0:y1, x0:x1].copy()
             mask3, sm3 = np.zeros(shp, dtype=bool), np.empty(shp, dtype=np.float32)
-            object_crop(
-                img3, -1, 0, 0, labels, b, z0, y0, x0, label, object_boxes, *w, img3, mask3, sm3
-            )
+            object_crop(labels, b, z0, y0, x0, label, object_boxes, *w, img3, mask3, sm3)
             np.testing.assert_array_equal(img3, img)
             np.testing.assert_array_equal(mask3, mask)
             np.testing.assert_array_equal(sm3, sm)
