@@ -201,36 +201,69 @@ def _find(parent, a):
     return root
 
 
+@njit(cache=True, nogil=True)
+def row_maxima(a, out, t0, t1):
+    """The largest value of rows ``t0 .. t1 - 1`` (of the nz * ny in raster order) of a
+    C-ordered (nz, ny, nx) float32 array: ``out[k, j]`` ((nz, ny) float32) written; -inf
+    for a row of NaNs (NaN values are never the maximum)."""
+    nz, ny, nx = a.shape
+    for t in range(t0, t1):
+        k = t // ny
+        j = t - k * ny
+        row = a[k, j]
+        m = -np.inf
+        for i in range(nx):
+            v = row[i]
+            m = v if v > m else m
+        out[k, j] = m
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _count_above(a, thr, row_max):
+    """The values of a (nz, ny, nx) array above ``thr``, read only in the rows whose
+    ``row_max`` ((nz, ny), :func:`row_maxima`) is above it."""
+    nz, ny, nx = a.shape
+    m = 0
+    for k in range(nz):
+        for j in range(ny):
+            if row_max[k, j] > thr:
+                for i in range(nx):
+                    m += a[k, j, i] > thr
+    return m
+
+
 @njit(cache=True)
-def hysteresis_label26(img, low, high, labels, bbox):
+def hysteresis_label26(img, low, high, row_max, labels):
     """26-connected regions of ``img > low`` that hold a voxel ``> high``, numbered 1..n in raster
     order of their first voxel (two-pass union-find; whether a region holds a voxel above
-    ``high`` is carried along its unions in the first pass).
+    ``high`` is carried along its unions in the first pass). Only the rows whose maximum is
+    above ``low`` are visited (the others hold no region's voxel).
 
     Parameters
     ----------
     img : (nz, ny, nx) float32
-    low, high : float
-    labels : (nz, ny, nx) int32, written (0 = background)
-    bbox : (m, 6) int64, m >= the number of regions above ``low`` (e.g. the voxel count + 1);
-        rows 0..n-1 written with ``z0, z1, y0, y1, x0, x1`` (half-open) of region i + 1
+    low, high : float32
+    row_max : (nz, ny) float32, :func:`row_maxima` of ``img``
+    labels : (nz, ny, nx) int32, zeros on entry; the kept regions' voxels written
 
     Returns
     -------
-    n : int, the number of kept regions
+    bbox : (n, 6) int64, ``z0, z1, y0, y1, x0, x1`` (half-open) of region i + 1
     """
     nz, ny, nx = img.shape
-    parent = np.empty(bbox.shape[0] + 1, dtype=np.int64)
+    n_fg = _count_above(img, low, row_max)
+    parent = np.empty(n_fg + 1, dtype=np.int64)
     parent[0] = 0
     # hit[r]: the provisional region whose root is r holds a voxel above high (or-ed into the
     # surviving root at each union, so that it holds for the root of every merged region)
-    hit = np.empty(bbox.shape[0] + 1, dtype=np.bool_)
+    hit = np.empty(n_fg + 1, dtype=np.bool_)
     n_prov = 0
     for k in range(nz):
         for j in range(ny):
+            if not row_max[k, j] > low:
+                continue
             for i in range(nx):
                 if not img[k, j, i] > low:
-                    labels[k, j, i] = 0
                     continue
                 cur = 0
                 # the 13 neighbours already visited in raster order
@@ -273,9 +306,12 @@ def hysteresis_label26(img, low, high, labels, bbox):
                 if img[k, j, i] > high:
                     hit[cur] = True
     final = np.zeros(n_prov + 1, dtype=np.int32)
+    bbox = np.empty((n_prov, 6), dtype=np.int64)
     n = 0
     for k in range(nz):
         for j in range(ny):
+            if not row_max[k, j] > low:
+                continue
             for i in range(nx):
                 lab = labels[k, j, i]
                 if lab == 0:
@@ -302,7 +338,78 @@ def hysteresis_label26(img, low, high, labels, bbox):
                     bbox[f - 1, 4] = min(bbox[f - 1, 4], i)
                     bbox[f - 1, 5] = max(bbox[f - 1, 5], i + 1)
                 labels[k, j, i] = f
-    return n
+    return bbox[:n].copy()
+
+
+@njit(cache=True, nogil=True)
+def fill_slice_holes(labels, boxes):
+    """Close the holes of each object slice by slice, in label order: in every z-plane of
+    its box, the voxels that the plane's border cannot reach through face-connected
+    voxels of other labels or background (``ndi.binary_fill_holes`` of ``labels[box] == lab``
+    with the in-plane cross as structure) and that are background are set to the object's
+    label (``segment._fill_holes_python``, the same labels).
+
+    Parameters
+    ----------
+    labels : (nz, ny, nx) int32, changed in place
+    boxes : (n, 6) int64, ``z0, z1, y0, y1, x0, x1`` (half-open) of label ``i + 1``
+
+    Returns
+    -------
+    n : int, the voxels set
+    """
+    size = 1
+    for q in range(boxes.shape[0]):
+        size = max(size, (boxes[q, 3] - boxes[q, 2]) * (boxes[q, 5] - boxes[q, 4]))
+    reach = np.empty(size, dtype=np.uint8)
+    todo = np.empty(size, dtype=np.int64)
+    n_set = 0
+    for q in range(boxes.shape[0]):
+        lab = q + 1
+        z0, z1, y0, y1, x0, x1 = (
+            boxes[q, 0],
+            boxes[q, 1],
+            boxes[q, 2],
+            boxes[q, 3],
+            boxes[q, 4],
+            boxes[q, 5],
+        )
+        h = y1 - y0
+        w = x1 - x0
+        for k in range(z0, z1):
+            plane = labels[k]
+            top = 0
+            for j in range(h):
+                edge_row = j == 0 or j == h - 1
+                for i in range(w):
+                    p = j * w + i
+                    if plane[y0 + j, x0 + i] != lab and (edge_row or i == 0 or i == w - 1):
+                        reach[p] = 1
+                        todo[top] = p
+                        top += 1
+                    else:
+                        reach[p] = 0
+            while top > 0:
+                top -= 1
+                p = todo[top]
+                j = p // w
+                i = p - j * w
+                for dj, di in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    jj = j + dj
+                    ii = i + di
+                    if jj < 0 or jj >= h or ii < 0 or ii >= w:
+                        continue
+                    pp = jj * w + ii
+                    if reach[pp] == 0 and plane[y0 + jj, x0 + ii] != lab:
+                        reach[pp] = 1
+                        todo[top] = pp
+                        top += 1
+            for j in range(h):
+                for i in range(w):
+                    if reach[j * w + i] == 0 and plane[y0 + j, x0 + i] == 0:
+                        plane[y0 + j, x0 + i] = lab
+                        n_set += 1
+    return n_set
 
 
 @njit(cache=True, parallel=True)
@@ -481,35 +588,38 @@ def median_abs_deviation_counted(x, vmax):
 
 
 @njit(cache=True, nogil=True)
-def values_above(a, thr):
-    """``a[a > thr]`` of a C-ordered float32 array and a float32 threshold: (m,) float32, in
-    raster order."""
-    flat = a.ravel()
+def values_above(a, thr, row_max):
+    """``a[a > thr]`` of a C-ordered (nz, ny, nx) float32 array and a float32 threshold: (m,)
+    float32, in raster order; only the rows whose ``row_max`` ((nz, ny), :func:`row_maxima`)
+    is above ``thr`` are read."""
+    nz, ny, nx = a.shape
+    out = np.empty(_count_above(a, thr, row_max), dtype=np.float32)
     m = 0
-    for q in range(flat.size):
-        m += flat[q] > thr
-    out = np.empty(m, dtype=np.float32)
-    m = 0
-    for q in range(flat.size):
-        if flat[q] > thr:
-            out[m] = flat[q]
-            m += 1
+    for k in range(nz):
+        for j in range(ny):
+            if row_max[k, j] > thr:
+                for i in range(nx):
+                    v = a[k, j, i]
+                    if v > thr:
+                        out[m] = v
+                        m += 1
     return out
 
 
-@njit(cache=True, parallel=True)
-def block_medians(img, ylo, xlo, by, bx, step, integer, out):
+@njit(cache=True, nogil=True)
+def block_medians(img, ylo, xlo, by, bx, step, integer, out, t0, t1):
     """Medians of lateral blocks, per slice, of the float32 values of a stack.
 
     img : (nz, ny, nx) uint8, uint16 or float32 (``integer``: uint8 or uint16, whose medians
-    are found by counting); out : (nz, gy, gx) float32, written: ``out[k, g, h]`` =
-    ``np.median`` of ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])`` with
-    ``y0 = ylo + g by``, ``x0 = xlo + h bx``.
+    are found by counting); out : (nz, gy, gx) float32, rows ``t0 .. t1 - 1`` of its nz * gy
+    block rows written: ``out[k, g, h]`` = ``np.median`` of
+    ``float32(img[k, y0:y0 + by:step, x0:x0 + bx:step])`` with ``y0 = ylo + g by``,
+    ``x0 = xlo + h bx``.
     """
     nz, gy, gx = out.shape
     n = ((by + step - 1) // step) * ((bx + step - 1) // step)
     n_hist = 4 * n
-    for t in prange(nz * gy):
+    for t in range(t0, t1):
         k = t // gy
         g = t % gy
         # float64: the selection compiled once for this and median_abs_deviation; a mean of
@@ -533,8 +643,8 @@ def block_medians(img, ylo, xlo, by, bx, step, integer, out):
                 out[k, g, h] = _median_inplace(buf, n)
 
 
-@njit(cache=True, parallel=True)
-def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step):
+@njit(cache=True, nogil=True)
+def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step, p0, p1):
     """``float32(img)`` minus the bilinear field of :func:`bilinear_field`, its lateral 2 x 2
     means (``segment._bin_python``: float32 sums of the four values row by row, times 0.25), the
     count of saturated voxels and the maximum projection along z, in one pass.
@@ -554,11 +664,12 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     sample : (ceil(res.size / step),) float64, written: ``res.ravel()[::step]``, the sample of
         ``segment.robust_sigma``; or (0,): not made
     step : int >= 1
+    p0, p1 : int, the pairs of rows ``p0 .. p1 - 1`` made (of ``(ny + 1) // 2``)
 
     Notes
     -----
-    Parallel over pairs of rows: each pair's rows of every slice, so that the projection of a
-    row is made by one thread.
+    Split over pairs of rows (threads: :func:`segment._in_threads`): each pair's rows of
+    every slice, so that the projection of a row is made by one thread.
     """
     nz, ny, nx = img.shape
     gx = med.shape[2]
@@ -568,7 +679,7 @@ def residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sam
     keep = res.shape[0] > 0
     runs = np.empty(nx + 1, dtype=np.int64)
     n_runs = _column_runs(ix, runs)
-    for p in prange((ny + 1) // 2):
+    for p in range(p0, p1):
         row = np.empty(gx, dtype=np.float64)
         acc = np.empty(mx, dtype=np.float32)
         buf = np.empty(0 if keep else nx, dtype=np.float32)

@@ -39,9 +39,9 @@ import json
 import math
 import os
 import pickle
+import threading
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,6 +78,7 @@ from chainshape.contour.segment import (
     _measure_object,
     _segment_stack,
     _sort_objects,
+    _thread_pool,
     empty_rejected,
     rejected_row,
 )
@@ -608,10 +609,26 @@ def _extract_frame(
     if n_workers > 1:
         # objects in parallel: the kernels, SciPy's filters and graph searches release the GIL;
         # the largest boxes first, so that no thread is left with a big one at the end
-        order = sorted(range(len(boxes)), key=lambda i: -_box_size(boxes[i][1]))
-        with ThreadPoolExecutor(n_workers) as pool:
-            done = dict(zip(order, pool.map(tested, [boxes[i] for i in order]), strict=True))
-        both = [done[i] for i in range(len(boxes))]
+        order = iter(sorted(range(len(boxes)), key=lambda i: -_box_size(boxes[i][1])))
+        both = [None] * len(boxes)
+        lock = threading.Lock()
+
+        def work():
+            while True:
+                with lock:
+                    i = next(order, None)
+                if i is None:
+                    return
+                both[i] = tested(boxes[i])
+
+        # this thread and the segmentation's kept pool (no threads started per frame)
+        pool = _thread_pool(n_workers - 1, "objects")
+        others = [pool.submit(work) for _ in range(n_workers - 1)]
+        try:
+            work()
+        finally:
+            for f in others:
+                f.result()
     else:
         both = [tested(item) for item in boxes]
     _sort_objects(seg, tests, [measured for measured, _ in both])

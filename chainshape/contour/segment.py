@@ -340,7 +340,8 @@ def _block_medians_numba(img, ylo: int, xlo: int, grid, block, step: int) -> np.
 
     out = np.empty((img.shape[0], *grid), dtype=np.float32)
     src = np.ascontiguousarray(img)
-    block_medians(src, ylo, xlo, block[0], block[1], step, src.dtype.kind == "u", out)
+    args = (src, ylo, xlo, block[0], block[1], step, src.dtype.kind == "u", out)
+    _in_threads(block_medians, img.shape[0] * grid[0], *args)
     return out
 
 
@@ -381,14 +382,40 @@ def _gaussian_python(img: np.ndarray, sigma_vox) -> np.ndarray:
     return ndi.gaussian_filter(img, sigma_vox, mode="nearest", truncate=3.0, output=np.float32)
 
 
+@cache
+def _thread_pool(n: int, role: str = "passes") -> ThreadPoolExecutor:
+    """A pool of ``n`` threads kept for the whole-stack passes (``role`` "passes") or the
+    objects of a frame ("objects"; separate, so that an object's work may itself run
+    passes). Idle threads wait without spinning, unlike an OpenMP team, whose spinning would
+    take a core from the threads that run next."""
+    return ThreadPoolExecutor(n, thread_name_prefix=f"chainshape-contour-{role}")
+
+
+def _in_threads(kernel, n: int, *args) -> None:
+    """``kernel(*args, lo, hi)`` over ``0 .. n - 1`` cut into numba's thread count
+    (``numba.get_num_threads()``) of contiguous ranges: the first in this thread, the others
+    in :func:`_thread_pool` (``kernel`` releases the GIL)."""
+    import numba
+
+    nt = max(min(int(numba.get_num_threads()), n), 1)
+    if nt == 1:
+        kernel(*args, 0, n)
+        return
+    cuts = [n * t // nt for t in range(nt + 1)]
+    futures = [
+        _thread_pool(nt - 1).submit(kernel, *args, cuts[t], cuts[t + 1]) for t in range(1, nt)
+    ]
+    kernel(*args, cuts[0], cuts[1])
+    for f in futures:
+        f.result()
+
+
 def _smooth(img: np.ndarray, sigma_vox, engine: str) -> np.ndarray:
     if engine != "numba":
         return _gaussian_python(img, sigma_vox)
     if img.dtype == np.float32:
         # the separable passes plane by plane through two cache-resident planes (not three
         # passes over the stack), runs of planes in threads: the same values as gaussian()
-        import numba
-
         from chainshape.contour._kernels import smooth_planes
 
         src = np.ascontiguousarray(img)
@@ -396,16 +423,7 @@ def _smooth(img: np.ndarray, sigma_vox, engine: str) -> np.ndarray:
             np.empty(0) if x is None else x for x in (_gaussian_weights(s, 3.0) for s in sigma_vox)
         ]
         out = np.empty_like(src)
-        nz = src.shape[0]
-        n = max(min(int(numba.get_num_threads()), nz), 1)
-        cuts = [nz * t // n for t in range(n + 1)]
-        if n == 1:
-            smooth_planes(src, *w, out, 0, nz)
-        else:
-            with ThreadPoolExecutor(n) as pool:
-                list(
-                    pool.map(lambda t: smooth_planes(src, *w, out, cuts[t], cuts[t + 1]), range(n))
-                )
+        _in_threads(smooth_planes, src.shape[0], src, *w, out)
         return out
     return gaussian(img, sigma_vox, mode="nearest", truncate=3.0, engine="numba", parallel=True)
 
@@ -490,7 +508,12 @@ def _upsample_boxes(objs: list, b: int, grid_yx, shape_yx) -> list:
 
 
 def hysteresis_labels(
-    smoothed: np.ndarray, low: float, high: float, *, engine: str = "auto"
+    smoothed: np.ndarray,
+    low: float,
+    high: float,
+    *,
+    engine: str = "auto",
+    row_max: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list]:
     """Hysteresis threshold and labels: 26-connected regions above ``low`` that reach ``high``.
 
@@ -501,6 +524,9 @@ def hysteresis_labels(
         Thresholds, same units as ``smoothed``.
     engine : {"auto", "numba", "python"}
         One union-find pass (numba kernel) or SciPy's labelling and a lookup table (same labels).
+    row_max : (nz, ny) float32 ndarray, optional
+        The largest value of each row of ``smoothed`` (:func:`_kernels.row_maxima`), where
+        already made; the numba kernel visits only the rows above ``low``.
 
     Returns
     -------
@@ -519,14 +545,24 @@ def hysteresis_labels(
         from chainshape.contour._kernels import hysteresis_label26
 
         img = np.ascontiguousarray(smoothed, dtype=np.float32)
-        labels = np.empty(img.shape, dtype=np.int32)
-        bbox = np.empty((int(np.count_nonzero(img > low)) + 1, 6), dtype=np.int64)
+        if row_max is None:
+            row_max = _row_maxima(img)
+        labels = np.zeros(img.shape, dtype=np.int32)
         # thresholds in float32, as NumPy compares a float32 array with a Python float
-        n = hysteresis_label26(img, np.float32(low), np.float32(high), labels, bbox)
+        bbox = hysteresis_label26(img, np.float32(low), np.float32(high), row_max, labels)
         return labels, [
-            (slice(b[0], b[1]), slice(b[2], b[3]), slice(b[4], b[5])) for b in bbox[:n].tolist()
+            (slice(b[0], b[1]), slice(b[2], b[3]), slice(b[4], b[5])) for b in bbox.tolist()
         ]
     return _hysteresis_python(smoothed, low, high)
+
+
+def _row_maxima(img: np.ndarray) -> np.ndarray:
+    """(nz, ny) float32: the largest value of each row of a C-ordered float32 stack (kernel)."""
+    from chainshape.contour._kernels import row_maxima
+
+    out = np.empty(img.shape[:2], dtype=np.float32)
+    _in_threads(row_maxima, img.shape[0] * img.shape[1], img, out)
+    return out
 
 
 def _hysteresis_python(smoothed: np.ndarray, low: float, high: float) -> tuple[np.ndarray, list]:
@@ -634,7 +670,8 @@ def _residual_numba(
     # the sample of robust_sigma (_sigma_sample) written by the same pass
     step = _sigma_step(src.size)
     sample = np.empty(-(-src.size // step))
-    residual_binned(src, med, *weights, sat, residual, binned, n_sat, proj, sample, step)
+    args = (src, med, *weights, sat, residual, binned, n_sat, proj, sample, step)
+    _in_threads(residual_binned, (ny + 1) // 2, *args)
     if sat >= 0:
         _check_saturation(int(n_sat.sum()) / src.size, sat_value)
     sigma_raw = _sample_sigma(sample, np.float32) if sample.size else robust_sigma(residual)
@@ -756,11 +793,14 @@ def _segment_stack(
     sigma_s = _robust_sigma(smoothed, engine)
     if not np.isfinite(sigma_s) or sigma_s <= 0:
         sigma_s = max(sigma_raw, 1e-12)
+    row_max = None
     if engine == "numba" and smoothed.dtype == np.float32 and smoothed.flags.c_contiguous:
         from chainshape.contour._kernels import values_above
 
+        # each row's maximum, so that the passes below read only the rows with objects
+        row_max = _row_maxima(smoothed)
         # NumPy compares float32 values with a Python float in float32 (NEP 50): the same
-        bright = values_above(smoothed, np.float32(5 * sigma_s))
+        bright = values_above(smoothed, np.float32(5 * sigma_s), row_max)
     else:
         bright = smoothed[smoothed > 5 * sigma_s]
     if bright.size < 10:
@@ -779,18 +819,15 @@ def _segment_stack(
         high = max(6 * sigma_s, 0.4 * S)
     else:
         low, high = float(threshold), 2 * float(threshold)
-    labels, objs = hysteresis_labels(smoothed, low, high, engine=engine)
+    labels, objs = hysteresis_labels(smoothed, low, high, engine=engine, row_max=row_max)
     # close the dark centres of ring-labelled beads, slice by slice, object by object
-    st2 = np.zeros((3, 3, 3), dtype=bool)
-    st2[1] = ndi.generate_binary_structure(2, 1)
-    for lab, bb in enumerate(objs, start=1):
-        if bb is None:
-            continue
-        sub = labels[bb] == lab
-        filled = ndi.binary_fill_holes(sub, structure=st2)
-        holes = filled & ~sub & (labels[bb] == 0)
-        if holes.any():
-            labels[bb][holes] = lab
+    if engine == "numba":
+        from chainshape.contour._kernels import fill_slice_holes
+
+        bounds = [[x for sl in bb for x in (sl.start, sl.stop)] for bb in objs]
+        fill_slice_holes(labels, np.array(bounds, dtype=np.int64).reshape(-1, 6))
+    else:
+        _fill_holes_python(labels, objs)
     if b > 1:
         objs = _upsample_boxes(objs, b, labels.shape[1:], (ny, nx))
     seg = Segmentation(
@@ -811,6 +848,23 @@ def _segment_stack(
     )
     tests = _ObjectTests(data, sat_value, (vz, vy, vx), d, float(min_length_beads))
     return seg, tests, [(lab, bb) for lab, bb in enumerate(objs, start=1) if bb is not None]
+
+
+def _fill_holes_python(labels: np.ndarray, objs: list) -> None:
+    """Close the holes of each object slice by slice, in label order (``labels`` changed in
+    place; ``objs[i]`` the box of label ``i + 1`` or None): the background voxels of
+    ``ndi.binary_fill_holes`` of the object in each z-plane of its box (the reference of
+    :func:`_kernels.fill_slice_holes`)."""
+    st2 = np.zeros((3, 3, 3), dtype=bool)
+    st2[1] = ndi.generate_binary_structure(2, 1)
+    for lab, bb in enumerate(objs, start=1):
+        if bb is None:
+            continue
+        sub = labels[bb] == lab
+        filled = ndi.binary_fill_holes(sub, structure=st2)
+        holes = filled & ~sub & (labels[bb] == 0)
+        if holes.any():
+            labels[bb][holes] = lab
 
 
 def _measure_object(seg: Segmentation, tests: _ObjectTests, lab: int, bb) -> tuple:

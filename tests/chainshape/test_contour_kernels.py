@@ -275,13 +275,19 @@ def test_residual_binned_equals_numpy(shape, dtype):
     proj = np.empty((ny, nx), dtype=img.dtype)
     step = 7  # the robust sigma's strided sample, its positions not aligned with the rows
     sample = np.empty(-(-img.size // step))
-    residual_binned(img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step)
+    npairs = (ny + 1) // 2
+    # in two ranges of row pairs (as in two threads): the same as one range (below)
+    args = (img, med, iy, ty, ix, tx, sat, res, binned, n_sat, proj, sample, step)
+    residual_binned(*args, 0, npairs // 2)
+    residual_binned(*args, npairs // 2, npairs)
     np.testing.assert_array_equal(res.view(np.uint32), ref.view(np.uint32))
     # without the whole residual kept: the same binned copy and sample; any box of the
     # residual made afterwards by residual_box, to the bit
     binned2, sample2 = np.empty_like(binned), np.empty_like(sample)
     no_res = np.empty((0, 0, 0), dtype=np.float32)
-    residual_binned(img, med, iy, ty, ix, tx, sat, no_res, binned2, n_sat, proj, sample2, step)
+    residual_binned(
+        img, med, iy, ty, ix, tx, sat, no_res, binned2, n_sat, proj, sample2, step, 0, npairs
+    )
     np.testing.assert_array_equal(binned2.view(np.uint32), binned.view(np.uint32))
     np.testing.assert_array_equal(sample2, sample)
     from chainshape.contour._kernels import residual_box
@@ -304,7 +310,7 @@ def test_residual_binned_equals_numpy(shape, dtype):
     res1 = np.empty(shape, dtype=np.float32)
     no_proj = np.empty((0, 0), dtype=img.dtype)
     no_bin, no_sample = np.empty((nz, 0, 0), np.float32), np.empty(0)
-    residual_binned(img, flat, *zeros, sat, res1, no_bin, n_sat, no_proj, no_sample, 1)
+    residual_binned(img, flat, *zeros, sat, res1, no_bin, n_sat, no_proj, no_sample, 1, 0, npairs)
     np.testing.assert_array_equal(res1, img.astype(np.float32) - flat)
 
 
@@ -381,6 +387,74 @@ def test_hysteresis_labels_equal_scipy(seed):
     # a region with no voxel above high is gone: every kept label reaches it
     for i in range(1, lab_n.max() + 1):
         assert f[lab_n == i].max() > 1.5
+    # high thresholds: most rows hold no voxel above low and are skipped by the kernel
+    lab_n, objs_n = hysteresis_labels(f, 2.2, 2.8, engine="numba")
+    lab_p, objs_p = _hysteresis_python(f, 2.2, 2.8)
+    assert lab_p.max() >= 3
+    assert (f > 2.2).any(axis=2).mean() < 0.5
+    np.testing.assert_array_equal(lab_n, lab_p)
+    assert objs_n == objs_p
+    empty_n, none_n = hysteresis_labels(f, 50.0, 60.0, engine="numba")  # nothing above low
+    assert none_n == []
+    assert not empty_n.any()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fill_slice_holes_equals_binary_fill_holes(seed):
+    """The kernel's flood fill from each plane's border against ndi.binary_fill_holes per
+    object (segment._fill_holes_python): rings (holes to close), a ring round another object
+    (its voxels are not background: kept), a ring inside another's ring (label order
+    decides), holes open to the box's edge, random speckle and boxes one voxel thin."""
+    from chainshape.contour._kernels import fill_slice_holes
+    from chainshape.contour.segment import _fill_holes_python
+
+    rng = np.random.default_rng(seed)
+    nz, ny, nx = 4, 40, 48
+    lab = np.zeros((nz, ny, nx), dtype=np.int32)
+    yy, xx = np.mgrid[0:ny, 0:nx]
+
+    def ring(cy, cx, r0, r1):
+        rr = np.hypot(yy - cy, xx - cx)
+        return (rr >= r0) & (rr < r1)
+
+    lab[:, ring(12, 12, 4, 7)] = 1  # a ring: its centre closed
+    lab[1:3, ring(12, 34, 7, 9)] = 2  # a ring round label 3 and a ring inside it
+    lab[1:3, ring(12, 34, 2.5, 4)] = 3
+    lab[1, 12, 34] = 4  # label 4 alone in label 3's hole
+    lab[:, 28:36, 4:20] = 5  # a block with a notch open to its edge (not a hole)
+    lab[:, 30:34, 4:10] = 0
+    speck = (rng.random((nz, ny, nx)) < 0.3) & (yy > 36)[None]
+    lab[speck & (lab == 0)] = 6  # speckle: many small enclosed gaps
+    lab[:, 26, 40:47] = 7  # a box one voxel thin in y
+    objs = []
+    for q in range(1, lab.max() + 1):
+        idx = np.argwhere(lab == q)
+        lo, hi = idx.min(axis=0), idx.max(axis=0) + 1
+        objs.append(tuple(slice(a, b) for a, b in zip(lo, hi, strict=True)))
+    ref = lab.copy()
+    _fill_holes_python(ref, objs)
+    got = lab.copy()
+    bounds = np.array([[x for sl in bb for x in (sl.start, sl.stop)] for bb in objs])
+    n_set = fill_slice_holes(got, bounds.astype(np.int64))
+    np.testing.assert_array_equal(got, ref)
+    assert n_set == int(np.count_nonzero(got != lab))
+    assert got[0, 12, 12] == 1
+    assert got[1, 12, 34] == 4
+    assert got[1, 10, 34] == 2  # the inner ring's hole: closed by the outer ring (label order)
+    assert got[0, 32, 6] == 0  # the notch open to the box's edge stays open
+
+
+def test_row_maxima_equal_numpy():
+    from chainshape.contour.segment import _row_maxima
+
+    a = np.random.default_rng(3).normal(size=(3, 7, 33)).astype(np.float32)
+    a[1, 2, 5] = np.nan  # NaN is never the maximum (the row's others are)
+    a[2, 4] = np.nan  # a row of NaNs: -inf, below every threshold
+    ref = np.nanmax(np.where(np.isnan(a), -np.inf, a), axis=2)
+    got = _row_maxima(a)
+    np.testing.assert_array_equal(got, ref)
+    assert got.dtype == np.float32
+    assert got[2, 4] == -np.inf
 
 
 def test_upsample_labels_equal_numpy():
@@ -1712,7 +1786,11 @@ def test_values_above_equals_numpy_float32_comparison():
     thr = 0.1 + 1e-9  # between two float32 values: NumPy compares in float32 (NEP 50)
     t32 = np.float32(thr)
     a.flat[:3] = [np.nextafter(t32, np.float32(0)), t32, np.nextafter(t32, np.float32(1))]
-    got = values_above(a, t32)
+    from chainshape.contour.segment import _row_maxima
+
+    a[2, 5] = -1.0  # a row with nothing above the threshold: skipped, the same result
+    a[3, 7, 4] = np.nan  # NaN is never above
+    got = values_above(a, t32, _row_maxima(a))
     np.testing.assert_array_equal(got, a[a > thr])
     assert got.dtype == np.float32
 
