@@ -218,20 +218,6 @@ def row_maxima(a, out, t0, t1):
         out[k, j] = m
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _count_above(a, thr, row_max):
-    """The values of a (nz, ny, nx) array above ``thr``, read only in the rows whose
-    ``row_max`` ((nz, ny), :func:`row_maxima`) is above it."""
-    nz, ny, nx = a.shape
-    m = 0
-    for k in range(nz):
-        for j in range(ny):
-            if row_max[k, j] > thr:
-                for i in range(nx):
-                    m += a[k, j, i] > thr
-    return m
-
-
 @njit(cache=True)
 def hysteresis_label26(img, low, high, row_max, labels):
     """26-connected regions of ``img > low`` that hold a voxel ``> high``, numbered 1..n in raster
@@ -244,14 +230,32 @@ def hysteresis_label26(img, low, high, row_max, labels):
     img : (nz, ny, nx) float32
     low, high : float32
     row_max : (nz, ny) float32, :func:`row_maxima` of ``img``
-    labels : (nz, ny, nx) int32, zeros on entry; the kept regions' voxels written
+    labels : (nz, ny, nx) int32, zeros on entry; the kept regions' voxels written (in each row
+        only from its first to its last voxel above ``low``)
 
     Returns
     -------
     bbox : (n, 6) int64, ``z0, z1, y0, y1, x0, x1`` (half-open) of region i + 1
     """
     nz, ny, nx = img.shape
-    n_fg = _count_above(img, low, row_max)
+    # each row's voxels above low lie in first[k, j] .. last[k, j] - 1 (empty: 0 .. 0)
+    first = np.zeros((nz, ny), dtype=np.int64)
+    last = np.zeros((nz, ny), dtype=np.int64)
+    n_fg = 0
+    for k in range(nz):
+        for j in range(ny):
+            if row_max[k, j] > low:
+                row = img[k, j]
+                lo = 0
+                while not row[lo] > low:
+                    lo += 1
+                hi = nx
+                while not row[hi - 1] > low:
+                    hi -= 1
+                first[k, j] = lo
+                last[k, j] = hi
+                for i in range(lo, hi):
+                    n_fg += row[i] > low
     parent = np.empty(n_fg + 1, dtype=np.int64)
     parent[0] = 0
     # hit[r]: the provisional region whose root is r holds a voxel above high (or-ed into the
@@ -260,9 +264,7 @@ def hysteresis_label26(img, low, high, row_max, labels):
     n_prov = 0
     for k in range(nz):
         for j in range(ny):
-            if not row_max[k, j] > low:
-                continue
-            for i in range(nx):
+            for i in range(first[k, j], last[k, j]):
                 if not img[k, j, i] > low:
                     continue
                 cur = 0
@@ -310,9 +312,7 @@ def hysteresis_label26(img, low, high, row_max, labels):
     n = 0
     for k in range(nz):
         for j in range(ny):
-            if not row_max[k, j] > low:
-                continue
-            for i in range(nx):
+            for i in range(first[k, j], last[k, j]):
                 lab = labels[k, j, i]
                 if lab == 0:
                     continue
@@ -593,7 +593,13 @@ def values_above(a, thr, row_max):
     float32, in raster order; only the rows whose ``row_max`` ((nz, ny), :func:`row_maxima`)
     is above ``thr`` are read."""
     nz, ny, nx = a.shape
-    out = np.empty(_count_above(a, thr, row_max), dtype=np.float32)
+    m = 0
+    for k in range(nz):
+        for j in range(ny):
+            if row_max[k, j] > thr:
+                for i in range(nx):
+                    m += a[k, j, i] > thr
+    out = np.empty(m, dtype=np.float32)
     m = 0
     for k in range(nz):
         for j in range(ny):

@@ -1178,7 +1178,7 @@ def extract_chains(
             str(data.dtype),
         ]
     )
-    prev = pd.DataFrame()
+    prev = pd.DataFrame() if n_frames > 1 else None  # the previous frame's chains
     next_id = 0
     seg_warn = set()
     use_ckpt = checkpoint_dir is not None and n_frames > 1

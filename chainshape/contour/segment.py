@@ -18,7 +18,7 @@ Steps (:func:`segment`):
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cache, cached_property
 
@@ -410,6 +410,19 @@ def _in_threads(kernel, n: int, *args) -> None:
         f.result()
 
 
+def _in_background(fn, *args) -> Future:
+    """``fn(*args)`` in :func:`_thread_pool`, or in this thread at once where numba runs one
+    thread: its Future."""
+    import numba
+
+    nt = int(numba.get_num_threads())
+    if nt > 1:
+        return _thread_pool(nt - 1).submit(fn, *args)
+    done: Future = Future()
+    done.set_result(fn(*args))
+    return done
+
+
 def _smooth(img: np.ndarray, sigma_vox, engine: str) -> np.ndarray:
     if engine != "numba":
         return _gaussian_python(img, sigma_vox)
@@ -631,14 +644,23 @@ def _residual_python(data, voxel_um, d: float, b: int, sat_value, projection: bo
 
 
 def _residual_numba(
-    data, voxel_um, d: float, b: int, sat_value, projection: bool = False, keep: bool = True
+    data,
+    voxel_um,
+    d: float,
+    b: int,
+    sat_value,
+    projection: bool = False,
+    keep: bool = True,
+    sigma: bool = True,
 ):
     """:func:`_residual_python` by the kernels (the same values): block medians by selection,
     then one pass from the raw stack to the residual, its binned copy, the count of saturated
     voxels and the projection (no float copy of the raw stack, no background array).
 
     ``keep`` False: the residual is not kept (its first value is then a :class:`_ResidualSource`,
-    from which any box of it is made later; the binned copy is made either way)."""
+    from which any box of it is made later; the binned copy is made either way). ``sigma``
+    False: the third value is the residual's float64 sample instead of its robust noise (which
+    is then ``_sample_sigma(sample, np.float32)``, made by the caller)."""
     from chainshape.contour._kernels import residual_binned
 
     src = np.ascontiguousarray(data)
@@ -674,7 +696,10 @@ def _residual_numba(
     _in_threads(residual_binned, (ny + 1) // 2, *args)
     if sat >= 0:
         _check_saturation(int(n_sat.sum()) / src.size, sat_value)
-    sigma_raw = _sample_sigma(sample, np.float32) if sample.size else robust_sigma(residual)
+    if not sample.size:
+        sigma_raw = robust_sigma(residual)
+    else:
+        sigma_raw = _sample_sigma(sample, np.float32) if sigma else sample
     if projection and not proj_in_pass:
         proj = data.max(axis=0)
     if not keep:
@@ -743,7 +768,7 @@ class _ObjectTests:
     """What :func:`_measure_object` needs of the stack (one per :func:`segment` call)."""
 
     data: np.ndarray  # the input stack
-    sat_value: float | None  # the maximum of its integer type (None for floats)
+    sat_value: float | None  # the maximum of its integer type (None: floats, or none reaches it)
     voxel_um: tuple  # (z, y, x)
     d: float
     min_length_beads: float
@@ -780,7 +805,7 @@ def _segment_stack(
         # keep_residual False: the full-resolution residual is made where it is read (the
         # objects' boxes), or on first access of Segmentation.residual
         residual, res_seg, sigma_raw, max_projection = _residual_numba(
-            data, (vz, vy, vx), d, b, sat_value, projection, keep=keep_residual
+            data, (vz, vy, vx), d, b, sat_value, projection, keep=keep_residual, sigma=False
         )
     else:
         residual, res_seg, sigma_raw, max_projection = _residual_python(
@@ -790,7 +815,14 @@ def _segment_stack(
     sig_vox = (s_um / vz if nz > 1 else 0.0, s_um / (vy * b), s_um / (vx * b))
     smoothed = _smooth(res_seg, sig_vox, engine)
     del res_seg
+    pending = None
+    if isinstance(sigma_raw, np.ndarray):
+        # the residual's noise from its sample, in another thread while this one takes the
+        # smoothed stack's (both kernels release the GIL)
+        pending = _in_background(_sample_sigma, sigma_raw, np.float32)
     sigma_s = _robust_sigma(smoothed, engine)
+    if pending is not None:
+        sigma_raw = pending.result()
     if not np.isfinite(sigma_s) or sigma_s <= 0:
         sigma_s = max(sigma_raw, 1e-12)
     row_max = None
@@ -846,6 +878,8 @@ def _segment_stack(
         {},
         max_projection,
     )
+    if sat_value is not None and max_projection is not None and max_projection.max() < sat_value:
+        sat_value = None  # no voxel at the saturation value: no object's count to make
     tests = _ObjectTests(data, sat_value, (vz, vy, vx), d, float(min_length_beads))
     return seg, tests, [(lab, bb) for lab, bb in enumerate(objs, start=1) if bb is not None]
 
