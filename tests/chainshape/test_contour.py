@@ -301,6 +301,60 @@ def test_segment_projection_is_the_maximum_along_z(engine, dtype):
     assert segment(st, voxel_um=VOX, bead_diameter_um=D, engine=engine).projection is None
 
 
+def test_an_error_in_an_object_thread_reaches_the_caller(monkeypatch):
+    """An exception raised in either thread of the objects' pool is raised by
+    extract_chains (after both threads have stopped), and the kept pool still works."""
+    import chainshape.contour.extract as ex
+
+    pytest.importorskip("numba")
+    chains = [
+        m.straight_chain(7, center_um=(6.0, 6.0, 3.0), angle_deg=10),
+        m.straight_chain(7, center_um=(15.0, 12.0, 3.0), angle_deg=50),
+    ]
+    st = m.render_stack(chains, shape=(12, 90, 110), voxel_um=VOX, seed=9)
+    monkeypatch.setattr(ex, "_n_threads", lambda engine: 2)
+    good = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
+    assert len(good.chains) == 2
+    real = ex._centerlines_for_object
+    calls = []
+
+    def failing(crop, **kw):
+        calls.append(1)
+        if len(calls) == 2:  # the second object, in whichever thread takes it
+            raise RuntimeError("boom in an object thread")
+        return real(crop, **kw)
+
+    monkeypatch.setattr(ex, "_centerlines_for_object", failing)
+    with pytest.raises(RuntimeError, match="boom in an object thread"):
+        extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
+    monkeypatch.setattr(ex, "_centerlines_for_object", real)
+    again = extract_chains(st, bead_diameter_um=D, voxel_um=VOX, field_direction=90)
+    pd.testing.assert_frame_equal(again.chains, good.chains)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_in_threads_covers_every_index_once(threads):
+    """segment._in_threads cuts 0 .. n - 1 into contiguous ranges, each run once (the first
+    in the calling thread), whatever numba's thread count."""
+    numba = pytest.importorskip("numba")
+    from chainshape.contour.segment import _in_background, _in_threads
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        for n in (0, 1, 2, 7):
+            seen = np.zeros(n, dtype=int)
+
+            def kernel(out, lo, hi):
+                out[lo:hi] += 1
+
+            _in_threads(kernel, n, seen)
+            np.testing.assert_array_equal(seen, np.ones(n, dtype=int))
+        assert _in_background(sum, [1, 2, 3]).result() == 6
+    finally:
+        numba.set_num_threads(before)
+
+
 def test_objects_measured_in_threads_equal_the_serial_segmentation(monkeypatch):
     """The segmentation's per-object tests run with the objects' centre lines (in threads
     where there are several): the same chains, contours, beads and rejected objects with one
