@@ -18,6 +18,7 @@ Steps (:func:`segment`):
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cache, cached_property
@@ -389,6 +390,11 @@ def _thread_pool(n: int, role: str = "passes") -> ThreadPoolExecutor:
     passes). Idle threads wait without spinning, unlike an OpenMP team, whose spinning would
     take a core from the threads that run next."""
     return ThreadPoolExecutor(n, thread_name_prefix=f"chainshape-contour-{role}")
+
+
+if hasattr(os, "register_at_fork"):
+    # a forked child has none of the parent's threads: its first call makes new pools
+    os.register_at_fork(after_in_child=_thread_pool.cache_clear)
 
 
 def _in_threads(kernel, n: int, *args) -> None:

@@ -332,6 +332,41 @@ def test_an_error_in_an_object_thread_reaches_the_caller(monkeypatch):
     pd.testing.assert_frame_equal(again.chains, good.chains)
 
 
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork")
+def test_kept_pools_work_in_a_forked_child():
+    """A child forked after the pools were made (multiprocessing's default start method on
+    Linux) gets new ones: its passes finish instead of waiting for the parent's threads."""
+    import os
+    import signal
+    import warnings
+
+    numba = pytest.importorskip("numba")
+    from chainshape.contour.segment import _in_threads
+
+    if numba.get_num_threads() < 2:
+        pytest.skip("one numba thread: no pool is used")
+    seen = np.zeros(8, dtype=int)
+
+    def kernel(out, lo, hi):
+        out[lo:hi] += 1
+
+    _in_threads(kernel, 8, seen)  # the parent's pool exists now
+    with warnings.catch_warnings():  # Python >= 3.12 warns of fork() with threads running
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if its passes complete
+        code = 1
+        try:
+            signal.alarm(20)  # a child stuck on the parent's pool dies instead of hanging
+            child = np.zeros(8, dtype=int)
+            _in_threads(kernel, 8, child)
+            code = 0 if (child == 1).all() else 2
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_in_threads_covers_every_index_once(threads):
     """segment._in_threads cuts 0 .. n - 1 into contiguous ranges, each run once (the first
