@@ -75,6 +75,7 @@ from chainshape.contour.measure import (
 )
 from chainshape.contour.segment import (
     MIN_LENGTH_BEADS,
+    _box_bounds,
     _measure_object,
     _segment_stack,
     _sort_objects,
@@ -352,11 +353,6 @@ def _crop_weights(is2d: bool) -> tuple:
         w.flags.writeable = False
         out.append(w)
     return tuple(out)
-
-
-def _box_bounds(bb) -> list:
-    """``[z0, z1, y0, y1, x0, x1]`` of a box of slices."""
-    return [x for sl in bb for x in (sl.start, sl.stop)]
 
 
 def _crop(seg, obj, voxel, d, is2d, engine="python", object_boxes=None):

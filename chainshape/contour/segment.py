@@ -862,7 +862,7 @@ def _segment_stack(
     if engine == "numba":
         from chainshape.contour._kernels import fill_slice_holes
 
-        bounds = [[x for sl in bb for x in (sl.start, sl.stop)] for bb in objs]
+        bounds = [_box_bounds(bb) for bb in objs]
         fill_slice_holes(labels, np.array(bounds, dtype=np.int64).reshape(-1, 6))
     else:
         _fill_holes_python(labels, objs)
@@ -888,6 +888,11 @@ def _segment_stack(
         sat_value = None  # no voxel at the saturation value: no object's count to make
     tests = _ObjectTests(data, sat_value, (vz, vy, vx), d, float(min_length_beads))
     return seg, tests, [(lab, bb) for lab, bb in enumerate(objs, start=1) if bb is not None]
+
+
+def _box_bounds(bb) -> list:
+    """``[z0, z1, y0, y1, x0, x1]`` of a box of slices."""
+    return [x for sl in bb for x in (sl.start, sl.stop)]
 
 
 def _fill_holes_python(labels: np.ndarray, objs: list) -> None:
